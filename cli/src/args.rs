@@ -1,0 +1,51 @@
+//! Argument parsers shared by the subcommands: each names the bad value and
+//! what is allowed, so clap can print it on one line.
+
+use rlflow_core::env::{EnvName, Split};
+
+pub fn env_name(s: &str) -> Result<EnvName, String> {
+    s.parse().map_err(|e: rlflow_core::env::EnvError| e.to_string())
+}
+
+pub fn split(s: &str) -> Result<Split, String> {
+    s.parse().map_err(|e: rlflow_core::env::EnvError| e.to_string())
+}
+
+pub fn positive_usize(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<i128>() {
+        Ok(n) if n >= 1 && n <= usize::MAX as i128 => Ok(n as usize),
+        Ok(n) => Err(format!("{n} is not allowed (expected an integer ≥ 1)")),
+        Err(_) => Err(format!("{s:?} is not an integer (expected an integer ≥ 1)")),
+    }
+}
+
+pub fn non_negative_f64(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        _ => Err(format!("{s:?} is not allowed (expected a finite number ≥ 0)")),
+    }
+}
+
+pub fn positive_f64(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!("{s:?} is not allowed (expected a finite number > 0)")),
+    }
+}
+
+/// `KEY=VALUE`, validated later by whoever owns the key.
+pub fn key_value(s: &str) -> Result<(String, String), String> {
+    match s.split_once('=') {
+        Some((k, v)) if !k.trim().is_empty() => Ok((k.trim().to_string(), v.trim().to_string())),
+        _ => Err(format!("{s:?} is not KEY=VALUE")),
+    }
+}
+
+/// A comma-separated list of τ values.
+pub fn tau_list(s: &str) -> Result<Vec<f64>, String> {
+    let taus = s.split(',').map(|t| non_negative_f64(t).map_err(|e| format!("in tau list: {e}"))).collect::<Result<Vec<_>, _>>()?;
+    if taus.is_empty() {
+        return Err("empty tau list".into());
+    }
+    Ok(taus)
+}

@@ -1,0 +1,38 @@
+//! Building an environment from command-line choices: preset, split, overrides.
+
+use anyhow::{Context, Result};
+use rlflow_core::env::{EnvConfig, EnvName, Environment, Split};
+
+/// What every command that simulates needs to know about its environment.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EnvArgs {
+    /// Part of an unsteady flow's record to use: train or test (TURB).
+    #[arg(long, value_parser = crate::args::split)]
+    pub split: Option<Split>,
+    /// Time between decisions, a positive multiple of dt.
+    #[arg(long, value_parser = crate::args::positive_f64)]
+    pub decision_interval: Option<f64>,
+    /// Override an environment parameter (v, dt, decision_interval, decisions, observable).
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = crate::args::key_value)]
+    pub set: Vec<(String, String)>,
+}
+
+/// The config for `name` with the command line's changes, validated.
+pub fn env_config(name: EnvName, args: &EnvArgs, default_split: Split) -> Result<EnvConfig> {
+    let mut cfg = EnvConfig::preset(name);
+    cfg.set_split(args.split.unwrap_or(default_split));
+    if let Some(d) = args.decision_interval {
+        cfg.set("decision_interval", &d.to_string())?;
+    }
+    for (k, v) in &args.set {
+        cfg.set(k, v)?;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// The environment for `cfg`, loading any data its flow needs.
+pub fn build(cfg: EnvConfig) -> Result<Environment> {
+    let name = cfg.name;
+    Environment::analytic(cfg).with_context(|| format!("cannot build {name}"))
+}

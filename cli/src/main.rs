@@ -1,0 +1,57 @@
+//! `rlflow-cli`: everything a person or a script does with rlflow.
+//!
+//! Each subcommand lives in its own module; this file only parses arguments
+//! and turns errors into the one-line messages that CONTRACT.md promises.
+
+mod args;
+mod envs;
+mod eval_cmd;
+
+use clap::{Parser, Subcommand};
+
+/// Train and judge reinforcement-learning agents that navigate in flows.
+#[derive(Debug, Parser)]
+#[command(name = "rlflow-cli", version, about)]
+struct Cli {
+    /// Server URL for the service commands.
+    #[arg(long, global = true, env = "RLFLOW_SERVER", default_value = "http://127.0.0.1:7878")]
+    server: String,
+    /// Bearer token for writes.
+    #[arg(long, global = true, env = "RLFLOW_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Score a policy: naive, surf, surf-discrete (or model:PATH).
+    Eval(eval_cmd::EvalArgs),
+    /// Score surfing over a list of τ and report the best (the paper's Fig. 5).
+    SweepTau(eval_cmd::SweepArgs),
+}
+
+fn main() {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand) {
+                e.exit();
+            }
+            // One line: clap's first line names the bad value and what is allowed.
+            let text = e.render().to_string();
+            eprintln!("{}", text.lines().next().unwrap_or("error: bad arguments"));
+            std::process::exit(2);
+        }
+    };
+    let result = match cli.command {
+        Command::Eval(a) => eval_cmd::eval(a),
+        Command::SweepTau(a) => eval_cmd::sweep_tau(a),
+    };
+    if let Err(e) = result {
+        // `{:#}` joins anyhow's context chain on one line.
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,523 @@
+//! Environments: a flow plus the agent's parameters (the presets of SPEC §2).
+//!
+//! An [`EnvConfig`] is plain data (speed, time step, decision interval, episode
+//! length, observable, start times); every field can be overridden by name
+//! with [`EnvConfig::set`]. An [`Environment`] joins a validated config to its
+//! flow and makes batched simulators ([`crate::vecenv`]) from it.
+
+use std::fmt;
+use std::str::FromStr;
+
+use crate::flow::{Abc, Gradient, Tgv};
+use crate::vecenv::{AutoReset, VecEnv, VecEnvironment};
+
+/// Errors in environment names, parameters and overrides.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum EnvError {
+    #[error("unknown env {0:?} (expected TGV, ABC or TURB)")]
+    UnknownEnv(String),
+    #[error("unknown env parameter {0:?} (expected one of: {1})")]
+    UnknownKey(String, &'static str),
+    #[error("invalid value {value:?} for {key}: {why}")]
+    BadValue { key: String, value: String, why: String },
+    #[error("unknown observable {0:?} (expected pair, triple, vorticity or gradient)")]
+    UnknownObservable(String),
+    #[error("observable {observable} does not exist in {dim}D")]
+    ObservableDim { observable: Observable, dim: usize },
+    #[error("the {0} flow is not available: {1}")]
+    FlowUnavailable(EnvName, String),
+}
+
+/// The three environments of the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "UPPERCASE")]
+pub enum EnvName {
+    Tgv,
+    Abc,
+    Turb,
+}
+
+impl EnvName {
+    pub const ALL: [EnvName; 3] = [EnvName::Tgv, EnvName::Abc, EnvName::Turb];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EnvName::Tgv => "TGV",
+            EnvName::Abc => "ABC",
+            EnvName::Turb => "TURB",
+        }
+    }
+
+    /// Spatial dimension: the agent's position and its swimming direction.
+    pub fn dim(self) -> usize {
+        match self {
+            EnvName::Tgv | EnvName::Turb => 2,
+            EnvName::Abc => 3,
+        }
+    }
+
+    /// The optimal surfing parameter τ* of the paper (Fig. 5).
+    pub fn tau_star(self) -> f64 {
+        match self {
+            EnvName::Tgv => 2.0,
+            EnvName::Abc => 0.72,
+            EnvName::Turb => 0.23,
+        }
+    }
+}
+
+impl fmt::Display for EnvName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for EnvName {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<Self, EnvError> {
+        match s.to_ascii_uppercase().as_str() {
+            "TGV" => Ok(EnvName::Tgv),
+            "ABC" => Ok(EnvName::Abc),
+            "TURB" => Ok(EnvName::Turb),
+            _ => Err(EnvError::UnknownEnv(s.to_string())),
+        }
+    }
+}
+
+/// What the agent senses: a function of the local velocity gradient `A`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Observable {
+    /// 2D `(∂x u_x, ∂z u_x)`: all of `A` in TGV, where `∂x u_z = −∂z u_x`.
+    Pair,
+    /// 2D `(∂x u_x, ∂x u_z, ∂z u_x)`: all of `A` in an incompressible 2D flow.
+    Triple,
+    /// 3D vorticity `(ω_x, ω_y, ω_z)`, i.e. the antisymmetric part of `A`.
+    Vorticity,
+    /// Every component of `A`, row-major.
+    Gradient,
+}
+
+impl fmt::Display for Observable {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Observable::Pair => "pair",
+            Observable::Triple => "triple",
+            Observable::Vorticity => "vorticity",
+            Observable::Gradient => "gradient",
+        })
+    }
+}
+
+impl FromStr for Observable {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<Self, EnvError> {
+        match s.to_ascii_lowercase().as_str() {
+            "pair" => Ok(Observable::Pair),
+            "triple" => Ok(Observable::Triple),
+            "vorticity" => Ok(Observable::Vorticity),
+            "gradient" => Ok(Observable::Gradient),
+            _ => Err(EnvError::UnknownObservable(s.to_string())),
+        }
+    }
+}
+
+impl Observable {
+    /// Number of components in dimension `dim`.
+    pub fn len(self, dim: usize) -> usize {
+        match self {
+            Observable::Pair => 2,
+            Observable::Triple => 3,
+            Observable::Vorticity => 3,
+            Observable::Gradient => dim * dim,
+        }
+    }
+
+    /// Whether this observable is defined in dimension `dim`.
+    pub fn fits(self, dim: usize) -> bool {
+        match self {
+            Observable::Pair | Observable::Triple => dim == 2,
+            Observable::Vorticity => dim == 3,
+            Observable::Gradient => true,
+        }
+    }
+
+    /// The observation for gradient `a`, written into `out` (length [`Self::len`]).
+    #[inline]
+    pub fn compute<const D: usize>(self, a: &Gradient<D>, out: &mut [f64]) {
+        match self {
+            Observable::Pair => {
+                out[0] = a[0][0];
+                out[1] = a[0][1];
+            }
+            Observable::Triple => {
+                out[0] = a[0][0];
+                out[1] = a[1][0];
+                out[2] = a[0][1];
+            }
+            Observable::Vorticity => {
+                out[0] = a[2][1] - a[1][2];
+                out[1] = a[0][2] - a[2][0];
+                out[2] = a[1][0] - a[0][1];
+            }
+            Observable::Gradient => {
+                for i in 0..D {
+                    out[i * D..(i + 1) * D].copy_from_slice(&a[i]);
+                }
+            }
+        }
+    }
+
+    /// The matrix `G` that this observation stands for (row-major, `dim × dim`):
+    /// the surfing policy's input. `Pair` and `Triple` rebuild the full gradient
+    /// (using TGV's symmetry and incompressibility), `Vorticity` its
+    /// antisymmetric part `½(A − Aᵀ)`.
+    pub fn matrix(self, obs: &[f64], dim: usize) -> Vec<f64> {
+        match self {
+            Observable::Pair => vec![obs[0], obs[1], -obs[1], -obs[0]],
+            Observable::Triple => vec![obs[0], obs[2], obs[1], -obs[0]],
+            Observable::Vorticity => {
+                let (wx, wy, wz) = (0.5 * obs[0], 0.5 * obs[1], 0.5 * obs[2]);
+                vec![0.0, -wz, wy, wz, 0.0, -wx, -wy, wx, 0.0]
+            }
+            Observable::Gradient => obs[..dim * dim].to_vec(),
+        }
+    }
+}
+
+/// Which part of an unsteady flow's record an episode may start in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Test,
+}
+
+impl FromStr for Split {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<Self, EnvError> {
+        match s.to_ascii_lowercase().as_str() {
+            "train" => Ok(Split::Train),
+            "test" => Ok(Split::Test),
+            _ => Err(EnvError::BadValue { key: "split".into(), value: s.into(), why: "expected train or test".into() }),
+        }
+    }
+}
+
+impl fmt::Display for Split {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Split::Train => "train",
+            Split::Test => "test",
+        })
+    }
+}
+
+/// Episode start times: uniform over `first, first + step, …, last`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StartTimes {
+    pub first: f64,
+    pub last: f64,
+    pub step: f64,
+}
+
+impl StartTimes {
+    /// Every episode starts at `t = 0` (steady flows).
+    pub const ZERO: StartTimes = StartTimes { first: 0.0, last: 0.0, step: 1.0 };
+
+    /// Number of distinct start times.
+    pub fn count(&self) -> u64 {
+        ((self.last - self.first) / self.step).round() as u64 + 1
+    }
+
+    pub fn time(&self, k: u64) -> f64 {
+        self.first + k as f64 * self.step
+    }
+}
+
+/// Everything that defines an environment except the flow's data.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EnvConfig {
+    pub name: EnvName,
+    /// Swimming speed `v`.
+    pub speed: f64,
+    /// RK4 time step. Default 0.01 in every env (SPEC §2).
+    pub dt: f64,
+    /// Time between two decisions: a positive multiple of `dt`.
+    pub decision_interval: f64,
+    /// Decisions per episode; the episode lasts `T = decisions × decision_interval`.
+    pub decisions: usize,
+    pub observable: Observable,
+    /// For an unsteady flow: which part of the record episodes start in.
+    pub split: Split,
+    pub start: StartTimes,
+}
+
+/// Keys accepted by [`EnvConfig::set`].
+pub const ENV_KEYS: &str = "v, dt, decision_interval, decisions, observable, split";
+
+/// Frames of the TURB record (SPEC §6): 5000 frames at Δt = 0.01.
+pub const TURB_FRAME_DT: f64 = 0.01;
+
+impl EnvConfig {
+    /// The paper's preset for `name` (SPEC §2).
+    pub fn preset(name: EnvName) -> Self {
+        match name {
+            EnvName::Tgv => EnvConfig {
+                name,
+                speed: 0.25,
+                dt: 0.01,
+                decision_interval: 1.0,
+                decisions: 40,
+                observable: Observable::Pair,
+                split: Split::Train,
+                start: StartTimes::ZERO,
+            },
+            EnvName::Abc => EnvConfig {
+                name,
+                speed: 1.5,
+                dt: 0.01,
+                decision_interval: 0.1,
+                decisions: 200,
+                observable: Observable::Vorticity,
+                split: Split::Train,
+                start: StartTimes::ZERO,
+            },
+            EnvName::Turb => {
+                let mut c = EnvConfig {
+                    name,
+                    speed: 2.0,
+                    dt: 0.01,
+                    decision_interval: 0.01,
+                    decisions: 500,
+                    observable: Observable::Triple,
+                    split: Split::Train,
+                    start: StartTimes::ZERO,
+                };
+                c.set_split(Split::Train);
+                c
+            }
+        }
+    }
+
+    /// Choose the train or test part of an unsteady record (SPEC §6: frames
+    /// [0, 3500] start training episodes, [4000, 4500] test episodes).
+    pub fn set_split(&mut self, split: Split) {
+        self.split = split;
+        if self.name == EnvName::Turb {
+            let (first, last) = match split {
+                Split::Train => (0.0, 3500.0),
+                Split::Test => (4000.0, 4500.0),
+            };
+            self.start = StartTimes { first: first * TURB_FRAME_DT, last: last * TURB_FRAME_DT, step: TURB_FRAME_DT };
+        }
+    }
+
+    pub fn dim(&self) -> usize {
+        self.name.dim()
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.observable.len(self.dim())
+    }
+
+    /// Duration of an episode, `T`.
+    pub fn episode_time(&self) -> f64 {
+        self.decisions as f64 * self.decision_interval
+    }
+
+    /// RK4 substeps per decision (valid after [`Self::validate`]).
+    pub fn substeps(&self) -> usize {
+        (self.decision_interval / self.dt).round() as usize
+    }
+
+    /// Override one parameter by name, validating the value.
+    pub fn set(&mut self, key: &str, value: &str) -> Result<(), EnvError> {
+        let bad = |why: &str| EnvError::BadValue { key: key.into(), value: value.into(), why: why.into() };
+        let number = || -> Result<f64, EnvError> {
+            let x: f64 = value.trim().parse().map_err(|_| bad("not a number"))?;
+            if x.is_finite() {
+                Ok(x)
+            } else {
+                Err(bad("must be finite"))
+            }
+        };
+        match key {
+            "v" | "speed" => {
+                let v = number()?;
+                if v < 0.0 {
+                    return Err(bad("must be ≥ 0"));
+                }
+                self.speed = v;
+            }
+            "dt" => {
+                let dt = number()?;
+                if dt <= 0.0 {
+                    return Err(bad("must be > 0"));
+                }
+                self.dt = dt;
+            }
+            "decision_interval" => {
+                // Keep the episode duration T: a finer decision interval means
+                // more decisions per episode, not a shorter episode.
+                let d = number()?;
+                if d <= 0.0 {
+                    return Err(bad("must be > 0"));
+                }
+                let t = self.episode_time();
+                let n = (t / d).round();
+                if n < 1.0 || (t / d - n).abs() > 1e-9 * (t / d) {
+                    return Err(bad(&format!("must divide the episode duration T = {t}")));
+                }
+                self.decision_interval = d;
+                self.decisions = n as usize;
+            }
+            "decisions" => {
+                let n: usize = value.trim().parse().map_err(|_| bad("expected a positive integer"))?;
+                if n == 0 {
+                    return Err(bad("must be ≥ 1"));
+                }
+                self.decisions = n;
+            }
+            "observable" => {
+                let o: Observable = value.parse()?;
+                if !o.fits(self.dim()) {
+                    return Err(EnvError::ObservableDim { observable: o, dim: self.dim() });
+                }
+                self.observable = o;
+            }
+            "split" => self.set_split(value.parse()?),
+            _ => return Err(EnvError::UnknownKey(key.into(), ENV_KEYS)),
+        }
+        self.validate()
+    }
+
+    /// Check the whole config: finite positive steps, a decision interval that
+    /// is a whole number of time steps, an observable of the right dimension.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        let bad = |key: &str, value: f64, why: &str| EnvError::BadValue { key: key.into(), value: value.to_string(), why: why.into() };
+        if !(self.speed.is_finite() && self.speed >= 0.0) {
+            return Err(bad("v", self.speed, "must be finite and ≥ 0"));
+        }
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return Err(bad("dt", self.dt, "must be finite and > 0"));
+        }
+        let ratio = self.decision_interval / self.dt;
+        let k = ratio.round();
+        if !(self.decision_interval.is_finite() && k >= 1.0 && (ratio - k).abs() <= 1e-9 * ratio) {
+            return Err(bad("decision_interval", self.decision_interval, &format!("must be a positive multiple of dt = {}", self.dt)));
+        }
+        if k > 1e7 {
+            return Err(bad("decision_interval", self.decision_interval, "more than 10^7 substeps per decision"));
+        }
+        if self.decisions == 0 {
+            return Err(bad("decisions", 0.0, "must be ≥ 1"));
+        }
+        if !self.observable.fits(self.dim()) {
+            return Err(EnvError::ObservableDim { observable: self.observable, dim: self.dim() });
+        }
+        Ok(())
+    }
+}
+
+/// The flow behind an environment.
+#[derive(Debug, Clone)]
+pub enum FlowKind {
+    Tgv(Tgv),
+    Abc(Abc),
+}
+
+/// A validated config joined to its flow.
+#[derive(Debug, Clone)]
+pub struct Environment {
+    pub config: EnvConfig,
+    pub flow: FlowKind,
+}
+
+impl Environment {
+    /// An environment over an analytic flow (TGV or ABC) with the paper's
+    /// flow parameters.
+    pub fn analytic(config: EnvConfig) -> Result<Self, EnvError> {
+        config.validate()?;
+        let flow = match config.name {
+            EnvName::Tgv => FlowKind::Tgv(Tgv::default()),
+            EnvName::Abc => FlowKind::Abc(Abc::default()),
+            EnvName::Turb => {
+                return Err(EnvError::FlowUnavailable(EnvName::Turb, "TURB needs its dataset; build it with the turb module".into()))
+            }
+        };
+        Ok(Self { config, flow })
+    }
+
+    /// A batch of `n` simulated agents. With [`AutoReset::On`] a finished
+    /// episode restarts at once from a random start drawn from `seed`'s stream.
+    pub fn vec_env(&self, n: usize, reset: AutoReset, seed: u64) -> Box<dyn VecEnvironment> {
+        match &self.flow {
+            FlowKind::Tgv(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), f.clone(), n, reset, seed)),
+            FlowKind::Abc(f) => Box::new(VecEnv::<3, _>::new(self.config.clone(), f.clone(), n, reset, seed)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_hold_the_papers_numbers() {
+        let t = EnvConfig::preset(EnvName::Tgv);
+        assert_eq!((t.speed, t.dt, t.substeps(), t.decisions, t.episode_time()), (0.25, 0.01, 100, 40, 40.0));
+        let a = EnvConfig::preset(EnvName::Abc);
+        assert_eq!((a.speed, a.substeps(), a.decisions), (1.5, 10, 200));
+        assert!((a.episode_time() - 20.0).abs() < 1e-12);
+        let u = EnvConfig::preset(EnvName::Turb);
+        assert_eq!((u.speed, u.substeps(), u.decisions, u.obs_dim()), (2.0, 1, 500, 3));
+        assert_eq!(u.start.count(), 3501);
+        for n in EnvName::ALL {
+            EnvConfig::preset(n).validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn names_parse_in_any_case_and_bad_ones_are_named() {
+        assert_eq!("tgv".parse::<EnvName>(), Ok(EnvName::Tgv));
+        assert_eq!("Turb".parse::<EnvName>(), Ok(EnvName::Turb));
+        let e = "TGW".parse::<EnvName>().unwrap_err().to_string();
+        assert_eq!(e, r#"unknown env "TGW" (expected TGV, ABC or TURB)"#);
+    }
+
+    #[test]
+    fn overrides_are_validated() {
+        let mut c = EnvConfig::preset(EnvName::Tgv);
+        c.set("decision_interval", "0.1").unwrap();
+        assert_eq!((c.substeps(), c.decisions), (10, 400));
+        assert!((c.episode_time() - 40.0).abs() < 1e-9);
+        for (k, v) in [("decision_interval", "0.015"), ("decision_interval", "0.3"), ("decision_interval", "0"), ("dt", "NaN"), ("v", "-1"), ("decisions", "0"), ("observable", "vorticity")] {
+            let mut c = EnvConfig::preset(EnvName::Tgv);
+            let e = c.set(k, v).unwrap_err().to_string();
+            assert!(e.contains(v) || e.contains("vorticity"), "{e}");
+        }
+        assert!(matches!(c.set("speeed", "1"), Err(EnvError::UnknownKey(..))));
+    }
+
+    #[test]
+    fn observable_matrix_inverts_compute() {
+        // A TGV-shaped gradient and a general incompressible 2D one.
+        let a2: Gradient<2> = [[0.3, -0.2], [0.2, -0.3]];
+        let mut o = [0.0; 2];
+        Observable::Pair.compute(&a2, &mut o);
+        assert_eq!(Observable::Pair.matrix(&o, 2), vec![0.3, -0.2, 0.2, -0.3]);
+        let b2: Gradient<2> = [[0.3, -0.7], [0.1, -0.3]];
+        let mut o3 = [0.0; 3];
+        Observable::Triple.compute(&b2, &mut o3);
+        assert_eq!(Observable::Triple.matrix(&o3, 2), vec![0.3, -0.7, 0.1, -0.3]);
+        let a3: Gradient<3> = [[0.0, 1.0, 2.0], [3.0, 0.0, 4.0], [5.0, 6.0, 0.0]];
+        Observable::Vorticity.compute(&a3, &mut o3);
+        let w = Observable::Vorticity.matrix(&o3, 3);
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!((w[i * 3 + j] - 0.5 * (a3[i][j] - a3[j][i])).abs() < 1e-15);
+            }
+        }
+    }
+}

@@ -1,0 +1,107 @@
+//! The evaluator: a policy's score `Z/(vT)` over many episodes, with its 95% CI.
+//!
+//! Episodes run in batches on every core (rayon). Episode `k` starts from
+//! its own random stream `(seed, k)` and agents never interact, so every
+//! episode's score, and the in-order sum over them, is the same whatever the
+//! number of threads or the batch size.
+
+use rayon::prelude::*;
+
+use crate::env::Environment;
+use crate::policy::Policy;
+use crate::rng;
+use crate::stats::{mean_ci, MeanCi};
+use crate::vecenv::{AutoReset, StepOutput};
+
+/// How to evaluate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EvalConfig {
+    /// Number of episodes. Default 4000, as in SPEC §3's reference scores.
+    pub episodes: usize,
+    pub seed: u64,
+    /// Episodes simulated together in one batch. Default 64.
+    pub batch: usize,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self { episodes: 4000, seed: 0, batch: 64 }
+    }
+}
+
+/// A policy's score.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalResult {
+    pub mean: f64,
+    pub ci95: f64,
+    pub episodes: usize,
+    /// The score of every episode, in episode order.
+    pub scores: Vec<f64>,
+}
+
+/// Score `policy` in `env` over `cfg.episodes` episodes.
+pub fn evaluate(env: &Environment, policy: &dyn Policy, cfg: &EvalConfig) -> EvalResult {
+    assert!(cfg.episodes > 0 && cfg.batch > 0, "evaluate needs episodes > 0 and batch > 0");
+    let starts: Vec<usize> = (0..cfg.episodes).step_by(cfg.batch).collect();
+    let scores: Vec<f64> = starts
+        .par_iter()
+        .flat_map_iter(|&first| {
+            let n = cfg.batch.min(cfg.episodes - first);
+            run_batch(env, policy, cfg.seed, first, n)
+        })
+        .collect();
+    let MeanCi { mean, ci95, .. } = mean_ci(&scores);
+    EvalResult { mean, ci95, episodes: cfg.episodes, scores }
+}
+
+/// Episodes `first .. first + n`, simulated together.
+fn run_batch(env: &Environment, policy: &dyn Policy, seed: u64, first: usize, n: usize) -> Vec<f64> {
+    let mut venv = env.vec_env(n, AutoReset::Off, seed);
+    for i in 0..n {
+        let mut r = rng::stream(seed, rng::purpose::EVAL_EPISODE + (first + i) as u64);
+        venv.reset_slot(i, &mut r);
+    }
+    let (od, ad) = (venv.obs_dim(), venv.act_dim());
+    let mut obs = vec![0.0; n * od];
+    let mut act = vec![0.0; n * ad];
+    let mut out = StepOutput::default();
+    for _ in 0..env.config.decisions {
+        venv.observe(&mut obs);
+        policy.act_batch(&obs, od, &mut act, ad);
+        venv.step(&act, &mut out);
+    }
+    debug_assert!(out.dones.iter().all(|&d| d));
+    out.scores
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{EnvConfig, EnvName};
+    use crate::policy::{Naive, Surfing};
+
+    fn tgv() -> Environment {
+        Environment::analytic(EnvConfig::preset(EnvName::Tgv)).unwrap()
+    }
+
+    #[test]
+    fn same_result_for_one_and_two_threads_and_any_batch() {
+        let env = tgv();
+        let p = Surfing::new(2.0, env.config.observable, 2).unwrap();
+        let cfg = EvalConfig { episodes: 300, seed: 7, batch: 64 };
+        let run = |threads: usize, batch: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| evaluate(&env, &p, &EvalConfig { batch, ..cfg }))
+        };
+        let one = run(1, 64);
+        assert_eq!(one, run(2, 64));
+        assert_eq!(one, run(2, 17));
+    }
+
+    #[test]
+    fn naive_scores_about_one_in_tgv() {
+        let env = tgv();
+        let r = evaluate(&env, &Naive, &EvalConfig { episodes: 1000, seed: 1, batch: 64 });
+        assert!((r.mean - 1.0).abs() < 2.0 * r.ci95 + 0.02, "naive {} ± {}", r.mean, r.ci95);
+    }
+}

@@ -1,0 +1,93 @@
+//! Branch-free `sin`/`cos` for the flow kernels.
+//!
+//! The analytic flows spend nearly all their time in trigonometry: one RK4
+//! substep of a Taylor–Green agent costs four velocity evaluations, each a sine
+//! and a cosine of both coordinates. `f64::sin_cos` calls into libm twice, with
+//! branches that stop the compiler from vectorising a loop over agents. This
+//! is the classic fdlibm kernel (Cody–Waite reduction by π/2 in three parts,
+//! then the degree-13/14 minimax polynomials on [-π/4, π/4]) written without
+//! branches, so a loop over many agents compiles to straight-line SIMD code.
+//!
+//! Accuracy: within a few ulp of libm for |x| < 1e5, far beyond what the flows
+//! need (positions stay within a few hundred of the origin over an episode);
+//! tested against `f64::sin`/`f64::cos` below.
+
+const TWO_OVER_PI: f64 = 6.366_197_723_675_813_4e-1;
+// π/2 split into three parts whose products with a small integer are exact.
+const PIO2_1: f64 = 1.570_796_326_734_125_614_17;
+const PIO2_2: f64 = 6.077_100_506_303_965_976_6e-11;
+const PIO2_3: f64 = 2.022_266_248_711_166_455_8e-21;
+// 1.5 * 2^52: adding it rounds to the nearest integer and leaves that integer
+// in the low mantissa bits.
+const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
+
+const S1: f64 = -1.666_666_666_666_663_243_48e-01;
+const S2: f64 = 8.333_333_333_322_489_461_24e-03;
+const S3: f64 = -1.984_126_982_985_794_931_34e-04;
+const S4: f64 = 2.755_731_370_707_006_767_89e-06;
+const S5: f64 = -2.505_076_025_340_686_341_95e-08;
+const S6: f64 = 1.589_690_995_211_550_102_21e-10;
+
+const C1: f64 = 4.166_666_666_666_660_190_37e-02;
+const C2: f64 = -1.388_888_888_887_410_957_49e-03;
+const C3: f64 = 2.480_158_728_947_672_941_78e-05;
+const C4: f64 = -2.755_731_435_139_066_330_35e-07;
+const C5: f64 = 2.087_572_321_298_174_827_90e-09;
+const C6: f64 = -1.135_964_755_778_819_482_65e-11;
+
+/// `(sin x, cos x)`, branch-free (see the module docs for accuracy).
+#[inline(always)]
+pub fn sin_cos(x: f64) -> (f64, f64) {
+    let shifted = x * TWO_OVER_PI + ROUND_MAGIC;
+    let quadrant = shifted.to_bits();
+    let j = shifted - ROUND_MAGIC;
+    let r = ((x - j * PIO2_1) - j * PIO2_2) - j * PIO2_3;
+
+    let z = r * r;
+    let sin_r = r + r * z * (S1 + z * (S2 + z * (S3 + z * (S4 + z * (S5 + z * S6)))));
+    let cos_r = 1.0 - 0.5 * z + z * z * (C1 + z * (C2 + z * (C3 + z * (C4 + z * (C5 + z * C6)))));
+
+    // Quadrant q = j mod 4: (sin, cos) = (s, c), (c, -s), (-s, -c), (-c, s).
+    let swap = quadrant & 1 == 1;
+    let (s, c) = if swap { (cos_r, sin_r) } else { (sin_r, cos_r) };
+    let sin_sign = (quadrant & 2) << 62;
+    let cos_sign = ((quadrant + 1) & 2) << 62;
+    (
+        f64::from_bits(s.to_bits() ^ sin_sign),
+        f64::from_bits(c.to_bits() ^ cos_sign),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ulp_err(a: f64, b: f64) -> f64 {
+        // Error in units of the last place of 1.0: the natural scale for a
+        // function bounded by one.
+        (a - b).abs() / f64::EPSILON
+    }
+
+    #[test]
+    fn matches_libm_over_a_wide_range() {
+        let mut worst: f64 = 0.0;
+        let n = 200_000;
+        for i in 0..n {
+            let x = -1000.0 + 2000.0 * (i as f64 + 0.37) / n as f64;
+            let (s, c) = sin_cos(x);
+            worst = worst.max(ulp_err(s, x.sin())).max(ulp_err(c, x.cos()));
+        }
+        assert!(worst < 4.0, "worst error {worst} ulp");
+    }
+
+    #[test]
+    fn exact_at_special_points() {
+        let (s, c) = sin_cos(0.0);
+        assert_eq!((s, c), (0.0, 1.0));
+        for k in -8..=8 {
+            let x = k as f64 * std::f64::consts::FRAC_PI_2;
+            let (s, c) = sin_cos(x);
+            assert!(ulp_err(s, x.sin()) < 2.0 && ulp_err(c, x.cos()) < 2.0, "x={x}");
+        }
+    }
+}

@@ -1,0 +1,232 @@
+//! Policies: from an observation to a swimming direction.
+//!
+//! The analytic baselines of the paper live here: naive (`p = ẑ`), surfing
+//! (`p ∝ expm(τ G)ᵀ ẑ`, Monthiller et al. 2022) and surfing snapped to the
+//! axis actions that Q-learning uses. Surfing reads `G` from the observation
+//! itself ([`Observable::matrix`]), so it sees exactly what a learner sees.
+
+use std::fmt;
+use std::str::FromStr;
+
+use nalgebra::{Matrix2, Matrix3};
+
+use crate::env::Observable;
+
+/// A deterministic map from observation to swimming direction.
+pub trait Policy: Sync {
+    /// Writes the direction for `obs` into `dir` (any non-zero length; the
+    /// environment normalises it).
+    fn act(&self, obs: &[f64], dir: &mut [f64]);
+
+    /// Directions for a batch of observations (row-major). Policies with a
+    /// batched implementation (networks) override this.
+    fn act_batch(&self, obs: &[f64], obs_dim: usize, dirs: &mut [f64], act_dim: usize) {
+        for (o, d) in obs.chunks_exact(obs_dim).zip(dirs.chunks_exact_mut(act_dim)) {
+            self.act(o, d);
+        }
+    }
+}
+
+/// Errors in policy names and parameters.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PolicyError {
+    #[error("unknown policy {0:?} (expected naive, surf, surf-discrete or model:PATH)")]
+    Unknown(String),
+    #[error("invalid tau {0} (expected a finite number ≥ 0)")]
+    BadTau(f64),
+}
+
+/// The analytic baselines by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BaselineName {
+    Naive,
+    Surf,
+    SurfDiscrete,
+}
+
+impl FromStr for BaselineName {
+    type Err = PolicyError;
+    fn from_str(s: &str) -> Result<Self, PolicyError> {
+        match s.to_ascii_lowercase().as_str() {
+            "naive" => Ok(BaselineName::Naive),
+            "surf" | "surfing" => Ok(BaselineName::Surf),
+            "surf-discrete" | "discrete-surfing" => Ok(BaselineName::SurfDiscrete),
+            _ => Err(PolicyError::Unknown(s.to_string())),
+        }
+    }
+}
+
+impl fmt::Display for BaselineName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            BaselineName::Naive => "naive",
+            BaselineName::Surf => "surf",
+            BaselineName::SurfDiscrete => "surf-discrete",
+        })
+    }
+}
+
+/// Swim straight up, whatever is observed.
+#[derive(Debug, Clone, Copy)]
+pub struct Naive;
+
+impl Policy for Naive {
+    fn act(&self, _obs: &[f64], dir: &mut [f64]) {
+        dir.fill(0.0);
+        let last = dir.len() - 1;
+        dir[last] = 1.0;
+    }
+}
+
+/// Surfing: `p = λ/|λ|` with `λ = expm(τ G)ᵀ ẑ`.
+#[derive(Debug, Clone, Copy)]
+pub struct Surfing {
+    pub tau: f64,
+    pub observable: Observable,
+    pub dim: usize,
+    /// Snap the direction to the nearest axis action (discrete surfing).
+    pub discrete: bool,
+}
+
+impl Surfing {
+    pub fn new(tau: f64, observable: Observable, dim: usize) -> Result<Self, PolicyError> {
+        if !(tau.is_finite() && tau >= 0.0) {
+            return Err(PolicyError::BadTau(tau));
+        }
+        assert!(observable.fits(dim), "observable {observable} in {dim}D");
+        Ok(Self { tau, observable, dim, discrete: false })
+    }
+
+    pub fn discrete(mut self) -> Self {
+        self.discrete = true;
+        self
+    }
+}
+
+/// `expm(τ G)ᵀ ẑ`: the last row of the exponential, as a vector.
+pub fn surfing_direction(tau: f64, g: &[f64], dim: usize, out: &mut [f64]) {
+    match dim {
+        2 => {
+            let e = (Matrix2::from_row_slice(g) * tau).exp();
+            out[0] = e[(1, 0)];
+            out[1] = e[(1, 1)];
+        }
+        3 => {
+            let e = (Matrix3::from_row_slice(g) * tau).exp();
+            for j in 0..3 {
+                out[j] = e[(2, j)];
+            }
+        }
+        _ => panic!("surfing in {dim}D"),
+    }
+    let n = out.iter().map(|c| c * c).sum::<f64>().sqrt();
+    for c in out.iter_mut() {
+        *c /= n;
+    }
+}
+
+/// Replace `dir` by the axis direction (±e_k) closest to it.
+pub fn snap_to_axis(dir: &mut [f64]) {
+    let (k, _) = dir
+        .iter()
+        .enumerate()
+        .fold((0, -1.0), |(bk, bv), (k, &c)| if c.abs() > bv { (k, c.abs()) } else { (bk, bv) });
+    let sign = dir[k].signum();
+    dir.fill(0.0);
+    dir[k] = sign;
+}
+
+impl Policy for Surfing {
+    fn act(&self, obs: &[f64], dir: &mut [f64]) {
+        let g = self.observable.matrix(obs, self.dim);
+        surfing_direction(self.tau, &g, self.dim, dir);
+        if self.discrete {
+            snap_to_axis(dir);
+        }
+    }
+}
+
+/// A baseline policy for environment dimension `dim` and observable.
+pub fn baseline(name: BaselineName, tau: f64, observable: Observable, dim: usize) -> Result<Box<dyn Policy>, PolicyError> {
+    Ok(match name {
+        BaselineName::Naive => Box::new(Naive),
+        BaselineName::Surf => Box::new(Surfing::new(tau, observable, dim)?),
+        BaselineName::SurfDiscrete => Box::new(Surfing::new(tau, observable, dim)?.discrete()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// expm by its Taylor series, for small matrices (row-major).
+    fn expm_taylor(m: &[f64], d: usize) -> Vec<f64> {
+        let mut result = vec![0.0; d * d];
+        let mut term = vec![0.0; d * d];
+        for i in 0..d {
+            result[i * d + i] = 1.0;
+            term[i * d + i] = 1.0;
+        }
+        for k in 1..60 {
+            let mut next = vec![0.0; d * d];
+            for i in 0..d {
+                for j in 0..d {
+                    next[i * d + j] = (0..d).map(|l| term[i * d + l] * m[l * d + j]).sum::<f64>() / k as f64;
+                }
+            }
+            term = next;
+            for (r, t) in result.iter_mut().zip(&term) {
+                *r += t;
+            }
+        }
+        result
+    }
+
+    #[test]
+    fn surfing_direction_matches_the_taylor_series() {
+        let cases: [(&[f64], usize); 3] = [
+            (&[0.3, -0.4, 0.4, -0.3], 2),
+            (&[0.1, 0.7, -0.2, -0.1], 2),
+            (&[0.0, -0.5, 0.3, 0.5, 0.0, -0.8, -0.3, 0.8, 0.0], 3),
+        ];
+        for (g, d) in cases {
+            for tau in [0.0, 0.23, 0.72, 2.0] {
+                let scaled: Vec<f64> = g.iter().map(|x| x * tau).collect();
+                let e = expm_taylor(&scaled, d);
+                let mut want: Vec<f64> = (0..d).map(|j| e[(d - 1) * d + j]).collect();
+                let n = want.iter().map(|c| c * c).sum::<f64>().sqrt();
+                want.iter_mut().for_each(|c| *c /= n);
+                let mut got = vec![0.0; d];
+                surfing_direction(tau, g, d, &mut got);
+                for j in 0..d {
+                    assert!((got[j] - want[j]).abs() < 1e-12, "tau {tau}, g {g:?}: {got:?} vs {want:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn tau_zero_is_naive() {
+        let s = Surfing::new(0.0, Observable::Pair, 2).unwrap();
+        let mut d = [0.0; 2];
+        s.act(&[0.4, -0.1], &mut d);
+        assert!((d[0]).abs() < 1e-15 && (d[1] - 1.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn snapping_picks_the_nearest_axis() {
+        let mut d = [0.3, -0.9, 0.1];
+        snap_to_axis(&mut d);
+        assert_eq!(d, [0.0, -1.0, 0.0]);
+        let mut d = [0.8, 0.6];
+        snap_to_axis(&mut d);
+        assert_eq!(d, [1.0, 0.0]);
+    }
+
+    #[test]
+    fn bad_names_and_taus_are_refused() {
+        assert_eq!("surff".parse::<BaselineName>().unwrap_err().to_string(), r#"unknown policy "surff" (expected naive, surf, surf-discrete or model:PATH)"#);
+        assert!(Surfing::new(-0.1, Observable::Pair, 2).is_err());
+        assert!(Surfing::new(f64::NAN, Observable::Pair, 2).is_err());
+    }
+}
