@@ -43,7 +43,10 @@ pub fn key_value(s: &str) -> Result<(String, String), String> {
 
 /// A comma-separated list of τ values.
 pub fn tau_list(s: &str) -> Result<Vec<f64>, String> {
-    let taus = s.split(',').map(|t| non_negative_f64(t).map_err(|e| format!("in tau list: {e}"))).collect::<Result<Vec<_>, _>>()?;
+    let taus = s
+        .split(',')
+        .map(|t| non_negative_f64(t).map_err(|e| format!("in tau list: {e}")))
+        .collect::<Result<Vec<_>, _>>()?;
     if taus.is_empty() {
         return Err("empty tau list".into());
     }

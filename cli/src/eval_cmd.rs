@@ -39,7 +39,8 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let policy = baseline(name, tau, cfg.observable, cfg.dim())?;
     let env = envs::build(cfg)?;
     let started = Instant::now();
-    let r = evaluate(&env, policy.as_ref(), &EvalConfig { episodes: a.episodes, seed: a.seed, ..EvalConfig::default() });
+    let r =
+        evaluate(&env, policy.as_ref(), &EvalConfig { episodes: a.episodes, seed: a.seed, ..EvalConfig::default() });
     let wall_s = started.elapsed().as_secs_f64();
     let tau_field = if name == BaselineName::Naive { None } else { Some(tau) };
     if a.json {
@@ -105,7 +106,12 @@ pub fn sweep_tau(a: SweepArgs) -> Result<()> {
     }
     let best = points.iter().enumerate().max_by(|x, y| x.1 .1.total_cmp(&y.1 .1)).map(|(i, _)| i).unwrap();
     let refined = (best > 0 && best + 1 < points.len())
-        .then(|| parabola_vertex([points[best - 1].0, points[best].0, points[best + 1].0], [points[best - 1].1, points[best].1, points[best + 1].1]))
+        .then(|| {
+            parabola_vertex(
+                [points[best - 1].0, points[best].0, points[best + 1].0],
+                [points[best - 1].1, points[best].1, points[best + 1].1],
+            )
+        })
         .flatten();
     let wall_s = started.elapsed().as_secs_f64();
     if a.json {
@@ -124,8 +130,13 @@ pub fn sweep_tau(a: SweepArgs) -> Result<()> {
             println!("{t:>8.3}  {m:>7.3}  {c:>6.3}  {bar}{mark}");
         }
         match refined {
-            Some(r) => println!("τ* = {} on the grid (parabolic estimate {r:.3}); Z/(vT) = {:.3} ± {:.3}", points[best].0, points[best].1, points[best].2),
-            None => println!("τ* = {} on the grid; Z/(vT) = {:.3} ± {:.3}", points[best].0, points[best].1, points[best].2),
+            Some(r) => println!(
+                "τ* = {} on the grid (parabolic estimate {r:.3}); Z/(vT) = {:.3} ± {:.3}",
+                points[best].0, points[best].1, points[best].2
+            ),
+            None => {
+                println!("τ* = {} on the grid; Z/(vT) = {:.3} ± {:.3}", points[best].0, points[best].1, points[best].2)
+            }
         }
     }
     Ok(())

@@ -395,7 +395,11 @@ impl EnvConfig {
     /// Check the whole config: finite positive steps, a decision interval that
     /// is a whole number of time steps, an observable of the right dimension.
     pub fn validate(&self) -> Result<(), EnvError> {
-        let bad = |key: &str, value: f64, why: &str| EnvError::BadValue { key: key.into(), value: value.to_string(), why: why.into() };
+        let bad = |key: &str, value: f64, why: &str| EnvError::BadValue {
+            key: key.into(),
+            value: value.to_string(),
+            why: why.into(),
+        };
         if !(self.speed.is_finite() && self.speed >= 0.0) {
             return Err(bad("v", self.speed, "must be finite and ≥ 0"));
         }
@@ -405,7 +409,11 @@ impl EnvConfig {
         let ratio = self.decision_interval / self.dt;
         let k = ratio.round();
         if !(self.decision_interval.is_finite() && k >= 1.0 && (ratio - k).abs() <= 1e-9 * ratio) {
-            return Err(bad("decision_interval", self.decision_interval, &format!("must be a positive multiple of dt = {}", self.dt)));
+            return Err(bad(
+                "decision_interval",
+                self.decision_interval,
+                &format!("must be a positive multiple of dt = {}", self.dt),
+            ));
         }
         if k > 1e7 {
             return Err(bad("decision_interval", self.decision_interval, "more than 10^7 substeps per decision"));
@@ -443,7 +451,10 @@ impl Environment {
             EnvName::Tgv => FlowKind::Tgv(Tgv::default()),
             EnvName::Abc => FlowKind::Abc(Abc::default()),
             EnvName::Turb => {
-                return Err(EnvError::FlowUnavailable(EnvName::Turb, "TURB needs its dataset; build it with the turb module".into()))
+                return Err(EnvError::FlowUnavailable(
+                    EnvName::Turb,
+                    "TURB needs its dataset; build it with the turb module".into(),
+                ))
             }
         };
         Ok(Self { config, flow })
@@ -492,7 +503,15 @@ mod tests {
         c.set("decision_interval", "0.1").unwrap();
         assert_eq!((c.substeps(), c.decisions), (10, 400));
         assert!((c.episode_time() - 40.0).abs() < 1e-9);
-        for (k, v) in [("decision_interval", "0.015"), ("decision_interval", "0.3"), ("decision_interval", "0"), ("dt", "NaN"), ("v", "-1"), ("decisions", "0"), ("observable", "vorticity")] {
+        for (k, v) in [
+            ("decision_interval", "0.015"),
+            ("decision_interval", "0.3"),
+            ("decision_interval", "0"),
+            ("dt", "NaN"),
+            ("v", "-1"),
+            ("decisions", "0"),
+            ("observable", "vorticity"),
+        ] {
             let mut c = EnvConfig::preset(EnvName::Tgv);
             let e = c.set(k, v).unwrap_err().to_string();
             assert!(e.contains(v) || e.contains("vorticity"), "{e}");

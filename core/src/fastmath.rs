@@ -52,10 +52,7 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     let (s, c) = if swap { (cos_r, sin_r) } else { (sin_r, cos_r) };
     let sin_sign = (quadrant & 2) << 62;
     let cos_sign = ((quadrant + 1) & 2) << 62;
-    (
-        f64::from_bits(s.to_bits() ^ sin_sign),
-        f64::from_bits(c.to_bits() ^ cos_sign),
-    )
+    (f64::from_bits(s.to_bits() ^ sin_sign), f64::from_bits(c.to_bits() ^ cos_sign))
 }
 
 #[cfg(test)]

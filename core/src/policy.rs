@@ -127,10 +127,8 @@ pub fn surfing_direction(tau: f64, g: &[f64], dim: usize, out: &mut [f64]) {
 
 /// Replace `dir` by the axis direction (±e_k) closest to it.
 pub fn snap_to_axis(dir: &mut [f64]) {
-    let (k, _) = dir
-        .iter()
-        .enumerate()
-        .fold((0, -1.0), |(bk, bv), (k, &c)| if c.abs() > bv { (k, c.abs()) } else { (bk, bv) });
+    let (k, _) =
+        dir.iter().enumerate().fold((0, -1.0), |(bk, bv), (k, &c)| if c.abs() > bv { (k, c.abs()) } else { (bk, bv) });
     let sign = dir[k].signum();
     dir.fill(0.0);
     dir[k] = sign;
@@ -147,7 +145,12 @@ impl Policy for Surfing {
 }
 
 /// A baseline policy for environment dimension `dim` and observable.
-pub fn baseline(name: BaselineName, tau: f64, observable: Observable, dim: usize) -> Result<Box<dyn Policy>, PolicyError> {
+pub fn baseline(
+    name: BaselineName,
+    tau: f64,
+    observable: Observable,
+    dim: usize,
+) -> Result<Box<dyn Policy>, PolicyError> {
     Ok(match name {
         BaselineName::Naive => Box::new(Naive),
         BaselineName::Surf => Box::new(Surfing::new(tau, observable, dim)?),
@@ -225,7 +228,10 @@ mod tests {
 
     #[test]
     fn bad_names_and_taus_are_refused() {
-        assert_eq!("surff".parse::<BaselineName>().unwrap_err().to_string(), r#"unknown policy "surff" (expected naive, surf, surf-discrete or model:PATH)"#);
+        assert_eq!(
+            "surff".parse::<BaselineName>().unwrap_err().to_string(),
+            r#"unknown policy "surff" (expected naive, surf, surf-discrete or model:PATH)"#
+        );
         assert!(Surfing::new(-0.1, Observable::Pair, 2).is_err());
         assert!(Surfing::new(f64::NAN, Observable::Pair, 2).is_err());
     }

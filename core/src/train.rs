@@ -111,3 +111,52 @@ impl TrainSink for VecSink {
         Ok(true)
     }
 }
+
+/// How a run reports and evaluates, independent of the science.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainOptions {
+    /// Emit a curve point every this many finished episodes. Default 100.
+    pub curve_every: u64,
+    /// Emit a checkpoint every this many finished episodes. Default 5000.
+    pub checkpoint_every: u64,
+    /// Episodes for the final evaluation of the best agent. Default 4000.
+    pub eval_episodes: usize,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        Self { curve_every: 100, checkpoint_every: 5000, eval_episodes: 4000 }
+    }
+}
+
+/// What a finished (or stopped) run delivers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainOutcome {
+    /// Training episodes actually run.
+    pub episodes: u64,
+    /// True when the sink stopped the run before its budget was spent.
+    pub stopped: bool,
+    /// Episode count at which the best agent was taken, and its curve score.
+    pub best_episode: u64,
+    pub best_curve_score: f64,
+    /// The best agent's deterministic score (TURB: on the test split).
+    pub eval_mean: f64,
+    pub eval_ci95: f64,
+    pub eval_episodes: usize,
+    /// The best agent as a saved-model file (see the `model` module).
+    pub model: Vec<u8>,
+}
+
+/// Why a run could not start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError<E: fmt::Debug + fmt::Display = std::convert::Infallible> {
+    /// A bad override, budget or combination, named with what is allowed.
+    #[error("{0}")]
+    Config(String),
+    /// A checkpoint that does not belong to this spec, or is damaged.
+    #[error("bad checkpoint: {0}")]
+    Checkpoint(String),
+    /// The sink failed (the network, for a worker).
+    #[error("sink failed: {0}")]
+    Sink(E),
+}

@@ -79,9 +79,7 @@ pub(crate) mod testing {
     pub fn sample_points<const D: usize>(n: usize) -> Vec<[f64; D]> {
         use rand::Rng as _;
         let mut rng = crate::rng::stream(12345, 0);
-        (0..n)
-            .map(|_| std::array::from_fn(|_| rng.random_range(-3.0 * PERIOD..3.0 * PERIOD)))
-            .collect()
+        (0..n).map(|_| std::array::from_fn(|_| rng.random_range(-3.0 * PERIOD..3.0 * PERIOD))).collect()
     }
 
     pub fn check_gradient_and_divergence<const D: usize, F: Flow<D>>(flow: &F, t: f64) {
@@ -91,7 +89,12 @@ pub(crate) mod testing {
             let fd = fd_gradient(flow, &x, t, 1e-5);
             for i in 0..D {
                 for j in 0..D {
-                    assert!((a[i][j] - fd[i][j]).abs() < 1e-8, "A[{i}][{j}] = {} but finite differences give {} at {x:?}", a[i][j], fd[i][j]);
+                    assert!(
+                        (a[i][j] - fd[i][j]).abs() < 1e-8,
+                        "A[{i}][{j}] = {} but finite differences give {} at {x:?}",
+                        a[i][j],
+                        fd[i][j]
+                    );
                 }
             }
             let div: f64 = (0..D).map(|i| a[i][i]).sum();
