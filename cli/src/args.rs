@@ -41,8 +41,12 @@ pub fn key_value(s: &str) -> Result<(String, String), String> {
     }
 }
 
+/// τ values given as one comma-separated argument.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TauList(pub Vec<f64>);
+
 /// A comma-separated list of τ values.
-pub fn tau_list(s: &str) -> Result<Vec<f64>, String> {
+pub fn tau_list(s: &str) -> Result<TauList, String> {
     let taus = s
         .split(',')
         .map(|t| non_negative_f64(t).map_err(|e| format!("in tau list: {e}")))
@@ -50,5 +54,5 @@ pub fn tau_list(s: &str) -> Result<Vec<f64>, String> {
     if taus.is_empty() {
         return Err("empty tau list".into());
     }
-    Ok(taus)
+    Ok(TauList(taus))
 }

@@ -10,7 +10,7 @@ pub struct EnvArgs {
     #[arg(long, value_parser = crate::args::split)]
     pub split: Option<Split>,
     /// Time between decisions, a positive multiple of dt.
-    #[arg(long, value_parser = crate::args::positive_f64)]
+    #[arg(long, allow_negative_numbers = true, value_parser = crate::args::positive_f64)]
     pub decision_interval: Option<f64>,
     /// Override an environment parameter (v, dt, decision_interval, decisions, observable).
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = crate::args::key_value)]

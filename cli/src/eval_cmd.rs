@@ -18,9 +18,9 @@ pub struct EvalArgs {
     #[arg(value_parser = crate::args::env_name)]
     pub env: EnvName,
     /// Surfing parameter τ (default: the env's τ*).
-    #[arg(long, value_parser = crate::args::non_negative_f64)]
+    #[arg(long, allow_negative_numbers = true, value_parser = crate::args::non_negative_f64)]
     pub tau: Option<f64>,
-    #[arg(long, default_value = "4000", value_parser = crate::args::positive_usize)]
+    #[arg(long, default_value = "4000", allow_negative_numbers = true, value_parser = crate::args::positive_usize)]
     pub episodes: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -68,8 +68,8 @@ pub struct SweepArgs {
     pub env: EnvName,
     /// Comma-separated τ values.
     #[arg(long, value_parser = crate::args::tau_list, default_value = "0,0.25,0.5,1,1.5,2,2.5,3,4")]
-    pub taus: Vec<f64>,
-    #[arg(long, default_value = "2000", value_parser = crate::args::positive_usize)]
+    pub taus: crate::args::TauList,
+    #[arg(long, default_value = "2000", allow_negative_numbers = true, value_parser = crate::args::positive_usize)]
     pub episodes: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -90,7 +90,7 @@ fn parabola_vertex(x: [f64; 3], y: [f64; 3]) -> Option<f64> {
 pub fn sweep_tau(a: SweepArgs) -> Result<()> {
     let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
     let env = envs::build(cfg)?;
-    let mut taus = a.taus.clone();
+    let mut taus = a.taus.0.clone();
     taus.sort_by(f64::total_cmp);
     taus.dedup();
     let eval_cfg = EvalConfig { episodes: a.episodes, seed: a.seed, ..EvalConfig::default() };

@@ -364,6 +364,10 @@ impl EnvConfig {
                 if d <= 0.0 {
                     return Err(bad("must be > 0"));
                 }
+                let k = (d / self.dt).round();
+                if k < 1.0 || (d / self.dt - k).abs() > 1e-9 * (d / self.dt) {
+                    return Err(bad(&format!("must be a positive multiple of dt = {}", self.dt)));
+                }
                 let t = self.episode_time();
                 let n = (t / d).round();
                 if n < 1.0 || (t / d - n).abs() > 1e-9 * (t / d) {

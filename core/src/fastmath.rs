@@ -55,6 +55,35 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     (f64::from_bits(s.to_bits() ^ sin_sign), f64::from_bits(c.to_bits() ^ cos_sign))
 }
 
+/// Run a batch kernel (an `#[inline(always)]` function) compiled for AVX2
+/// when the CPU has it, else for the baseline target.
+///
+/// Only the vector width changes: AVX2 without FMA performs the same IEEE
+/// operations in the same order, so results are bit-identical on every
+/// x86-64 machine — a requirement for reproducible runs across workers.
+#[macro_export]
+macro_rules! simd_dispatch {
+    ($kernel:ident ( $($arg:expr),* $(,)? )) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx2")]
+            unsafe fn wide(f: impl FnOnce()) {
+                f()
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                unsafe { wide(|| $kernel($($arg),*)) }
+            } else {
+                $kernel($($arg),*)
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            $kernel($($arg),*)
+        }
+    }};
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

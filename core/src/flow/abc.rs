@@ -34,7 +34,7 @@ impl Abc {
 }
 
 impl Flow<3> for Abc {
-    #[inline]
+    #[inline(always)]
     fn velocity(&self, x: &[f64; 3], _t: f64) -> [f64; 3] {
         let (sx, cx) = sin_cos(x[0]);
         let (sy, cy) = sin_cos(x[1]);
@@ -48,9 +48,15 @@ impl Flow<3> for Abc {
 
     fn velocities(&self, xs: &[[f64; 3]], ts: &[f64], out: &mut [[f64; 3]]) {
         assert!(xs.len() == ts.len() && xs.len() == out.len(), "batch length mismatch");
-        for (x, u) in xs.iter().zip(out.iter_mut()) {
-            *u = self.velocity(x, 0.0);
-        }
+        let flow = *self;
+        crate::simd_dispatch!(velocities_kernel(&flow, xs, out));
+    }
+}
+
+#[inline(always)]
+fn velocities_kernel(flow: &Abc, xs: &[[f64; 3]], out: &mut [[f64; 3]]) {
+    for (x, u) in xs.iter().zip(out.iter_mut()) {
+        *u = flow.velocity(x, 0.0);
     }
 }
 

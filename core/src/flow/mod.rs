@@ -108,10 +108,8 @@ pub(crate) mod testing {
         let mut out = vec![[0.0; D]; xs.len()];
         flow.velocities(&xs, &ts, &mut out);
         for k in 0..xs.len() {
-            let u = flow.velocity(&xs[k], ts[k]);
-            for i in 0..D {
-                assert!((out[k][i] - u[i]).abs() < 1e-15, "batch and pointwise velocity differ at {:?}", xs[k]);
-            }
+            // Bit-identical: the batch path may run wider SIMD, never other arithmetic.
+            assert_eq!(out[k], flow.velocity(&xs[k], ts[k]), "batch and pointwise velocity differ at {:?}", xs[k]);
         }
     }
 }

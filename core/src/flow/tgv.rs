@@ -43,12 +43,18 @@ impl Flow<2> for Tgv {
 
     fn velocities(&self, xs: &[[f64; 2]], ts: &[f64], out: &mut [[f64; 2]]) {
         assert!(xs.len() == ts.len() && xs.len() == out.len(), "batch length mismatch");
-        // A plain loop over the inlined branch-free kernel: LLVM vectorises it.
-        for (x, u) in xs.iter().zip(out.iter_mut()) {
-            let (sx, cx) = sin_cos(x[0]);
-            let (sz, cz) = sin_cos(x[1]);
-            *u = [-self.u0 * cx * sz, self.u0 * sx * cz];
-        }
+        let u0 = self.u0;
+        crate::simd_dispatch!(velocities_kernel(u0, xs, out));
+    }
+}
+
+/// A plain loop over the inlined branch-free kernel: LLVM vectorises it.
+#[inline(always)]
+fn velocities_kernel(u0: f64, xs: &[[f64; 2]], out: &mut [[f64; 2]]) {
+    for (x, u) in xs.iter().zip(out.iter_mut()) {
+        let (sx, cx) = sin_cos(x[0]);
+        let (sz, cz) = sin_cos(x[1]);
+        *u = [-u0 * cx * sz, u0 * sx * cz];
     }
 }
 

@@ -1,0 +1,69 @@
+//! `rlflow-cli eval` and `sweep-tau` as a script sees them: JSON documents on
+//! stdout, and one-line errors naming the bad value for every bad argument.
+
+use std::process::{Command, Output};
+
+fn cli(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rlflow-cli")).args(args).output().expect("run rlflow-cli")
+}
+
+/// A bad argument: non-zero exit, nothing on stdout, one line on stderr
+/// that contains every `expect` fragment.
+fn check_refused(args: &[&str], expect: &[&str]) {
+    let out = cli(args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{args:?} succeeded");
+    assert!(out.stdout.is_empty(), "{args:?} printed on stdout");
+    assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: not one line: {err}");
+    for e in expect {
+        assert!(err.contains(e), "{args:?}: {err:?} does not mention {e:?}");
+    }
+}
+
+#[test]
+fn bad_arguments_get_one_line_errors() {
+    check_refused(&["eval", "surf", "TGW"], &["\"TGW\"", "TGV, ABC or TURB"]);
+    check_refused(&["eval", "surff", "TGV"], &["\"surff\"", "naive, surf, surf-discrete"]);
+    check_refused(&["eval", "naive", "TGV", "--episodes", "0"], &["0", "≥ 1"]);
+    check_refused(&["eval", "naive", "TGV", "--episodes", "-3"], &["-3", "≥ 1"]);
+    check_refused(&["eval", "naive", "TGV", "--episodes", "many"], &["many", "integer"]);
+    check_refused(&["eval", "surf", "TGV", "--tau", "-1"], &["-1", "≥ 0"]);
+    check_refused(&["eval", "surf", "TGV", "--tau", "NaN"], &["NaN", "finite"]);
+    check_refused(&["eval", "surf", "TGV", "--decision-interval", "0.015"], &["0.015", "multiple of dt"]);
+    check_refused(&["eval", "surf", "TGV", "--decision-interval", "0.3"], &["0.3", "episode duration"]);
+    check_refused(&["eval", "surf", "TGV", "--decision-interval", "nan"], &["nan", "finite"]);
+    check_refused(&["eval", "surf", "TGV", "--set", "speeed=1"], &["\"speeed\"", "decision_interval"]);
+    check_refused(&["eval", "surf", "TGV", "--set", "v=NaN"], &["NaN", "finite"]);
+    check_refused(&["eval", "surf", "TGV", "--set", "observable=vorticity"], &["vorticity", "2D"]);
+    check_refused(&["eval", "surf", "TGV", "--split", "validation"], &["validation", "train or test"]);
+    check_refused(&["sweep-tau", "TGV", "--taus", "1,x"], &["\"x\"", "≥ 0"]);
+}
+
+#[test]
+fn eval_json_is_one_document_with_the_contract_fields() {
+    let out = cli(&["eval", "surf", "tgv", "--tau", "2", "--episodes", "200", "--seed", "3", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON document");
+    assert_eq!(doc["env"], "TGV");
+    assert_eq!(doc["policy"], "surf");
+    assert_eq!(doc["tau"], 2.0);
+    assert_eq!(doc["episodes"], 200);
+    let (mean, ci) = (doc["mean"].as_f64().unwrap(), doc["ci95"].as_f64().unwrap());
+    assert!(mean > 1.2 && mean < 1.7 && ci > 0.0 && ci < 0.1, "{doc}");
+    // The same seed gives the same number.
+    let again = cli(&["eval", "surf", "TGV", "--tau", "2", "--episodes", "200", "--seed", "3", "--json"]);
+    let again: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
+    assert_eq!(again["mean"], doc["mean"]);
+}
+
+#[test]
+fn sweep_tau_finds_an_interior_optimum_in_tgv() {
+    let out = cli(&["sweep-tau", "TGV", "--taus", "0,1,2,4", "--episodes", "400", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let points = doc["points"].as_array().unwrap();
+    assert_eq!(points.len(), 4);
+    // τ = 0 is naive; the optimum of Fig. 5 lies inside the grid, at τ* = 2.
+    assert!((points[0]["mean"].as_f64().unwrap() - 1.0).abs() < 0.1);
+    assert_eq!(doc["tau_star"], 2.0);
+}

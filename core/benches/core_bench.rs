@@ -1,0 +1,106 @@
+//! Speed of the simulation core: RK4 substeps per second per core for the
+//! analytic flows, and the wall time of the paper's 4000-episode evaluation.
+//!
+//! Run with `cargo bench -p rlflow-core --bench core_bench`. Each figure is
+//! the best of a few repetitions; ratios are computed within one run.
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use rlflow_core::env::{EnvConfig, EnvName, Environment};
+use rlflow_core::eval::{evaluate, EvalConfig};
+use rlflow_core::flow::{Abc, Flow, Gradient, Tgv};
+use rlflow_core::policy::Surfing;
+use rlflow_core::vecenv::{AutoReset, StepOutput, VecEnv, VecEnvironment};
+
+/// TGV through libm's sin/cos: what the fast kernel is measured against.
+#[derive(Clone)]
+struct TgvLibm(Tgv);
+
+impl Flow<2> for TgvLibm {
+    fn velocity(&self, x: &[f64; 2], _t: f64) -> [f64; 2] {
+        let (sx, cx) = x[0].sin_cos();
+        let (sz, cz) = x[1].sin_cos();
+        [-self.0.u0 * cx * sz, self.0.u0 * sx * cz]
+    }
+    fn velocity_gradient(&self, x: &[f64; 2], t: f64) -> ([f64; 2], Gradient<2>) {
+        self.0.velocity_gradient(x, t)
+    }
+}
+
+fn best_of<F: FnMut() -> f64>(reps: usize, mut f: F) -> f64 {
+    (0..reps).map(|_| f()).fold(f64::INFINITY, f64::min)
+}
+
+/// Substeps per second on one thread for `n` agents over `decisions` decisions.
+fn substeps_per_s<const D: usize, F: Flow<D> + 'static>(cfg: &EnvConfig, flow: F, n: usize, decisions: usize) -> f64 {
+    let mut env = VecEnv::<D, F>::new(cfg.clone(), flow, n, AutoReset::On, 1);
+    let mut actions = vec![0.0; n * D];
+    for a in actions.chunks_exact_mut(D) {
+        a[D - 1] = 1.0;
+    }
+    let mut out = StepOutput::default();
+    let secs = best_of(3, || {
+        let t = Instant::now();
+        for _ in 0..decisions {
+            env.step(black_box(&actions), &mut out);
+        }
+        t.elapsed().as_secs_f64()
+    });
+    (n * decisions * cfg.substeps()) as f64 / secs
+}
+
+fn main() {
+    let tgv_cfg = EnvConfig::preset(EnvName::Tgv);
+    let abc_cfg = EnvConfig::preset(EnvName::Abc);
+    let n = 1024;
+
+    let tgv_fast = substeps_per_s::<2, _>(&tgv_cfg, Tgv::default(), n, 10);
+    let tgv_libm = substeps_per_s::<2, _>(&tgv_cfg, TgvLibm(Tgv::default()), n, 10);
+    let abc = substeps_per_s::<3, _>(&abc_cfg, Abc::default(), n, 100);
+    println!("RK4 substeps per second, one core, {n} agents per batch:");
+    println!("  TGV (fast sin/cos)  {:>8.2} M/s", tgv_fast / 1e6);
+    println!("  TGV (libm sin/cos)  {:>8.2} M/s   fast/libm = {:.2}", tgv_libm / 1e6, tgv_fast / tgv_libm);
+    println!("  ABC (fast sin/cos)  {:>8.2} M/s", abc / 1e6);
+
+    let env = Environment::analytic(tgv_cfg.clone()).unwrap();
+    let surf = Surfing::new(2.0, tgv_cfg.observable, 2).unwrap();
+    let cfg = EvalConfig { episodes: 4000, seed: 0, ..EvalConfig::default() };
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let mut mean = 0.0;
+        let secs = best_of(3, || {
+            let t = Instant::now();
+            mean = pool.install(|| evaluate(&env, &surf, &cfg)).mean;
+            t.elapsed().as_secs_f64()
+        });
+        (secs, mean)
+    };
+    let (one, m1) = run(1);
+    let (two, m2) = run(2);
+    assert_eq!(m1, m2, "thread count changed the result");
+    println!("4000 TGV surfing episodes (τ = 2, 40 decisions × 100 substeps), Z/(vT) = {m1:.4}:");
+    println!("  1 thread   {one:>6.3} s");
+    println!("  2 threads  {two:>6.3} s   speed-up {:.2}", one / two);
+    numpy_reference(one, two);
+}
+
+/// The same evaluation in vectorised numpy (bench/numpy_tgv_surf.py), when
+/// numpy is installed, so the ratio comes from one run on one machine state.
+fn numpy_reference(one: f64, two: f64) {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../bench/numpy_tgv_surf.py");
+    let out = std::process::Command::new("python3").arg(script).env("OPENBLAS_NUM_THREADS", "1").output();
+    let text = match out {
+        Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout).into_owned(),
+        _ => {
+            println!("numpy reference skipped (pip install numpy to compare)");
+            return;
+        }
+    };
+    // "... , 4.03 s for 4000 episodes on one core"
+    let secs = text.split(", ").last().and_then(|t| t.split(' ').next()).and_then(|t| t.parse::<f64>().ok());
+    print!("{text}");
+    if let Some(np) = secs {
+        println!("  rlflow vs numpy: {:.1}x on one core, {:.1}x on two", np / one, np / two);
+    }
+}
