@@ -51,6 +51,14 @@ fn substeps_per_s<const D: usize, F: Flow<D> + 'static>(cfg: &EnvConfig, flow: F
 }
 
 fn main() {
+    // `cargo bench` passes --bench; `cargo test --all-targets` does not, and
+    // only needs to know that the benchmark builds and runs.
+    if !std::env::args().any(|a| a == "--bench") {
+        let tgv = EnvConfig::preset(EnvName::Tgv);
+        assert!(substeps_per_s::<2, _>(&tgv, Tgv::default(), 8, 1) > 0.0);
+        println!("core_bench: smoke run only (use cargo bench for figures)");
+        return;
+    }
     let tgv_cfg = EnvConfig::preset(EnvName::Tgv);
     let abc_cfg = EnvConfig::preset(EnvName::Abc);
     let n = 1024;
