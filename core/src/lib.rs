@@ -12,10 +12,15 @@
 //! parallelism over episodes (rayon), arranged so that results never depend on
 //! the number of threads.
 
+pub mod algo;
+pub mod dist;
 pub mod env;
 pub mod eval;
 pub mod fastmath;
 pub mod flow;
+pub mod model;
+pub mod nn;
+pub mod normalise;
 pub mod policy;
 pub mod rng;
 pub mod stats;

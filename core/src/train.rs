@@ -160,3 +160,361 @@ pub enum TrainError<E: fmt::Debug + fmt::Display = std::convert::Infallible> {
     #[error("sink failed: {0}")]
     Sink(E),
 }
+
+// ---------------------------------------------------------------------------
+// Running a training run.
+
+use std::collections::VecDeque;
+
+use crate::algo::a2c::A2cLearner;
+use crate::algo::ppo::PpoLearner;
+use crate::algo::ql::QlLearner;
+use crate::algo::{AlgoConfig, SetError};
+use crate::env::{EnvConfig, Environment, Split, ENV_KEYS};
+use crate::eval::{evaluate, EvalConfig};
+use crate::model::{Agent, Model};
+
+/// Window of the learning curve's moving average (the paper's Fig. 4).
+pub const CURVE_WINDOW: usize = 1000;
+
+/// Largest budget a spec may ask for: 10⁹ episodes, a thousand times the paper's.
+pub const MAX_EPISODES: u64 = 1_000_000_000;
+
+/// Environment keys a training override may change (`split` is not one:
+/// training always uses the train split and judges on the test split).
+pub const TRAIN_ENV_KEYS: &[&str] = &["v", "speed", "dt", "decision_interval", "decisions", "observable"];
+
+/// The default budget of (algorithm, environment), in episodes.
+///
+/// The paper trains 10⁶ episodes and shows that PPO has converged after
+/// about 10⁵ (Fig. 4). These budgets reach the paper's PPO scores here (see
+/// BENCHMARKS.md, "Learning") at a fraction of that; QL and A2C get the same
+/// number of episodes, so the comparison between algorithms is fair. Pass
+/// `episodes` explicitly for the paper's 10⁶.
+pub fn default_episodes(algo: Algo, env: EnvName) -> u64 {
+    let _ = algo;
+    match env {
+        EnvName::Tgv => 40_000,
+        EnvName::Abc => 20_000,
+        EnvName::Turb => 20_000,
+    }
+}
+
+/// A short budget for `reproduce --quick`: a few minutes for the whole grid,
+/// long enough that PPO already stands above QL and A2C.
+pub fn quick_episodes(algo: Algo, env: EnvName) -> u64 {
+    let _ = algo;
+    match env {
+        EnvName::Tgv => 8_000,
+        EnvName::Abc => 3_000,
+        EnvName::Turb => 2_000,
+    }
+}
+
+/// The configs a spec asks for: the presets of `base` and of the algorithm,
+/// with the spec's overrides applied in order.
+pub fn resolve_configs(spec: &TrainSpec, base: &EnvConfig) -> Result<(EnvConfig, AlgoConfig), String> {
+    let mut env = base.clone();
+    env.set_split(Split::Train);
+    let mut algo = AlgoConfig::preset(spec.algo, spec.env);
+    for (key, value) in &spec.overrides {
+        if key == "split" {
+            return Err(
+                "split cannot be overridden in training (it trains on the train split and is judged on the test split)"
+                    .into(),
+            );
+        }
+        if TRAIN_ENV_KEYS.contains(&key.as_str()) {
+            env.set(key, value).map_err(|e| e.to_string())?;
+            continue;
+        }
+        match algo.set(key, value) {
+            Ok(()) => {}
+            Err(SetError::UnknownKey(k)) => {
+                return Err(format!(
+                    "unknown key {k:?} for {} (expected one of: {}; or an env key: {})",
+                    spec.algo,
+                    algo.keys().join(", "),
+                    TRAIN_ENV_KEYS.join(", ")
+                ))
+            }
+            Err(e) => return Err(e.to_string()),
+        }
+    }
+    if let AlgoConfig::Ppo(c) = &algo {
+        c.validate()?;
+    }
+    env.validate().map_err(|e| e.to_string())?;
+    let _ = ENV_KEYS;
+    Ok((env, algo))
+}
+
+/// The budget a spec asks for, checked.
+pub fn resolve_budget(spec: &TrainSpec) -> Result<u64, String> {
+    match spec.episodes {
+        None => Ok(default_episodes(spec.algo, spec.env)),
+        Some(n) if (1..=MAX_EPISODES).contains(&n) => Ok(n),
+        Some(n) => Err(format!("invalid episodes {n} (expected an integer in [1, {MAX_EPISODES}])")),
+    }
+}
+
+/// Check a spec's overrides and budget without running anything (the
+/// server refuses bad submissions with this).
+pub fn validate_spec(spec: &TrainSpec) -> Result<(), TrainError> {
+    resolve_budget(spec).map_err(TrainError::Config)?;
+    resolve_configs(spec, &EnvConfig::preset(spec.env)).map_err(TrainError::Config)?;
+    Ok(())
+}
+
+/// One of the three learners.
+enum Learner {
+    Ql(QlLearner),
+    A2c(A2cLearner),
+    Ppo(PpoLearner),
+}
+
+impl Learner {
+    fn new(cfg: &AlgoConfig, env: &Environment, seed: u64, budget: u64) -> Self {
+        match cfg.clone() {
+            AlgoConfig::Ql(c) => Learner::Ql(QlLearner::new(c, env, seed, budget)),
+            AlgoConfig::A2c(c) => Learner::A2c(A2cLearner::new(c, env, seed)),
+            AlgoConfig::Ppo(c) => Learner::Ppo(PpoLearner::new(c, env, seed, budget)),
+        }
+    }
+
+    fn restore(
+        cfg: &AlgoConfig,
+        env: &Environment,
+        seed: u64,
+        budget: u64,
+        saved: serde_json::Value,
+    ) -> Result<Self, String> {
+        Ok(match cfg.clone() {
+            AlgoConfig::Ql(c) => Learner::Ql(QlLearner::restore(c, env, seed, budget, saved)?),
+            AlgoConfig::A2c(c) => Learner::A2c(A2cLearner::restore(c, env, seed, saved)?),
+            AlgoConfig::Ppo(c) => Learner::Ppo(PpoLearner::restore(c, env, seed, budget, saved)?),
+        })
+    }
+
+    fn step(&mut self, finished: &mut Vec<f64>) {
+        match self {
+            Learner::Ql(l) => l.step(finished),
+            Learner::A2c(l) => l.step(finished),
+            Learner::Ppo(l) => l.step(finished),
+        }
+    }
+
+    /// Whether a checkpoint can be taken now (PPO: between updates).
+    fn at_boundary(&self) -> bool {
+        match self {
+            Learner::Ppo(l) => l.at_boundary(),
+            _ => true,
+        }
+    }
+
+    fn agent(&self) -> Agent {
+        match self {
+            Learner::Ql(l) => l.agent(),
+            Learner::A2c(l) => l.agent(),
+            Learner::Ppo(l) => l.agent(),
+        }
+    }
+
+    fn save(&self) -> serde_json::Value {
+        match self {
+            Learner::Ql(l) => l.save(),
+            Learner::A2c(l) => l.save(),
+            Learner::Ppo(l) => l.save(),
+        }
+    }
+}
+
+/// The best agent so far (SPEC §5): the snapshot at the highest curve score.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct Best {
+    score: f64,
+    episode: u64,
+    agent: Agent,
+}
+
+/// The run's bookkeeping: moving average, thresholds, best agent.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct Tracker {
+    window: VecDeque<f64>,
+    episodes_done: u64,
+    next_curve: u64,
+    next_checkpoint: u64,
+    last_point: u64,
+    best: Option<Best>,
+}
+
+impl Tracker {
+    fn push(&mut self, score: f64) {
+        if self.window.len() == CURVE_WINDOW {
+            self.window.pop_front();
+        }
+        self.window.push_back(score);
+        self.episodes_done += 1;
+    }
+
+    /// Mean of the window, summed in order so it is reproducible.
+    fn score(&self) -> f64 {
+        self.window.iter().sum::<f64>() / self.window.len() as f64
+    }
+}
+
+const CHECKPOINT_FORMAT: &str = "rlflow-checkpoint";
+const CHECKPOINT_VERSION: u32 = 1;
+
+/// What a checkpoint holds: the spec it belongs to, the bookkeeping and the
+/// learner's complete state (weights, optimiser moments, normaliser, RNG
+/// states, counters, the agents' state).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct CheckpointDoc {
+    format: String,
+    version: u32,
+    spec: TrainSpec,
+    budget: u64,
+    tracker: Tracker,
+    learner: serde_json::Value,
+}
+
+/// Train `spec` in `env` (the preset environment for `spec.env`, its flow
+/// loaded), pushing the learning curve and checkpoints into `sink`, and
+/// evaluate the best agent deterministically (TURB: on the test split).
+///
+/// With `resume`, the run continues from that checkpoint of the same spec,
+/// bit-identically to a run that was never interrupted.
+pub fn train<S: TrainSink>(
+    spec: &TrainSpec,
+    env: &Environment,
+    resume: Option<&Checkpoint>,
+    opts: &TrainOptions,
+    sink: &mut S,
+) -> Result<TrainOutcome, TrainError<S::Error>>
+where
+    S::Error: fmt::Debug + fmt::Display,
+{
+    if env.config.name != spec.env {
+        return Err(TrainError::Config(format!("spec is for {} but the environment is {}", spec.env, env.config.name)));
+    }
+    if opts.curve_every == 0 || opts.checkpoint_every == 0 {
+        return Err(TrainError::Config("curve_every and checkpoint_every must be ≥ 1".into()));
+    }
+    let budget = resolve_budget(spec).map_err(TrainError::Config)?;
+    let (env_cfg, algo_cfg) = resolve_configs(spec, &env.config).map_err(TrainError::Config)?;
+    let train_env = Environment { config: env_cfg.clone(), flow: env.flow.clone() };
+
+    let (mut learner, mut tracker) = match resume {
+        None => (
+            Learner::new(&algo_cfg, &train_env, spec.seed, budget),
+            Tracker {
+                window: VecDeque::with_capacity(CURVE_WINDOW),
+                episodes_done: 0,
+                next_curve: opts.curve_every,
+                next_checkpoint: opts.checkpoint_every,
+                last_point: 0,
+                best: None,
+            },
+        ),
+        Some(ck) => {
+            let doc: CheckpointDoc =
+                serde_json::from_slice(&ck.bytes).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+            if doc.format != CHECKPOINT_FORMAT || doc.version != CHECKPOINT_VERSION {
+                return Err(TrainError::Checkpoint(format!(
+                    "{:?} version {} (expected {CHECKPOINT_FORMAT:?} version {CHECKPOINT_VERSION})",
+                    doc.format, doc.version
+                )));
+            }
+            if doc.spec.algo != spec.algo
+                || doc.spec.env != spec.env
+                || doc.spec.seed != spec.seed
+                || doc.spec.overrides != spec.overrides
+                || doc.budget != budget
+            {
+                return Err(TrainError::Checkpoint("it belongs to another spec".into()));
+            }
+            if doc.tracker.episodes_done != ck.episodes_done {
+                return Err(TrainError::Checkpoint("episode count does not match its contents".into()));
+            }
+            let l = Learner::restore(&algo_cfg, &train_env, spec.seed, budget, doc.learner)
+                .map_err(TrainError::Checkpoint)?;
+            (l, doc.tracker)
+        }
+    };
+
+    let full_window = (CURVE_WINDOW as u64).min(budget) as usize;
+    let mut finished = Vec::new();
+    let mut stopped = false;
+    while tracker.episodes_done < budget && !stopped {
+        finished.clear();
+        learner.step(&mut finished);
+        for &s in &finished {
+            tracker.push(s);
+        }
+        if tracker.episodes_done >= tracker.next_curve
+            || (tracker.episodes_done >= budget && tracker.last_point < tracker.episodes_done)
+        {
+            let point = CurvePoint { episode: tracker.episodes_done, score: tracker.score() };
+            // Early points average fewer than 1000 episodes: too noisy to crown
+            // a best agent on, so only a full window counts.
+            if tracker.window.len() >= full_window && tracker.best.as_ref().is_none_or(|b| point.score > b.score) {
+                tracker.best = Some(Best { score: point.score, episode: point.episode, agent: learner.agent() });
+            }
+            tracker.next_curve = (tracker.episodes_done / opts.curve_every + 1) * opts.curve_every;
+            tracker.last_point = tracker.episodes_done;
+            if !sink.curve_point(point).map_err(TrainError::Sink)? {
+                stopped = true;
+                break;
+            }
+        }
+        if learner.at_boundary() && tracker.episodes_done >= tracker.next_checkpoint && tracker.episodes_done < budget {
+            tracker.next_checkpoint = (tracker.episodes_done / opts.checkpoint_every + 1) * opts.checkpoint_every;
+            let doc = CheckpointDoc {
+                format: CHECKPOINT_FORMAT.into(),
+                version: CHECKPOINT_VERSION,
+                spec: spec.clone(),
+                budget,
+                tracker: tracker.clone(),
+                learner: learner.save(),
+            };
+            let bytes = serde_json::to_vec(&doc).expect("serialising a checkpoint");
+            let ck = Checkpoint { episodes_done: tracker.episodes_done, bytes };
+            if !sink.checkpoint(ck).map_err(TrainError::Sink)? {
+                stopped = true;
+            }
+        }
+    }
+
+    let best = tracker.best.clone().unwrap_or_else(|| Best {
+        score: if tracker.window.is_empty() { f64::NAN } else { tracker.score() },
+        episode: tracker.episodes_done,
+        agent: learner.agent(),
+    });
+    let model = Model::new(spec.algo, env_cfg.clone(), spec.seed, best.episode, best.agent);
+    let (eval_mean, eval_ci95, eval_episodes) = if stopped || opts.eval_episodes == 0 {
+        // A stopped run is being cancelled or preempted: answer at once.
+        (f64::NAN, f64::NAN, 0)
+    } else {
+        let mut test_cfg = env_cfg;
+        test_cfg.set_split(Split::Test);
+        let test_env = Environment { config: test_cfg, flow: env.flow.clone() };
+        let policy = model.policy();
+        let r = evaluate(
+            &test_env,
+            policy.as_ref(),
+            &EvalConfig { episodes: opts.eval_episodes, seed: spec.seed, ..EvalConfig::default() },
+        );
+        (r.mean, r.ci95, r.episodes)
+    };
+    Ok(TrainOutcome {
+        episodes: tracker.episodes_done,
+        stopped,
+        best_episode: best.episode,
+        best_curve_score: best.score,
+        eval_mean,
+        eval_ci95,
+        eval_episodes,
+        model: model.to_bytes(),
+    })
+}

@@ -1,0 +1,231 @@
+//! One-step actor–critic (Sutton & Barto, *Reinforcement Learning*, 2nd ed.,
+//! §13.5), the paper's A2C: after every decision, the TD error
+//! `δ = r + γ V(o') − V(o)` moves the critic towards the TD target and the
+//! actor along `δ ∇ log π(a | o)`, both with Adam at small fixed rates.
+//!
+//! Two choices the book leaves open. The book's episodic version also scales
+//! the actor's step by `γᵗ`; like practical implementations we drop that
+//! factor, since the agent cannot see the time `t` and the factor would only
+//! shrink late-episode updates. And an episode ends by the clock, so its last
+//! TD target bootstraps from the value of the observation it ended in
+//! (a truncation, as in PPO). With `n_envs > 1` the agents' per-decision
+//! gradients are averaged into one step (synchronous A2C); the default of 1
+//! is the textbook algorithm.
+
+use crate::algo::{parse, SetError};
+use crate::dist::Directions;
+use crate::env::{EnvName, Environment};
+use crate::model::Agent;
+use crate::nn::{clip_grad_norm, Adam, LastLayerInit, Mlp, Workspace};
+use crate::normalise::{sample_observations, Normaliser};
+use crate::rng::{self, Rng};
+use crate::vecenv::{AutoReset, StepOutput, VecEnvState, VecEnvironment};
+
+use super::ppo::{ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
+
+/// A2C hyperparameters.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct A2cConfig {
+    /// Actor learning rate (not annealed). Default: 1e-6 (paper, Table A2).
+    pub actor_lr: f64,
+    /// Critic learning rate (not annealed). Default: 1e-4 (paper, Table A2).
+    pub critic_lr: f64,
+    /// Discount factor γ. Default: 0.95 in TGV, 0.99 in ABC and TURB (paper, Table A2).
+    pub gamma: f64,
+    /// Agents stepped together, their gradients averaged. Default: 1 (the
+    /// textbook algorithm; not in the paper's table).
+    pub n_envs: usize,
+    /// Global gradient-norm clip of each network (`inf`: none). Default: inf
+    /// (the textbook algorithm has none).
+    pub max_grad_norm: f64,
+    /// Adam's ε. Default: 1e-8 (Adam's own default; not in the paper's table).
+    pub adam_eps: f64,
+    /// Range ±a of the actor's last layer at init (κ ≈ 0 at the start). Default: 0.005.
+    pub actor_last_init: f64,
+    /// Observations sampled for the feature scaler. Default: 10⁶ (SPEC §4).
+    pub norm_samples: usize,
+}
+
+impl A2cConfig {
+    pub const KEYS: &'static [&'static str] =
+        &["actor_lr", "critic_lr", "gamma", "n_envs", "max_grad_norm", "adam_eps", "actor_last_init", "norm_samples"];
+
+    pub fn preset(env: EnvName) -> Self {
+        Self {
+            actor_lr: 1e-6,
+            critic_lr: 1e-4,
+            gamma: if env == EnvName::Tgv { 0.95 } else { 0.99 },
+            n_envs: 1,
+            max_grad_norm: f64::INFINITY,
+            adam_eps: 1e-8,
+            actor_last_init: 0.005,
+            norm_samples: 1_000_000,
+        }
+    }
+
+    pub fn set(&mut self, key: &str, value: &str) -> Result<(), SetError> {
+        match key {
+            "actor_lr" => self.actor_lr = parse::positive(key, value, false)?,
+            "critic_lr" => self.critic_lr = parse::positive(key, value, false)?,
+            "gamma" => self.gamma = parse::f64_in(key, value, 0.0, 1.0)?,
+            "n_envs" => self.n_envs = parse::usize_in(key, value, 1, 100_000)?,
+            "max_grad_norm" => self.max_grad_norm = parse::positive(key, value, true)?,
+            "adam_eps" => self.adam_eps = parse::positive(key, value, false)?,
+            "actor_last_init" => self.actor_last_init = parse::positive(key, value, false)?,
+            "norm_samples" => self.norm_samples = parse::usize_in(key, value, 2, 100_000_000)?,
+            _ => return Err(SetError::UnknownKey(key.into())),
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct Saved {
+    normaliser: Normaliser,
+    actor: Mlp,
+    critic: Mlp,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    rng_policy: Rng,
+    env: VecEnvState,
+}
+
+pub struct A2cLearner {
+    cfg: A2cConfig,
+    dist: Directions,
+    venv: Box<dyn VecEnvironment>,
+    s: Saved,
+    obs: Vec<f64>,
+    next_obs: Vec<f64>,
+    actions: Vec<f64>,
+    values: Vec<f64>,
+    d_eta: Vec<f64>,
+    d_val: Vec<f64>,
+    grad_actor: Vec<f64>,
+    grad_critic: Vec<f64>,
+    ws_actor: Workspace,
+    ws_critic: Workspace,
+    ws_next: Workspace,
+    out: StepOutput,
+}
+
+impl A2cLearner {
+    pub fn new(cfg: A2cConfig, env: &Environment, seed: u64) -> Self {
+        let (od, dim) = (env.config.obs_dim(), env.config.dim());
+        let samples = sample_observations(env, cfg.norm_samples, rng::mix64(seed ^ rng::purpose::NORMALISER));
+        let mut init = rng::stream(seed, rng::purpose::INIT);
+        let actor = Mlp::new(
+            &[od, ACTOR_HIDDEN[0], ACTOR_HIDDEN[1], dim],
+            LastLayerInit::Uniform(cfg.actor_last_init),
+            &mut init,
+        );
+        let critic =
+            Mlp::new(&[od, CRITIC_HIDDEN[0], CRITIC_HIDDEN[1], 1], LastLayerInit::Uniform(CRITIC_LAST_INIT), &mut init);
+        let s = Saved {
+            normaliser: Normaliser::fit(&samples, od),
+            actor_opt: Adam::new(actor.params.len(), cfg.adam_eps),
+            critic_opt: Adam::new(critic.params.len(), cfg.adam_eps),
+            actor,
+            critic,
+            rng_policy: rng::stream(seed, rng::purpose::POLICY),
+            env: env.vec_env(cfg.n_envs, AutoReset::On, seed).state(),
+        };
+        Self::assemble(cfg, env, seed, s)
+    }
+
+    pub fn restore(cfg: A2cConfig, env: &Environment, seed: u64, saved: serde_json::Value) -> Result<Self, String> {
+        let s: Saved = serde_json::from_value(saved).map_err(|e| e.to_string())?;
+        s.actor.validate()?;
+        s.critic.validate()?;
+        s.normaliser.validate(env.config.obs_dim())?;
+        if s.actor.n_in() != env.config.obs_dim() || s.actor.n_out() != env.config.dim() {
+            return Err("networks of the wrong shape for this environment".into());
+        }
+        if s.env.positions.len() != cfg.n_envs {
+            return Err("checkpoint of another number of agents".into());
+        }
+        Ok(Self::assemble(cfg, env, seed, s))
+    }
+
+    fn assemble(cfg: A2cConfig, env: &Environment, seed: u64, s: Saved) -> Self {
+        let mut venv = env.vec_env(cfg.n_envs, AutoReset::On, seed);
+        venv.restore(&s.env);
+        let (n, od, dim) = (cfg.n_envs, venv.obs_dim(), venv.act_dim());
+        Self {
+            dist: Directions::for_dim(dim),
+            obs: vec![0.0; n * od],
+            next_obs: vec![0.0; n * od],
+            actions: vec![0.0; n * dim],
+            values: vec![0.0; n],
+            d_eta: vec![0.0; n * dim],
+            d_val: vec![0.0; n],
+            grad_actor: vec![0.0; s.actor.params.len()],
+            grad_critic: vec![0.0; s.critic.params.len()],
+            ws_actor: Workspace::default(),
+            ws_critic: Workspace::default(),
+            ws_next: Workspace::default(),
+            out: StepOutput::default(),
+            venv,
+            s,
+            cfg,
+        }
+    }
+
+    pub fn save(&self) -> serde_json::Value {
+        let mut s = self.s.clone();
+        s.env = self.venv.state();
+        serde_json::to_value(s).expect("serialising an A2C learner")
+    }
+
+    pub fn agent(&self) -> Agent {
+        Agent::Actor { normaliser: self.s.normaliser.clone(), actor: self.s.actor.clone() }
+    }
+
+    /// One decision for every agent, then one actor and one critic step.
+    pub fn step(&mut self, finished: &mut Vec<f64>) {
+        let n = self.cfg.n_envs;
+        let (od, dim) = (self.venv.obs_dim(), self.dist.dim());
+        self.venv.observe(&mut self.obs);
+        self.s.normaliser.apply(&mut self.obs);
+        let eta = self.s.actor.forward(&self.obs, n, &mut self.ws_actor);
+        for i in 0..n {
+            self.dist.sample(
+                &eta[i * dim..(i + 1) * dim],
+                &mut self.s.rng_policy,
+                &mut self.actions[i * dim..(i + 1) * dim],
+            );
+        }
+        let v = self.s.critic.forward(&self.obs, n, &mut self.ws_critic);
+        self.values.copy_from_slice(v);
+        self.venv.step(&self.actions, &mut self.out);
+        // The next observation: the one the episode ended in, for ended episodes.
+        self.venv.observe(&mut self.next_obs);
+        for i in 0..n {
+            if self.out.dones[i] {
+                self.next_obs[i * od..(i + 1) * od].copy_from_slice(&self.out.terminal_obs[i * od..(i + 1) * od]);
+                finished.push(self.out.scores[i]);
+            }
+        }
+        self.s.normaliser.apply(&mut self.next_obs);
+        let next_v = self.s.critic.forward(&self.next_obs, n, &mut self.ws_next);
+        let inv_n = 1.0 / n as f64;
+        let eta = self.ws_actor.output();
+        for i in 0..n {
+            let delta = self.out.rewards[i] + self.cfg.gamma * next_v[i] - self.values[i];
+            // Critic: semi-gradient of ½ (V − target)², i.e. −δ per sample.
+            self.d_val[i] = -delta * inv_n;
+            // Actor: ascend δ log π(a | o), i.e. descend −δ log π.
+            let d = &mut self.d_eta[i * dim..(i + 1) * dim];
+            self.dist.grad_log_prob(&eta[i * dim..(i + 1) * dim], &self.actions[i * dim..(i + 1) * dim], d);
+            d.iter_mut().for_each(|x| *x *= -delta * inv_n);
+        }
+        self.grad_actor.fill(0.0);
+        self.s.actor.backward(&self.d_eta, &mut self.ws_actor, &mut self.grad_actor);
+        clip_grad_norm(&mut self.grad_actor, self.cfg.max_grad_norm);
+        self.s.actor_opt.step(&mut self.s.actor.params, &self.grad_actor, self.cfg.actor_lr);
+        self.grad_critic.fill(0.0);
+        self.s.critic.backward(&self.d_val, &mut self.ws_critic, &mut self.grad_critic);
+        clip_grad_norm(&mut self.grad_critic, self.cfg.max_grad_norm);
+        self.s.critic_opt.step(&mut self.s.critic.params, &self.grad_critic, self.cfg.critic_lr);
+    }
+}

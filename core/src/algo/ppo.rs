@@ -1,0 +1,551 @@
+//! Proximal policy optimisation (Schulman et al. 2017) with the techniques the
+//! paper lists (after Engstrom et al. 2019, Andrychowicz et al. 2021 and the
+//! "37 implementation details" of Huang et al. 2022):
+//!
+//! - vectorised environments: `n_envs` agents step together and fill a
+//!   fixed-length segment of `rollout` decisions each;
+//! - GAE over the segment, with bootstrapping at segment ends and at
+//!   episode ends ([`super::gae`]);
+//! - observation normalisation by the sampled scaler ([`crate::normalise`]);
+//! - `epochs` passes over the segment in `minibatches` shuffled minibatches,
+//!   each with its advantages normalised;
+//! - the clipped surrogate objective, and an early stop of the update when the
+//!   approximate KL of a minibatch exceeds `target_kl`;
+//! - learning rates annealed linearly to 0 over the budget.
+//!
+//! The actor outputs the natural parameter of a von Mises(–Fisher)
+//! distribution ([`crate::dist`]); the critic is a separate network with its
+//! own Adam. Nothing here allocates per sample: every buffer is sized once.
+
+use rand::Rng as _;
+
+use crate::algo::gae::{gae, Segment};
+use crate::algo::{parse, SetError};
+use crate::dist::Directions;
+use crate::env::{EnvName, Environment};
+use crate::model::Agent;
+use crate::nn::{clip_grad_norm, Adam, LastLayerInit, Mlp, Workspace};
+use crate::normalise::{sample_observations, Normaliser};
+use crate::rng::{self, Rng};
+use crate::vecenv::{AutoReset, StepOutput, VecEnvState, VecEnvironment};
+
+/// Hidden widths of the actor and critic (paper, Table A1).
+pub const ACTOR_HIDDEN: [usize; 2] = [40, 40];
+pub const CRITIC_HIDDEN: [usize; 2] = [100, 100];
+/// The critic's last layer is drawn in ±0.005 (paper, Table A1).
+pub const CRITIC_LAST_INIT: f64 = 0.005;
+
+/// PPO hyperparameters.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PpoConfig {
+    /// Actor learning rate. Default: 1e-4 (paper, Table A2).
+    pub actor_lr: f64,
+    /// Critic learning rate. Default: 1e-3 (paper, Table A2).
+    pub critic_lr: f64,
+    /// Anneal both learning rates linearly to 0 over the budget. Default: true (paper, Table A2).
+    pub anneal_lr: bool,
+    /// Discount factor γ. Default: 0.99 (paper, Table A2).
+    pub gamma: f64,
+    /// Agents stepped together. Default: 100 in TGV, 10 in ABC and TURB (paper, Table A2).
+    pub n_envs: usize,
+    /// Decisions per agent in a segment. Default: 10 in TGV and ABC, 100 in TURB (paper, Table A2).
+    pub rollout: usize,
+    /// GAE λ. Default: 1.0 (paper, Table A2).
+    pub gae_lambda: f64,
+    /// Minibatches per epoch. Default: 5 (paper, Table A2).
+    pub minibatches: usize,
+    /// Passes over each segment. Default: 4 (paper, Table A2).
+    pub epochs: usize,
+    /// Clip coefficient ε of the surrogate objective. Default: 0.1 (paper, Table A2).
+    pub clip: f64,
+    /// Entropy bonus coefficient. Default: 0.0 (paper, Table A2).
+    pub ent_coef: f64,
+    /// Stop an update's epochs when a minibatch's approximate KL exceeds this
+    /// (`inf`: never). Default: 0.02 (paper, Table A2).
+    pub target_kl: f64,
+    /// Normalise advantages in each minibatch. Default: true (paper, §3).
+    pub norm_adv: bool,
+    /// Global gradient-norm clip of each network (`inf`: none). Default: 0.5
+    /// (not in the paper's table; the usual PPO value, Huang et al. 2022).
+    pub max_grad_norm: f64,
+    /// Adam's ε. Default: 1e-5 (not in the paper's table; Huang et al. 2022).
+    pub adam_eps: f64,
+    /// Range ±a of the actor's last layer at init: small, so the first policy
+    /// is nearly uniform (κ ≈ 0). Default: 0.005 (not in the paper's table).
+    pub actor_last_init: f64,
+    /// Observations sampled for the feature scaler. Default: 10⁶ (the
+    /// authors' TGV number, SPEC §4).
+    pub norm_samples: usize,
+}
+
+impl PpoConfig {
+    pub const KEYS: &'static [&'static str] = &[
+        "actor_lr",
+        "critic_lr",
+        "anneal_lr",
+        "gamma",
+        "n_envs",
+        "rollout",
+        "gae_lambda",
+        "minibatches",
+        "epochs",
+        "clip",
+        "ent_coef",
+        "target_kl",
+        "norm_adv",
+        "max_grad_norm",
+        "adam_eps",
+        "actor_last_init",
+        "norm_samples",
+    ];
+
+    pub fn preset(env: EnvName) -> Self {
+        let (n_envs, rollout) = match env {
+            EnvName::Tgv => (100, 10),
+            EnvName::Abc => (10, 10),
+            EnvName::Turb => (10, 100),
+        };
+        Self {
+            actor_lr: 1e-4,
+            critic_lr: 1e-3,
+            anneal_lr: true,
+            gamma: 0.99,
+            n_envs,
+            rollout,
+            gae_lambda: 1.0,
+            minibatches: 5,
+            epochs: 4,
+            clip: 0.1,
+            ent_coef: 0.0,
+            target_kl: 0.02,
+            norm_adv: true,
+            max_grad_norm: 0.5,
+            adam_eps: 1e-5,
+            actor_last_init: 0.005,
+            norm_samples: 1_000_000,
+        }
+    }
+
+    pub fn set(&mut self, key: &str, value: &str) -> Result<(), SetError> {
+        match key {
+            "actor_lr" => self.actor_lr = parse::positive(key, value, false)?,
+            "critic_lr" => self.critic_lr = parse::positive(key, value, false)?,
+            "anneal_lr" => self.anneal_lr = parse::bool(key, value)?,
+            "gamma" => self.gamma = parse::f64_in(key, value, 0.0, 1.0)?,
+            "n_envs" => self.n_envs = parse::usize_in(key, value, 1, 100_000)?,
+            "rollout" => self.rollout = parse::usize_in(key, value, 1, 100_000)?,
+            "gae_lambda" => self.gae_lambda = parse::f64_in(key, value, 0.0, 1.0)?,
+            "minibatches" => self.minibatches = parse::usize_in(key, value, 1, 100_000)?,
+            "epochs" => self.epochs = parse::usize_in(key, value, 1, 1000)?,
+            "clip" => self.clip = parse::positive(key, value, false)?,
+            "ent_coef" => self.ent_coef = parse::non_negative(key, value)?,
+            "target_kl" => self.target_kl = parse::positive(key, value, true)?,
+            "norm_adv" => self.norm_adv = parse::bool(key, value)?,
+            "max_grad_norm" => self.max_grad_norm = parse::positive(key, value, true)?,
+            "adam_eps" => self.adam_eps = parse::positive(key, value, false)?,
+            "actor_last_init" => self.actor_last_init = parse::positive(key, value, false)?,
+            "norm_samples" => self.norm_samples = parse::usize_in(key, value, 2, 100_000_000)?,
+            _ => return Err(SetError::UnknownKey(key.into())),
+        }
+        Ok(())
+    }
+
+    /// Check combinations that single keys cannot: a minibatch needs a sample.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.minibatches > self.n_envs * self.rollout {
+            return Err(format!(
+                "minibatches = {} exceeds the segment's n_envs × rollout = {} samples",
+                self.minibatches,
+                self.n_envs * self.rollout
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The part of a PPO learner that a checkpoint keeps (taken between updates,
+/// when the segment buffers are empty).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct Saved {
+    normaliser: Normaliser,
+    actor: Mlp,
+    critic: Mlp,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    rng_policy: Rng,
+    rng_shuffle: Rng,
+    update: u64,
+    env: VecEnvState,
+}
+
+/// Time spent in each part of training, for the benchmark.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timing {
+    pub env_s: f64,
+    pub rollout_nets_s: f64,
+    pub update_s: f64,
+}
+
+pub struct PpoLearner {
+    cfg: PpoConfig,
+    dist: Directions,
+    venv: Box<dyn VecEnvironment>,
+    normaliser: Normaliser,
+    actor: Mlp,
+    critic: Mlp,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    rng_policy: Rng,
+    rng_shuffle: Rng,
+    update: u64,
+    n_updates: u64,
+    /// Step within the current segment (0 between updates).
+    t: usize,
+    // Segment buffers, step-major.
+    seg_obs: Vec<f64>,
+    seg_act: Vec<f64>,
+    seg_logp: Vec<f64>,
+    seg_val: Vec<f64>,
+    seg_rew: Vec<f64>,
+    seg_done: Vec<bool>,
+    seg_term_val: Vec<f64>,
+    adv: Vec<f64>,
+    ret: Vec<f64>,
+    // Scratch.
+    raw_obs: Vec<f64>,
+    last_val: Vec<f64>,
+    term_obs: Vec<f64>,
+    term_idx: Vec<usize>,
+    out: StepOutput,
+    ws_actor: Workspace,
+    ws_critic: Workspace,
+    perm: Vec<usize>,
+    mb_obs: Vec<f64>,
+    mb_act: Vec<f64>,
+    mb_logp: Vec<f64>,
+    mb_adv: Vec<f64>,
+    mb_ret: Vec<f64>,
+    d_eta: Vec<f64>,
+    d_val: Vec<f64>,
+    grad_actor: Vec<f64>,
+    grad_critic: Vec<f64>,
+    scratch_dim: Vec<f64>,
+    pub timing: Timing,
+}
+
+/// Updates needed for a budget of `episodes` episodes of `decisions` decisions.
+fn n_updates(cfg: &PpoConfig, episodes: u64, decisions: usize) -> u64 {
+    let per_update = (cfg.n_envs * cfg.rollout) as u64;
+    (episodes * decisions as u64).div_ceil(per_update).max(1)
+}
+
+impl PpoLearner {
+    pub fn new(cfg: PpoConfig, env: &Environment, seed: u64, budget: u64) -> Self {
+        let od = env.config.obs_dim();
+        let dim = env.config.dim();
+        let samples = sample_observations(env, cfg.norm_samples, rng::mix64(seed ^ rng::purpose::NORMALISER));
+        let normaliser = Normaliser::fit(&samples, od);
+        let mut init = rng::stream(seed, rng::purpose::INIT);
+        let actor = Mlp::new(
+            &[od, ACTOR_HIDDEN[0], ACTOR_HIDDEN[1], dim],
+            LastLayerInit::Uniform(cfg.actor_last_init),
+            &mut init,
+        );
+        let critic =
+            Mlp::new(&[od, CRITIC_HIDDEN[0], CRITIC_HIDDEN[1], 1], LastLayerInit::Uniform(CRITIC_LAST_INIT), &mut init);
+        let saved = Saved {
+            normaliser,
+            actor_opt: Adam::new(actor.params.len(), cfg.adam_eps),
+            critic_opt: Adam::new(critic.params.len(), cfg.adam_eps),
+            actor,
+            critic,
+            rng_policy: rng::stream(seed, rng::purpose::POLICY),
+            rng_shuffle: rng::stream(seed, rng::purpose::POLICY + 1),
+            update: 0,
+            env: env.vec_env(cfg.n_envs, AutoReset::On, seed).state(),
+        };
+        Self::assemble(cfg, env, seed, budget, saved)
+    }
+
+    pub fn restore(
+        cfg: PpoConfig,
+        env: &Environment,
+        seed: u64,
+        budget: u64,
+        saved: serde_json::Value,
+    ) -> Result<Self, String> {
+        let s: Saved = serde_json::from_value(saved).map_err(|e| e.to_string())?;
+        let (od, dim) = (env.config.obs_dim(), env.config.dim());
+        s.actor.validate()?;
+        s.critic.validate()?;
+        s.normaliser.validate(od)?;
+        if s.actor.n_in() != od || s.actor.n_out() != dim || s.critic.n_in() != od || s.critic.n_out() != 1 {
+            return Err("networks of the wrong shape for this environment".into());
+        }
+        if s.env.positions.len() != cfg.n_envs {
+            return Err("checkpoint of another number of agents".into());
+        }
+        Ok(Self::assemble(cfg, env, seed, budget, s))
+    }
+
+    fn assemble(cfg: PpoConfig, env: &Environment, seed: u64, budget: u64, s: Saved) -> Self {
+        let mut venv = env.vec_env(cfg.n_envs, AutoReset::On, seed);
+        venv.restore(&s.env);
+        let (n, od, dim) = (cfg.n_envs, venv.obs_dim(), venv.act_dim());
+        let len = n * cfg.rollout;
+        let mb_max = len.div_ceil(cfg.minibatches);
+        Self {
+            dist: Directions::for_dim(dim),
+            n_updates: n_updates(&cfg, budget, env.config.decisions),
+            t: 0,
+            seg_obs: vec![0.0; len * od],
+            seg_act: vec![0.0; len * dim],
+            seg_logp: vec![0.0; len],
+            seg_val: vec![0.0; len],
+            seg_rew: vec![0.0; len],
+            seg_done: vec![false; len],
+            seg_term_val: vec![0.0; len],
+            adv: vec![0.0; len],
+            ret: vec![0.0; len],
+            raw_obs: vec![0.0; n * od],
+            last_val: vec![0.0; n],
+            term_obs: Vec::with_capacity(n * od),
+            term_idx: Vec::with_capacity(n),
+            out: StepOutput::default(),
+            ws_actor: Workspace::default(),
+            ws_critic: Workspace::default(),
+            perm: (0..len).collect(),
+            mb_obs: vec![0.0; mb_max * od],
+            mb_act: vec![0.0; mb_max * dim],
+            mb_logp: vec![0.0; mb_max],
+            mb_adv: vec![0.0; mb_max],
+            mb_ret: vec![0.0; mb_max],
+            d_eta: vec![0.0; mb_max * dim],
+            d_val: vec![0.0; mb_max],
+            grad_actor: vec![0.0; s.actor.params.len()],
+            grad_critic: vec![0.0; s.critic.params.len()],
+            scratch_dim: vec![0.0; dim],
+            timing: Timing::default(),
+            venv,
+            normaliser: s.normaliser,
+            actor: s.actor,
+            critic: s.critic,
+            actor_opt: s.actor_opt,
+            critic_opt: s.critic_opt,
+            rng_policy: s.rng_policy,
+            rng_shuffle: s.rng_shuffle,
+            update: s.update,
+            cfg,
+        }
+    }
+
+    pub fn save(&self) -> serde_json::Value {
+        assert_eq!(self.t, 0, "PPO checkpoints are taken between updates");
+        let s = Saved {
+            normaliser: self.normaliser.clone(),
+            actor: self.actor.clone(),
+            critic: self.critic.clone(),
+            actor_opt: self.actor_opt.clone(),
+            critic_opt: self.critic_opt.clone(),
+            rng_policy: self.rng_policy.clone(),
+            rng_shuffle: self.rng_shuffle.clone(),
+            update: self.update,
+            env: self.venv.state(),
+        };
+        serde_json::to_value(s).expect("serialising a PPO learner")
+    }
+
+    pub fn at_boundary(&self) -> bool {
+        self.t == 0
+    }
+
+    pub fn agent(&self) -> Agent {
+        Agent::Actor { normaliser: self.normaliser.clone(), actor: self.actor.clone() }
+    }
+
+    /// Observations of every agent, normalised, into `out`.
+    fn observe_normalised(&mut self, out_offset: usize) {
+        self.venv.observe(&mut self.raw_obs);
+        let od = self.venv.obs_dim();
+        let n = self.cfg.n_envs;
+        let dst = &mut self.seg_obs[out_offset * od..(out_offset + n) * od];
+        self.normaliser.apply_into(&self.raw_obs, dst);
+    }
+
+    /// One decision for every agent; at the end of a segment, one update.
+    pub fn step(&mut self, finished: &mut Vec<f64>) {
+        let n = self.cfg.n_envs;
+        let od = self.venv.obs_dim();
+        let dim = self.dist.dim();
+        let base = self.t * n;
+        let clock = std::time::Instant::now();
+        self.observe_normalised(base);
+        let obs = &self.seg_obs[base * od..(base + n) * od];
+        let eta = self.actor.forward(obs, n, &mut self.ws_actor);
+        for i in 0..n {
+            let a = &mut self.seg_act[(base + i) * dim..(base + i + 1) * dim];
+            let e = &eta[i * dim..(i + 1) * dim];
+            self.dist.sample(e, &mut self.rng_policy, a);
+            self.seg_logp[base + i] = self.dist.log_prob(e, a);
+        }
+        let v = self.critic.forward(obs, n, &mut self.ws_critic);
+        self.seg_val[base..base + n].copy_from_slice(v);
+        let t_nets = clock.elapsed().as_secs_f64();
+
+        let clock = std::time::Instant::now();
+        self.venv.step(&self.seg_act[base * dim..(base + n) * dim], &mut self.out);
+        self.timing.env_s += clock.elapsed().as_secs_f64();
+
+        let clock = std::time::Instant::now();
+        self.seg_rew[base..base + n].copy_from_slice(&self.out.rewards);
+        self.seg_done[base..base + n].copy_from_slice(&self.out.dones);
+        // Values of the observations that ended episodes, in one batch.
+        self.term_idx.clear();
+        self.term_obs.clear();
+        for i in 0..n {
+            if self.out.dones[i] {
+                self.term_idx.push(i);
+                self.term_obs.extend_from_slice(&self.out.terminal_obs[i * od..(i + 1) * od]);
+                finished.push(self.out.scores[i]);
+            }
+        }
+        if !self.term_idx.is_empty() {
+            self.normaliser.apply(&mut self.term_obs);
+            let tv = self.critic.forward(&self.term_obs, self.term_idx.len(), &mut self.ws_critic);
+            for (j, &i) in self.term_idx.iter().enumerate() {
+                self.seg_term_val[base + i] = tv[j];
+            }
+        }
+        self.timing.rollout_nets_s += t_nets + clock.elapsed().as_secs_f64();
+        self.t += 1;
+        if self.t == self.cfg.rollout {
+            let clock = std::time::Instant::now();
+            self.finish_segment();
+            self.timing.update_s += clock.elapsed().as_secs_f64();
+            self.t = 0;
+        }
+    }
+
+    /// GAE over the full segment, then the clipped-surrogate epochs.
+    fn finish_segment(&mut self) {
+        let n = self.cfg.n_envs;
+        // V(o_T): the next observation of every agent, from the current critic.
+        self.venv.observe(&mut self.raw_obs);
+        self.normaliser.apply(&mut self.raw_obs);
+        let lv = self.critic.forward(&self.raw_obs, n, &mut self.ws_critic);
+        self.last_val.copy_from_slice(lv);
+        let seg = Segment {
+            n_envs: n,
+            rewards: &self.seg_rew,
+            values: &self.seg_val,
+            dones: &self.seg_done,
+            terminal_values: &self.seg_term_val,
+            last_values: &self.last_val,
+        };
+        gae(&seg, self.cfg.gamma, self.cfg.gae_lambda, &mut self.adv, &mut self.ret);
+        self.optimise();
+        self.update += 1;
+    }
+
+    fn lr_fraction(&self) -> f64 {
+        if self.cfg.anneal_lr {
+            (1.0 - self.update as f64 / self.n_updates as f64).max(0.0)
+        } else {
+            1.0
+        }
+    }
+
+    fn optimise(&mut self) {
+        let od = self.venv.obs_dim();
+        let dim = self.dist.dim();
+        let len = self.perm.len();
+        let frac = self.lr_fraction();
+        let (actor_lr, critic_lr) = (self.cfg.actor_lr * frac, self.cfg.critic_lr * frac);
+        let n_mb = self.cfg.minibatches;
+        'epochs: for _ in 0..self.cfg.epochs {
+            // Fisher–Yates from the learner's own stream.
+            for i in (1..len).rev() {
+                let j = self.rng_shuffle.random_range(0..=i);
+                self.perm.swap(i, j);
+            }
+            for mb in 0..n_mb {
+                // Minibatch sizes differ by at most one when n_mb does not divide len.
+                let (lo, hi) = (mb * len / n_mb, (mb + 1) * len / n_mb);
+                let m = hi - lo;
+                for (r, &k) in self.perm[lo..hi].iter().enumerate() {
+                    self.mb_obs[r * od..(r + 1) * od].copy_from_slice(&self.seg_obs[k * od..(k + 1) * od]);
+                    self.mb_act[r * dim..(r + 1) * dim].copy_from_slice(&self.seg_act[k * dim..(k + 1) * dim]);
+                    self.mb_logp[r] = self.seg_logp[k];
+                    self.mb_adv[r] = self.adv[k];
+                    self.mb_ret[r] = self.ret[k];
+                }
+                if self.cfg.norm_adv && m > 1 {
+                    let mean = self.mb_adv[..m].iter().sum::<f64>() / m as f64;
+                    let var = self.mb_adv[..m].iter().map(|a| (a - mean) * (a - mean)).sum::<f64>() / (m - 1) as f64;
+                    let s = var.sqrt() + 1e-8;
+                    self.mb_adv[..m].iter_mut().for_each(|a| *a = (*a - mean) / s);
+                }
+                if !self.actor_step(m, actor_lr) {
+                    break 'epochs;
+                }
+                self.critic_step(m, critic_lr);
+            }
+        }
+    }
+
+    /// One clipped-surrogate step on the first `m` minibatch rows; false when
+    /// the minibatch's approximate KL exceeds the target (nothing is applied).
+    fn actor_step(&mut self, m: usize, lr: f64) -> bool {
+        let od = self.venv.obs_dim();
+        let dim = self.dist.dim();
+        let eta = self.actor.forward(&self.mb_obs[..m * od], m, &mut self.ws_actor);
+        let (lo, hi) = (1.0 - self.cfg.clip, 1.0 + self.cfg.clip);
+        let mut kl = 0.0;
+        let inv_m = 1.0 / m as f64;
+        for r in 0..m {
+            let e = &eta[r * dim..(r + 1) * dim];
+            let a = &self.mb_act[r * dim..(r + 1) * dim];
+            let log_ratio = self.dist.log_prob(e, a) - self.mb_logp[r];
+            let ratio = log_ratio.exp();
+            // The low-variance, always-positive estimator (r − 1) − log r.
+            kl += (ratio - 1.0) - log_ratio;
+            let adv = self.mb_adv[r];
+            // The min of the two surrogates is the clipped one exactly when the
+            // ratio has left the trust region in the advantage's direction;
+            // there its gradient is zero.
+            let clipped = (adv > 0.0 && ratio > hi) || (adv < 0.0 && ratio < lo);
+            let coef = if clipped { 0.0 } else { -adv * ratio * inv_m };
+            let d = &mut self.d_eta[r * dim..(r + 1) * dim];
+            self.dist.grad_log_prob(e, a, d);
+            d.iter_mut().for_each(|x| *x *= coef);
+            if self.cfg.ent_coef > 0.0 {
+                self.dist.grad_entropy(e, &mut self.scratch_dim);
+                for (x, g) in d.iter_mut().zip(&self.scratch_dim) {
+                    *x -= self.cfg.ent_coef * g * inv_m;
+                }
+            }
+        }
+        if kl * inv_m > self.cfg.target_kl {
+            return false;
+        }
+        self.grad_actor.fill(0.0);
+        self.actor.backward(&self.d_eta[..m * dim], &mut self.ws_actor, &mut self.grad_actor);
+        clip_grad_norm(&mut self.grad_actor, self.cfg.max_grad_norm);
+        self.actor_opt.step(&mut self.actor.params, &self.grad_actor, lr);
+        true
+    }
+
+    /// One step of the critic on `½ mean (V − R)²`.
+    fn critic_step(&mut self, m: usize, lr: f64) {
+        let od = self.venv.obs_dim();
+        let v = self.critic.forward(&self.mb_obs[..m * od], m, &mut self.ws_critic);
+        let inv_m = 1.0 / m as f64;
+        for r in 0..m {
+            self.d_val[r] = (v[r] - self.mb_ret[r]) * inv_m;
+        }
+        self.grad_critic.fill(0.0);
+        self.critic.backward(&self.d_val[..m], &mut self.ws_critic, &mut self.grad_critic);
+        clip_grad_norm(&mut self.grad_critic, self.cfg.max_grad_norm);
+        self.critic_opt.step(&mut self.critic.params, &self.grad_critic, lr);
+    }
+}

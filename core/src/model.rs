@@ -1,0 +1,194 @@
+//! Saved models: a trained policy as a self-describing, versioned JSON file.
+//!
+//! Format (`"format": "rlflow-model"`, `"version": 1`):
+//!
+//! ```text
+//! {
+//!   "format": "rlflow-model", "version": 1,
+//!   "algo": "ppo" | "a2c" | "ql",
+//!   "env": { EnvConfig: name, speed, dt, decision_interval, decisions, observable, split, start },
+//!   "seed": 0, "episode": 12345,            // training seed; episodes when the snapshot was taken
+//!   "agent": {
+//!     "kind": "actor",                      // A2C and PPO
+//!     "normaliser": { "mean": [..], "std": [..] },   // per observation component
+//!     "actor": { "sizes": [obs_dim, 40, 40, dim], "params": [..] }
+//!   }
+//!   // or, for Q-learning:
+//!   "agent": { "kind": "table", "cuts": [[lo, hi], ..], "q": [..], "n_actions": 4 | 6 }
+//! }
+//! ```
+//!
+//! `params` is the actor's flat parameter vector ([`crate::nn::Mlp`]: per
+//! layer the `out × in` row-major weights, then the biases); the actor maps a
+//! normalised observation to the natural parameter `η` of its direction
+//! distribution, and the saved policy swims along the mean direction `η/|η|`.
+//! `q` is the `3^obs_dim × n_actions` row-major Q-table; the state of an
+//! observation is its tercile bins as base-3 digits, component 0 first, and
+//! action `k` is `+e_{k/2}` for even `k`, `−e_{k/2}` for odd. Floats are
+//! written so that they parse back to the same bits.
+
+use crate::dist::Directions;
+use crate::env::EnvConfig;
+use crate::nn::{Mlp, Workspace};
+use crate::normalise::{tercile_state, Normaliser};
+use crate::policy::Policy;
+use crate::train::Algo;
+
+pub const FORMAT: &str = "rlflow-model";
+pub const VERSION: u32 = 1;
+
+/// A trained agent, without its environment.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum Agent {
+    /// An actor network (A2C, PPO) and the scaler of its inputs.
+    Actor { normaliser: Normaliser, actor: Mlp },
+    /// A Q-table over tercile states (QL).
+    Table { cuts: Vec<[f64; 2]>, q: Vec<f64>, n_actions: usize },
+}
+
+/// A saved model: the agent and everything needed to run it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Model {
+    pub format: String,
+    pub version: u32,
+    pub algo: Algo,
+    pub env: EnvConfig,
+    pub seed: u64,
+    pub episode: u64,
+    pub agent: Agent,
+}
+
+/// Why a model file was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("not an rlflow model: {0}")]
+    Parse(String),
+    #[error("unsupported model {0:?} version {1} (expected {FORMAT:?} version {VERSION})")]
+    Version(String, u32),
+    #[error("invalid model: {0}")]
+    Invalid(String),
+}
+
+impl Model {
+    pub fn new(algo: Algo, env: EnvConfig, seed: u64, episode: u64, agent: Agent) -> Self {
+        Self { format: FORMAT.into(), version: VERSION, algo, env, seed, episode, agent }
+    }
+
+    pub fn to_bytes(&self) -> Vec<u8> {
+        serde_json::to_vec(self).expect("serialising a model")
+    }
+
+    /// Parse and validate a model file.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, ModelError> {
+        let m: Model = serde_json::from_slice(bytes).map_err(|e| ModelError::Parse(e.to_string()))?;
+        if m.format != FORMAT || m.version != VERSION {
+            return Err(ModelError::Version(m.format, m.version));
+        }
+        m.validate()?;
+        Ok(m)
+    }
+
+    fn validate(&self) -> Result<(), ModelError> {
+        let bad = |s: String| ModelError::Invalid(s);
+        self.env.validate().map_err(|e| bad(e.to_string()))?;
+        let (od, dim) = (self.env.obs_dim(), self.env.dim());
+        match &self.agent {
+            Agent::Actor { normaliser, actor } => {
+                if self.algo == Algo::Ql {
+                    return Err(bad("a Q-learning model holds a table, not an actor".into()));
+                }
+                actor.validate().map_err(bad)?;
+                normaliser.validate(od).map_err(bad)?;
+                if actor.n_in() != od || actor.n_out() != dim {
+                    return Err(bad(format!(
+                        "actor maps {} inputs to {} outputs; {} needs {od} to {dim}",
+                        actor.n_in(),
+                        actor.n_out(),
+                        self.env.name
+                    )));
+                }
+            }
+            Agent::Table { cuts, q, n_actions } => {
+                if self.algo != Algo::Ql {
+                    return Err(bad(format!("a {} model holds an actor, not a table", self.algo)));
+                }
+                if cuts.len() != od || *n_actions != 2 * dim || q.len() != 3usize.pow(od as u32) * n_actions {
+                    return Err(bad(format!(
+                        "Q-table shape does not fit {} ({od} observations, {dim}D)",
+                        self.env.name
+                    )));
+                }
+                if q.iter().chain(cuts.iter().flatten()).any(|x| !x.is_finite()) {
+                    return Err(bad("non-finite Q value or cut".into()));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The deterministic policy of this model (mean direction; argmax Q).
+    pub fn policy(&self) -> Box<dyn Policy> {
+        let dim = self.env.dim();
+        match &self.agent {
+            Agent::Actor { normaliser, actor } => Box::new(ActorPolicy {
+                normaliser: normaliser.clone(),
+                actor: actor.clone(),
+                dist: Directions::for_dim(dim),
+            }),
+            Agent::Table { cuts, q, n_actions } => {
+                Box::new(TablePolicy { cuts: cuts.clone(), q: q.clone(), n_actions: *n_actions, dim })
+            }
+        }
+    }
+}
+
+/// The mean direction of an actor network's distribution.
+pub struct ActorPolicy {
+    pub normaliser: Normaliser,
+    pub actor: Mlp,
+    pub dist: Directions,
+}
+
+impl Policy for ActorPolicy {
+    fn act(&self, obs: &[f64], dir: &mut [f64]) {
+        self.act_batch(obs, obs.len(), dir, dir.len());
+    }
+
+    fn act_batch(&self, obs: &[f64], obs_dim: usize, dirs: &mut [f64], act_dim: usize) {
+        assert_eq!(obs_dim, self.actor.n_in(), "observation of the wrong dimension for this model");
+        let n = obs.len() / obs_dim;
+        // One batched forward pass per call; the buffers are per call because
+        // a Policy is shared between evaluator threads (Sync, no interior state).
+        let mut x = obs.to_vec();
+        self.normaliser.apply(&mut x);
+        let mut ws = Workspace::default();
+        let eta = self.actor.forward(&x, n, &mut ws);
+        for (e, d) in eta.chunks_exact(act_dim).zip(dirs.chunks_exact_mut(act_dim)) {
+            self.dist.mean_direction(e, d);
+        }
+    }
+}
+
+/// The greedy axis action of a Q-table.
+pub struct TablePolicy {
+    pub cuts: Vec<[f64; 2]>,
+    pub q: Vec<f64>,
+    pub n_actions: usize,
+    pub dim: usize,
+}
+
+impl Policy for TablePolicy {
+    fn act(&self, obs: &[f64], dir: &mut [f64]) {
+        let s = tercile_state(&self.cuts, obs);
+        let k = crate::algo::ql::argmax(&self.q[s * self.n_actions..(s + 1) * self.n_actions]);
+        crate::algo::ql::axis_action(k, self.dim, dir);
+    }
+}
+
+/// Load a model file and give its deterministic policy.
+pub fn load_policy(bytes: &[u8]) -> Result<(Model, Box<dyn Policy>), ModelError> {
+    let m = Model::from_bytes(bytes)?;
+    let p = m.policy();
+    Ok((m, p))
+}
