@@ -8,7 +8,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use crate::flow::{Abc, Gradient, Tgv};
+use crate::flow::{Abc, Gradient, Tgv, TurbFlow};
 use crate::vecenv::{AutoReset, VecEnv, VecEnvironment};
 
 /// Errors in environment names, parameters and overrides.
@@ -437,6 +437,8 @@ impl EnvConfig {
 pub enum FlowKind {
     Tgv(Tgv),
     Abc(Abc),
+    /// The recorded turbulence; cheap to clone (it shares one mmap).
+    Turb(TurbFlow),
 }
 
 /// A validated config joined to its flow.
@@ -464,12 +466,31 @@ impl Environment {
         Ok(Self { config, flow })
     }
 
+    /// The TURB environment over a loaded dataset (see
+    /// [`crate::flow::turb::ensure_dataset`]). Every episode of `config`'s
+    /// split must lie inside the record.
+    pub fn turb(config: EnvConfig, flow: TurbFlow) -> Result<Self, EnvError> {
+        config.validate()?;
+        if config.name != EnvName::Turb {
+            return Err(EnvError::FlowUnavailable(config.name, "a TURB dataset serves only the TURB env".into()));
+        }
+        let end = config.start.last + config.episode_time();
+        if end > flow.duration() + 1e-9 {
+            return Err(EnvError::FlowUnavailable(
+                EnvName::Turb,
+                format!("episodes run to t = {end} but the record ends at t = {}", flow.duration()),
+            ));
+        }
+        Ok(Self { config, flow: FlowKind::Turb(flow) })
+    }
+
     /// A batch of `n` simulated agents. With [`AutoReset::On`] a finished
     /// episode restarts at once from a random start drawn from `seed`'s stream.
     pub fn vec_env(&self, n: usize, reset: AutoReset, seed: u64) -> Box<dyn VecEnvironment> {
         match &self.flow {
             FlowKind::Tgv(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), f.clone(), n, reset, seed)),
             FlowKind::Abc(f) => Box::new(VecEnv::<3, _>::new(self.config.clone(), f.clone(), n, reset, seed)),
+            FlowKind::Turb(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), f.clone(), n, reset, seed)),
         }
     }
 }

@@ -13,7 +13,9 @@
 //! the number of threads.
 
 pub mod algo;
+pub mod dataset;
 pub mod dist;
+pub mod dns;
 pub mod env;
 pub mod eval;
 pub mod fastmath;

@@ -13,9 +13,11 @@
 
 pub mod abc;
 pub mod tgv;
+pub mod turb;
 
 pub use abc::Abc;
 pub use tgv::Tgv;
+pub use turb::TurbFlow;
 
 /// Length of the periodic cell in every direction.
 pub const PERIOD: f64 = std::f64::consts::TAU;

@@ -1,0 +1,67 @@
+//! Pilot TURB datasets for tuning: generate (or open) a dataset with
+//! overridden parameters, print its statistics and interpolation errors, and
+//! score surfing over a τ grid with episodes starting anywhere in the record.
+//! `cargo run --release -p rlflow-core --example turb_pilot -- DIR KEY=VALUE…`
+
+use std::path::PathBuf;
+
+use rlflow_core::env::{EnvConfig, EnvName, Environment, StartTimes};
+use rlflow_core::eval::{evaluate, EvalConfig};
+use rlflow_core::flow::turb::{ensure_dataset_with, TurbDatasetConfig};
+use rlflow_core::policy::{Naive, Surfing};
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let dir = PathBuf::from(args.next().expect("DIR"));
+    let mut cfg = TurbDatasetConfig::default();
+    let mut taus = vec![0.1, 0.15, 0.2, 0.25, 0.3, 0.4];
+    let mut episodes = 1000;
+    for arg in args {
+        let (k, v) = arg.split_once('=').expect("KEY=VALUE");
+        let x: f64 = v.split(',').next().unwrap().parse().expect("number");
+        match k {
+            "n" => cfg.dns.n = x as usize,
+            "nu" => cfg.dns.hyperviscosity = x,
+            "p" => cfg.dns.hyper_order = x as u32,
+            "drag" => cfg.dns.drag = x,
+            "kmin" => cfg.dns.forcing_k_min = x,
+            "kmax" => cfg.dns.forcing_k_max = x,
+            "eps" => cfg.dns.energy_injection = x,
+            "tauf" => cfg.dns.forcing_time = x,
+            "cfl" => cfg.dns.cfl = x,
+            "seed" => cfg.dns.seed = x as u64,
+            "stored" => cfg.stored_grid = x as usize,
+            "frames" => cfg.frames = x as usize,
+            "spin" => cfg.spinup_time = x,
+            "probe_every" => cfg.probe_every = x as usize,
+            "episodes" => episodes = x as usize,
+            "taus" => taus = v.split(',').map(|t| t.parse().unwrap()).collect(),
+            _ => panic!("unknown key {k}"),
+        }
+    }
+    let flow = ensure_dataset_with(&dir, &cfg, &mut |s| eprintln!("{s}")).expect("dataset");
+    let s = flow.stats();
+    println!("{}", serde_json::to_string(&s).unwrap());
+    println!(
+        "path {} sha256 {} solver_steps {} wall {:.1}s",
+        flow.path().display(),
+        flow.sha256(),
+        flow.header().solver_steps,
+        flow.header().wall_s
+    );
+    let mut env_cfg = EnvConfig::preset(EnvName::Turb);
+    let last_start = flow.duration() - env_cfg.episode_time();
+    if last_start < 0.0 {
+        return;
+    }
+    env_cfg.start = StartTimes { first: 0.0, last: (last_start / 0.01).floor() * 0.01, step: 0.01 };
+    let env = Environment::turb(env_cfg, flow).unwrap();
+    let ec = EvalConfig { episodes, seed: 0, ..EvalConfig::default() };
+    let r = evaluate(&env, &Naive, &ec);
+    println!("naive {:.3} ± {:.3}", r.mean, r.ci95);
+    for tau in taus {
+        let p = Surfing::new(tau, env.config.observable, 2).unwrap();
+        let r = evaluate(&env, &p, &ec);
+        println!("surf tau={tau:.3} {:.3} ± {:.3}", r.mean, r.ci95);
+    }
+}
