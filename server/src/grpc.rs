@@ -1,0 +1,246 @@
+//! The gRPC services: the worker protocol (`Queue`) and a client API
+//! (`Experiments`), both over the queue, both behind the bearer token.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use rlflow_proto as pb;
+use tonic::{Request, Response, Status};
+use tracing::Instrument;
+
+use crate::auth::Token;
+use crate::queue::{self, CurvePoint, JobOptions, JobResult, Lease, Queue};
+use crate::spec::{self, Submission};
+
+/// Longest long-poll a worker may ask for.
+const MAX_LEASE_WAIT: Duration = Duration::from_secs(30);
+
+/// Largest message accepted (checkpoints and models are blobs).
+pub const MAX_MESSAGE_BYTES: usize = 256 << 20;
+
+/// What both services share.
+#[derive(Debug, Clone)]
+pub struct GrpcState {
+    pub queue: Queue,
+    pub defaults: JobOptions,
+}
+
+impl From<queue::Error> for Status {
+    fn from(e: queue::Error) -> Self {
+        match e {
+            queue::Error::LeaseLost { .. } => Status::failed_precondition(e.to_string()),
+            queue::Error::Cancelled(_) => Status::aborted(e.to_string()),
+            queue::Error::NotFound(_) => Status::not_found(e.to_string()),
+            queue::Error::Db(e) => {
+                // Database details stay in the log.
+                tracing::error!(error = %e, "database error");
+                Status::internal("internal error")
+            }
+        }
+    }
+}
+
+fn lease_of(lease: Option<pb::Lease>) -> Result<Lease, Status> {
+    let l = lease.ok_or_else(|| Status::invalid_argument("missing lease"))?;
+    Ok(Lease { job_id: l.job_id, lease_token: l.lease_token })
+}
+
+/// Reject calls without `authorization: Bearer TOKEN`.
+pub fn interceptor(token: Arc<Token>) -> impl tonic::service::Interceptor + Clone {
+    move |req: Request<()>| {
+        let given = req.metadata().get("authorization").and_then(|v| v.to_str().ok());
+        if token.accepts_header(given) {
+            Ok(req)
+        } else {
+            Err(Status::unauthenticated("missing or wrong bearer token"))
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct QueueService(pub GrpcState);
+
+#[tonic::async_trait]
+impl pb::queue_server::Queue for QueueService {
+    async fn lease(&self, req: Request<pb::LeaseRequest>) -> Result<Response<pb::LeaseResponse>, Status> {
+        let req = req.into_inner();
+        let q = &self.0.queue;
+        let deadline = tokio::time::Instant::now() + Duration::from_millis(req.wait_ms as u64).min(MAX_LEASE_WAIT);
+        loop {
+            if let Some(job) = q.lease(&req.worker_id).await? {
+                let _span =
+                    tracing::info_span!("job", job.id = job.lease.job_id, experiment.id = job.experiment_id).entered();
+                tracing::info!(worker = %req.worker_id, attempt = job.attempt, "leased");
+                let ttl = q.lease_ttl().as_millis() as u64;
+                return Ok(Response::new(pb::LeaseResponse {
+                    job: Some(pb::Job {
+                        lease: Some(pb::Lease { job_id: job.lease.job_id, lease_token: job.lease.lease_token }),
+                        experiment_id: job.experiment_id,
+                        spec: Some(pb::TrainSpec {
+                            algo: job.algo,
+                            env: job.env,
+                            seed: job.seed,
+                            episodes: job.episodes,
+                            overrides: job
+                                .overrides
+                                .into_iter()
+                                .map(|(key, value)| pb::Override { key, value })
+                                .collect(),
+                        }),
+                        options: Some(pb::TrainOptions {
+                            curve_every: job.options.curve_every,
+                            checkpoint_every: job.options.checkpoint_every,
+                            eval_episodes: job.options.eval_episodes,
+                        }),
+                        checkpoint: job
+                            .checkpoint
+                            .map(|(episodes_done, bytes)| pb::Checkpoint { episodes_done, bytes: bytes.into() }),
+                        lease_ttl_ms: ttl,
+                        attempt: job.attempt,
+                    }),
+                }));
+            }
+            let now = tokio::time::Instant::now();
+            if now >= deadline {
+                return Ok(Response::new(pb::LeaseResponse { job: None }));
+            }
+            // Submissions wake us at once; expired leases within the reaper's period.
+            q.wait_available((deadline - now).min(Duration::from_millis(500))).await;
+        }
+    }
+
+    async fn heartbeat(&self, req: Request<pb::HeartbeatRequest>) -> Result<Response<pb::HeartbeatResponse>, Status> {
+        let req = req.into_inner();
+        let lease = lease_of(req.lease)?;
+        let q = &self.0.queue;
+        let cancel = match q.heartbeat(lease, req.episodes_done).await? {
+            queue::Heartbeat::Alive => false,
+            queue::Heartbeat::Cancelled => true,
+        };
+        Ok(Response::new(pb::HeartbeatResponse { cancel, lease_ttl_ms: q.lease_ttl().as_millis() as u64 }))
+    }
+
+    async fn record(
+        &self,
+        req: Request<tonic::Streaming<pb::RecordRequest>>,
+    ) -> Result<Response<pb::RecordResponse>, Status> {
+        let mut stream = req.into_inner();
+        let q = &self.0.queue;
+        let mut ack = pb::RecordResponse::default();
+        while let Some(msg) = stream.message().await? {
+            let lease = lease_of(msg.lease)?;
+            match msg.item {
+                Some(pb::record_request::Item::Points(p)) => {
+                    let points: Vec<CurvePoint> =
+                        p.points.iter().map(|p| CurvePoint { episode: p.episode, score: p.score }).collect();
+                    q.record_points(lease, &points).await?;
+                    ack.points += points.len() as u64;
+                }
+                Some(pb::record_request::Item::Checkpoint(c)) => {
+                    q.record_checkpoint(lease, c.episodes_done, &c.bytes).await?;
+                    tracing::debug!(job.id = lease.job_id, episodes = c.episodes_done, "checkpoint stored");
+                    ack.checkpoints += 1;
+                }
+                None => return Err(Status::invalid_argument("empty record message")),
+            }
+            ack.messages += 1;
+        }
+        Ok(Response::new(ack))
+    }
+
+    async fn report(&self, req: Request<pb::ReportRequest>) -> Result<Response<pb::ReportResponse>, Status> {
+        let req = req.into_inner();
+        let lease = lease_of(req.lease)?;
+        let q = &self.0.queue;
+        let span = tracing::info_span!("job", job.id = lease.job_id);
+        async move {
+            match req.outcome {
+                Some(pb::report_request::Outcome::Success(s)) => {
+                    let r = JobResult {
+                        episodes: s.episodes,
+                        best_episode: s.best_episode,
+                        best_curve_score: s.best_curve_score,
+                        eval_mean: s.eval_mean,
+                        eval_ci95: s.eval_ci95,
+                        eval_episodes: s.eval_episodes,
+                        model: s.model.to_vec(),
+                    };
+                    q.succeed(lease, &r).await?;
+                    tracing::info!(eval_mean = s.eval_mean, eval_ci95 = s.eval_ci95, "succeeded");
+                }
+                Some(pb::report_request::Outcome::Failure(f)) => {
+                    q.fail(lease, &f.message, f.retryable).await?;
+                    tracing::warn!(error = %f.message, retryable = f.retryable, "failed");
+                }
+                Some(pb::report_request::Outcome::GiveBack(_)) => {
+                    q.give_back(lease).await?;
+                    tracing::info!("given back");
+                }
+                None => return Err(Status::invalid_argument("missing outcome")),
+            }
+            Ok(Response::new(pb::ReportResponse {}))
+        }
+        .instrument(span)
+        .await
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct ExperimentsService(pub GrpcState);
+
+fn experiment_pb(e: queue::ExperimentStatus) -> pb::Experiment {
+    pb::Experiment {
+        experiment_id: e.experiment_id,
+        algo: e.algo,
+        env: e.env,
+        jobs: e
+            .jobs
+            .into_iter()
+            .map(|j| pb::JobStatus {
+                id: j.id,
+                seed: j.seed,
+                state: j.state,
+                episodes_done: j.episodes_done,
+                episodes_total: j.episodes_total,
+                attempts: j.attempts,
+                eval_mean: j.eval_mean,
+                eval_ci95: j.eval_ci95,
+                error: j.error,
+            })
+            .collect(),
+    }
+}
+
+#[tonic::async_trait]
+impl pb::experiments_server::Experiments for ExperimentsService {
+    async fn submit(&self, req: Request<pb::SubmitRequest>) -> Result<Response<pb::SubmitResponse>, Status> {
+        let r = req.into_inner();
+        let to_i64 = |n: u64| i64::try_from(n).unwrap_or(i64::MAX);
+        let s = Submission {
+            algo: r.algo,
+            env: r.env,
+            seeds: r.seeds as i64,
+            episodes: r.episodes.map(to_i64),
+            overrides: r.overrides.into_iter().map(|o| (o.key, o.value)).collect(),
+            curve_every: r.options.map(|o| to_i64(o.curve_every)),
+            checkpoint_every: r.options.map(|o| to_i64(o.checkpoint_every)),
+            eval_episodes: r.options.map(|o| to_i64(o.eval_episodes)),
+        };
+        let e = spec::validate(&s, &self.0.defaults).map_err(|e| Status::invalid_argument(e.0))?;
+        let (experiment_id, job_ids) = self.0.queue.submit(&e).await?;
+        tracing::info!(experiment.id = experiment_id, algo = %e.algo, env = %e.env, seeds = e.seeds, "submitted");
+        Ok(Response::new(pb::SubmitResponse { experiment_id, job_ids }))
+    }
+
+    async fn get(&self, req: Request<pb::GetExperimentRequest>) -> Result<Response<pb::Experiment>, Status> {
+        let e = self.0.queue.experiment(req.into_inner().experiment_id).await?;
+        Ok(Response::new(experiment_pb(e)))
+    }
+
+    async fn cancel(&self, req: Request<pb::CancelRequest>) -> Result<Response<pb::CancelResponse>, Status> {
+        let id = req.into_inner().experiment_id;
+        let n = self.0.queue.cancel_experiment(id).await?;
+        tracing::info!(experiment.id = id, jobs = n, "cancelled");
+        Ok(Response::new(pb::CancelResponse { cancelled_jobs: n as u32 }))
+    }
+}

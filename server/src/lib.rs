@@ -1,0 +1,229 @@
+//! rlflow-server: the experiment queue behind REST and gRPC, on one port.
+//!
+//! [`start`] opens (and migrates) the SQLite database in the data directory,
+//! binds one TCP listener and serves both the REST API ([`rest::app`]) and the
+//! gRPC services ([`grpc`]) through one axum router (HTTP/1.1 and HTTP/2 on the
+//! same port: gRPC requests are routed by their `/rlflow.v1.*` paths). A
+//! reaper task returns expired leases to the queue, and `workers` in-process
+//! workers (the worker library, over loopback gRPC) train jobs.
+//!
+//! Architecture invariant: the server never trains. It stores, validates,
+//! hands out and summarises; the only science it runs is the evaluation of
+//! the analytic baselines for Table 3.
+
+pub mod auth;
+pub mod dataset;
+pub mod db;
+pub mod grpc;
+pub mod openapi;
+pub mod queue;
+pub mod rest;
+pub mod spec;
+pub mod table;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::Router;
+use rlflow_proto as pb;
+use tokio::task::JoinHandle;
+use tokio_util::sync::CancellationToken;
+use tonic::server::NamedService;
+
+use crate::auth::{Token, TokenSource};
+use crate::queue::{JobOptions, Queue};
+
+/// Everything the server can be told.
+#[derive(Debug, Clone)]
+pub struct ServerConfig {
+    pub listen: SocketAddr,
+    pub data_dir: PathBuf,
+    /// In-process workers (job slots); 0 for none.
+    pub workers: usize,
+    /// The token; `None` reads or creates `data_dir/token`.
+    pub token: Option<String>,
+    /// A lease not renewed within this goes back to the queue.
+    pub lease_ttl: Duration,
+    pub max_attempts: u32,
+    /// Reporting options of experiments that do not set them.
+    pub defaults: JobOptions,
+    /// Episodes for each baseline of Table 3.
+    pub baseline_episodes: u64,
+}
+
+impl ServerConfig {
+    pub fn new(listen: SocketAddr, data_dir: PathBuf) -> Self {
+        Self {
+            listen,
+            data_dir,
+            workers: 0,
+            token: None,
+            lease_ttl: Duration::from_secs(30),
+            max_attempts: 3,
+            defaults: JobOptions { curve_every: 100, checkpoint_every: 5000, eval_episodes: 4000 },
+            baseline_episodes: 4000,
+        }
+    }
+}
+
+/// A started server.
+#[derive(Debug)]
+pub struct RunningServer {
+    pub addr: SocketAddr,
+    pub token: String,
+    pub token_source: TokenSource,
+    pub queue: Queue,
+    stop_server: CancellationToken,
+    stop_workers: CancellationToken,
+    server: JoinHandle<std::io::Result<()>>,
+    workers: Option<JoinHandle<anyhow::Result<()>>>,
+}
+
+impl RunningServer {
+    /// The URL workers and clients use.
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// Stop: in-process workers first (they give their jobs back), then the
+    /// listener, letting requests in flight finish.
+    pub async fn shutdown(self) -> anyhow::Result<()> {
+        self.stop_workers.cancel();
+        if let Some(w) = self.workers {
+            w.await??;
+        }
+        self.stop_server.cancel();
+        self.server.await??;
+        Ok(())
+    }
+
+    /// Run until `signal` resolves, then shut down.
+    pub async fn serve_until(self, signal: impl std::future::Future<Output = ()>) -> anyhow::Result<()> {
+        signal.await;
+        tracing::info!("shutting down");
+        self.shutdown().await
+    }
+}
+
+/// Route a tonic service by its gRPC path prefix inside an axum router.
+fn grpc_route<S>(router: Router, svc: S) -> Router
+where
+    S: tower::Service<axum::http::Request<axum::body::Body>, Error = std::convert::Infallible>
+        + NamedService
+        + Clone
+        + Send
+        + Sync
+        + 'static,
+    S::Response: axum::response::IntoResponse,
+    S::Future: Send + 'static,
+{
+    router.route_service(&format!("/{}/{{*rest}}", S::NAME), svc)
+}
+
+/// Open the database, bind, and serve in the background.
+pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
+    use anyhow::Context;
+    std::fs::create_dir_all(&cfg.data_dir)
+        .with_context(|| format!("cannot create data dir {}", cfg.data_dir.display()))?;
+    let db_path = cfg.data_dir.join("rlflow.sqlite");
+    let db = db::Db::open(&db_path).await.with_context(|| format!("cannot open database {}", db_path.display()))?;
+    let queue = Queue::new(db, cfg.lease_ttl, cfg.max_attempts);
+    let (token, token_source) = Token::load_or_create(cfg.token.clone(), &cfg.data_dir)
+        .with_context(|| format!("cannot create a token in {}", cfg.data_dir.display()))?;
+    let token = Arc::new(token);
+
+    let state = rest::AppState {
+        queue: queue.clone(),
+        token: token.clone(),
+        defaults: cfg.defaults,
+        tables: table::Tables::new(cfg.baseline_episodes, cfg.data_dir.clone()),
+        data_dir: cfg.data_dir.clone(),
+    };
+    let grpc_state = grpc::GrpcState { queue: queue.clone(), defaults: cfg.defaults };
+    let queue_svc = tonic::service::interceptor::InterceptedService::new(
+        pb::queue_server::QueueServer::new(grpc::QueueService(grpc_state.clone()))
+            .max_decoding_message_size(grpc::MAX_MESSAGE_BYTES),
+        grpc::interceptor(token.clone()),
+    );
+    let experiments_svc = tonic::service::interceptor::InterceptedService::new(
+        pb::experiments_server::ExperimentsServer::new(grpc::ExperimentsService(grpc_state)),
+        grpc::interceptor(token.clone()),
+    );
+    let app = grpc_route(grpc_route(rest::app(state), queue_svc), experiments_svc);
+
+    let listener =
+        tokio::net::TcpListener::bind(cfg.listen).await.with_context(|| format!("cannot listen on {}", cfg.listen))?;
+    let addr = listener.local_addr()?;
+    let stop_server = CancellationToken::new();
+    let stop_workers = CancellationToken::new();
+
+    // The reaper: expired leases go back to the queue even when nobody leases.
+    {
+        let queue = queue.clone();
+        let stop = stop_server.clone();
+        let period = (cfg.lease_ttl / 4).max(Duration::from_millis(100));
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(period);
+            loop {
+                tokio::select! {
+                    _ = stop.cancelled() => break,
+                    _ = tick.tick() => {
+                        if let Err(e) = queue.requeue_expired(queue::now_ms()).await {
+                            tracing::error!(error = %e, "reaper failed");
+                        }
+                    }
+                }
+            }
+        });
+    }
+
+    let server = {
+        let stop = stop_server.clone();
+        tokio::spawn(async move { axum::serve(listener, app).with_graceful_shutdown(stop.cancelled_owned()).await })
+    };
+    tracing::info!(%addr, db = %db_path.display(), "listening (REST and gRPC)");
+
+    let workers = (cfg.workers > 0).then(|| {
+        let wcfg = rlflow_worker::WorkerConfig {
+            data_dir: Some(cfg.data_dir.clone()),
+            ..rlflow_worker::WorkerConfig::new(format!("http://{addr}"), token.secret().to_string(), cfg.workers)
+        };
+        tracing::info!(slots = cfg.workers, "starting in-process workers");
+        tokio::spawn(rlflow_worker::run(wcfg, stop_workers.clone()))
+    });
+
+    Ok(RunningServer {
+        addr,
+        token: token.secret().to_string(),
+        token_source,
+        queue,
+        stop_server,
+        stop_workers,
+        server,
+        workers,
+    })
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+}

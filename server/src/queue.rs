@@ -1,0 +1,722 @@
+//! The experiment queue: every SQL statement the server runs lives here.
+//!
+//! A job moves `queued → running → succeeded | failed | cancelled`. Leasing a
+//! job claims the oldest queued one in a single `UPDATE … WHERE id = (SELECT …)
+//! RETURNING`, bumps its attempt count and its lease token, and sets a lease
+//! expiry. Every later write by the worker (heartbeat, points, checkpoint,
+//! report) names `(job_id, lease_token)` and is refused unless the job is still
+//! running under that very token: a worker that lost its lease cannot write
+//! (fencing). Expired leases go back to the queue until a job has used
+//! `max_attempts` attempts; then it fails.
+
+use std::sync::Arc;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use rlflow_core::env::EnvName;
+use rlflow_core::train::Algo;
+use sqlx::{Row, SqlitePool};
+use tokio::sync::Notify;
+
+use crate::db::Db;
+
+/// Why a queue operation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(transparent)]
+    Db(#[from] sqlx::Error),
+    /// The job is no longer running under this lease token.
+    #[error("lease lost: job {job_id} is no longer held with lease token {lease_token}")]
+    LeaseLost { job_id: i64, lease_token: i64 },
+    /// The job was cancelled while the worker held it.
+    #[error("job {0} was cancelled")]
+    Cancelled(i64),
+    #[error("{0} not found")]
+    NotFound(String),
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Milliseconds since the Unix epoch.
+pub fn now_ms() -> i64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0)
+}
+
+/// How a job's run reports, fixed per experiment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct JobOptions {
+    pub curve_every: u64,
+    pub checkpoint_every: u64,
+    pub eval_episodes: u64,
+}
+
+/// A validated submission.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewExperiment {
+    pub algo: Algo,
+    pub env: EnvName,
+    pub seeds: u32,
+    pub episodes: Option<u64>,
+    /// The budget `episodes` resolves to.
+    pub episodes_total: u64,
+    pub overrides: Vec<(String, String)>,
+    pub options: JobOptions,
+}
+
+/// The credentials of a worker's write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Lease {
+    pub job_id: i64,
+    pub lease_token: i64,
+}
+
+/// A job handed to a worker, with everything it needs to run it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LeasedJob {
+    pub lease: Lease,
+    pub experiment_id: i64,
+    pub algo: String,
+    pub env: String,
+    pub seed: u64,
+    pub episodes: Option<u64>,
+    pub overrides: Vec<(String, String)>,
+    pub options: JobOptions,
+    pub attempt: u32,
+    /// `(episodes_done, bytes)` of the last checkpoint a previous attempt stored.
+    pub checkpoint: Option<(u64, Vec<u8>)>,
+}
+
+/// What a heartbeat learns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Heartbeat {
+    Alive,
+    Cancelled,
+}
+
+/// What a finished run delivers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobResult {
+    pub episodes: u64,
+    pub best_episode: u64,
+    pub best_curve_score: f64,
+    pub eval_mean: f64,
+    pub eval_ci95: f64,
+    pub eval_episodes: u64,
+    pub model: Vec<u8>,
+}
+
+/// A job as clients see it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct JobStatus {
+    pub id: i64,
+    pub experiment_id: i64,
+    pub seed: u64,
+    pub state: String,
+    pub episodes_done: u64,
+    pub episodes_total: u64,
+    pub attempts: u32,
+    pub max_attempts: u32,
+    pub error: Option<String>,
+    pub eval_mean: Option<f64>,
+    pub eval_ci95: Option<f64>,
+    pub best_episode: Option<u64>,
+}
+
+/// An experiment as clients see it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ExperimentStatus {
+    pub experiment_id: i64,
+    pub algo: String,
+    pub env: String,
+    pub seeds: u32,
+    pub episodes: u64,
+    pub overrides: Vec<(String, String)>,
+    pub options: JobOptions,
+    /// `running` while any job is queued or running, else `done`.
+    pub state: String,
+    pub created_at: i64,
+    pub jobs: Vec<JobStatus>,
+}
+
+/// A job's learning curve.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct JobCurve {
+    pub job_id: i64,
+    pub seed: u64,
+    pub points: Vec<CurvePoint>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct CurvePoint {
+    pub episode: u64,
+    pub score: f64,
+}
+
+/// One succeeded run, as Table 3 needs it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunScore {
+    pub experiment_id: i64,
+    pub job_id: i64,
+    pub seed: u64,
+    pub eval_mean: f64,
+    pub eval_ci95: f64,
+}
+
+/// A cached baseline score.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BaselineScore {
+    pub mean: f64,
+    pub ci95: f64,
+    pub tau: Option<f64>,
+}
+
+/// The queue over a database.
+#[derive(Debug, Clone)]
+pub struct Queue {
+    db: Db,
+    lease_ttl: Duration,
+    max_attempts: u32,
+    /// Woken whenever a job may have become available to lease.
+    available: Arc<Notify>,
+}
+
+impl Queue {
+    pub fn new(db: Db, lease_ttl: Duration, max_attempts: u32) -> Self {
+        assert!(max_attempts >= 1, "max_attempts must be ≥ 1");
+        Self { db, lease_ttl, max_attempts, available: Arc::new(Notify::new()) }
+    }
+
+    pub fn lease_ttl(&self) -> Duration {
+        self.lease_ttl
+    }
+
+    fn w(&self) -> &SqlitePool {
+        &self.db.write
+    }
+
+    fn r(&self) -> &SqlitePool {
+        &self.db.read
+    }
+
+    /// Wait until a job may be available, or `timeout` passes.
+    pub async fn wait_available(&self, timeout: Duration) {
+        let _ = tokio::time::timeout(timeout, self.available.notified()).await;
+    }
+
+    /// Store an experiment and its jobs (seeds `0..seeds`), all queued.
+    pub async fn submit(&self, e: &NewExperiment) -> Result<(i64, Vec<i64>)> {
+        let now = now_ms();
+        let overrides = serde_json::to_string(&e.overrides).expect("pairs of strings serialise");
+        let mut tx = self.w().begin().await?;
+        let experiment_id: i64 = sqlx::query_scalar(
+            "INSERT INTO experiments (algo, env, seeds, episodes, episodes_total, overrides,
+                                      curve_every, checkpoint_every, eval_episodes, created_at)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(e.algo.as_str())
+        .bind(e.env.as_str())
+        .bind(e.seeds as i64)
+        .bind(e.episodes.map(|n| n as i64))
+        .bind(e.episodes_total as i64)
+        .bind(overrides)
+        .bind(e.options.curve_every as i64)
+        .bind(e.options.checkpoint_every as i64)
+        .bind(e.options.eval_episodes as i64)
+        .bind(now)
+        .fetch_one(&mut *tx)
+        .await?;
+        let mut job_ids = Vec::with_capacity(e.seeds as usize);
+        for seed in 0..e.seeds {
+            let id: i64 = sqlx::query_scalar(
+                "INSERT INTO jobs (experiment_id, seed, max_attempts, created_at) VALUES (?, ?, ?, ?) RETURNING id",
+            )
+            .bind(experiment_id)
+            .bind(seed as i64)
+            .bind(self.max_attempts as i64)
+            .bind(now)
+            .fetch_one(&mut *tx)
+            .await?;
+            job_ids.push(id);
+        }
+        tx.commit().await?;
+        self.available.notify_waiters();
+        Ok((experiment_id, job_ids))
+    }
+
+    /// Put running jobs whose lease expired before `now` back in the queue,
+    /// or fail them once they used all their attempts. Returns how many.
+    pub async fn requeue_expired(&self, now: i64) -> Result<u64> {
+        let n = sqlx::query(
+            "UPDATE jobs
+             SET state = CASE WHEN attempts >= max_attempts THEN 'failed' ELSE 'queued' END,
+                 error = CASE WHEN attempts >= max_attempts
+                              THEN 'lease expired on the last of ' || max_attempts || ' attempts'
+                              ELSE error END,
+                 finished_at = CASE WHEN attempts >= max_attempts THEN ? ELSE NULL END,
+                 worker_id = NULL, lease_expires_at = NULL
+             WHERE state = 'running' AND lease_expires_at < ?",
+        )
+        .bind(now)
+        .bind(now)
+        .execute(self.w())
+        .await?
+        .rows_affected();
+        if n > 0 {
+            tracing::warn!(jobs = n, "leases expired");
+            self.available.notify_waiters();
+        }
+        Ok(n)
+    }
+
+    /// Claim the oldest queued job for `worker_id`.
+    pub async fn lease(&self, worker_id: &str) -> Result<Option<LeasedJob>> {
+        let now = now_ms();
+        self.requeue_expired(now).await?;
+        let expires = now + self.lease_ttl.as_millis() as i64;
+        let mut tx = self.w().begin().await?;
+        let row = sqlx::query(
+            "UPDATE jobs
+             SET state = 'running', attempts = attempts + 1, lease_token = lease_token + 1,
+                 lease_expires_at = ?, worker_id = ?, started_at = COALESCE(started_at, ?)
+             WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1)
+             RETURNING id, experiment_id, seed, attempts, lease_token",
+        )
+        .bind(expires)
+        .bind(worker_id)
+        .bind(now)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(row) = row else {
+            return Ok(None);
+        };
+        let job_id: i64 = row.get("id");
+        let experiment_id: i64 = row.get("experiment_id");
+        let e = sqlx::query(
+            "SELECT algo, env, episodes, overrides, curve_every, checkpoint_every, eval_episodes
+             FROM experiments WHERE id = ?",
+        )
+        .bind(experiment_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        let checkpoint = sqlx::query("SELECT episodes_done, bytes FROM checkpoints WHERE job_id = ?")
+            .bind(job_id)
+            .fetch_optional(&mut *tx)
+            .await?
+            .map(|c| (c.get::<i64, _>("episodes_done") as u64, c.get::<Vec<u8>, _>("bytes")));
+        tx.commit().await?;
+        let overrides: Vec<(String, String)> = serde_json::from_str(e.get::<&str, _>("overrides")).unwrap_or_default();
+        Ok(Some(LeasedJob {
+            lease: Lease { job_id, lease_token: row.get("lease_token") },
+            experiment_id,
+            algo: e.get("algo"),
+            env: e.get("env"),
+            seed: row.get::<i64, _>("seed") as u64,
+            episodes: e.get::<Option<i64>, _>("episodes").map(|n| n as u64),
+            overrides,
+            options: options_of(&e),
+            attempt: row.get::<i64, _>("attempts") as u32,
+            checkpoint,
+        }))
+    }
+
+    /// Why a write under `lease` was refused: cancelled or lost.
+    async fn refusal(&self, conn: &mut sqlx::SqliteConnection, lease: Lease) -> Error {
+        let state: Option<(String, i64)> = sqlx::query_as("SELECT state, lease_token FROM jobs WHERE id = ?")
+            .bind(lease.job_id)
+            .fetch_optional(conn)
+            .await
+            .unwrap_or(None);
+        match state {
+            Some((s, token)) if s == "cancelled" && token == lease.lease_token => Error::Cancelled(lease.job_id),
+            _ => Error::LeaseLost { job_id: lease.job_id, lease_token: lease.lease_token },
+        }
+    }
+
+    /// Check, inside a transaction, that `lease` still holds its job.
+    async fn check_lease(&self, conn: &mut sqlx::SqliteConnection, lease: Lease) -> Result<()> {
+        let held: Option<i64> =
+            sqlx::query_scalar("SELECT 1 FROM jobs WHERE id = ? AND lease_token = ? AND state = 'running'")
+                .bind(lease.job_id)
+                .bind(lease.lease_token)
+                .fetch_optional(&mut *conn)
+                .await?;
+        match held {
+            Some(_) => Ok(()),
+            None => Err(self.refusal(conn, lease).await),
+        }
+    }
+
+    /// Extend a lease; says whether the job was cancelled meanwhile.
+    pub async fn heartbeat(&self, lease: Lease, episodes_done: u64) -> Result<Heartbeat> {
+        let expires = now_ms() + self.lease_ttl.as_millis() as i64;
+        let mut conn = self.w().acquire().await?;
+        let n = sqlx::query(
+            "UPDATE jobs SET lease_expires_at = ?, episodes_done = MAX(episodes_done, ?)
+             WHERE id = ? AND lease_token = ? AND state = 'running'",
+        )
+        .bind(expires)
+        .bind(episodes_done as i64)
+        .bind(lease.job_id)
+        .bind(lease.lease_token)
+        .execute(&mut *conn)
+        .await?
+        .rows_affected();
+        if n == 1 {
+            return Ok(Heartbeat::Alive);
+        }
+        match self.refusal(&mut conn, lease).await {
+            Error::Cancelled(_) => Ok(Heartbeat::Cancelled),
+            e => Err(e),
+        }
+    }
+
+    /// Store curve points (idempotent per episode). Returns how many were new.
+    pub async fn record_points(&self, lease: Lease, points: &[CurvePoint]) -> Result<u64> {
+        let mut tx = self.w().begin().await?;
+        self.check_lease(&mut tx, lease).await?;
+        let mut new = 0;
+        let mut last = 0;
+        for p in points {
+            new += sqlx::query(
+                "INSERT INTO curve_points (job_id, episode, score) VALUES (?, ?, ?)
+                 ON CONFLICT (job_id, episode) DO NOTHING",
+            )
+            .bind(lease.job_id)
+            .bind(p.episode as i64)
+            .bind(finite(p.score))
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+            last = last.max(p.episode);
+        }
+        sqlx::query("UPDATE jobs SET episodes_done = MAX(episodes_done, ?) WHERE id = ?")
+            .bind(last as i64)
+            .bind(lease.job_id)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(new)
+    }
+
+    /// Keep `bytes` as the job's checkpoint unless a later one is stored.
+    pub async fn record_checkpoint(&self, lease: Lease, episodes_done: u64, bytes: &[u8]) -> Result<()> {
+        let mut tx = self.w().begin().await?;
+        self.check_lease(&mut tx, lease).await?;
+        sqlx::query(
+            "INSERT INTO checkpoints (job_id, episodes_done, bytes, created_at) VALUES (?, ?, ?, ?)
+             ON CONFLICT (job_id) DO UPDATE
+             SET episodes_done = excluded.episodes_done, bytes = excluded.bytes, created_at = excluded.created_at
+             WHERE excluded.episodes_done >= checkpoints.episodes_done",
+        )
+        .bind(lease.job_id)
+        .bind(episodes_done as i64)
+        .bind(bytes)
+        .bind(now_ms())
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Finish a job with its result and best agent.
+    pub async fn succeed(&self, lease: Lease, r: &JobResult) -> Result<()> {
+        let now = now_ms();
+        let mut tx = self.w().begin().await?;
+        self.check_lease(&mut tx, lease).await?;
+        sqlx::query(
+            "INSERT OR REPLACE INTO results (job_id, episodes, best_episode, best_curve_score, eval_mean,
+                                             eval_ci95, eval_episodes, model, created_at)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(lease.job_id)
+        .bind(r.episodes as i64)
+        .bind(r.best_episode as i64)
+        .bind(finite(r.best_curve_score))
+        .bind(finite(r.eval_mean))
+        .bind(finite(r.eval_ci95))
+        .bind(r.eval_episodes as i64)
+        .bind(&r.model)
+        .bind(now)
+        .execute(&mut *tx)
+        .await?;
+        sqlx::query(
+            "UPDATE jobs SET state = 'succeeded', finished_at = ?, episodes_done = MAX(episodes_done, ?),
+                             lease_expires_at = NULL, error = NULL
+             WHERE id = ?",
+        )
+        .bind(now)
+        .bind(r.episodes as i64)
+        .bind(lease.job_id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// A run failed. A retryable failure goes back to the queue while the
+    /// job has attempts left.
+    pub async fn fail(&self, lease: Lease, message: &str, retryable: bool) -> Result<()> {
+        let mut tx = self.w().begin().await?;
+        self.check_lease(&mut tx, lease).await?;
+        sqlx::query(
+            "UPDATE jobs
+             SET state = CASE WHEN ? AND attempts < max_attempts THEN 'queued' ELSE 'failed' END,
+                 finished_at = CASE WHEN ? AND attempts < max_attempts THEN NULL ELSE ? END,
+                 error = ?, worker_id = NULL, lease_expires_at = NULL
+             WHERE id = ?",
+        )
+        .bind(retryable)
+        .bind(retryable)
+        .bind(now_ms())
+        .bind(message)
+        .bind(lease.job_id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        self.available.notify_waiters();
+        Ok(())
+    }
+
+    /// A worker shutting down returns a job; the attempt does not count.
+    pub async fn give_back(&self, lease: Lease) -> Result<()> {
+        let mut tx = self.w().begin().await?;
+        self.check_lease(&mut tx, lease).await?;
+        sqlx::query(
+            "UPDATE jobs SET state = 'queued', attempts = MAX(attempts - 1, 0), worker_id = NULL,
+                             lease_expires_at = NULL
+             WHERE id = ?",
+        )
+        .bind(lease.job_id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        self.available.notify_waiters();
+        Ok(())
+    }
+
+    /// Cancel every unfinished job of an experiment. Running ones learn it at
+    /// their next heartbeat or write.
+    pub async fn cancel_experiment(&self, experiment_id: i64) -> Result<u64> {
+        let exists: Option<i64> = sqlx::query_scalar("SELECT id FROM experiments WHERE id = ?")
+            .bind(experiment_id)
+            .fetch_optional(self.w())
+            .await?;
+        if exists.is_none() {
+            return Err(Error::NotFound(format!("experiment {experiment_id}")));
+        }
+        let n = sqlx::query(
+            "UPDATE jobs SET state = 'cancelled', finished_at = ?, lease_expires_at = NULL
+             WHERE experiment_id = ? AND state IN ('queued', 'running')",
+        )
+        .bind(now_ms())
+        .bind(experiment_id)
+        .execute(self.w())
+        .await?
+        .rows_affected();
+        Ok(n)
+    }
+
+    // ---- reads -------------------------------------------------------------
+
+    async fn jobs_of(&self, experiment_id: i64, episodes_total: u64) -> Result<Vec<JobStatus>> {
+        let rows = sqlx::query(
+            "SELECT j.id, j.experiment_id, j.seed, j.state, j.episodes_done, j.attempts, j.max_attempts, j.error,
+                    r.eval_mean, r.eval_ci95, r.best_episode
+             FROM jobs j LEFT JOIN results r ON r.job_id = j.id
+             WHERE j.experiment_id = ? ORDER BY j.seed",
+        )
+        .bind(experiment_id)
+        .fetch_all(self.r())
+        .await?;
+        Ok(rows
+            .iter()
+            .map(|j| JobStatus {
+                id: j.get("id"),
+                experiment_id: j.get("experiment_id"),
+                seed: j.get::<i64, _>("seed") as u64,
+                state: j.get("state"),
+                episodes_done: (j.get::<i64, _>("episodes_done") as u64).min(episodes_total),
+                episodes_total,
+                attempts: j.get::<i64, _>("attempts") as u32,
+                max_attempts: j.get::<i64, _>("max_attempts") as u32,
+                error: j.get("error"),
+                eval_mean: j.get("eval_mean"),
+                eval_ci95: j.get("eval_ci95"),
+                best_episode: j.get::<Option<i64>, _>("best_episode").map(|n| n as u64),
+            })
+            .collect())
+    }
+
+    async fn experiment_of(&self, e: &sqlx::sqlite::SqliteRow) -> Result<ExperimentStatus> {
+        let id: i64 = e.get("id");
+        let episodes_total = e.get::<i64, _>("episodes_total") as u64;
+        let jobs = self.jobs_of(id, episodes_total).await?;
+        let busy = jobs.iter().any(|j| j.state == "queued" || j.state == "running");
+        Ok(ExperimentStatus {
+            experiment_id: id,
+            algo: e.get("algo"),
+            env: e.get("env"),
+            seeds: e.get::<i64, _>("seeds") as u32,
+            episodes: episodes_total,
+            overrides: serde_json::from_str(e.get::<&str, _>("overrides")).unwrap_or_default(),
+            options: options_of(e),
+            state: if busy { "running" } else { "done" }.into(),
+            created_at: e.get("created_at"),
+            jobs,
+        })
+    }
+
+    pub async fn experiment(&self, experiment_id: i64) -> Result<ExperimentStatus> {
+        let e = sqlx::query("SELECT * FROM experiments WHERE id = ?")
+            .bind(experiment_id)
+            .fetch_optional(self.r())
+            .await?
+            .ok_or_else(|| Error::NotFound(format!("experiment {experiment_id}")))?;
+        self.experiment_of(&e).await
+    }
+
+    pub async fn experiments(&self) -> Result<Vec<ExperimentStatus>> {
+        let rows = sqlx::query("SELECT * FROM experiments ORDER BY id").fetch_all(self.r()).await?;
+        let mut out = Vec::with_capacity(rows.len());
+        for e in &rows {
+            out.push(self.experiment_of(e).await?);
+        }
+        Ok(out)
+    }
+
+    pub async fn job(&self, job_id: i64) -> Result<JobStatus> {
+        let experiment_id: Option<(i64, i64)> = sqlx::query_as(
+            "SELECT e.id, e.episodes_total FROM jobs j JOIN experiments e ON e.id = j.experiment_id WHERE j.id = ?",
+        )
+        .bind(job_id)
+        .fetch_optional(self.r())
+        .await?;
+        let (experiment_id, total) = experiment_id.ok_or_else(|| Error::NotFound(format!("job {job_id}")))?;
+        let jobs = self.jobs_of(experiment_id, total as u64).await?;
+        jobs.into_iter().find(|j| j.id == job_id).ok_or_else(|| Error::NotFound(format!("job {job_id}")))
+    }
+
+    /// Every job's learning curve, episodes in increasing order.
+    pub async fn curves(&self, experiment_id: i64) -> Result<Vec<JobCurve>> {
+        let e = self.experiment(experiment_id).await?;
+        let mut out = Vec::with_capacity(e.jobs.len());
+        for j in &e.jobs {
+            let points: Vec<(i64, Option<f64>)> =
+                sqlx::query_as("SELECT episode, score FROM curve_points WHERE job_id = ? ORDER BY episode")
+                    .bind(j.id)
+                    .fetch_all(self.r())
+                    .await?;
+            out.push(JobCurve {
+                job_id: j.id,
+                seed: j.seed,
+                points: points
+                    .into_iter()
+                    .map(|(e, s)| CurvePoint { episode: e as u64, score: s.unwrap_or(f64::NAN) })
+                    .collect(),
+            });
+        }
+        Ok(out)
+    }
+
+    /// The best agent of a succeeded job.
+    pub async fn model(&self, job_id: i64) -> Result<Vec<u8>> {
+        sqlx::query_scalar("SELECT model FROM results WHERE job_id = ?")
+            .bind(job_id)
+            .fetch_optional(self.r())
+            .await?
+            .ok_or_else(|| Error::NotFound(format!("model of job {job_id}")))
+    }
+
+    /// The stored checkpoint of a job, if any: `(episodes_done, bytes)`.
+    pub async fn checkpoint(&self, job_id: i64) -> Result<Option<(u64, Vec<u8>)>> {
+        let row: Option<(i64, Vec<u8>)> =
+            sqlx::query_as("SELECT episodes_done, bytes FROM checkpoints WHERE job_id = ?")
+                .bind(job_id)
+                .fetch_optional(self.r())
+                .await?;
+        Ok(row.map(|(n, b)| (n as u64, b)))
+    }
+
+    /// Succeeded runs of `(env, algo)` from the latest experiment that has any.
+    pub async fn latest_scores(&self, env: EnvName, algo: Algo) -> Result<Vec<RunScore>> {
+        let rows: Vec<(i64, i64, i64, f64, Option<f64>)> = sqlx::query_as(
+            "SELECT j.experiment_id, j.id, j.seed, r.eval_mean, r.eval_ci95
+             FROM jobs j JOIN results r ON r.job_id = j.id
+             WHERE j.state = 'succeeded' AND r.eval_mean IS NOT NULL AND j.experiment_id = (
+                 SELECT MAX(j2.experiment_id) FROM jobs j2 JOIN experiments e ON e.id = j2.experiment_id
+                 WHERE j2.state = 'succeeded' AND e.env = ? AND e.algo = ?)
+             ORDER BY j.seed",
+        )
+        .bind(env.as_str())
+        .bind(algo.as_str())
+        .fetch_all(self.r())
+        .await?;
+        Ok(rows
+            .into_iter()
+            .map(|(experiment_id, job_id, seed, eval_mean, eval_ci95)| RunScore {
+                experiment_id,
+                job_id,
+                seed: seed as u64,
+                eval_mean,
+                eval_ci95: eval_ci95.unwrap_or(f64::NAN),
+            })
+            .collect())
+    }
+
+    pub async fn baseline(
+        &self,
+        env: EnvName,
+        policy: &str,
+        episodes: u64,
+        seed: u64,
+    ) -> Result<Option<BaselineScore>> {
+        let row: Option<(f64, f64, Option<f64>)> = sqlx::query_as(
+            "SELECT mean, ci95, tau FROM baselines WHERE env = ? AND policy = ? AND episodes = ? AND seed = ?",
+        )
+        .bind(env.as_str())
+        .bind(policy)
+        .bind(episodes as i64)
+        .bind(seed as i64)
+        .fetch_optional(self.r())
+        .await?;
+        Ok(row.map(|(mean, ci95, tau)| BaselineScore { mean, ci95, tau }))
+    }
+
+    pub async fn store_baseline(
+        &self,
+        env: EnvName,
+        policy: &str,
+        episodes: u64,
+        seed: u64,
+        score: &BaselineScore,
+    ) -> Result<()> {
+        sqlx::query(
+            "INSERT OR REPLACE INTO baselines (env, policy, tau, episodes, seed, mean, ci95) VALUES (?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(env.as_str())
+        .bind(policy)
+        .bind(score.tau)
+        .bind(episodes as i64)
+        .bind(seed as i64)
+        .bind(score.mean)
+        .bind(score.ci95)
+        .execute(self.w())
+        .await?;
+        Ok(())
+    }
+}
+
+/// SQLite stores NaN as NULL: say so explicitly.
+fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+fn options_of(e: &sqlx::sqlite::SqliteRow) -> JobOptions {
+    JobOptions {
+        curve_every: e.get::<i64, _>("curve_every") as u64,
+        checkpoint_every: e.get::<i64, _>("checkpoint_every") as u64,
+        eval_episodes: e.get::<i64, _>("eval_episodes") as u64,
+    }
+}
+
+#[cfg(test)]
+mod tests;

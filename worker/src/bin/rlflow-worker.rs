@@ -1,0 +1,57 @@
+//! `rlflow-worker`: pulls jobs from a server and trains them (see the library).
+
+use std::path::PathBuf;
+
+use clap::Parser;
+use tokio_util::sync::CancellationToken;
+
+/// Pull jobs from an rlflow server and train them.
+#[derive(Debug, Parser)]
+#[command(name = "rlflow-worker", version, about)]
+struct Args {
+    /// The server's URL.
+    #[arg(long, env = "RLFLOW_SERVER", default_value = "http://127.0.0.1:7878")]
+    server: String,
+    /// Jobs trained at once (default: the number of cores).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    slots: Option<u32>,
+    /// The server's bearer token.
+    #[arg(long, env = "RLFLOW_TOKEN", hide_env_values = true)]
+    token: String,
+    /// Where to keep datasets downloaded from the server (TURB).
+    #[arg(long, env = "RLFLOW_DATA_DIR", default_value = "data")]
+    data_dir: PathBuf,
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let a = Args::parse();
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let slots = a.slots.map_or(cores, |n| n as usize);
+    let mut cfg = rlflow_worker::WorkerConfig::new(a.server, a.token, slots);
+    cfg.data_dir = Some(a.data_dir);
+    cfg.dataset = rlflow_worker::envs::DatasetSource::Server;
+    let shutdown = CancellationToken::new();
+    let mut worker = tokio::spawn(rlflow_worker::run(cfg, shutdown.clone()));
+    tokio::select! {
+        r = &mut worker => return r?,
+        _ = signal() => tracing::info!("stopping: giving running jobs back"),
+    }
+    shutdown.cancel();
+    worker.await?
+}
+
+async fn signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term.recv() => {},
+    }
+}

@@ -1,0 +1,399 @@
+//! Running one leased job: the core trains on a blocking thread and pushes
+//! into a [`StreamSink`]; an uploader task streams what it pushes to the
+//! server; a heartbeat task keeps the lease and hears about cancellation.
+//!
+//! ```text
+//!  train (blocking thread) ──sink──▶ bounded channel ──▶ uploader ──Record stream──▶ server
+//!        ▲ Ok(false) = stop                                  heartbeat ──▶ server (cancel?)
+//!        └──────────── Control (stop reason, episodes done) ◀──┘
+//! ```
+//!
+//! The uploader keeps every message until the server confirms the stream
+//! that carried it, and resends on failure: points are idempotent per
+//! (job, episode), so nothing acknowledged is lost and nothing is duplicated.
+//! The bounded channel holds training back while the server is unreachable.
+
+use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use rlflow_core::env::Split;
+use rlflow_core::train::{self, Checkpoint, CurvePoint, TrainError, TrainSink};
+use rlflow_proto as pb;
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+use tonic::Code;
+use tracing::Instrument;
+
+use crate::convert::{self, CoreCheckpoint, IntoWire};
+use crate::{Client, Ctx};
+
+/// Flush the upload buffer at least this often.
+const FLUSH_EVERY: Duration = Duration::from_millis(500);
+/// …or when it holds this many points.
+const FLUSH_POINTS: usize = 1024;
+/// Points per Record message.
+const POINTS_PER_MESSAGE: usize = 256;
+/// Events buffered between training and the uploader.
+const CHANNEL: usize = 1024;
+
+/// Why a run stopped before its end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Stop {
+    Cancelled = 1,
+    LeaseLost = 2,
+    Shutdown = 3,
+}
+
+/// Shared by the training thread and the job's tasks.
+#[derive(Debug, Default)]
+pub struct Control {
+    stop: AtomicU8,
+    episodes_done: AtomicU64,
+}
+
+impl Control {
+    /// Record the first reason to stop; later ones do not replace it.
+    pub fn stop(&self, why: Stop) {
+        let _ = self.stop.compare_exchange(0, why as u8, Ordering::SeqCst, Ordering::SeqCst);
+    }
+
+    pub fn stopped(&self) -> Option<Stop> {
+        match self.stop.load(Ordering::SeqCst) {
+            1 => Some(Stop::Cancelled),
+            2 => Some(Stop::LeaseLost),
+            3 => Some(Stop::Shutdown),
+            _ => None,
+        }
+    }
+}
+
+/// What the training thread pushes.
+#[derive(Debug)]
+enum Event {
+    Point(pb::CurvePoint),
+    Checkpoint(pb::Checkpoint),
+}
+
+/// The uploader is gone (the job is being abandoned).
+#[derive(Debug, thiserror::Error)]
+#[error("the uploader stopped")]
+pub struct UploaderGone;
+
+/// The sink the core trains into: it forwards to the uploader and says stop
+/// once the job was cancelled, lost, or the worker is shutting down.
+#[derive(Debug)]
+pub struct StreamSink {
+    tx: mpsc::Sender<Event>,
+    control: Arc<Control>,
+}
+
+impl StreamSink {
+    fn push(&mut self, e: Event, episodes: u64) -> Result<bool, UploaderGone> {
+        self.control.episodes_done.fetch_max(episodes, Ordering::SeqCst);
+        self.tx.blocking_send(e).map_err(|_| UploaderGone)?;
+        Ok(self.control.stopped().is_none())
+    }
+}
+
+impl TrainSink for StreamSink {
+    type Error = UploaderGone;
+    fn curve_point(&mut self, p: CurvePoint) -> Result<bool, UploaderGone> {
+        self.push(Event::Point(p.into_wire()), p.episode)
+    }
+    fn checkpoint(&mut self, c: Checkpoint) -> Result<bool, UploaderGone> {
+        let n = c.episodes_done;
+        self.push(Event::Checkpoint(c.into_wire()), n)
+    }
+}
+
+fn stop_of(status: &tonic::Status) -> Option<Stop> {
+    match status.code() {
+        Code::FailedPrecondition => Some(Stop::LeaseLost),
+        Code::Aborted => Some(Stop::Cancelled),
+        _ => None,
+    }
+}
+
+/// Messages not yet confirmed by the server.
+#[derive(Debug, Default)]
+struct Pending {
+    messages: Vec<pb::RecordRequest>,
+    points: usize,
+    has_checkpoint: bool,
+}
+
+impl Pending {
+    fn push(&mut self, lease: pb::Lease, e: Event) {
+        use pb::record_request::Item;
+        match e {
+            Event::Point(p) => {
+                self.points += 1;
+                if let Some(pb::RecordRequest { item: Some(Item::Points(ps)), .. }) = self.messages.last_mut() {
+                    if ps.points.len() < POINTS_PER_MESSAGE {
+                        ps.points.push(p);
+                        return;
+                    }
+                }
+                self.messages.push(pb::RecordRequest {
+                    lease: Some(lease),
+                    item: Some(Item::Points(pb::CurvePoints { points: vec![p] })),
+                });
+            }
+            Event::Checkpoint(c) => {
+                self.has_checkpoint = true;
+                self.messages.push(pb::RecordRequest { lease: Some(lease), item: Some(Item::Checkpoint(c)) });
+            }
+        }
+    }
+
+    fn clear(&mut self) {
+        *self = Pending::default();
+    }
+}
+
+/// Stream everything the run pushes to the server; returns once the run
+/// ended (the channel closed) and everything was confirmed.
+async fn upload(
+    ctx: Arc<Ctx>,
+    mut client: Client,
+    lease: pb::Lease,
+    mut rx: mpsc::Receiver<Event>,
+    control: Arc<Control>,
+) -> Result<(), Stop> {
+    let mut pending = Pending::default();
+    let mut closed = false;
+    let mut last_flush = Instant::now();
+    loop {
+        if !closed {
+            match tokio::time::timeout(FLUSH_EVERY, rx.recv()).await {
+                Ok(Some(e)) => {
+                    pending.push(lease, e);
+                    while pending.points < FLUSH_POINTS {
+                        match rx.try_recv() {
+                            Ok(e) => pending.push(lease, e),
+                            Err(_) => break,
+                        }
+                    }
+                }
+                Ok(None) => closed = true,
+                Err(_) => {}
+            }
+        }
+        let due =
+            closed || pending.has_checkpoint || pending.points >= FLUSH_POINTS || last_flush.elapsed() >= FLUSH_EVERY;
+        if due && !pending.messages.is_empty() {
+            let mut failures = 0;
+            loop {
+                let stream = tokio_stream::iter(pending.messages.clone());
+                match client.record(stream).await {
+                    Ok(_) => break,
+                    Err(s) => {
+                        if let Some(why) = stop_of(&s) {
+                            control.stop(why);
+                            return Err(why);
+                        }
+                        if ctx.shutdown.is_cancelled() && failures >= 3 {
+                            // Shutting down with the server away: the lease
+                            // will expire and the job resume from its checkpoint.
+                            control.stop(Stop::Shutdown);
+                            return Err(Stop::Shutdown);
+                        }
+                        let wait = ctx.cfg.retry.delay(failures);
+                        tracing::warn!(error = %s.message(), code = ?s.code(), retry_in = ?wait, "upload failed");
+                        tokio::time::sleep(wait).await;
+                        failures += 1;
+                    }
+                }
+            }
+            pending.clear();
+            last_flush = Instant::now();
+        }
+        if closed && pending.messages.is_empty() {
+            return Ok(());
+        }
+    }
+}
+
+/// Renew the lease every `period` until `done`; hear about cancellation.
+async fn heartbeat(
+    mut client: Client,
+    lease: pb::Lease,
+    control: Arc<Control>,
+    period: Duration,
+    done: CancellationToken,
+) {
+    loop {
+        tokio::select! {
+            _ = done.cancelled() => return,
+            _ = tokio::time::sleep(period) => {}
+        }
+        let req =
+            pb::HeartbeatRequest { lease: Some(lease), episodes_done: control.episodes_done.load(Ordering::SeqCst) };
+        match client.heartbeat(req).await {
+            Ok(r) if r.get_ref().cancel => {
+                tracing::info!("cancelled by the server");
+                control.stop(Stop::Cancelled);
+                return;
+            }
+            Ok(_) => {}
+            Err(s) => match stop_of(&s) {
+                Some(why) => {
+                    tracing::warn!(error = %s.message(), "lease lost");
+                    control.stop(why);
+                    return;
+                }
+                None => tracing::warn!(error = %s.message(), code = ?s.code(), "heartbeat failed; retrying"),
+            },
+        }
+    }
+}
+
+/// Send a report, retrying while the server is unreachable.
+async fn report(ctx: &Ctx, client: &mut Client, lease: pb::Lease, outcome: pb::report_request::Outcome) {
+    let mut failures = 0;
+    loop {
+        let req = pb::ReportRequest { lease: Some(lease), outcome: Some(outcome.clone()) };
+        match client.report(req).await {
+            Ok(_) => return,
+            Err(s) if stop_of(&s).is_some() => {
+                tracing::warn!(error = %s.message(), "report refused");
+                return;
+            }
+            Err(s) => {
+                if ctx.shutdown.is_cancelled() && failures >= 5 {
+                    tracing::error!(error = %s.message(), "giving up on the report while shutting down");
+                    return;
+                }
+                let wait = ctx.cfg.retry.delay(failures);
+                tracing::warn!(error = %s.message(), code = ?s.code(), retry_in = ?wait, "report failed");
+                tokio::time::sleep(wait).await;
+                failures += 1;
+            }
+        }
+    }
+}
+
+fn failure(message: String, retryable: bool) -> pb::report_request::Outcome {
+    pb::report_request::Outcome::Failure(pb::Failure { message, retryable })
+}
+
+/// Train one leased job to its end (or until it is stopped) and report.
+pub async fn run(ctx: Arc<Ctx>, mut client: Client, job: pb::Job) {
+    let Some(lease) = job.lease else {
+        tracing::error!("leased job without a lease");
+        return;
+    };
+    let span = tracing::info_span!("job", job.id = lease.job_id, experiment.id = job.experiment_id);
+    run_inner(ctx, &mut client, lease, job).instrument(span).await
+}
+
+async fn run_inner(ctx: Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb::Job) {
+    let spec = match job.spec.as_ref().ok_or(convert::SpecError::Missing).and_then(convert::train_spec) {
+        Ok(s) => s,
+        Err(e) => return report(&ctx, client, lease, failure(e.to_string(), false)).await,
+    };
+    let env = match crate::envs::prepare(&ctx, spec.env, Split::Train).await {
+        Ok(env) => env,
+        Err(e) => return report(&ctx, client, lease, failure(e, false)).await,
+    };
+    let opts = convert::train_options(job.options.as_ref());
+    let resume = job.checkpoint.clone().map(|c| CoreCheckpoint::from(c).0);
+    tracing::info!(
+        algo = %spec.algo, env = %spec.env, seed = spec.seed, attempt = job.attempt,
+        resume_from = resume.as_ref().map(|c| c.episodes_done), "training"
+    );
+    let control = Arc::new(Control::default());
+    control.episodes_done.store(resume.as_ref().map_or(0, |c| c.episodes_done), Ordering::SeqCst);
+    let (tx, rx) = mpsc::channel(CHANNEL);
+    let done = CancellationToken::new();
+    let period = Duration::from_millis(job.lease_ttl_ms.max(300) / 3);
+    let hb = tokio::spawn(heartbeat(client.clone(), lease, control.clone(), period, done.clone()).in_current_span());
+    let up = tokio::spawn(upload(ctx.clone(), client.clone(), lease, rx, control.clone()).in_current_span());
+    let stopper = {
+        let (control, shutdown, done) = (control.clone(), ctx.shutdown.clone(), done.clone());
+        tokio::spawn(async move {
+            tokio::select! {
+                _ = shutdown.cancelled() => control.stop(Stop::Shutdown),
+                _ = done.cancelled() => {}
+            }
+        })
+    };
+    let started = Instant::now();
+    let trained = {
+        let control = control.clone();
+        let span = tracing::Span::current();
+        tokio::task::spawn_blocking(move || {
+            let _enter = span.enter();
+            let mut sink = StreamSink { tx, control };
+            train::train(&spec, &env, resume.as_ref(), &opts, &mut sink)
+        })
+        .await
+    };
+    let uploaded = up.await.unwrap_or(Err(Stop::LeaseLost));
+    done.cancel();
+    let _ = hb.await;
+    let _ = stopper.await;
+    let wall_s = started.elapsed().as_secs_f64();
+
+    let outcome = match trained {
+        Ok(Ok(o)) if !o.stopped && uploaded.is_ok() => {
+            tracing::info!(episodes = o.episodes, eval_mean = o.eval_mean, eval_ci95 = o.eval_ci95, wall_s, "finished");
+            pb::report_request::Outcome::Success(o.into_wire())
+        }
+        Ok(Err(TrainError::Config(m))) => failure(format!("bad spec: {m}"), false),
+        Ok(Err(TrainError::Checkpoint(m))) => failure(format!("bad checkpoint: {m}"), false),
+        Err(e) if e.is_panic() => failure(format!("training panicked: {e}"), true),
+        _ => match control.stopped().or(uploaded.err()) {
+            Some(Stop::Cancelled) => return tracing::info!("stopped: cancelled"),
+            Some(Stop::LeaseLost) => return tracing::warn!("stopped: lease lost to another worker"),
+            Some(Stop::Shutdown) if uploaded.is_ok() => {
+                tracing::info!("giving the job back");
+                pb::report_request::Outcome::GiveBack(pb::GiveBack {})
+            }
+            Some(Stop::Shutdown) => return tracing::warn!("abandoned at shutdown; its lease will expire"),
+            None => failure("training stopped without a reason".into(), true),
+        },
+    };
+    report(&ctx, client, lease, outcome).await;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lease() -> pb::Lease {
+        pb::Lease { job_id: 1, lease_token: 2 }
+    }
+
+    #[test]
+    fn pending_batches_points_and_keeps_checkpoints_in_order() {
+        let mut p = Pending::default();
+        for i in 1..=POINTS_PER_MESSAGE as u64 + 1 {
+            p.push(lease(), Event::Point(pb::CurvePoint { episode: i, score: 0.0 }));
+        }
+        p.push(lease(), Event::Checkpoint(pb::Checkpoint { episodes_done: 300, bytes: vec![1u8].into() }));
+        p.push(lease(), Event::Point(pb::CurvePoint { episode: 400, score: 0.0 }));
+        assert_eq!((p.messages.len(), p.points, p.has_checkpoint), (4, POINTS_PER_MESSAGE + 2, true));
+        use pb::record_request::Item;
+        let kinds: Vec<usize> = p
+            .messages
+            .iter()
+            .map(|m| match &m.item {
+                Some(Item::Points(ps)) => ps.points.len(),
+                _ => 0,
+            })
+            .collect();
+        assert_eq!(kinds, [POINTS_PER_MESSAGE, 1, 0, 1]);
+    }
+
+    #[test]
+    fn the_first_stop_reason_wins() {
+        let c = Control::default();
+        assert_eq!(c.stopped(), None);
+        c.stop(Stop::Cancelled);
+        c.stop(Stop::Shutdown);
+        assert_eq!(c.stopped(), Some(Stop::Cancelled));
+    }
+}

@@ -1,0 +1,170 @@
+//! rlflow-worker: leases jobs from a server over gRPC and trains them with the core.
+//!
+//! [`run`] starts one task per slot; each leases a job (long-polling the
+//! server), trains it ([`job`]), reports, and leases again. When the server
+//! is unreachable a slot waits as [`RetryPolicy`] says and tries again, so a
+//! restarted server is picked up by itself. On shutdown, running jobs stop at
+//! their next curve point, flush what they produced and are given back.
+//!
+//! Architecture invariant: this is the only crate that joins the core to the
+//! network: conversions between core and wire types live here ([`convert`]).
+
+pub mod convert;
+pub mod envs;
+pub mod job;
+pub mod retry;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use rlflow_proto as pb;
+use tokio_util::sync::CancellationToken;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Channel, Endpoint};
+
+pub use retry::RetryPolicy;
+
+/// Everything a worker can be told.
+#[derive(Debug, Clone)]
+pub struct WorkerConfig {
+    /// The server's URL, e.g. `http://127.0.0.1:7878`.
+    pub server: String,
+    pub token: String,
+    /// Jobs trained at once.
+    pub slots: usize,
+    /// Where datasets live (the server's data dir for in-process workers).
+    pub data_dir: Option<PathBuf>,
+    /// Names this worker in the server's records.
+    pub worker_id: String,
+    pub retry: RetryPolicy,
+    /// How long one lease call waits for a job.
+    pub lease_wait: Duration,
+    /// Where the TURB dataset comes from when `data_dir` lacks it.
+    pub dataset: envs::DatasetSource,
+}
+
+impl WorkerConfig {
+    pub fn new(server: String, token: String, slots: usize) -> Self {
+        let host = std::env::var("HOSTNAME").unwrap_or_else(|_| "worker".into());
+        Self {
+            server,
+            token,
+            slots,
+            data_dir: None,
+            worker_id: format!("{host}-{}", std::process::id()),
+            retry: RetryPolicy::default(),
+            lease_wait: Duration::from_secs(5),
+            dataset: envs::DatasetSource::Generate,
+        }
+    }
+}
+
+/// Adds the bearer token to every call.
+#[derive(Debug, Clone)]
+pub struct Auth(MetadataValue<Ascii>);
+
+impl Auth {
+    pub fn new(token: &str) -> Result<Self, WorkerError> {
+        let v = format!("Bearer {token}").parse().map_err(|_| WorkerError::BadToken)?;
+        Ok(Self(v))
+    }
+}
+
+impl tonic::service::Interceptor for Auth {
+    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        req.metadata_mut().insert("authorization", self.0.clone());
+        Ok(req)
+    }
+}
+
+pub type Client = pb::queue_client::QueueClient<InterceptedService<Channel, Auth>>;
+
+/// Why a worker could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    #[error("invalid server URL {0:?}")]
+    BadUrl(String),
+    #[error("the token contains characters that cannot go in a header")]
+    BadToken,
+    #[error("the server refused the token")]
+    Unauthenticated,
+}
+
+/// A client over a lazily connected channel: it connects on first use and
+/// reconnects by itself after the server restarts.
+pub fn client(server: &str, token: &str) -> Result<Client, WorkerError> {
+    let endpoint = Endpoint::from_shared(server.to_string())
+        .map_err(|_| WorkerError::BadUrl(server.to_string()))?
+        .connect_timeout(Duration::from_secs(5))
+        .tcp_nodelay(true);
+    Ok(pb::queue_client::QueueClient::with_interceptor(endpoint.connect_lazy(), Auth::new(token)?)
+        .max_decoding_message_size(256 << 20)
+        .max_encoding_message_size(256 << 20))
+}
+
+/// What every slot shares.
+#[derive(Debug)]
+pub struct Ctx {
+    pub cfg: WorkerConfig,
+    pub shutdown: CancellationToken,
+}
+
+async fn slot(ctx: Arc<Ctx>, mut client: Client, index: usize) -> Result<(), WorkerError> {
+    let worker_id = format!("{}/{index}", ctx.cfg.worker_id);
+    let mut failures = 0;
+    while !ctx.shutdown.is_cancelled() {
+        let req = pb::LeaseRequest { worker_id: worker_id.clone(), wait_ms: ctx.cfg.lease_wait.as_millis() as u32 };
+        let leased = tokio::select! {
+            r = client.lease(req) => r,
+            _ = ctx.shutdown.cancelled() => break,
+        };
+        match leased {
+            Ok(r) => {
+                if failures > 0 {
+                    tracing::info!(slot = index, "server reachable again");
+                }
+                failures = 0;
+                if let Some(job) = r.into_inner().job {
+                    job::run(ctx.clone(), client.clone(), job).await;
+                }
+            }
+            Err(s) if s.code() == tonic::Code::Unauthenticated => return Err(WorkerError::Unauthenticated),
+            Err(s) => {
+                let wait = ctx.cfg.retry.delay(failures);
+                tracing::warn!(slot = index, error = %s.message(), code = ?s.code(), retry_in = ?wait, "cannot lease");
+                failures += 1;
+                tokio::select! {
+                    _ = tokio::time::sleep(wait) => {}
+                    _ = ctx.shutdown.cancelled() => break,
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Run `cfg.slots` slots until `shutdown`, then give running jobs back.
+pub async fn run(cfg: WorkerConfig, shutdown: CancellationToken) -> anyhow::Result<()> {
+    let client = client(&cfg.server, &cfg.token)?;
+    tracing::info!(server = %cfg.server, slots = cfg.slots, worker = %cfg.worker_id, "worker started");
+    let ctx = Arc::new(Ctx { cfg, shutdown });
+    let slots: Vec<_> = (0..ctx.cfg.slots).map(|i| tokio::spawn(slot(ctx.clone(), client.clone(), i))).collect();
+    let mut first_error = None;
+    for s in slots {
+        match s.await {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                // One slot refused means all are: stop the others too.
+                ctx.shutdown.cancel();
+                first_error.get_or_insert(anyhow::Error::from(e));
+            }
+            Err(e) => {
+                first_error.get_or_insert(anyhow::Error::from(e));
+            }
+        }
+    }
+    tracing::info!("worker stopped");
+    first_error.map_or(Ok(()), Err)
+}
