@@ -6,6 +6,7 @@
 mod args;
 mod envs;
 mod eval_cmd;
+mod plot;
 
 use clap::{Parser, Subcommand};
 
@@ -29,6 +30,8 @@ enum Command {
     Eval(eval_cmd::EvalArgs),
     /// Score surfing over a list of τ and report the best (the paper's Fig. 5).
     SweepTau(eval_cmd::SweepArgs),
+    /// Draw the paper's figures as SVG and PNG files.
+    Plot(plot::PlotArgs),
 }
 
 fn main() {
@@ -53,6 +56,7 @@ fn main() {
     let result = match cli.command {
         Command::Eval(a) => eval_cmd::eval(a),
         Command::SweepTau(a) => eval_cmd::sweep_tau(a),
+        Command::Plot(a) => plot::plot(a, &cli.server),
     };
     if let Err(e) = result {
         // `{:#}` joins anyhow's context chain on one line.
