@@ -342,7 +342,7 @@ mod tests {
         };
         let c = learned_cell(&[run(0, 1.2), run(1, 1.6), run(2, 1.4)], Some(1.0), Some(1.5), 0);
         assert_eq!((c.mean, c.seeds, c.best_seed, c.job_id), (Some(1.6), Some(3), Some(1), Some(11)));
-        assert_eq!(c.iqm, Some(1.4));
+        assert!((c.iqm.unwrap() - 1.4).abs() < 1e-12);
         assert!((c.normalized.unwrap() - 1.2).abs() < 1e-12);
         assert_eq!(learned_cell(&[], None, None, 0).seeds, Some(0));
     }

@@ -1,1 +1,229 @@
+//! The queue's SQL on a fresh, migrated SQLite file.
 
+use std::time::Duration;
+
+use super::*;
+
+async fn queue(max_attempts: u32) -> (tempfile::TempDir, Queue) {
+    let dir = tempfile::tempdir().unwrap();
+    let db = Db::open(&dir.path().join("q.sqlite")).await.unwrap();
+    (dir, Queue::new(db, Duration::from_secs(60), max_attempts))
+}
+
+fn experiment(seeds: u32) -> NewExperiment {
+    NewExperiment {
+        algo: Algo::Ppo,
+        env: EnvName::Tgv,
+        seeds,
+        episodes: Some(1000),
+        episodes_total: 1000,
+        overrides: vec![("v".into(), "0.3".into())],
+        options: JobOptions { curve_every: 100, checkpoint_every: 500, eval_episodes: 10 },
+    }
+}
+
+fn points(episodes: impl IntoIterator<Item = u64>) -> Vec<CurvePoint> {
+    episodes.into_iter().map(|e| CurvePoint { episode: e, score: e as f64 / 1000.0 }).collect()
+}
+
+/// Pretend the clock moved past every lease.
+async fn expire_all(q: &Queue) -> u64 {
+    q.requeue_expired(now_ms() + 3_600_000).await.unwrap()
+}
+
+#[tokio::test]
+async fn an_experiment_expands_into_one_queued_job_per_seed() {
+    let (_d, q) = queue(3).await;
+    let (id, jobs) = q.submit(&experiment(3)).await.unwrap();
+    assert_eq!(jobs.len(), 3);
+    let e = q.experiment(id).await.unwrap();
+    assert_eq!((e.algo.as_str(), e.env.as_str(), e.state.as_str(), e.episodes), ("ppo", "TGV", "running", 1000));
+    assert_eq!(e.overrides, vec![("v".to_string(), "0.3".to_string())]);
+    let seeds: Vec<u64> = e.jobs.iter().map(|j| j.seed).collect();
+    assert_eq!(seeds, [0, 1, 2]);
+    assert!(e.jobs.iter().all(|j| j.state == "queued" && j.attempts == 0 && j.episodes_total == 1000));
+    assert_eq!(q.experiments().await.unwrap().len(), 1);
+}
+
+#[tokio::test]
+async fn leases_take_the_oldest_job_once_and_bump_attempt_and_token() {
+    let (_d, q) = queue(3).await;
+    let (_, jobs) = q.submit(&experiment(2)).await.unwrap();
+    let a = q.lease("w1").await.unwrap().unwrap();
+    let b = q.lease("w2").await.unwrap().unwrap();
+    assert_eq!((a.lease.job_id, b.lease.job_id), (jobs[0], jobs[1]));
+    assert_eq!((a.attempt, a.lease.lease_token, a.seed, a.checkpoint.clone()), (1, 1, 0, None));
+    assert_eq!(a.overrides, vec![("v".to_string(), "0.3".to_string())]);
+    assert_eq!(a.options.checkpoint_every, 500);
+    assert!(q.lease("w3").await.unwrap().is_none(), "nothing left to lease");
+    assert_eq!(q.job(jobs[0]).await.unwrap().state, "running");
+}
+
+#[tokio::test]
+async fn an_expired_lease_requeues_counts_the_attempt_and_fences_the_old_holder() {
+    let (_d, q) = queue(3).await;
+    q.submit(&experiment(1)).await.unwrap();
+    let first = q.lease("w1").await.unwrap().unwrap();
+    q.record_points(first.lease, &points([100, 200])).await.unwrap();
+    q.record_checkpoint(first.lease, 200, b"state@200").await.unwrap();
+    assert_eq!(expire_all(&q).await, 1);
+    assert_eq!(q.job(first.lease.job_id).await.unwrap().state, "queued");
+
+    let second = q.lease("w2").await.unwrap().unwrap();
+    assert_eq!((second.attempt, second.lease.lease_token), (2, 2));
+    assert_eq!(second.checkpoint, Some((200, b"state@200".to_vec())), "the new holder resumes");
+
+    // Every write of the old holder is refused.
+    let lost = |r: Result<_>| matches!(r, Err(Error::LeaseLost { .. }));
+    assert!(lost(q.record_points(first.lease, &points([300])).await.map(|_| ())));
+    assert!(lost(q.record_checkpoint(first.lease, 300, b"stale").await));
+    assert!(lost(q.heartbeat(first.lease, 300).await.map(|_| ())));
+    assert!(lost(q.succeed(first.lease, &result()).await));
+    assert!(lost(q.fail(first.lease, "x", true).await));
+    assert!(lost(q.give_back(first.lease).await));
+    assert_eq!(q.checkpoint(first.lease.job_id).await.unwrap().unwrap().1, b"state@200");
+    let curve = &q.curves(second.experiment_id).await.unwrap()[0];
+    assert_eq!(curve.points.iter().map(|p| p.episode).collect::<Vec<_>>(), [100, 200]);
+
+    // The new holder writes fine and finishes.
+    assert_eq!(q.heartbeat(second.lease, 300).await.unwrap(), Heartbeat::Alive);
+    q.succeed(second.lease, &result()).await.unwrap();
+    let j = q.job(second.lease.job_id).await.unwrap();
+    assert_eq!((j.state.as_str(), j.attempts, j.eval_mean), ("succeeded", 2, Some(1.5)));
+}
+
+#[tokio::test]
+async fn a_job_fails_when_its_last_attempt_expires() {
+    let (_d, q) = queue(2).await;
+    q.submit(&experiment(1)).await.unwrap();
+    for _ in 0..2 {
+        q.lease("w").await.unwrap().unwrap();
+        expire_all(&q).await;
+    }
+    let e = &q.experiments().await.unwrap()[0];
+    let j = &e.jobs[0];
+    assert_eq!((j.state.as_str(), j.attempts), ("failed", 2));
+    assert!(j.error.as_deref().unwrap().contains("lease expired"), "{:?}", j.error);
+    assert_eq!(e.state, "done");
+    assert!(q.lease("w").await.unwrap().is_none());
+}
+
+#[tokio::test]
+async fn curve_points_are_idempotent_per_episode() {
+    let (_d, q) = queue(3).await;
+    let (id, _) = q.submit(&experiment(1)).await.unwrap();
+    let l = q.lease("w").await.unwrap().unwrap().lease;
+    assert_eq!(q.record_points(l, &points([100, 200, 300])).await.unwrap(), 3);
+    // A resend after a lost acknowledgement, overlapping new points.
+    assert_eq!(q.record_points(l, &points([200, 300, 400])).await.unwrap(), 1);
+    let c = &q.curves(id).await.unwrap()[0];
+    assert_eq!(c.points.iter().map(|p| p.episode).collect::<Vec<_>>(), [100, 200, 300, 400]);
+    assert_eq!(q.job(l.job_id).await.unwrap().episodes_done, 400);
+}
+
+#[tokio::test]
+async fn a_later_checkpoint_replaces_an_earlier_one_but_not_the_reverse() {
+    let (_d, q) = queue(3).await;
+    q.submit(&experiment(1)).await.unwrap();
+    let l = q.lease("w").await.unwrap().unwrap().lease;
+    q.record_checkpoint(l, 500, b"five").await.unwrap();
+    q.record_checkpoint(l, 300, b"three").await.unwrap();
+    assert_eq!(q.checkpoint(l.job_id).await.unwrap(), Some((500, b"five".to_vec())));
+    q.record_checkpoint(l, 800, b"eight").await.unwrap();
+    assert_eq!(q.checkpoint(l.job_id).await.unwrap(), Some((800, b"eight".to_vec())));
+}
+
+#[tokio::test]
+async fn cancellation_reaches_the_holder_and_stops_its_writes() {
+    let (_d, q) = queue(3).await;
+    let (id, _) = q.submit(&experiment(2)).await.unwrap();
+    let l = q.lease("w").await.unwrap().unwrap().lease;
+    assert_eq!(q.cancel_experiment(id).await.unwrap(), 2);
+    assert_eq!(q.heartbeat(l, 100).await.unwrap(), Heartbeat::Cancelled);
+    assert!(matches!(q.record_points(l, &points([100])).await, Err(Error::Cancelled(_))));
+    assert!(matches!(q.succeed(l, &result()).await, Err(Error::Cancelled(_))));
+    let e = q.experiment(id).await.unwrap();
+    assert!(e.jobs.iter().all(|j| j.state == "cancelled"));
+    assert!(q.lease("w").await.unwrap().is_none());
+    assert!(matches!(q.cancel_experiment(999).await, Err(Error::NotFound(_))));
+}
+
+#[tokio::test]
+async fn giving_back_does_not_count_an_attempt_and_failures_retry_only_when_retryable() {
+    let (_d, q) = queue(3).await;
+    let (_, jobs) = q.submit(&experiment(2)).await.unwrap();
+    let l = q.lease("w").await.unwrap().unwrap().lease;
+    q.give_back(l).await.unwrap();
+    let j = q.job(jobs[0]).await.unwrap();
+    assert_eq!((j.state.as_str(), j.attempts), ("queued", 0));
+
+    let l = q.lease("w").await.unwrap().unwrap().lease;
+    q.fail(l, "worker crashed", true).await.unwrap();
+    assert_eq!(q.job(jobs[0]).await.unwrap().state, "queued");
+    let l = q.lease("w").await.unwrap().unwrap().lease;
+    assert_eq!(l.job_id, jobs[0]);
+    q.fail(l, "bad spec: unknown key", false).await.unwrap();
+    let j = q.job(jobs[0]).await.unwrap();
+    assert_eq!((j.state.as_str(), j.error.as_deref()), ("failed", Some("bad spec: unknown key")));
+}
+
+#[tokio::test]
+async fn results_models_and_table_scores_come_from_the_latest_experiment() {
+    let (_d, q) = queue(3).await;
+    let (old, _) = q.submit(&experiment(1)).await.unwrap();
+    let l = q.lease("w").await.unwrap().unwrap().lease;
+    q.succeed(l, &JobResult { eval_mean: 1.1, ..result() }).await.unwrap();
+    let (new, _) = q.submit(&experiment(2)).await.unwrap();
+    for m in [1.4, 1.6] {
+        let l = q.lease("w").await.unwrap().unwrap().lease;
+        q.succeed(l, &JobResult { eval_mean: m, eval_ci95: f64::NAN, ..result() }).await.unwrap();
+        assert_eq!(q.model(l.job_id).await.unwrap(), b"model");
+    }
+    let scores = q.latest_scores(EnvName::Tgv, Algo::Ppo).await.unwrap();
+    assert!(scores.iter().all(|s| s.experiment_id == new && s.experiment_id != old));
+    assert_eq!(scores.iter().map(|s| s.eval_mean).collect::<Vec<_>>(), [1.4, 1.6]);
+    assert!(scores[0].eval_ci95.is_nan(), "a NaN CI survives the round trip as NaN");
+    assert!(q.latest_scores(EnvName::Abc, Algo::Ppo).await.unwrap().is_empty());
+    assert!(matches!(q.model(12345).await, Err(Error::NotFound(_))));
+}
+
+#[tokio::test]
+async fn baselines_are_cached_by_env_policy_budget_and_seed() {
+    let (_d, q) = queue(3).await;
+    assert_eq!(q.baseline(EnvName::Tgv, "surf", 100, 0).await.unwrap(), None);
+    let b = BaselineScore { mean: 1.48, ci95: 0.01, tau: Some(2.0) };
+    q.store_baseline(EnvName::Tgv, "surf", 100, 0, &b).await.unwrap();
+    assert_eq!(q.baseline(EnvName::Tgv, "surf", 100, 0).await.unwrap(), Some(b));
+    assert_eq!(q.baseline(EnvName::Tgv, "surf", 200, 0).await.unwrap(), None);
+}
+
+#[tokio::test]
+async fn the_database_survives_a_reopen() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("q.sqlite");
+    let id = {
+        let q = Queue::new(Db::open(&path).await.unwrap(), Duration::from_secs(60), 3);
+        let (id, _) = q.submit(&experiment(1)).await.unwrap();
+        let l = q.lease("w").await.unwrap().unwrap().lease;
+        q.record_points(l, &points([100])).await.unwrap();
+        id
+    };
+    let q = Queue::new(Db::open(&path).await.unwrap(), Duration::from_secs(60), 3);
+    let e = q.experiment(id).await.unwrap();
+    assert_eq!((e.jobs[0].state.as_str(), e.jobs[0].episodes_done), ("running", 100));
+    let mode: String = sqlx::query_scalar("PRAGMA journal_mode").fetch_one(&q.db.read).await.unwrap();
+    let fks: i64 = sqlx::query_scalar("PRAGMA foreign_keys").fetch_one(&q.db.read).await.unwrap();
+    assert_eq!((mode.as_str(), fks), ("wal", 1));
+}
+
+fn result() -> JobResult {
+    JobResult {
+        episodes: 1000,
+        best_episode: 900,
+        best_curve_score: 1.4,
+        eval_mean: 1.5,
+        eval_ci95: 0.02,
+        eval_episodes: 10,
+        model: b"model".to_vec(),
+    }
+}

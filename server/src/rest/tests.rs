@@ -1,1 +1,225 @@
+//! The REST app through `oneshot`: no port, a fresh database per test.
 
+use std::time::Duration;
+
+use axum::body::Body;
+use axum::http::{header, Request, StatusCode};
+use serde_json::{json, Value};
+use tower::ServiceExt;
+
+use super::*;
+use crate::db::Db;
+use rlflow_core::env::EnvName;
+
+const TOKEN: &str = "test-token";
+
+async fn state() -> (tempfile::TempDir, AppState) {
+    let dir = tempfile::tempdir().unwrap();
+    let db = Db::open(&dir.path().join("r.sqlite")).await.unwrap();
+    let st = AppState {
+        queue: Queue::new(db, Duration::from_secs(60), 3),
+        token: Arc::new(Token::new(TOKEN)),
+        defaults: JobOptions { curve_every: 100, checkpoint_every: 5000, eval_episodes: 100 },
+        tables: Tables::new(64, dir.path().to_path_buf()),
+        data_dir: dir.path().to_path_buf(),
+    };
+    (dir, st)
+}
+
+/// Send one request; returns the status and the body as JSON (or a string).
+async fn send(st: &AppState, method: &str, uri: &str, body: Option<&str>, token: Option<&str>) -> (StatusCode, Value) {
+    let mut req = Request::builder().method(method).uri(uri);
+    if let Some(t) = token {
+        req = req.header(header::AUTHORIZATION, format!("Bearer {t}"));
+    }
+    let req = match body {
+        Some(b) => req.header(header::CONTENT_TYPE, "application/json").body(Body::from(b.to_string())),
+        None => req.body(Body::empty()),
+    }
+    .unwrap();
+    let resp = app(st.clone()).oneshot(req).await.unwrap();
+    let status = resp.status();
+    let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+    let v = serde_json::from_slice(&bytes).unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&bytes).into()));
+    (status, v)
+}
+
+async fn submit(st: &AppState, body: &str) -> (StatusCode, Value) {
+    send(st, "POST", "/api/v1/experiments", Some(body), Some(TOKEN)).await
+}
+
+/// A refused body: its status and a JSON message containing `expect`.
+async fn check_refused(st: &AppState, body: &str, status: StatusCode, expect: &str) {
+    let (s, v) = submit(st, body).await;
+    assert_eq!(s, status, "{body} → {v}");
+    let msg = v["error"].as_str().unwrap_or_else(|| panic!("no JSON error for {body}: {v}"));
+    assert!(msg.contains(expect), "{body} → {msg:?} should contain {expect:?}");
+}
+
+#[tokio::test]
+async fn health_and_openapi_answer() {
+    let (_d, st) = state().await;
+    assert_eq!(send(&st, "GET", "/api/v1/health", None, None).await, (StatusCode::OK, json!({"status": "ok"})));
+    let (s, doc) = send(&st, "GET", "/api/v1/openapi.json", None, None).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(doc["openapi"], "3.1.0");
+    for p in ["/api/v1/experiments", "/api/v1/experiments/{id}/curves", "/api/v1/table", "/api/v1/jobs/{id}/model"] {
+        assert!(doc["paths"][p].is_object(), "{p} missing from the OpenAPI document");
+    }
+    let (s, v) = send(&st, "GET", "/nope", None, None).await;
+    assert_eq!((s, v["error"].as_str()), (StatusCode::NOT_FOUND, Some("path /nope not found")));
+}
+
+#[tokio::test]
+async fn writes_need_the_token() {
+    let (_d, st) = state().await;
+    let body = r#"{"algo":"ppo","env":"TGV","seeds":1}"#;
+    for token in [None, Some("wrong")] {
+        let (s, v) = send(&st, "POST", "/api/v1/experiments", Some(body), token).await;
+        assert_eq!((s, v["error"].as_str()), (StatusCode::UNAUTHORIZED, Some("missing or wrong bearer token")));
+        let (s, _) = send(&st, "POST", "/api/v1/experiments/1/cancel", None, token).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED);
+    }
+    // Even a bad body answers 401 first: nothing is parsed without the token.
+    let (s, _) = send(&st, "POST", "/api/v1/experiments", Some("{not json"), None).await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED);
+    assert!(st.queue.experiments().await.unwrap().is_empty());
+}
+
+#[tokio::test]
+async fn bad_bodies_answer_with_a_message() {
+    let (_d, st) = state().await;
+    let bad = StatusCode::UNPROCESSABLE_ENTITY;
+    check_refused(&st, r#"{"algo":"ppo","env":"TGW","seeds":1}"#, bad, r#"unknown env "TGW""#).await;
+    check_refused(&st, r#"{"algo":"dqn","env":"TGV","seeds":1}"#, bad, r#"unknown algorithm "dqn""#).await;
+    check_refused(&st, r#"{"algo":"ppo","env":"TGV","seeds":0}"#, bad, "seeds = 0 is not allowed").await;
+    check_refused(&st, r#"{"algo":"ppo","env":"TGV","seeds":1000000000}"#, bad, "seeds = 1000000000").await;
+    check_refused(&st, r#"{"algo":"ppo","env":"TGV","seeds":-1}"#, bad, "seeds = -1").await;
+    check_refused(&st, r#"{"algo":"ppo","env":"TGV","seeds":1,"episodes":0}"#, bad, "episodes = 0").await;
+    check_refused(&st, r#"{"algo":"ppo","env":"TGV","seeds":1,"overrides":["gamma"]}"#, bad, "KEY=VALUE").await;
+    check_refused(&st, r#"{"algo":"ppo","env":"TGV","seeds":1,"overrides":{"speeed":1}}"#, bad, "speeed").await;
+    check_refused(&st, r#"{"algo":"ppo","env":"TGV","seeds":1,"colour":"red"}"#, bad, "colour").await;
+    check_refused(&st, r#"{"algo":"ppo","env":"TGV"}"#, bad, "seeds").await;
+    check_refused(&st, r#"{"algo":"ppo","env":"TGV","seeds":"two"}"#, bad, "seeds").await;
+    check_refused(&st, "{not json", StatusCode::BAD_REQUEST, "").await;
+    check_refused(&st, "", StatusCode::BAD_REQUEST, "").await;
+    let huge = format!(r#"{{"algo":"ppo","env":"TGV","seeds":1,"pad":"{}"}}"#, "x".repeat(MAX_BODY_BYTES));
+    check_refused(&st, &huge, StatusCode::PAYLOAD_TOO_LARGE, "too large").await;
+    // Without a JSON content type.
+    let req = Request::post("/api/v1/experiments")
+        .header(header::AUTHORIZATION, format!("Bearer {TOKEN}"))
+        .body(Body::from(r#"{"algo":"ppo","env":"TGV","seeds":1}"#))
+        .unwrap();
+    let resp = app(st.clone()).oneshot(req).await.unwrap();
+    assert_eq!(resp.status(), StatusCode::UNSUPPORTED_MEDIA_TYPE);
+    assert!(st.queue.experiments().await.unwrap().is_empty(), "nothing bad was stored");
+    let (s, v) = send(&st, "GET", "/api/v1/experiments/abc", None, None).await;
+    assert_eq!((s, v["error"].as_str()), (StatusCode::BAD_REQUEST, Some(r#"experiment id "abc" is not an integer"#)));
+}
+
+#[tokio::test]
+async fn submit_status_curves_and_cancel() {
+    let (_d, st) = state().await;
+    let (s, v) = submit(
+        &st,
+        r#"{"algo":"PPO","env":"tgv","seeds":2,"episodes":500,"overrides":["v=0.3"],"checkpoint_every":100}"#,
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let id = v["experiment_id"].as_i64().unwrap();
+    assert_eq!(v["jobs"].as_array().unwrap().len(), 2);
+
+    let (s, e) = send(&st, "GET", &format!("/api/v1/experiments/{id}"), None, None).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!((e["algo"].as_str(), e["env"].as_str(), e["episodes"].as_u64()), (Some("ppo"), Some("TGV"), Some(500)));
+    assert_eq!(e["options"]["checkpoint_every"], 100);
+    for j in e["jobs"].as_array().unwrap() {
+        assert_eq!(
+            (j["state"].as_str(), j["episodes_done"].as_u64(), j["attempts"].as_u64()),
+            (Some("queued"), Some(0), Some(0))
+        );
+        assert_eq!(j["episodes_total"], 500);
+    }
+
+    // A worker's progress shows in the curves.
+    let leased = st.queue.lease("w").await.unwrap().unwrap();
+    st.queue.record_points(leased.lease, &[queue::CurvePoint { episode: 100, score: 1.25 }]).await.unwrap();
+    let (_, c) = send(&st, "GET", &format!("/api/v1/experiments/{id}/curves"), None, None).await;
+    assert_eq!(c["jobs"][0]["points"], json!([{"episode": 100, "score": 1.25}]));
+    assert_eq!(c["jobs"][1]["points"], json!([]));
+
+    let (s, list) = send(&st, "GET", "/api/v1/experiments", None, None).await;
+    assert_eq!((s, list["experiments"].as_array().unwrap().len()), (StatusCode::OK, 1));
+
+    let (s, v) = send(&st, "POST", &format!("/api/v1/experiments/{id}/cancel"), None, Some(TOKEN)).await;
+    assert_eq!((s, v["cancelled_jobs"].as_u64()), (StatusCode::OK, Some(2)));
+    let (_, e) = send(&st, "GET", &format!("/api/v1/experiments/{id}"), None, None).await;
+    assert!(e["jobs"].as_array().unwrap().iter().all(|j| j["state"] == "cancelled"));
+    assert_eq!(e["state"], "done");
+
+    let (s, _) = send(&st, "GET", "/api/v1/experiments/999", None, None).await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    let (s, v) = send(&st, "GET", &format!("/api/v1/jobs/{}/model", leased.lease.job_id), None, None).await;
+    assert_eq!((s, v["error"].as_str().unwrap().contains("model")), (StatusCode::NOT_FOUND, true));
+}
+
+#[tokio::test]
+async fn the_table_has_every_env_and_column_with_baselines_computed_by_the_server() {
+    let (_d, st) = state().await;
+    // One finished PPO run on TGV.
+    st.queue
+        .submit(
+            &spec::validate(
+                &Submission {
+                    algo: "ppo".into(),
+                    env: "TGV".into(),
+                    seeds: 1,
+                    episodes: Some(100),
+                    ..Default::default()
+                },
+                &st.defaults,
+            )
+            .unwrap(),
+        )
+        .await
+        .unwrap();
+    let l = st.queue.lease("w").await.unwrap().unwrap().lease;
+    let r = queue::JobResult {
+        episodes: 100,
+        best_episode: 100,
+        best_curve_score: 1.5,
+        eval_mean: 1.6,
+        eval_ci95: 0.01,
+        eval_episodes: 100,
+        model: vec![1, 2, 3],
+    };
+    st.queue.succeed(l, &r).await.unwrap();
+    let (s, t) = send(&st, "GET", "/api/v1/table", None, None).await;
+    assert_eq!(s, StatusCode::OK, "{t}");
+    let rows = t["rows"].as_array().unwrap();
+    assert_eq!(rows.iter().map(|r| r["env"].as_str().unwrap()).collect::<Vec<_>>(), ["TGV", "ABC", "TURB"]);
+    for r in rows {
+        for c in crate::table::COLUMNS {
+            let cell = &r[c];
+            assert!(
+                cell.get("mean").is_some() && cell.get("ci95").is_some() && cell.get("seeds").is_some(),
+                "{c}: {cell}"
+            );
+        }
+    }
+    let tgv = &rows[0];
+    assert_eq!((tgv["ppo"]["mean"].as_f64(), tgv["ppo"]["seeds"].as_u64()), (Some(1.6), Some(1)));
+    assert_eq!(tgv["a2c"]["seeds"], 0);
+    let (naive, surf) = (tgv["naive"]["mean"].as_f64().unwrap(), tgv["surf"]["mean"].as_f64().unwrap());
+    assert!((naive - 1.0).abs() < 0.1 && surf > 1.3, "naive {naive}, surf {surf}");
+    assert_eq!(tgv["naive"]["normalized"], 0.0);
+    assert_eq!(tgv["surf"]["normalized"], 1.0);
+    assert!(rows[1]["surf"]["mean"].as_f64().unwrap() > 1.5, "ABC surfing beats naive");
+    // Cached: the second table reads the baselines from the database.
+    assert!(st.queue.baseline(EnvName::Tgv, "surf", 64, 0).await.unwrap().is_some());
+    let (_, again) = send(&st, "GET", "/api/v1/table", None, None).await;
+    assert_eq!(again["rows"][0]["surf"], tgv["surf"]);
+    let (s, m) = send(&st, "GET", &format!("/api/v1/jobs/{}/model", l.job_id), None, None).await;
+    assert_eq!(s, StatusCode::OK);
+    let _ = m;
+}
