@@ -1,7 +1,10 @@
 //! Building an environment from command-line choices: preset, split, overrides.
 
+use std::path::{Path, PathBuf};
+
 use anyhow::{Context, Result};
 use rlflow_core::env::{EnvConfig, EnvName, Environment, Split};
+use rlflow_core::flow::turb;
 
 /// What every command that simulates needs to know about its environment.
 #[derive(Debug, Clone, clap::Args)]
@@ -15,6 +18,10 @@ pub struct EnvArgs {
     /// Override an environment parameter (v, dt, decision_interval, decisions, observable).
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = crate::args::key_value)]
     pub set: Vec<(String, String)>,
+    /// Where the TURB dataset lives (default: the per-user data directory);
+    /// generated there on first use.
+    #[arg(long)]
+    pub data_dir: Option<PathBuf>,
 }
 
 /// The config for `name` with the command line's changes, validated.
@@ -31,8 +38,22 @@ pub fn env_config(name: EnvName, args: &EnvArgs, default_split: Split) -> Result
     Ok(cfg)
 }
 
-/// The environment for `cfg`, loading any data its flow needs.
+/// The environment for `cfg`, loading any data its flow needs from the
+/// default data directory.
+#[allow(dead_code)] // for commands without a --data-dir flag
 pub fn build(cfg: EnvConfig) -> Result<Environment> {
+    build_in(cfg, None)
+}
+
+/// The environment for `cfg`; TURB's dataset comes from `data_dir` (default:
+/// the per-user data directory) and is generated there if missing.
+pub fn build_in(cfg: EnvConfig, data_dir: Option<&Path>) -> Result<Environment> {
     let name = cfg.name;
+    if name == EnvName::Turb {
+        let dir = crate::flow_cmd::data_dir(data_dir);
+        let cfg_ds = turb::TurbDatasetConfig::default();
+        let flow = turb::ensure_dataset_with(&dir, &cfg_ds, &mut |line| eprintln!("{line}"))?;
+        return Environment::turb(cfg, flow).with_context(|| format!("cannot build {name}"));
+    }
     Environment::analytic(cfg).with_context(|| format!("cannot build {name}"))
 }

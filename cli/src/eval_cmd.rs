@@ -37,7 +37,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
     let tau = a.tau.unwrap_or(a.env.tau_star());
     let policy = baseline(name, tau, cfg.observable, cfg.dim())?;
-    let env = envs::build(cfg)?;
+    let env = envs::build_in(cfg, a.env_args.data_dir.as_deref())?;
     let started = Instant::now();
     let r =
         evaluate(&env, policy.as_ref(), &EvalConfig { episodes: a.episodes, seed: a.seed, ..EvalConfig::default() });
@@ -89,7 +89,7 @@ fn parabola_vertex(x: [f64; 3], y: [f64; 3]) -> Option<f64> {
 
 pub fn sweep_tau(a: SweepArgs) -> Result<()> {
     let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
-    let env = envs::build(cfg)?;
+    let env = envs::build_in(cfg, a.env_args.data_dir.as_deref())?;
     let mut taus = a.taus.0.clone();
     taus.sort_by(f64::total_cmp);
     taus.dedup();

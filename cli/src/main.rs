@@ -6,6 +6,7 @@
 mod args;
 mod envs;
 mod eval_cmd;
+mod flow_cmd;
 mod plot;
 
 use clap::{Parser, Subcommand};
@@ -32,6 +33,8 @@ enum Command {
     SweepTau(eval_cmd::SweepArgs),
     /// Draw the paper's figures as SVG and PNG files.
     Plot(plot::PlotArgs),
+    /// The TURB dataset: generate, stats, verify.
+    Flow(flow_cmd::FlowArgs),
 }
 
 fn main() {
@@ -57,6 +60,7 @@ fn main() {
         Command::Eval(a) => eval_cmd::eval(a),
         Command::SweepTau(a) => eval_cmd::sweep_tau(a),
         Command::Plot(a) => plot::plot(a, &cli.server),
+        Command::Flow(a) => flow_cmd::run(a),
     };
     if let Err(e) = result {
         // `{:#}` joins anyhow's context chain on one line.

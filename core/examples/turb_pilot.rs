@@ -30,7 +30,6 @@ fn main() {
             "tauf" => cfg.dns.forcing_time = x,
             "cfl" => cfg.dns.cfl = x,
             "seed" => cfg.dns.seed = x as u64,
-            "stored" => cfg.stored_grid = x as usize,
             "frames" => cfg.frames = x as usize,
             "spin" => cfg.spinup_time = x,
             "probe_every" => cfg.probe_every = x as usize,

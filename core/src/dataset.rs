@@ -10,7 +10,8 @@
 //!                     the data
 //! [128, 4096)         zero padding, so that the data is page-aligned for mmap
 //! [4096, 4096 + D)    data: frames × grid × grid points × `fields` f32 values,
-//!                     frame-major, then z row, then x, fields interleaved per point
+//!                     frame-major, then z row, then x, fields interleaved per
+//!                     point (one field, the stream function ψ, in version 1)
 //! [4096 + D, end)     header: JSON ([`Header`]): grid, dt, frames, solver
 //!                     parameters, seed, field names, statistics, probes
 //! ```
@@ -46,8 +47,9 @@ pub const FORMAT_VERSION: u32 = 1;
 /// Offset of the data: one page, so that f32 frames are aligned in the mmap.
 pub const DATA_OFFSET: u64 = 4096;
 const PREFIX_LEN: usize = 128;
-/// Names of the stored fields, in their interleaved order.
-pub const FIELDS: [&str; 5] = ["u_x", "u_z", "dx_u_x", "dx_u_z", "dz_u_x"];
+/// Names of the stored fields, in their interleaved order: the stream
+/// function alone (see [`crate::flow::turb`] for why).
+pub const FIELDS: [&str; 1] = ["psi"];
 
 /// Why a dataset cannot be used.
 #[derive(Debug, thiserror::Error)]
@@ -403,7 +405,7 @@ pub fn check_cheap(path: &Path) -> Result<Checked, DatasetError> {
     if header.fields.len() != p.fields as usize || header.fields != FIELDS {
         return bad(format!("fields {:?}, expected {:?}", header.fields, FIELDS));
     }
-    if header.frames < 2 || header.grid < 4 || !(header.frame_dt > 0.0) {
+    if header.frames < 2 || header.grid < 4 || header.frame_dt.is_nan() || header.frame_dt <= 0.0 {
         return bad(format!("{} frames of {}² points every {}", header.frames, header.grid, header.frame_dt));
     }
     if header.data_len() != p.data_len {
@@ -495,13 +497,19 @@ pub(crate) mod testing {
         }
     }
 
-    /// A dataset whose value `c` at point `p` of frame `f` is `f + p/1000 + c/10`.
+    /// A dataset with `ψ = (1 + f) sin z + 0.5 cos x` in frame `f`, so that
+    /// `u_x = (1 + f) cos z` and `u_z = 0.5 sin x`.
     pub fn write_small(path: &Path, grid: usize, frames: usize) -> String {
         let h = header(grid, frames);
         let mut w = Writer::create(path, h.frame_len()).unwrap();
+        let step = std::f64::consts::TAU / grid as f64;
         for f in 0..frames {
-            let frame: Vec<f32> =
-                (0..h.frame_len()).map(|i| f as f32 + (i / 5) as f32 / 1000.0 + (i % 5) as f32 / 10.0).collect();
+            let frame: Vec<f32> = (0..h.frame_len())
+                .map(|p| {
+                    let (x, z) = ((p % grid) as f64 * step, (p / grid) as f64 * step);
+                    ((1.0 + f as f64) * z.sin() + 0.5 * x.cos()) as f32
+                })
+                .collect();
             w.push_frame(&frame).unwrap();
         }
         w.finish(h).unwrap()

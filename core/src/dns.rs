@@ -73,13 +73,13 @@ impl Default for DnsConfig {
     fn default() -> Self {
         Self {
             n: 256,
-            hyperviscosity: 1.78e-14,
+            hyperviscosity: 1.81e-14,
             hyper_order: 4,
-            drag: 0.89,
+            drag: 0.906,
             forcing_k_min: 2.0,
             forcing_k_max: 3.0,
-            energy_injection: 14.1,
-            forcing_time: 0.112,
+            energy_injection: 14.87,
+            forcing_time: 0.110,
             cfl: 0.8,
             seed: 0,
         }
@@ -294,7 +294,7 @@ impl Dns {
 
     /// A simulation with zero initial vorticity; set it with [`Self::set_vorticity`].
     pub fn unforced(cfg: DnsConfig) -> Self {
-        assert!(cfg.n >= 8 && cfg.n % 2 == 0, "grid size {} must be even and ≥ 8", cfg.n);
+        assert!(cfg.n >= 8 && cfg.n.is_multiple_of(2), "grid size {} must be even and ≥ 8", cfg.n);
         assert!(cfg.cfl > 0.0 && cfg.forcing_time > 0.0, "cfl and forcing_time must be > 0");
         let n = cfg.n;
         let grid = Grid::new(n);
@@ -582,6 +582,16 @@ impl Dns {
         out
     }
 
+    /// The stream function `ψ` on the grid (row-major `[z][x]`): the one field
+    /// from which the velocity and its gradient follow by differentiation.
+    pub fn stream_function(&mut self) -> Vec<f64> {
+        for i in 0..self.omega.len() {
+            self.buf_a[i] = self.omega[i] * self.grid.inv_k2[i];
+        }
+        self.fft.inverse(&mut self.buf_a, &mut self.buf_c);
+        self.buf_c.iter().map(|c| c.re).collect()
+    }
+
     /// Exact spectral evaluation of the five fields at the point `(x, z)`:
     /// the truth against which interpolation from stored frames is measured.
     pub fn evaluate(&self, x: f64, z: f64) -> PointFields {
@@ -684,11 +694,14 @@ mod tests {
             let dzux = -4.0 * a.sin() - 0.3 * b.cos();
             [ux, uz, dxux, dxuz, dzux]
         };
+        let psi = dns.stream_function();
         for (i, x, z) in grid_points(n) {
             let e = exact(x, z);
             for c in 0..5 {
                 assert!((f[c][i] - e[c]).abs() < 1e-12, "field {c} at ({x}, {z}): {} vs {}", f[c][i], e[c]);
             }
+            let expect_psi = (x + 2.0 * z).sin() + 0.3 * (3.0 * x - z).cos();
+            assert!((psi[i] - expect_psi).abs() < 1e-12, "ψ at ({x}, {z}): {} vs {expect_psi}", psi[i]);
         }
         // Off-grid, the exact spectral sum must agree too.
         for (x, z) in [(0.123, 4.56), (3.3, 0.7), (6.0, 6.2)] {

@@ -5,15 +5,17 @@
 //! What is stored, and why: 5000 frames of one f32 field at 256² already take
 //! 1.3 GB, so the five fields the agent needs (`u_x, u_z, ∂x u_x, ∂x u_z,
 //! ∂z u_x`; `∂z u_z = −∂x u_x`) cannot all be stored at the solver's
-//! resolution within the 2 GiB budget. The flow is dominated by its large
-//! scales (the energy spectrum falls faster than `k⁻³` past the forcing at
-//! `k ≈ 2–3`), so all five fields are stored on the solver's grid subsampled
-//! by two (128², exact point values, no filtering) and interpolated in space
-//! with tensor-product Lagrange polynomials on a 6 × 6 stencil (quintic):
-//! storing the gradient rather than differentiating an interpolated velocity
-//! keeps the observation accurate. Time is interpolated linearly between the
-//! frames, 0.01 apart. The error against the exact spectral values is measured
-//! at the probes kept in the file (`flow stats turb`, docs/turb.md).
+//! resolution within the 2 GiB budget, and storing them on a coarser grid
+//! loses the gradient: its spectrum `k² E(k)` decays slowly, and at 128² the
+//! unresolved modes alone leave a 2–3% error in `∇u` whatever the
+//! interpolation order (measured by `examples/interp_study.rs`, docs/turb.md).
+//! So the file holds the stream function `ψ` at the solver's 256² points
+//! (exact grid values), and `u = (∂z ψ, −∂x ψ)` and `∇u` (second derivatives
+//! of `ψ`) come from differentiating a tensor-product Lagrange polynomial on a
+//! 6 × 6 stencil (degree 5) around the point: 0.5% rms error on `∇u`, 0.01% on
+//! `u`. Time is interpolated linearly between frames, 0.01 apart: exact at the
+//! decision times (frame times), ≲ 1% on `∇u` halfway between frames. Products
+//! are summed in f64, because second derivatives cancel most of the digits.
 //!
 //! The record covers `[0, (frames − 1) Δt]`; times outside are clamped to its
 //! ends. The default record has 5001 frames, so that a test episode that starts
@@ -40,8 +42,6 @@ pub const STENCIL: usize = 6;
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TurbDatasetConfig {
     pub dns: DnsConfig,
-    /// Stored points per direction; must divide the solver's grid. Default 128.
-    pub stored_grid: usize,
     /// Frames recorded. Default 5001 (frames 0..=5000: 5000 intervals of Δt).
     pub frames: usize,
     /// Time between frames. Default 0.01.
@@ -58,7 +58,6 @@ impl Default for TurbDatasetConfig {
     fn default() -> Self {
         Self {
             dns: DnsConfig::default(),
-            stored_grid: 128,
             frames: 5001,
             frame_dt: crate::env::TURB_FRAME_DT,
             spinup_time: 10.0,
@@ -111,10 +110,10 @@ pub fn generate(
     progress: &mut dyn FnMut(&str),
 ) -> Result<GenerateReport, DatasetError> {
     let n = cfg.dns.n;
-    let m = cfg.stored_grid;
-    if m == 0 || n % m != 0 || cfg.frames < 2 || !(cfg.frame_dt > 0.0) {
+    if cfg.frames < 2 || cfg.frame_dt.is_nan() || cfg.frame_dt <= 0.0 {
         return Err(DatasetError::Generate(format!(
-            "stored grid {m} must divide the solver grid {n}, with ≥ 2 frames and frame_dt > 0"
+            "{} frames every {}: need ≥ 2 frames and frame_dt > 0",
+            cfg.frames, cfg.frame_dt
         )));
     }
     let started = Instant::now();
@@ -134,8 +133,7 @@ pub fn generate(
         }
     }
     let t0 = dns.time();
-    let stride = n / m;
-    let frame_len = m * m * FIELDS.len();
+    let frame_len = n * n * FIELDS.len();
     let mut writer = Writer::create(path, frame_len)?;
     let mut frame = vec![0f32; frame_len];
     let (mut u_rms, mut omega_rms) = (Vec::with_capacity(cfg.frames), Vec::with_capacity(cfg.frames));
@@ -145,15 +143,8 @@ pub fn generate(
     let mut probe_rng = rng::stream(cfg.dns.seed, rng::purpose::FLOW + 2);
     for k in 0..cfg.frames {
         steps += dns.advance_to(t0 + k as f64 * cfg.frame_dt);
-        let fields = dns.fields();
-        for j in 0..m {
-            for i in 0..m {
-                let src = j * stride * n + i * stride;
-                let dst = (j * m + i) * FIELDS.len();
-                for c in 0..FIELDS.len() {
-                    frame[dst + c] = fields[c][src] as f32;
-                }
-            }
+        for (dst, src) in frame.iter_mut().zip(dns.stream_function()) {
+            *dst = src as f32;
         }
         writer.push_frame(&frame)?;
         let d = dns.diagnostics();
@@ -187,11 +178,10 @@ pub fn generate(
         version: FORMAT_VERSION,
         fields: FIELDS.iter().map(|s| s.to_string()).collect(),
         layout: format!(
-            "frame-major f32 little-endian; per frame {m}×{m} points, row-major [z][x] (x = i·2π/{m}, z = j·2π/{m}); \
-             per point the {} fields interleaved",
-            FIELDS.len()
+            "frame-major f32 little-endian; per frame {n}×{n} points, row-major [z][x] (x = i·2π/{n}, z = j·2π/{n}); \
+             the stream function ψ (u_x = ∂zψ, u_z = −∂xψ)"
         ),
-        grid: m,
+        grid: n,
         frames: cfg.frames,
         frame_dt: cfg.frame_dt,
         spinup_time: cfg.spinup_time,
@@ -211,7 +201,7 @@ pub fn generate(
         path: path.to_path_buf(),
         sha256,
         frames: cfg.frames,
-        grid: m,
+        grid: n,
         wall_s: started.elapsed().as_secs_f64(),
     })
 }
@@ -408,86 +398,137 @@ impl TurbFlow {
 
     /// Frame pair and weight of the later frame for time `t` (clamped).
     #[inline]
-    fn time_index(&self, t: f64) -> (usize, f32) {
+    fn time_index(&self, t: f64) -> (usize, f64) {
         let last = (self.frames - 1) as f64;
         let tf = (t * self.inv_frame_dt).clamp(0.0, last);
         let f0 = (tf.floor() as usize).min(self.frames - 2);
-        (f0, (tf - f0 as f64) as f32)
+        (f0, tf - f0 as f64)
     }
 
-    /// Stencil start and Lagrange weights along one direction for coordinate `x`.
+    /// Stencil nodes and Lagrange weights (value, first and second
+    /// derivative, in grid units) along one direction for coordinate `x`.
     #[inline]
-    fn axis(&self, x: f64) -> ([usize; STENCIL], [f32; STENCIL]) {
+    fn axis<const D: usize>(&self, x: f64) -> ([usize; STENCIL], [[f64; STENCIL]; D]) {
         let g = wrap(x) * self.inv_h;
         let i0 = g.floor();
-        let s = g - i0;
-        let n = self.grid;
+        let n = self.grid as isize;
         let first = i0 as isize - (STENCIL as isize / 2 - 1);
-        let idx = std::array::from_fn(|m| (first + m as isize).rem_euclid(n as isize) as usize);
-        (idx, lagrange_weights(s))
+        let idx = std::array::from_fn(|m| (first + m as isize).rem_euclid(n) as usize);
+        (idx, lagrange_weights::<D>(g - i0))
     }
 
-    /// Interpolate the first `C` fields at `(x, t)`.
+    /// The stencil of `ψ` at `(x, t)`, blended linearly in time, summed along
+    /// x with the weights of derivative orders `0..D`: `rows[a][d]` for the
+    /// stencil row `a`. Returns the rows and the z weights.
     #[inline]
-    fn interpolate<const C: usize>(&self, x: &[f64; 2], t: f64) -> [f64; C] {
+    fn rows<const D: usize>(&self, x: &[f64; 2], t: f64) -> ([[f64; D]; STENCIL], [[f64; STENCIL]; D]) {
         let (f0, a) = self.time_index(t);
-        let (ix, wx) = self.axis(x[0]);
-        let (iz, wz) = self.axis(x[1]);
+        let (ix, wx) = self.axis::<D>(x[0]);
+        let (iz, wz) = self.axis::<D>(x[1]);
         let data = self.data();
         let n = self.grid;
-        let nf = FIELDS.len();
-        let frame_len = n * n * nf;
-        let (b0, b1) = (f0 * frame_len, (f0 + 1) * frame_len);
-        let mut acc0 = [0f32; C];
-        let mut acc1 = [0f32; C];
-        for (jz, &row) in iz.iter().enumerate() {
-            let mut r0 = [0f32; C];
-            let mut r1 = [0f32; C];
-            for (jx, &col) in ix.iter().enumerate() {
-                let p = (row * n + col) * nf;
-                let w = wx[jx];
-                let (v0, v1) = (&data[b0 + p..b0 + p + C], &data[b1 + p..b1 + p + C]);
-                for c in 0..C {
-                    r0[c] += w * v0[c];
-                    r1[c] += w * v1[c];
+        let (b0, b1) = (f0 * n * n, (f0 + 1) * n * n);
+        let (wa, wb) = (1.0 - a, a);
+        let mut rows = [[0.0; D]; STENCIL];
+        for (r, &row) in rows.iter_mut().zip(iz.iter()) {
+            let (p0, p1) = (&data[b0 + row * n..b0 + (row + 1) * n], &data[b1 + row * n..b1 + (row + 1) * n]);
+            for (c, &col) in ix.iter().enumerate() {
+                let psi = wa * p0[col] as f64 + wb * p1[col] as f64;
+                for d in 0..D {
+                    r[d] += wx[d][c] * psi;
                 }
             }
-            for c in 0..C {
-                acc0[c] += wz[jz] * r0[c];
-                acc1[c] += wz[jz] * r1[c];
-            }
         }
-        std::array::from_fn(|c| ((1.0 - a) * acc0[c] + a * acc1[c]) as f64)
+        (rows, wz)
     }
 }
 
-/// Lagrange weights of the nodes `−(S/2 − 1), …, S/2` at offset `s ∈ [0, 1)`.
-#[inline]
-fn lagrange_weights(s: f64) -> [f32; STENCIL] {
+/// Coefficients (ascending powers of `s`) of the Lagrange basis polynomials
+/// of the nodes `−(S/2 − 1), …, S/2`.
+const fn lagrange_basis() -> [[f64; STENCIL]; STENCIL] {
     let first = -(STENCIL as f64 / 2.0 - 1.0);
-    std::array::from_fn(|m| {
+    let mut out = [[0.0; STENCIL]; STENCIL];
+    let mut m = 0;
+    while m < STENCIL {
         let xm = first + m as f64;
-        let mut w = 1.0;
-        for j in 0..STENCIL {
+        let mut c = [0.0; STENCIL];
+        c[0] = 1.0;
+        let mut deg = 0;
+        let mut j = 0;
+        while j < STENCIL {
             if j != m {
                 let xj = first + j as f64;
-                w *= (s - xj) / (xm - xj);
+                // c ← c · (s − xj) / (xm − xj)
+                let mut p = deg + 1;
+                while p > 0 {
+                    c[p] = (c[p - 1] - c[p] * xj) / (xm - xj);
+                    p -= 1;
+                }
+                c[0] = -c[0] * xj / (xm - xj);
+                deg += 1;
             }
+            j += 1;
         }
-        w as f32
+        out[m] = c;
+        m += 1;
+    }
+    out
+}
+
+const BASIS: [[f64; STENCIL]; STENCIL] = lagrange_basis();
+
+/// Weights of derivative orders `0..D` (in grid units) of the nodes at
+/// offset `s ∈ [0, 1)`.
+#[inline]
+fn lagrange_weights<const D: usize>(s: f64) -> [[f64; STENCIL]; D] {
+    let mut pow = [1.0; STENCIL];
+    for p in 1..STENCIL {
+        pow[p] = pow[p - 1] * s;
+    }
+    std::array::from_fn(|d| {
+        std::array::from_fn(|m| {
+            let mut v = 0.0;
+            for p in d..STENCIL {
+                // d-th derivative of s^p: p!/(p−d)! s^(p−d)
+                let mut f = 1.0;
+                for q in 0..d {
+                    f *= (p - q) as f64;
+                }
+                v += BASIS[m][p] * f * pow[p - d];
+            }
+            v
+        })
     })
 }
 
 impl Flow<2> for TurbFlow {
     #[inline]
     fn velocity(&self, x: &[f64; 2], t: f64) -> [f64; 2] {
-        self.interpolate::<2>(x, t)
+        let (rows, wz) = self.rows::<2>(x, t);
+        let (mut dz, mut dx) = (0.0, 0.0);
+        for a in 0..STENCIL {
+            dz += wz[1][a] * rows[a][0];
+            dx += wz[0][a] * rows[a][1];
+        }
+        // u_x = ∂zψ, u_z = −∂xψ
+        [dz * self.inv_h, -dx * self.inv_h]
     }
 
     fn velocity_gradient(&self, x: &[f64; 2], t: f64) -> ([f64; 2], Gradient<2>) {
-        let v = self.interpolate::<5>(x, t);
-        // Stored: ∂x u_x, ∂x u_z, ∂z u_x; incompressibility gives ∂z u_z.
-        ([v[0], v[1]], [[v[2], v[4]], [v[3], -v[2]]])
+        let (rows, wz) = self.rows::<3>(x, t);
+        let (mut z1, mut x1, mut xz, mut xx, mut zz) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for a in 0..STENCIL {
+            z1 += wz[1][a] * rows[a][0];
+            x1 += wz[0][a] * rows[a][1];
+            xz += wz[1][a] * rows[a][1];
+            xx += wz[0][a] * rows[a][2];
+            zz += wz[2][a] * rows[a][0];
+        }
+        let (h1, h2) = (self.inv_h, self.inv_h * self.inv_h);
+        let u = [z1 * h1, -x1 * h1];
+        // ∂x u_x = ∂x∂zψ, ∂z u_x = ∂z²ψ, ∂x u_z = −∂x²ψ, ∂z u_z = −∂x u_x.
+        let (axx, axz, azx) = (xz * h2, zz * h2, -xx * h2);
+        (u, [[axx, axz], [azx, -axx]])
     }
 }
 
@@ -508,7 +549,6 @@ mod tests {
         let d = DnsConfig::default();
         TurbDatasetConfig {
             dns: DnsConfig { n: 128, hyperviscosity: d.hyperviscosity * 256f64.powi(8) / 128f64.powi(8), ..d },
-            stored_grid: 128,
             frames: 21,
             frame_dt: 0.01,
             spinup_time: 1.0,
@@ -518,13 +558,23 @@ mod tests {
     }
 
     #[test]
-    fn lagrange_weights_reproduce_polynomials() {
+    fn lagrange_weights_differentiate_polynomials_exactly() {
+        let first = -(STENCIL as f64 / 2.0 - 1.0);
         for s in [0.0, 0.25, 0.5, 0.9] {
-            let w = lagrange_weights(s);
+            let w = lagrange_weights::<3>(s);
             for p in 0..STENCIL as i32 {
-                let first = -(STENCIL as f64 / 2.0 - 1.0);
-                let v: f64 = (0..STENCIL).map(|m| w[m] as f64 * (first + m as f64).powi(p)).sum();
-                assert!((v - s.powi(p)).abs() < 1e-5 * (1.0 + s.powi(p)), "degree {p} at {s}: {v}");
+                let node = |m: usize| (first + m as f64).powi(p);
+                let (v, d1, d2): (f64, f64, f64) = (
+                    (0..STENCIL).map(|m| w[0][m] * node(m)).sum(),
+                    (0..STENCIL).map(|m| w[1][m] * node(m)).sum(),
+                    (0..STENCIL).map(|m| w[2][m] * node(m)).sum(),
+                );
+                let pf = p as f64;
+                let exact = (s.powi(p), pf * s.powi(p - 1), pf * (pf - 1.0) * s.powi(p - 2));
+                let exact = (exact.0, if p >= 1 { exact.1 } else { 0.0 }, if p >= 2 { exact.2 } else { 0.0 });
+                assert!((v - exact.0).abs() < 1e-12, "degree {p} at {s}: {v} vs {}", exact.0);
+                assert!((d1 - exact.1).abs() < 1e-11, "degree {p} at {s}: d1 {d1} vs {}", exact.1);
+                assert!((d2 - exact.2).abs() < 1e-10, "degree {p} at {s}: d2 {d2} vs {}", exact.2);
             }
         }
     }
@@ -545,7 +595,7 @@ mod tests {
         let x = [1.234, 5.678];
         let u = flow.velocity(&x, 0.123);
         let v = flow.velocity(&[x[0] + 3.0 * PERIOD, x[1] - 2.0 * PERIOD], 0.123);
-        assert_eq!(u, v);
+        assert!((u[0] - v[0]).abs() < 1e-9 && (u[1] - v[1]).abs() < 1e-9, "{u:?} vs {v:?}");
         // A reopened, cloned flow agrees; a second ensure reuses the file.
         let again = ensure_dataset_with(&dir, &cfg, &mut |_| panic!("must not regenerate")).unwrap();
         assert_eq!(again.sha256(), flow.sha256());
@@ -563,18 +613,27 @@ mod tests {
 
     #[test]
     fn time_interpolation_is_linear_between_frames() {
+        // ψ = (1 + f) sin z + 0.5 cos x in frame f: u_x = (1 + f) cos z, u_z = 0.5 sin x.
         let dir = temp_dir("turb-time");
         let path = dir.join("d.bin");
-        dataset::testing::write_small(&path, 8, 3);
+        dataset::testing::write_small(&path, 64, 3);
         let flow = TurbFlow::open(&path).unwrap();
-        // Values are f + p/1000 + c/10: at a node, u_x is exactly f + p/1000.
-        let node = [2.0 * PERIOD / 8.0, PERIOD / 8.0]; // i = 2, j = 1 → p = 10
-        let u = flow.velocity(&node, 0.015);
-        assert!((u[0] - (1.5 + 0.010)).abs() < 1e-5, "{u:?}");
-        assert!((u[1] - (1.5 + 0.010 + 0.1)).abs() < 1e-5, "{u:?}");
+        let x = [1.1, 2.3];
+        let check = |t: f64, f: f64| {
+            let (u, a) = flow.velocity_gradient(&x, t);
+            assert_eq!(u, flow.velocity(&x, t));
+            assert!((u[0] - (1.0 + f) * x[1].cos()).abs() < 1e-5, "u_x {u:?} at t = {t}");
+            assert!((u[1] - 0.5 * x[0].sin()).abs() < 1e-5, "u_z {u:?} at t = {t}");
+            // ∂z u_x = −(1 + f) sin z, ∂x u_z = 0.5 cos x, ∂x u_x = 0.
+            assert!((a[0][1] + (1.0 + f) * x[1].sin()).abs() < 1e-4, "{a:?}");
+            assert!((a[1][0] - 0.5 * x[0].cos()).abs() < 1e-4, "{a:?}");
+            assert!(a[0][0].abs() < 1e-4 && (a[1][1] + a[0][0]).abs() < 1e-15, "{a:?}");
+        };
+        check(0.015, 1.5);
+        check(0.0, 0.0);
         // Clamped outside the record.
-        assert!((flow.velocity(&node, 99.0)[0] - (2.0 + 0.010)).abs() < 1e-5);
-        assert!((flow.velocity(&node, -1.0)[0] - 0.010).abs() < 1e-5);
+        check(99.0, 2.0);
+        check(-1.0, 0.0);
         fs::remove_dir_all(dir).unwrap();
     }
 }

@@ -1,0 +1,167 @@
+//! `flow generate|stats|verify turb`: the TURB dataset, made, described and checked.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use rlflow_core::dataset;
+use rlflow_core::flow::turb::{self, TurbDatasetConfig, TurbFlow};
+use serde_json::json;
+
+#[derive(Debug, clap::Args)]
+pub struct FlowArgs {
+    #[command(subcommand)]
+    pub command: FlowCommand,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum FlowCommand {
+    /// Simulate the flow and write its dataset (reused if already there).
+    Generate(GenerateArgs),
+    /// Statistics of the dataset: u_rms, ω_rms, τ_ω, interpolation error.
+    Stats(FlowOpts),
+    /// Check the whole dataset's sha256 (slow: reads every byte).
+    Verify(FlowOpts),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct FlowOpts {
+    /// The flow: turb (the only recorded flow).
+    #[arg(value_parser = flow_name)]
+    pub flow: String,
+    /// Data directory (default: the per-user data directory, e.g. ~/.local/share/rlflow).
+    #[arg(long)]
+    pub data_dir: Option<PathBuf>,
+    /// Print one JSON document instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct GenerateArgs {
+    #[command(flatten)]
+    pub opts: FlowOpts,
+    /// Regenerate even if a dataset is already there (replacing a damaged one).
+    #[arg(long)]
+    pub force: bool,
+}
+
+fn flow_name(s: &str) -> Result<String, String> {
+    match s.to_ascii_lowercase().as_str() {
+        "turb" => Ok("turb".into()),
+        _ => Err(format!("unknown flow {s:?} (expected turb: TGV and ABC are analytic)")),
+    }
+}
+
+/// The data directory: the flag's, else the per-user default.
+pub fn data_dir(flag: Option<&Path>) -> PathBuf {
+    flag.map(Path::to_path_buf).unwrap_or_else(turb::default_data_dir)
+}
+
+pub fn run(a: FlowArgs) -> Result<()> {
+    match a.command {
+        FlowCommand::Generate(g) => generate(g),
+        FlowCommand::Stats(o) => stats(o),
+        FlowCommand::Verify(o) => verify(o),
+    }
+}
+
+fn generate(a: GenerateArgs) -> Result<()> {
+    let dir = data_dir(a.opts.data_dir.as_deref());
+    let path = turb::dataset_path(&dir);
+    let started = Instant::now();
+    let (sha256, generated) = if path.exists() && !a.force {
+        // Already there: check it (refusing a damaged one) rather than redo ten minutes of work.
+        let flow = TurbFlow::open(&path)?;
+        (flow.sha256().to_string(), false)
+    } else {
+        let cfg = TurbDatasetConfig::default();
+        eprintln!(
+            "generating the TURB dataset ({} frames, {}² solver grid) into {}",
+            cfg.frames,
+            cfg.dns.n,
+            path.display()
+        );
+        let report = turb::generate(&path, &cfg, &mut |line| eprintln!("{line}"))?;
+        (report.sha256, true)
+    };
+    let flow = TurbFlow::open(&path)?;
+    let wall_s = started.elapsed().as_secs_f64();
+    let size = std::fs::metadata(&path).with_context(|| format!("cannot stat {}", path.display()))?.len();
+    if a.opts.json {
+        let doc = json!({
+            "path": path.display().to_string(), "frames": flow.frames(), "grid": flow.grid(),
+            "solver_grid": flow.header().dns.n, "sha256": sha256, "bytes": size,
+            "generated": generated, "wall_s": wall_s,
+        });
+        println!("{doc}");
+    } else {
+        let what = if generated { "generated" } else { "already present" };
+        println!(
+            "TURB dataset {what}: {} ({} frames, {}² stored, {:.2} GB, sha256 {sha256}, {:.1} s)",
+            path.display(),
+            flow.frames(),
+            flow.grid(),
+            size as f64 / 1e9,
+            wall_s
+        );
+    }
+    Ok(())
+}
+
+fn open_existing(o: &FlowOpts) -> Result<TurbFlow> {
+    let dir = data_dir(o.data_dir.as_deref());
+    let path = turb::dataset_path(&dir);
+    if !path.exists() {
+        bail!("no TURB dataset at {} (run `rlflow-cli flow generate turb`)", path.display());
+    }
+    Ok(TurbFlow::open(&path)?)
+}
+
+fn stats(o: FlowOpts) -> Result<()> {
+    let started = Instant::now();
+    let flow = open_existing(&o)?;
+    let load_s = started.elapsed().as_secs_f64();
+    let s = flow.stats();
+    if o.json {
+        let doc = json!({
+            "u_rms": s.u_rms, "omega_rms": s.omega_rms, "tau_omega": s.tau_omega,
+            "frames": s.frames, "grid": s.grid, "solver_grid": s.solver_grid, "frame_dt": flow.header().frame_dt,
+            "interp_rel_err_u": s.interp_rel_err_u, "interp_rel_err_grad": s.interp_rel_err_grad, "probes": s.probes,
+            "path": flow.path().display().to_string(), "sha256": flow.sha256(), "load_s": load_s,
+        });
+        println!("{doc}");
+    } else {
+        println!("TURB dataset {}", flow.path().display());
+        println!("  u_rms     = {:.4}   (target 3.78 ± 5%)", s.u_rms);
+        println!("  ω_rms     = {:.4}", s.omega_rms);
+        println!("  τ_ω       = {:.4}   (target 0.11 ± 15%)", s.tau_omega);
+        println!(
+            "  frames    = {} every {} ({}² stored from a {}² solver)",
+            s.frames,
+            flow.header().frame_dt,
+            s.grid,
+            s.solver_grid
+        );
+        println!(
+            "  interpolation rms relative error at {} exact probes: u {:.2e}, ∇u {:.2e}",
+            s.probes, s.interp_rel_err_u, s.interp_rel_err_grad
+        );
+        println!("  sha256    = {}", flow.sha256());
+    }
+    Ok(())
+}
+
+fn verify(o: FlowOpts) -> Result<()> {
+    let dir = data_dir(o.data_dir.as_deref());
+    let path = turb::dataset_path(&dir);
+    let started = Instant::now();
+    let sha256 = dataset::verify(&path)?;
+    let wall_s = started.elapsed().as_secs_f64();
+    if o.json {
+        println!("{}", json!({"path": path.display().to_string(), "sha256": sha256, "ok": true, "wall_s": wall_s}));
+    } else {
+        println!("{}: ok, sha256 {sha256} ({wall_s:.1} s)", path.display());
+    }
+    Ok(())
+}
