@@ -192,3 +192,80 @@ pub fn load_policy(bytes: &[u8]) -> Result<(Model, Box<dyn Policy>), ModelError>
     let p = m.policy();
     Ok((m, p))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{EnvConfig, EnvName};
+    use crate::nn::LastLayerInit;
+    use crate::rng;
+
+    fn actor_model() -> Model {
+        let mut r = rng::stream(1, 1);
+        let actor = Mlp::new(&[3, 40, 40, 3], LastLayerInit::Glorot, &mut r);
+        let normaliser = Normaliser { mean: vec![0.1, -0.2, 0.3], std: vec![1.0, 2.0, 0.5] };
+        Model::new(Algo::Ppo, EnvConfig::preset(EnvName::Abc), 7, 100, Agent::Actor { normaliser, actor })
+    }
+
+    #[test]
+    fn saved_models_round_trip_exactly_and_act_as_the_agent() {
+        let m = actor_model();
+        let back = Model::from_bytes(&m.to_bytes()).unwrap();
+        assert_eq!(back, m);
+        let p = back.policy();
+        let obs = [0.3, -1.0, 2.0, 0.0, 0.5, -0.25];
+        let mut batch = [0.0; 6];
+        p.act_batch(&obs, 3, &mut batch, 3);
+        // One by one, through the agent's parts, gives the same directions.
+        let Agent::Actor { normaliser, actor } = &m.agent else { unreachable!() };
+        for i in 0..2 {
+            let mut x = obs[i * 3..i * 3 + 3].to_vec();
+            normaliser.apply(&mut x);
+            let eta = actor.forward(&x, 1, &mut Workspace::default()).to_vec();
+            let n = crate::dist::norm(&eta);
+            for j in 0..3 {
+                assert!((batch[i * 3 + j] - eta[j] / n).abs() < 1e-14);
+            }
+        }
+    }
+
+    #[test]
+    fn damaged_or_mismatched_models_are_refused() {
+        let m = actor_model();
+        assert!(matches!(Model::from_bytes(b"{}"), Err(ModelError::Parse(_))));
+        let mut v = m.clone();
+        v.version = 99;
+        assert!(matches!(Model::from_bytes(&v.to_bytes()), Err(ModelError::Version(..))));
+        let mut w = m.clone();
+        w.env = EnvConfig::preset(EnvName::Tgv);
+        let e = Model::from_bytes(&w.to_bytes()).unwrap_err().to_string();
+        assert!(e.contains("dimension 3") && e.contains("dimension 2"), "{e}");
+        let mut t = m.clone();
+        if let Agent::Actor { actor, .. } = &mut t.agent {
+            actor.params.pop();
+        }
+        assert!(matches!(Model::from_bytes(&t.to_bytes()), Err(ModelError::Invalid(_))));
+        let q = Model::new(
+            Algo::Ql,
+            EnvConfig::preset(EnvName::Tgv),
+            0,
+            0,
+            Agent::Table { cuts: vec![[0.0, 1.0]; 2], q: vec![0.0; 9 * 4], n_actions: 4 },
+        );
+        Model::from_bytes(&q.to_bytes()).unwrap();
+        let mut bad = q.clone();
+        bad.algo = Algo::Ppo;
+        assert!(Model::from_bytes(&bad.to_bytes()).is_err());
+    }
+
+    #[test]
+    fn a_table_policy_takes_the_greedy_axis_action() {
+        // State (bin 2, bin 0) = 6; its best action is 3 = −z.
+        let mut q = vec![0.0; 9 * 4];
+        q[6 * 4 + 3] = 1.0;
+        let p = TablePolicy { cuts: vec![[-1.0, 1.0], [-1.0, 1.0]], q, n_actions: 4, dim: 2 };
+        let mut d = [0.0; 2];
+        p.act(&[5.0, -5.0], &mut d);
+        assert_eq!(d, [0.0, -1.0]);
+    }
+}

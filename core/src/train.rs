@@ -195,8 +195,8 @@ pub fn default_episodes(algo: Algo, env: EnvName) -> u64 {
     let _ = algo;
     match env {
         EnvName::Tgv => 40_000,
-        EnvName::Abc => 20_000,
-        EnvName::Turb => 20_000,
+        EnvName::Abc => 5_000,
+        EnvName::Turb => 10_000,
     }
 }
 
@@ -517,4 +517,189 @@ where
         eval_episodes,
         model: model.to_bytes(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::EnvConfig;
+
+    fn tgv() -> Environment {
+        Environment::analytic(EnvConfig::preset(EnvName::Tgv)).unwrap()
+    }
+
+    fn spec(algo: Algo, episodes: u64, overrides: &[(&str, &str)]) -> TrainSpec {
+        TrainSpec {
+            algo,
+            env: EnvName::Tgv,
+            seed: 3,
+            episodes: Some(episodes),
+            overrides: overrides.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
+        }
+    }
+
+    /// Small, fast variants of each learner for the bookkeeping tests.
+    fn small(algo: Algo) -> TrainSpec {
+        match algo {
+            Algo::Ppo => spec(algo, 240, &[("n_envs", "8"), ("norm_samples", "2000")]),
+            Algo::A2c => spec(algo, 120, &[("n_envs", "4"), ("norm_samples", "2000")]),
+            Algo::Ql => spec(algo, 120, &[("n_envs", "3"), ("norm_samples", "2000")]),
+        }
+    }
+
+    fn opts() -> TrainOptions {
+        TrainOptions { curve_every: 20, checkpoint_every: 50, eval_episodes: 64 }
+    }
+
+    #[test]
+    fn a_resumed_run_continues_bit_identically() {
+        let env = tgv();
+        for algo in Algo::ALL {
+            let spec = small(algo);
+            let mut full = VecSink::default();
+            let whole = train(&spec, &env, None, &opts(), &mut full).unwrap();
+            assert!(full.checkpoints.len() >= 2, "{algo}: {} checkpoints", full.checkpoints.len());
+            let ck = &full.checkpoints[1];
+            let mut rest = VecSink::default();
+            let resumed = train(&spec, &env, Some(ck), &opts(), &mut rest).unwrap();
+            let tail: Vec<CurvePoint> = full.points.iter().copied().filter(|p| p.episode > ck.episodes_done).collect();
+            assert!(!tail.is_empty());
+            assert_eq!(rest.points, tail, "{algo}: curve after resume differs");
+            assert_eq!(resumed, whole, "{algo}: outcome after resume differs");
+            assert_eq!(rest.checkpoints, full.checkpoints[2..].to_vec());
+        }
+    }
+
+    #[test]
+    fn curve_points_are_moving_averages_with_increasing_episodes() {
+        let env = tgv();
+        let mut sink = VecSink::default();
+        let out = train(&small(Algo::Ql), &env, None, &opts(), &mut sink).unwrap();
+        assert!(sink.points.windows(2).all(|w| w[0].episode < w[1].episode));
+        assert_eq!(sink.points.last().unwrap().episode, out.episodes);
+        assert!(out.episodes >= 120 && sink.points.iter().all(|p| p.score.is_finite()));
+        assert!(out.eval_ci95 > 0.0 && out.eval_episodes == 64);
+        let model = Model::from_bytes(&out.model).unwrap();
+        assert_eq!((model.algo, model.episode), (Algo::Ql, out.best_episode));
+    }
+
+    #[test]
+    fn a_sink_that_says_stop_stops_the_run() {
+        struct StopAfter(usize);
+        impl TrainSink for StopAfter {
+            type Error = String;
+            fn curve_point(&mut self, _: CurvePoint) -> Result<bool, String> {
+                self.0 -= 1;
+                Ok(self.0 > 0)
+            }
+            fn checkpoint(&mut self, _: Checkpoint) -> Result<bool, String> {
+                Ok(true)
+            }
+        }
+        let out = train(&small(Algo::Ppo), &tgv(), None, &opts(), &mut StopAfter(3)).unwrap();
+        assert!(out.stopped && out.episodes < 240 && out.eval_episodes == 0);
+        struct Fails;
+        impl TrainSink for Fails {
+            type Error = String;
+            fn curve_point(&mut self, _: CurvePoint) -> Result<bool, String> {
+                Err("network down".into())
+            }
+            fn checkpoint(&mut self, _: Checkpoint) -> Result<bool, String> {
+                Ok(true)
+            }
+        }
+        let e = train(&small(Algo::Ql), &tgv(), None, &opts(), &mut Fails).unwrap_err();
+        assert_eq!(e.to_string(), "sink failed: network down");
+    }
+
+    #[test]
+    fn results_do_not_depend_on_the_number_of_threads() {
+        let env = tgv();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let mut sink = VecSink::default();
+                let out = train(&small(Algo::Ppo), &env, None, &opts(), &mut sink).unwrap();
+                (sink.points, out)
+            })
+        };
+        assert_eq!(run(1), run(2));
+    }
+
+    #[test]
+    fn checkpoints_of_another_spec_are_refused() {
+        let env = tgv();
+        let mut sink = VecSink::default();
+        train(&small(Algo::Ql), &env, None, &opts(), &mut sink).unwrap();
+        let mut other = small(Algo::Ql);
+        other.seed = 4;
+        let e = train(&other, &env, Some(&sink.checkpoints[0]), &opts(), &mut VecSink::default()).unwrap_err();
+        assert!(matches!(e, TrainError::Checkpoint(_)), "{e}");
+        let damaged = Checkpoint { episodes_done: 50, bytes: b"{not json".to_vec() };
+        let e = train(&small(Algo::Ql), &env, Some(&damaged), &opts(), &mut VecSink::default()).unwrap_err();
+        assert!(matches!(e, TrainError::Checkpoint(_)), "{e}");
+    }
+
+    #[test]
+    fn bad_specs_are_refused_with_what_is_allowed() {
+        let check = |s: TrainSpec, want: &[&str]| {
+            let e = validate_spec(&s).unwrap_err().to_string();
+            for w in want {
+                assert!(e.contains(w), "{e:?} should mention {w:?}");
+            }
+        };
+        check(spec(Algo::Ppo, 10, &[("clipp", "0.2")]), &["\"clipp\"", "clip", "gae_lambda", "decision_interval"]);
+        check(spec(Algo::Ppo, 10, &[("clip", "-1")]), &["\"-1\"", "clip", "expected"]);
+        check(spec(Algo::Ppo, 10, &[("gamma", "1.5")]), &["\"1.5\"", "[0, 1]"]);
+        check(spec(Algo::Ql, 10, &[("v", "fast")]), &["\"fast\"", "v"]);
+        check(spec(Algo::A2c, 10, &[("split", "test")]), &["split"]);
+        check(spec(Algo::Ppo, 0, &[]), &["0", "expected"]);
+        check(spec(Algo::Ppo, 10, &[("minibatches", "2000")]), &["minibatches", "2000"]);
+        validate_spec(&spec(Algo::Ppo, 10, &[("clip", "0.2"), ("decision_interval", "0.5"), ("head", "natural")]))
+            .unwrap();
+        let mut s = spec(Algo::Ppo, 10, &[]);
+        s.episodes = None;
+        validate_spec(&s).unwrap();
+    }
+
+    #[test]
+    fn presets_hold_the_papers_numbers() {
+        use crate::algo::AlgoConfig;
+        for env in EnvName::ALL {
+            let AlgoConfig::Ppo(p) = AlgoConfig::preset(Algo::Ppo, env) else { unreachable!() };
+            assert_eq!((p.actor_lr, p.critic_lr, p.gamma, p.gae_lambda), (1e-4, 1e-3, 0.99, 1.0));
+            assert_eq!((p.minibatches, p.epochs, p.clip, p.ent_coef, p.target_kl), (5, 4, 0.1, 0.0, 0.02));
+            assert!(p.anneal_lr && p.norm_adv);
+            let (n, t) = if env == EnvName::Tgv {
+                (100, 10)
+            } else if env == EnvName::Abc {
+                (10, 10)
+            } else {
+                (10, 100)
+            };
+            assert_eq!((p.n_envs, p.rollout), (n, t));
+            let AlgoConfig::A2c(a) = AlgoConfig::preset(Algo::A2c, env) else { unreachable!() };
+            assert_eq!((a.actor_lr, a.critic_lr, a.gamma), (1e-6, 1e-4, if env == EnvName::Tgv { 0.95 } else { 0.99 }));
+            let AlgoConfig::Ql(q) = AlgoConfig::preset(Algo::Ql, env) else { unreachable!() };
+            assert_eq!((q.lr, q.epsilon, q.q_init), (0.8, 0.1, 20.0));
+            assert!(q.anneal && q.gamma == if env == EnvName::Turb { 0.99 } else { 0.95 });
+        }
+    }
+
+    #[test]
+    fn a_short_ppo_run_on_tgv_beats_naive() {
+        let env = tgv();
+        let s = TrainSpec { algo: Algo::Ppo, env: EnvName::Tgv, seed: 1, episodes: Some(3000), overrides: vec![] };
+        let o = TrainOptions { curve_every: 100, checkpoint_every: u64::MAX, eval_episodes: 500 };
+        let out = train(&s, &env, None, &o, &mut VecSink::default()).unwrap();
+        let naive = evaluate(&env, &crate::policy::Naive, &EvalConfig { episodes: 500, seed: 1, batch: 64 });
+        assert!(
+            out.eval_mean > naive.mean + 0.15 && out.eval_mean - out.eval_ci95 > naive.mean + naive.ci95,
+            "PPO {} ± {} vs naive {} ± {}",
+            out.eval_mean,
+            out.eval_ci95,
+            naive.mean,
+            naive.ci95
+        );
+    }
 }

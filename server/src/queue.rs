@@ -119,6 +119,8 @@ pub struct JobStatus {
     pub eval_mean: Option<f64>,
     pub eval_ci95: Option<f64>,
     pub best_episode: Option<u64>,
+    /// The worker (slot) holding a running job.
+    pub worker: Option<String>,
 }
 
 /// An experiment as clients see it.
@@ -520,7 +522,7 @@ impl Queue {
     async fn jobs_of(&self, experiment_id: i64, episodes_total: u64) -> Result<Vec<JobStatus>> {
         let rows = sqlx::query(
             "SELECT j.id, j.experiment_id, j.seed, j.state, j.episodes_done, j.attempts, j.max_attempts, j.error,
-                    r.eval_mean, r.eval_ci95, r.best_episode
+                    r.eval_mean, r.eval_ci95, r.best_episode, j.worker_id
              FROM jobs j LEFT JOIN results r ON r.job_id = j.id
              WHERE j.experiment_id = ? ORDER BY j.seed",
         )
@@ -542,6 +544,7 @@ impl Queue {
                 eval_mean: j.get("eval_mean"),
                 eval_ci95: j.get("eval_ci95"),
                 best_episode: j.get::<Option<i64>, _>("best_episode").map(|n| n as u64),
+                worker: j.get("worker_id"),
             })
             .collect())
     }

@@ -70,12 +70,82 @@ pub struct PpoConfig {
     pub max_grad_norm: f64,
     /// Adam's ε. Default: 1e-5 (not in the paper's table; Huang et al. 2022).
     pub adam_eps: f64,
-    /// Range ±a of the actor's last layer at init: small, so the first policy
-    /// is nearly uniform (κ ≈ 0). Default: 0.005 (not in the paper's table).
+    /// How the actor's output becomes the distribution's parameter `η`.
+    /// Default: direction (not in the paper, which does not say).
+    pub head: Head,
+    /// Range ±a of the actor's last layer at init, for the natural head:
+    /// small, so the first policy is nearly uniform (κ ≈ 0). Default: 0.005.
     pub actor_last_init: f64,
+    /// Initial concentration κ of the direction head (≈ 0: a nearly
+    /// uniform first policy, SPEC §4: its mean resultant length is 0.05). Default: 0.1.
+    pub kappa_init: f64,
     /// Observations sampled for the feature scaler. Default: 10⁶ (the
     /// authors' TGV number, SPEC §4).
     pub norm_samples: usize,
+    /// Learning rate of the global log-concentration `s` (annealed with the
+    /// others). Default: 1e-3 in TGV and TURB, 2e-4 in ABC, whose short
+    /// segments give 50 times more updates per episode (not in the paper;
+    /// tuned here: faster sharpening stalls on a worse policy).
+    pub kappa_lr: f64,
+}
+
+/// The actor's output head: `η = eˢ · f(u)` for the network output `u` and a
+/// learnt global log-scale `s`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Head {
+    /// `f(u) = u`: the network outputs the natural parameter (κ grows with |u|).
+    Natural,
+    /// `f(u) = u/|u|`: the network outputs only the mean direction and
+    /// `κ = eˢ` is learnt apart. Turning the mean then costs the same however
+    /// concentrated the policy already is; with the natural head it costs
+    /// `∝ κ`, which slows learning as soon as the policy sharpens.
+    Direction,
+}
+
+impl std::str::FromStr for Head {
+    type Err = ();
+    fn from_str(s: &str) -> Result<Self, ()> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "natural" => Ok(Head::Natural),
+            "direction" => Ok(Head::Direction),
+            _ => Err(()),
+        }
+    }
+}
+
+/// `η = eˢ f(u)` for every row of `raw` (`dim` per row).
+fn head_forward(head: Head, log_scale: f64, raw: &[f64], dim: usize, eta: &mut [f64]) {
+    let scale = log_scale.exp();
+    for (u, e) in raw.chunks_exact(dim).zip(eta.chunks_exact_mut(dim)) {
+        let f = match head {
+            Head::Natural => scale,
+            Head::Direction => scale / crate::dist::norm(u).max(1e-300),
+        };
+        for (e, u) in e.iter_mut().zip(u) {
+            *e = f * u;
+        }
+    }
+}
+
+/// Turn `d` from `∂L/∂η` into `∂L/∂u` in place; returns `∂L/∂s`.
+fn head_backward(head: Head, log_scale: f64, raw: &[f64], eta: &[f64], dim: usize, d: &mut [f64]) -> f64 {
+    let scale = log_scale.exp();
+    let d_s: f64 = d.iter().zip(eta).map(|(d, e)| d * e).sum();
+    for (u, g) in raw.chunks_exact(dim).zip(d.chunks_exact_mut(dim)) {
+        match head {
+            Head::Natural => g.iter_mut().for_each(|x| *x *= scale),
+            Head::Direction => {
+                // ∂(u/|u|)/∂u = (I − μμᵀ)/|u|.
+                let n = crate::dist::norm(u).max(1e-300);
+                let mu_dot_g: f64 = u.iter().zip(g.iter()).map(|(u, g)| u * g).sum::<f64>() / n;
+                for (x, u) in g.iter_mut().zip(u) {
+                    *x = scale * (*x - mu_dot_g * u / n) / n;
+                }
+            }
+        }
+    }
+    d_s
 }
 
 impl PpoConfig {
@@ -97,6 +167,9 @@ impl PpoConfig {
         "adam_eps",
         "actor_last_init",
         "norm_samples",
+        "head",
+        "kappa_init",
+        "kappa_lr",
     ];
 
     pub fn preset(env: EnvName) -> Self {
@@ -123,6 +196,9 @@ impl PpoConfig {
             adam_eps: 1e-5,
             actor_last_init: 0.005,
             norm_samples: 1_000_000,
+            head: Head::Direction,
+            kappa_init: 0.1,
+            kappa_lr: if env == EnvName::Abc { 2e-4 } else { 1e-3 },
         }
     }
 
@@ -145,6 +221,15 @@ impl PpoConfig {
             "adam_eps" => self.adam_eps = parse::positive(key, value, false)?,
             "actor_last_init" => self.actor_last_init = parse::positive(key, value, false)?,
             "norm_samples" => self.norm_samples = parse::usize_in(key, value, 2, 100_000_000)?,
+            "head" => {
+                self.head = value.parse().map_err(|()| SetError::BadValue {
+                    key: key.into(),
+                    value: value.into(),
+                    expected: "natural or direction".into(),
+                })?
+            }
+            "kappa_init" => self.kappa_init = parse::positive(key, value, false)?,
+            "kappa_lr" => self.kappa_lr = parse::non_negative(key, value)?,
             _ => return Err(SetError::UnknownKey(key.into())),
         }
         Ok(())
@@ -172,6 +257,9 @@ struct Saved {
     critic: Mlp,
     actor_opt: Adam,
     critic_opt: Adam,
+    /// `s` of `η = eˢ · actor(o)`, and its optimiser.
+    log_scale: f64,
+    scale_opt: Adam,
     rng_policy: Rng,
     rng_shuffle: Rng,
     update: u64,
@@ -195,6 +283,8 @@ pub struct PpoLearner {
     critic: Mlp,
     actor_opt: Adam,
     critic_opt: Adam,
+    log_scale: f64,
+    scale_opt: Adam,
     rng_policy: Rng,
     rng_shuffle: Rng,
     update: u64,
@@ -230,6 +320,9 @@ pub struct PpoLearner {
     grad_actor: Vec<f64>,
     grad_critic: Vec<f64>,
     scratch_dim: Vec<f64>,
+    /// `η` of a batch: the actor's output times `eˢ`.
+    eta: Vec<f64>,
+    debug_stop: (usize, usize),
     pub timing: Timing,
 }
 
@@ -246,11 +339,13 @@ impl PpoLearner {
         let samples = sample_observations(env, cfg.norm_samples, rng::mix64(seed ^ rng::purpose::NORMALISER));
         let normaliser = Normaliser::fit(&samples, od);
         let mut init = rng::stream(seed, rng::purpose::INIT);
-        let actor = Mlp::new(
-            &[od, ACTOR_HIDDEN[0], ACTOR_HIDDEN[1], dim],
-            LastLayerInit::Uniform(cfg.actor_last_init),
-            &mut init,
-        );
+        // The direction head's first policy is nearly uniform through κ, so
+        // its last layer can start at full Glorot scale.
+        let last = match cfg.head {
+            Head::Natural => LastLayerInit::Uniform(cfg.actor_last_init),
+            Head::Direction => LastLayerInit::Glorot,
+        };
+        let actor = Mlp::new(&[od, ACTOR_HIDDEN[0], ACTOR_HIDDEN[1], dim], last, &mut init);
         let critic =
             Mlp::new(&[od, CRITIC_HIDDEN[0], CRITIC_HIDDEN[1], 1], LastLayerInit::Uniform(CRITIC_LAST_INIT), &mut init);
         let saved = Saved {
@@ -259,6 +354,11 @@ impl PpoLearner {
             critic_opt: Adam::new(critic.params.len(), cfg.adam_eps),
             actor,
             critic,
+            log_scale: match cfg.head {
+                Head::Natural => 0.0,
+                Head::Direction => cfg.kappa_init.ln(),
+            },
+            scale_opt: Adam::new(1, cfg.adam_eps),
             rng_policy: rng::stream(seed, rng::purpose::POLICY),
             rng_shuffle: rng::stream(seed, rng::purpose::POLICY + 1),
             update: 0,
@@ -325,6 +425,8 @@ impl PpoLearner {
             grad_actor: vec![0.0; s.actor.params.len()],
             grad_critic: vec![0.0; s.critic.params.len()],
             scratch_dim: vec![0.0; dim],
+            eta: vec![0.0; mb_max.max(n) * dim],
+            debug_stop: (0, 0),
             timing: Timing::default(),
             venv,
             normaliser: s.normaliser,
@@ -332,6 +434,8 @@ impl PpoLearner {
             critic: s.critic,
             actor_opt: s.actor_opt,
             critic_opt: s.critic_opt,
+            log_scale: s.log_scale,
+            scale_opt: s.scale_opt,
             rng_policy: s.rng_policy,
             rng_shuffle: s.rng_shuffle,
             update: s.update,
@@ -347,6 +451,8 @@ impl PpoLearner {
             critic: self.critic.clone(),
             actor_opt: self.actor_opt.clone(),
             critic_opt: self.critic_opt.clone(),
+            log_scale: self.log_scale,
+            scale_opt: self.scale_opt.clone(),
             rng_policy: self.rng_policy.clone(),
             rng_shuffle: self.rng_shuffle.clone(),
             update: self.update,
@@ -381,10 +487,11 @@ impl PpoLearner {
         let clock = std::time::Instant::now();
         self.observe_normalised(base);
         let obs = &self.seg_obs[base * od..(base + n) * od];
-        let eta = self.actor.forward(obs, n, &mut self.ws_actor);
+        let raw = self.actor.forward(obs, n, &mut self.ws_actor);
+        head_forward(self.cfg.head, self.log_scale, raw, dim, &mut self.eta[..n * dim]);
         for i in 0..n {
             let a = &mut self.seg_act[(base + i) * dim..(base + i + 1) * dim];
-            let e = &eta[i * dim..(i + 1) * dim];
+            let e = &self.eta[i * dim..(i + 1) * dim];
             self.dist.sample(e, &mut self.rng_policy, a);
             self.seg_logp[base + i] = self.dist.log_prob(e, a);
         }
@@ -444,6 +551,31 @@ impl PpoLearner {
         };
         gae(&seg, self.cfg.gamma, self.cfg.gae_lambda, &mut self.adv, &mut self.ret);
         self.optimise();
+        if std::env::var_os("RLFLOW_DEBUG").is_some() && self.update % 100 == 0 {
+            let dim = self.dist.dim();
+            let n = self.seg_logp.len();
+            let raw = self.actor.forward(&self.seg_obs, n, &mut self.ws_actor);
+            let mut e = vec![0.0; raw.len()];
+            head_forward(self.cfg.head, self.log_scale, raw, dim, &mut e);
+            let mut ks: Vec<f64> = e.chunks_exact(dim).map(crate::dist::norm).collect();
+            ks.sort_by(f64::total_cmp);
+            let ev = self.seg_val.iter().zip(&self.ret).map(|(v, r)| (v - r).powi(2)).sum::<f64>() / n as f64;
+            let vr = {
+                let m = self.ret.iter().sum::<f64>() / n as f64;
+                self.ret.iter().map(|r| (r - m).powi(2)).sum::<f64>() / n as f64
+            };
+            eprintln!(
+                "update {} s={:.3} kappa p10 {:.2} p50 {:.2} p90 {:.2} value mse {:.4} ret var {:.4} stop {:?}",
+                self.update,
+                self.log_scale,
+                ks[n / 10],
+                ks[n / 2],
+                ks[9 * n / 10],
+                ev,
+                vr,
+                self.debug_stop
+            );
+        }
         self.update += 1;
     }
 
@@ -462,8 +594,13 @@ impl PpoLearner {
         let frac = self.lr_fraction();
         let (actor_lr, critic_lr) = (self.cfg.actor_lr * frac, self.cfg.critic_lr * frac);
         let n_mb = self.cfg.minibatches;
-        'epochs: for _ in 0..self.cfg.epochs {
-            // Fisher–Yates from the learner's own stream.
+        self.debug_stop = (self.cfg.epochs, 0);
+        'epochs: for epoch in 0..self.cfg.epochs {
+            // Fisher–Yates from the learner's own stream, always from the
+            // identity, so that the order depends only on the saved RNG state.
+            for (i, p) in self.perm.iter_mut().enumerate() {
+                *p = i;
+            }
             for i in (1..len).rev() {
                 let j = self.rng_shuffle.random_range(0..=i);
                 self.perm.swap(i, j);
@@ -486,6 +623,7 @@ impl PpoLearner {
                     self.mb_adv[..m].iter_mut().for_each(|a| *a = (*a - mean) / s);
                 }
                 if !self.actor_step(m, actor_lr) {
+                    self.debug_stop = (epoch, mb);
                     break 'epochs;
                 }
                 self.critic_step(m, critic_lr);
@@ -498,7 +636,9 @@ impl PpoLearner {
     fn actor_step(&mut self, m: usize, lr: f64) -> bool {
         let od = self.venv.obs_dim();
         let dim = self.dist.dim();
-        let eta = self.actor.forward(&self.mb_obs[..m * od], m, &mut self.ws_actor);
+        let raw = self.actor.forward(&self.mb_obs[..m * od], m, &mut self.ws_actor);
+        head_forward(self.cfg.head, self.log_scale, raw, dim, &mut self.eta[..m * dim]);
+        let eta = &self.eta;
         let (lo, hi) = (1.0 - self.cfg.clip, 1.0 + self.cfg.clip);
         let mut kl = 0.0;
         let inv_m = 1.0 / m as f64;
@@ -528,6 +668,20 @@ impl PpoLearner {
         if kl * inv_m > self.cfg.target_kl {
             return false;
         }
+        // d_eta holds ∂L/∂η; through the head it becomes ∂L/∂u, and ∂L/∂s.
+        let d_s = head_backward(
+            self.cfg.head,
+            self.log_scale,
+            self.ws_actor.output(),
+            &self.eta[..m * dim],
+            dim,
+            &mut self.d_eta[..m * dim],
+        );
+        if self.cfg.kappa_lr > 0.0 {
+            let mut s = [self.log_scale];
+            self.scale_opt.step(&mut s, &[d_s], lr / self.cfg.actor_lr * self.cfg.kappa_lr);
+            self.log_scale = s[0];
+        }
         self.grad_actor.fill(0.0);
         self.actor.backward(&self.d_eta[..m * dim], &mut self.ws_actor, &mut self.grad_actor);
         clip_grad_norm(&mut self.grad_actor, self.cfg.max_grad_norm);
@@ -547,5 +701,60 @@ impl PpoLearner {
         self.critic.backward(&self.d_val[..m], &mut self.ws_critic, &mut self.grad_critic);
         clip_grad_norm(&mut self.grad_critic, self.cfg.max_grad_norm);
         self.critic_opt.step(&mut self.critic.params, &self.grad_critic, lr);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn head_gradients_match_finite_differences() {
+        // L(η) = c·η + ½|η|², pulled back through each head to u and s.
+        let c = [0.3, -0.7, 0.2];
+        let loss = |eta: &[f64]| eta.iter().zip(&c).map(|(e, c)| c * e + 0.5 * e * e).sum::<f64>();
+        for head in [Head::Natural, Head::Direction] {
+            for dim in [2, 3] {
+                let u = vec![0.4, -1.3, 0.8][..dim].to_vec();
+                let s = 0.7;
+                let mut eta = vec![0.0; dim];
+                head_forward(head, s, &u, dim, &mut eta);
+                let mut d: Vec<f64> = eta.iter().zip(&c).map(|(e, c)| c + e).collect();
+                let d_s = head_backward(head, s, &u, &eta, dim, &mut d);
+                let f = |u: &[f64], s: f64| {
+                    let mut e = vec![0.0; dim];
+                    head_forward(head, s, u, dim, &mut e);
+                    loss(&e)
+                };
+                let h = 1e-6;
+                for j in 0..dim {
+                    let (mut p, mut m) = (u.clone(), u.clone());
+                    p[j] += h;
+                    m[j] -= h;
+                    let fd = (f(&p, s) - f(&m, s)) / (2.0 * h);
+                    assert!((fd - d[j]).abs() < 1e-6, "{head:?} {dim}D du[{j}]: {} vs {fd}", d[j]);
+                }
+                let fd = (f(&u, s + h) - f(&u, s - h)) / (2.0 * h);
+                assert!((fd - d_s).abs() < 1e-6, "{head:?} {dim}D ds: {d_s} vs {fd}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_first_policy_is_nearly_uniform() {
+        let env = Environment::analytic(crate::env::EnvConfig::preset(EnvName::Abc)).unwrap();
+        for head in [Head::Natural, Head::Direction] {
+            let cfg = PpoConfig { head, norm_samples: 1000, ..PpoConfig::preset(EnvName::Abc) };
+            let mut l = PpoLearner::new(cfg, &env, 0, 100);
+            l.observe_normalised(0);
+            let n = l.cfg.n_envs;
+            let raw = l.actor.forward(&l.seg_obs[..n * 3], n, &mut l.ws_actor).to_vec();
+            let mut eta = vec![0.0; n * 3];
+            head_forward(head, l.log_scale, &raw, 3, &mut eta);
+            for e in eta.chunks_exact(3) {
+                // A(κ) ≈ κ/3 is the mean resultant length: ≤ 0.04 is nearly uniform.
+                assert!(Directions::Sphere.mean_resultant(crate::dist::norm(e)) < 0.04, "{head:?}: η = {e:?}");
+            }
+        }
     }
 }

@@ -1,0 +1,175 @@
+//! `train`: one training run (algorithm, environment, seed) in-process, no server.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use rlflow_core::env::{EnvConfig, EnvName, Environment};
+use rlflow_core::train::{
+    default_episodes, train, validate_spec, Algo, Checkpoint, CurvePoint, TrainOptions, TrainSink, TrainSpec,
+};
+use serde_json::json;
+
+use crate::envs;
+
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// ql, a2c or ppo.
+    #[arg(value_parser = algo_name)]
+    pub algo: Algo,
+    /// TGV, ABC or TURB.
+    #[arg(value_parser = crate::args::env_name)]
+    pub env: EnvName,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Training budget in episodes (default: the preset's budget for ALGO and ENV).
+    #[arg(long, value_parser = crate::args::positive_usize)]
+    pub episodes: Option<usize>,
+    /// Override a hyperparameter or an environment parameter (v, dt, decision_interval, decisions, observable).
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = crate::args::key_value)]
+    pub set: Vec<(String, String)>,
+    /// Where the TURB flow record lives.
+    #[arg(long)]
+    pub data_dir: Option<PathBuf>,
+    /// Write the best agent as a saved model (see `rlflow_core::model`).
+    #[arg(long, value_name = "MODEL.json")]
+    pub out: Option<PathBuf>,
+    /// Episodes for the final deterministic evaluation of the best agent.
+    #[arg(long, default_value = "4000", value_parser = crate::args::positive_usize)]
+    pub eval_episodes: usize,
+    /// Emit a learning-curve point every this many episodes.
+    #[arg(long, default_value = "100", value_parser = crate::args::positive_usize)]
+    pub curve_every: usize,
+    /// Include the learning curve in the JSON document.
+    #[arg(long)]
+    pub curve: bool,
+    /// Print one JSON document instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn algo_name(s: &str) -> Result<Algo, String> {
+    s.parse().map_err(|e: rlflow_core::train::UnknownAlgo| e.to_string())
+}
+
+/// Keeps the curve and reports progress on stderr about once a second.
+struct ProgressSink {
+    points: Vec<CurvePoint>,
+    started: Instant,
+    last_report: f64,
+    budget: u64,
+}
+
+impl TrainSink for ProgressSink {
+    type Error = std::convert::Infallible;
+    fn curve_point(&mut self, point: CurvePoint) -> Result<bool, Self::Error> {
+        self.points.push(point);
+        let t = self.started.elapsed().as_secs_f64();
+        if t - self.last_report >= 1.0 || point.episode >= self.budget {
+            self.last_report = t;
+            eprintln!("[{t:7.1} s] episode {:>9} / {}  score {:.4}", point.episode, self.budget, point.score);
+        }
+        Ok(true)
+    }
+    fn checkpoint(&mut self, _checkpoint: Checkpoint) -> Result<bool, Self::Error> {
+        Ok(true)
+    }
+}
+
+pub fn train_cmd(a: TrainArgs) -> Result<()> {
+    let spec = TrainSpec {
+        algo: a.algo,
+        env: a.env,
+        seed: a.seed,
+        episodes: a.episodes.map(|n| n as u64),
+        overrides: a.set.clone(),
+    };
+    validate_spec(&spec)?;
+    let budget = spec.episodes.unwrap_or_else(|| default_episodes(a.algo, a.env));
+    let env = build_env(EnvConfig::preset(a.env), a.data_dir.as_deref())?;
+    let opts =
+        TrainOptions { curve_every: a.curve_every as u64, checkpoint_every: u64::MAX, eval_episodes: a.eval_episodes };
+    let mut sink = ProgressSink { points: Vec::new(), started: Instant::now(), last_report: 0.0, budget };
+    let started = Instant::now();
+    let outcome = train(&spec, &env, None, &opts, &mut sink)?;
+    let wall_s = started.elapsed().as_secs_f64();
+    if let Some(path) = &a.out {
+        std::fs::write(path, &outcome.model).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if a.json {
+        let mut doc = json!({
+            "algo": a.algo.as_str(), "env": a.env.as_str(), "seed": a.seed, "episodes": outcome.episodes,
+            "eval_mean": outcome.eval_mean, "eval_ci95": outcome.eval_ci95, "eval_episodes": outcome.eval_episodes,
+            "best_episode": outcome.best_episode, "best_curve_score": outcome.best_curve_score,
+            "final_curve_score": sink.points.last().map(|p| p.score),
+            "overrides": a.set.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>(),
+            "model": a.out.as_ref().map(|p| p.display().to_string()),
+            "wall_s": wall_s,
+        });
+        if a.curve {
+            doc["curve"] =
+                json!(sink.points.iter().map(|p| json!({"episode": p.episode, "score": p.score})).collect::<Vec<_>>());
+        }
+        println!("{doc}");
+    } else {
+        println!(
+            "{} {} seed {}: best agent (episode {}, curve {:.3}) scores Z/(vT) = {:.3} ± {:.3} over {} episodes; {} episodes in {:.1} s",
+            a.algo,
+            a.env,
+            a.seed,
+            outcome.best_episode,
+            outcome.best_curve_score,
+            outcome.eval_mean,
+            outcome.eval_ci95,
+            outcome.eval_episodes,
+            outcome.episodes,
+            wall_s
+        );
+    }
+    Ok(())
+}
+
+/// The preset environment with its flow loaded (TURB reads its record from `data_dir`).
+fn build_env(cfg: EnvConfig, data_dir: Option<&Path>) -> Result<Environment> {
+    let _ = data_dir;
+    envs::build(cfg)
+}
+
+/// `eval model:PATH ENV`: the deterministic policy of a saved model.
+pub fn eval_model(path: &str, a: &crate::eval_cmd::EvalArgs) -> Result<()> {
+    use rlflow_core::env::Split;
+    use rlflow_core::eval::{evaluate, EvalConfig};
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read model {path:?}"))?;
+    let model = rlflow_core::model::Model::from_bytes(&bytes).with_context(|| format!("cannot load model {path:?}"))?;
+    if model.env.name != a.env {
+        anyhow::bail!("model {path:?} was trained on {}, not {}", model.env.name, a.env);
+    }
+    // Judged on unseen flow, like the baselines (SPEC §5); the model fixes
+    // what the agent observes.
+    let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
+    if cfg.observable != model.env.observable {
+        anyhow::bail!("model {path:?} observes {}, not {}", model.env.observable, cfg.observable);
+    }
+    let env = build_env(cfg, None)?;
+    let policy = model.policy();
+    let started = Instant::now();
+    let r =
+        evaluate(&env, policy.as_ref(), &EvalConfig { episodes: a.episodes, seed: a.seed, ..EvalConfig::default() });
+    let wall_s = started.elapsed().as_secs_f64();
+    let label = format!("model:{path}");
+    if a.json {
+        let doc = json!({
+            "env": a.env.as_str(), "policy": label, "algo": model.algo.as_str(), "tau": null,
+            "episodes": r.episodes, "mean": r.mean, "ci95": r.ci95, "seed": a.seed,
+            "split": env.config.split.to_string(), "decision_interval": env.config.decision_interval,
+            "wall_s": wall_s,
+        });
+        println!("{doc}");
+    } else {
+        println!(
+            "{label} ({}) {}: Z/(vT) = {:.3} ± {:.3}  ({} episodes, seed {}, {:.2} s)",
+            model.algo, a.env, r.mean, r.ci95, r.episodes, a.seed, wall_s
+        );
+    }
+    Ok(())
+}
