@@ -477,28 +477,39 @@ const fn lagrange_basis() -> [[f64; STENCIL]; STENCIL] {
 
 const BASIS: [[f64; STENCIL]; STENCIL] = lagrange_basis();
 
-/// Weights of derivative orders `0..D` (in grid units) of the nodes at
-/// offset `s ∈ [0, 1)`.
+/// `DERIV[d][m][p]`: coefficient of `s^p` in the `d`-th derivative of basis
+/// polynomial `m`, so that the weights cost one dot product each.
+const fn derivative_tables() -> [[[f64; STENCIL]; STENCIL]; 3] {
+    let mut out = [[[0.0; STENCIL]; STENCIL]; 3];
+    let mut m = 0;
+    while m < STENCIL {
+        let mut p = 0;
+        while p < STENCIL {
+            out[0][m][p] = BASIS[m][p];
+            if p + 1 < STENCIL {
+                out[1][m][p] = BASIS[m][p + 1] * (p + 1) as f64;
+            }
+            if p + 2 < STENCIL {
+                out[2][m][p] = BASIS[m][p + 2] * ((p + 2) * (p + 1)) as f64;
+            }
+            p += 1;
+        }
+        m += 1;
+    }
+    out
+}
+
+const DERIV: [[[f64; STENCIL]; STENCIL]; 3] = derivative_tables();
+
+/// Weights of derivative orders `0..D` (in grid units, `D ≤ 3`) of the nodes
+/// at offset `s ∈ [0, 1)`.
 #[inline]
 fn lagrange_weights<const D: usize>(s: f64) -> [[f64; STENCIL]; D] {
     let mut pow = [1.0; STENCIL];
     for p in 1..STENCIL {
         pow[p] = pow[p - 1] * s;
     }
-    std::array::from_fn(|d| {
-        std::array::from_fn(|m| {
-            let mut v = 0.0;
-            for p in d..STENCIL {
-                // d-th derivative of s^p: p!/(p−d)! s^(p−d)
-                let mut f = 1.0;
-                for q in 0..d {
-                    f *= (p - q) as f64;
-                }
-                v += BASIS[m][p] * f * pow[p - d];
-            }
-            v
-        })
-    })
+    std::array::from_fn(|d| std::array::from_fn(|m| (0..STENCIL).map(|p| DERIV[d][m][p] * pow[p]).sum()))
 }
 
 impl Flow<2> for TurbFlow {
@@ -634,6 +645,32 @@ mod tests {
         // Clamped outside the record.
         check(99.0, 2.0);
         check(-1.0, 0.0);
+        fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn the_turb_environment_needs_a_record_long_enough_for_its_episodes() {
+        use crate::env::{EnvConfig, EnvName, Environment, StartTimes};
+        use crate::vecenv::{AutoReset, StepOutput};
+        let dir = temp_dir("turb-env");
+        let path = dir.join("d.bin");
+        dataset::testing::write_small(&path, 64, 3);
+        let flow = TurbFlow::open(&path).unwrap();
+        let e = Environment::turb(EnvConfig::preset(EnvName::Turb), flow.clone()).unwrap_err();
+        assert!(e.to_string().contains("record ends at t = 0.02"), "{e}");
+        let mut cfg = EnvConfig::preset(EnvName::Turb);
+        cfg.decisions = 2;
+        cfg.start = StartTimes { first: 0.0, last: 0.0, step: 0.01 };
+        let env = Environment::turb(cfg, flow).unwrap();
+        let mut venv = env.vec_env(4, AutoReset::Off, 1);
+        let mut out = StepOutput::default();
+        let mut obs = vec![0.0; 4 * 3];
+        for _ in 0..2 {
+            venv.observe(&mut obs);
+            assert!(obs.iter().all(|o| o.is_finite()));
+            venv.step(&[0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0], &mut out);
+        }
+        assert!(out.dones.iter().all(|&d| d) && out.scores.iter().all(|s| s.is_finite()));
         fs::remove_dir_all(dir).unwrap();
     }
 }
