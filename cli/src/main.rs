@@ -8,6 +8,7 @@ mod envs;
 mod eval_cmd;
 mod flow_cmd;
 mod plot;
+mod service;
 
 use clap::{Parser, Subcommand};
 
@@ -35,6 +36,18 @@ enum Command {
     Plot(plot::PlotArgs),
     /// The TURB dataset: generate, stats, verify.
     Flow(flow_cmd::FlowArgs),
+    /// Submit an experiment (ALGO ENV × seeds) to a server.
+    Submit(service::SubmitArgs),
+    /// Jobs of one experiment, or of all of them.
+    Status(service::StatusArgs),
+    /// Live progress bars until an experiment ends.
+    Watch(service::WatchArgs),
+    /// Cancel an experiment's unfinished jobs.
+    Cancel(service::CancelArgs),
+    /// Table 3 from a server: markdown, csv, latex or JSON.
+    Table(service::TableArgs),
+    /// The whole Table-3 grid on an embedded server with in-process workers.
+    Reproduce(service::ReproduceArgs),
 }
 
 fn main() {
@@ -56,11 +69,18 @@ fn main() {
             std::process::exit(2);
         }
     };
+    let conn = service::Conn { server: cli.server.clone(), token: cli.token.clone() };
     let result = match cli.command {
         Command::Eval(a) => eval_cmd::eval(a),
         Command::SweepTau(a) => eval_cmd::sweep_tau(a),
         Command::Plot(a) => plot::plot(a, &cli.server),
         Command::Flow(a) => flow_cmd::run(a),
+        Command::Submit(a) => service::submit(a, &conn),
+        Command::Status(a) => service::status(a, &conn),
+        Command::Watch(a) => service::watch(a, &conn),
+        Command::Cancel(a) => service::cancel(a, &conn),
+        Command::Table(a) => service::table(a, &conn),
+        Command::Reproduce(a) => service::reproduce(a),
     };
     if let Err(e) = result {
         // `{:#}` joins anyhow's context chain on one line.

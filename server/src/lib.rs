@@ -40,6 +40,8 @@ use crate::queue::{JobOptions, Queue};
 pub struct ServerConfig {
     pub listen: SocketAddr,
     pub data_dir: PathBuf,
+    /// The database file (default: `data_dir/rlflow.sqlite`).
+    pub db_file: Option<PathBuf>,
     /// In-process workers (job slots); 0 for none.
     pub workers: usize,
     /// The token; `None` reads or creates `data_dir/token`.
@@ -58,6 +60,7 @@ impl ServerConfig {
         Self {
             listen,
             data_dir,
+            db_file: None,
             workers: 0,
             token: None,
             lease_ttl: Duration::from_secs(30),
@@ -127,7 +130,7 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
     use anyhow::Context;
     std::fs::create_dir_all(&cfg.data_dir)
         .with_context(|| format!("cannot create data dir {}", cfg.data_dir.display()))?;
-    let db_path = cfg.data_dir.join("rlflow.sqlite");
+    let db_path = cfg.db_file.clone().unwrap_or_else(|| cfg.data_dir.join("rlflow.sqlite"));
     let db = db::Db::open(&db_path).await.with_context(|| format!("cannot open database {}", db_path.display()))?;
     let queue = Queue::new(db, cfg.lease_ttl, cfg.max_attempts);
     let (token, token_source) = Token::load_or_create(cfg.token.clone(), &cfg.data_dir)

@@ -1,0 +1,23 @@
+//! The service commands: `submit`, `status`, `watch`, `cancel`, `table`
+//! (clients of a server's REST API) and `reproduce` (an embedded server).
+
+pub mod client;
+pub mod commands;
+pub mod reproduce;
+pub mod table;
+
+pub use commands::{cancel, status, submit, watch, CancelArgs, StatusArgs, SubmitArgs, WatchArgs};
+pub use reproduce::{reproduce, ReproduceArgs};
+pub use table::{table, TableArgs};
+
+/// Where the server is and how to prove we may write.
+#[derive(Debug, Clone)]
+pub struct Conn {
+    pub server: String,
+    pub token: Option<String>,
+}
+
+/// Run an async command on a runtime of its own (the rest of the CLI is sync).
+pub fn block_on<T>(f: impl std::future::Future<Output = anyhow::Result<T>>) -> anyhow::Result<T> {
+    tokio::runtime::Builder::new_multi_thread().enable_all().build()?.block_on(f)
+}
