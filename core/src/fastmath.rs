@@ -12,7 +12,7 @@
 //! need (positions stay within a few hundred of the origin over an episode);
 //! tested against `f64::sin`/`f64::cos` below.
 
-const TWO_OVER_PI: f64 = 6.366_197_723_675_813_4e-1;
+const TWO_OVER_PI: f64 = std::f64::consts::FRAC_2_PI;
 // π/2 split into three parts whose products with a small integer are exact.
 const PIO2_1: f64 = 1.570_796_326_734_125_614_17;
 const PIO2_2: f64 = 6.077_100_506_303_965_976_6e-11;
