@@ -164,7 +164,7 @@ pub fn learned_cell(runs: &[queue::RunScore], naive: Option<f64>, surf: Option<f
         job_id: Some(best.job_id),
         experiment_id: Some(best.experiment_id),
         iqm: Some(iqm(&scores)),
-        iqm_ci95: stratified_bootstrap_iqm(&[scores.clone()], BOOTSTRAP_RESAMPLES, seed),
+        iqm_ci95: stratified_bootstrap_iqm(std::slice::from_ref(&scores), BOOTSTRAP_RESAMPLES, seed),
         scores: Some(scores),
         ..Cell::default()
     }
@@ -305,7 +305,7 @@ mod tests {
     #[test]
     fn bootstrap_interval_brackets_the_iqm_and_is_deterministic() {
         let xs: Vec<f64> = (0..10).map(|i| 1.0 + 0.1 * i as f64).collect();
-        let ci = stratified_bootstrap_iqm(&[xs.clone()], 2000, 3).unwrap();
+        let ci = stratified_bootstrap_iqm(std::slice::from_ref(&xs), 2000, 3).unwrap();
         assert!(ci[0] < iqm(&xs) && iqm(&xs) < ci[1], "{ci:?}");
         assert!(ci[0] >= 1.0 && ci[1] <= 1.9);
         assert_eq!(Some(ci), stratified_bootstrap_iqm(&[xs], 2000, 3));
