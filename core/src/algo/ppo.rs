@@ -322,7 +322,6 @@ pub struct PpoLearner {
     scratch_dim: Vec<f64>,
     /// `η` of a batch: the actor's output times `eˢ`.
     eta: Vec<f64>,
-    debug_stop: (usize, usize),
     pub timing: Timing,
 }
 
@@ -426,7 +425,6 @@ impl PpoLearner {
             grad_critic: vec![0.0; s.critic.params.len()],
             scratch_dim: vec![0.0; dim],
             eta: vec![0.0; mb_max.max(n) * dim],
-            debug_stop: (0, 0),
             timing: Timing::default(),
             venv,
             normaliser: s.normaliser,
@@ -551,31 +549,6 @@ impl PpoLearner {
         };
         gae(&seg, self.cfg.gamma, self.cfg.gae_lambda, &mut self.adv, &mut self.ret);
         self.optimise();
-        if std::env::var_os("RLFLOW_DEBUG").is_some() && self.update % 100 == 0 {
-            let dim = self.dist.dim();
-            let n = self.seg_logp.len();
-            let raw = self.actor.forward(&self.seg_obs, n, &mut self.ws_actor);
-            let mut e = vec![0.0; raw.len()];
-            head_forward(self.cfg.head, self.log_scale, raw, dim, &mut e);
-            let mut ks: Vec<f64> = e.chunks_exact(dim).map(crate::dist::norm).collect();
-            ks.sort_by(f64::total_cmp);
-            let ev = self.seg_val.iter().zip(&self.ret).map(|(v, r)| (v - r).powi(2)).sum::<f64>() / n as f64;
-            let vr = {
-                let m = self.ret.iter().sum::<f64>() / n as f64;
-                self.ret.iter().map(|r| (r - m).powi(2)).sum::<f64>() / n as f64
-            };
-            eprintln!(
-                "update {} s={:.3} kappa p10 {:.2} p50 {:.2} p90 {:.2} value mse {:.4} ret var {:.4} stop {:?}",
-                self.update,
-                self.log_scale,
-                ks[n / 10],
-                ks[n / 2],
-                ks[9 * n / 10],
-                ev,
-                vr,
-                self.debug_stop
-            );
-        }
         self.update += 1;
     }
 
@@ -594,8 +567,7 @@ impl PpoLearner {
         let frac = self.lr_fraction();
         let (actor_lr, critic_lr) = (self.cfg.actor_lr * frac, self.cfg.critic_lr * frac);
         let n_mb = self.cfg.minibatches;
-        self.debug_stop = (self.cfg.epochs, 0);
-        'epochs: for epoch in 0..self.cfg.epochs {
+        'epochs: for _ in 0..self.cfg.epochs {
             // Fisher–Yates from the learner's own stream, always from the
             // identity, so that the order depends only on the saved RNG state.
             for (i, p) in self.perm.iter_mut().enumerate() {
@@ -623,7 +595,6 @@ impl PpoLearner {
                     self.mb_adv[..m].iter_mut().for_each(|a| *a = (*a - mean) / s);
                 }
                 if !self.actor_step(m, actor_lr) {
-                    self.debug_stop = (epoch, mb);
                     break 'epochs;
                 }
                 self.critic_step(m, critic_lr);

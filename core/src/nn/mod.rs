@@ -108,6 +108,10 @@ fn gemm(
     assert!(a.len() > (m - 1) * rsa + (k - 1) * csa, "gemm: A too short");
     assert!(b.len() > (k - 1) * rsb + (n - 1) * csb, "gemm: B too short");
     assert!(c.len() >= (m - 1) * rsc + n, "gemm: C too short");
+    if m <= SMALL_ROWS {
+        gemm_small(m, k, n, alpha, a, rsa, csa, b, rsb, csb, beta, c, rsc);
+        return;
+    }
     // SAFETY: the asserts above bound every index dgemm touches within the
     // three slices, and `c` does not alias `a` or `b` (it is `&mut`).
     unsafe {
@@ -127,6 +131,58 @@ fn gemm(
             rsc as isize,
             1,
         );
+    }
+}
+
+/// Below this many rows, plain loops beat dgemm, whose packing of the
+/// weight matrix costs more than the product itself (one-sample A2C steps,
+/// the few agents whose episodes end at a step).
+const SMALL_ROWS: usize = 4;
+
+/// [`gemm`] by plain loops, with the inner loop over contiguous memory.
+#[allow(clippy::too_many_arguments)]
+fn gemm_small(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f64,
+    a: &[f64],
+    rsa: usize,
+    csa: usize,
+    b: &[f64],
+    rsb: usize,
+    csb: usize,
+    beta: f64,
+    c: &mut [f64],
+    rsc: usize,
+) {
+    for i in 0..m {
+        let row = &mut c[i * rsc..i * rsc + n];
+        if beta == 0.0 {
+            row.fill(0.0);
+        } else if beta != 1.0 {
+            row.iter_mut().for_each(|x| *x *= beta);
+        }
+        if csb == 1 {
+            // Rows of B are contiguous: accumulate α a_il · B[l, :].
+            for l in 0..k {
+                let s = alpha * a[i * rsa + l * csa];
+                let brow = &b[l * rsb..l * rsb + n];
+                for (x, y) in row.iter_mut().zip(brow) {
+                    *x += s * y;
+                }
+            }
+        } else {
+            // Columns of B are contiguous (B = Wᵀ): one dot product per output.
+            for (j, x) in row.iter_mut().enumerate() {
+                let col = &b[j * csb..];
+                let mut dot = 0.0;
+                for l in 0..k {
+                    dot += a[i * rsa + l * csa] * col[l * rsb];
+                }
+                *x += alpha * dot;
+            }
+        }
     }
 }
 
@@ -290,9 +346,15 @@ mod tests {
 
     #[test]
     fn gradients_match_finite_differences_for_every_parameter() {
+        // Batches of 1 and 4 take the small-matrix loops, 7 the dgemm path.
+        for batch in [1, 4, 7] {
+            check_gradients(batch);
+        }
+    }
+
+    fn check_gradients(batch: usize) {
         let mut r = rng::stream(1, 2);
         let net = Mlp::new(&[3, 7, 5, 2], LastLayerInit::Glorot, &mut r);
-        let batch = 4;
         let x = random_vec(batch * 3, 3);
         let c = random_vec(batch * 2, 4);
         let mut ws = Workspace::default();
