@@ -18,6 +18,8 @@ use rlflow_core::env::EnvName;
 use serde::Deserialize;
 
 use super::render::{self, ColorMap, Figure, OutArgs, FONT};
+use crate::service::client::Client;
+use crate::service::Conn;
 
 #[derive(Debug, clap::Args)]
 pub struct CurvesArgs {
@@ -94,14 +96,25 @@ pub fn run(a: CurvesArgs, server: &str) -> Result<()> {
         };
         cells.entry((env, algo)).or_default().jobs.extend(doc.jobs);
     }
-    for id in &a.experiments {
-        let base = server.trim_end_matches('/');
-        let exp: ExperimentDoc = serde_json::from_str(&http_get(&format!("{base}/api/v1/experiments/{id}"))?)
-            .with_context(|| format!("experiment {id}: unexpected answer"))?;
-        let doc: CurvesDoc = serde_json::from_str(&http_get(&format!("{base}/api/v1/experiments/{id}/curves"))?)
-            .with_context(|| format!("curves of experiment {id}: unexpected answer"))?;
-        let env = crate::args::env_name(&exp.env).map_err(anyhow::Error::msg)?;
-        cells.entry((env, AlgoKey::new(&exp.algo))).or_default().jobs.extend(doc.jobs);
+    if !a.experiments.is_empty() {
+        let client = Client::new(&Conn { server: server.to_string(), token: None });
+        let fetched = crate::service::block_on(async {
+            let mut out = Vec::new();
+            for id in &a.experiments {
+                let exp = client.get(&format!("/api/v1/experiments/{id}")).await?;
+                let curves = client.get(&format!("/api/v1/experiments/{id}/curves")).await?;
+                out.push((id.clone(), exp, curves));
+            }
+            Ok(out)
+        })?;
+        for (id, exp, curves) in fetched {
+            let exp: ExperimentDoc =
+                serde_json::from_value(exp).with_context(|| format!("experiment {id}: unexpected answer"))?;
+            let doc: CurvesDoc = serde_json::from_value(curves)
+                .with_context(|| format!("curves of experiment {id}: unexpected answer"))?;
+            let env = crate::args::env_name(&exp.env).map_err(anyhow::Error::msg)?;
+            cells.entry((env, AlgoKey::new(&exp.algo))).or_default().jobs.extend(doc.jobs);
+        }
     }
     for ((env, algo), cell) in &cells {
         let finals: Vec<String> = cell
@@ -114,20 +127,6 @@ pub fn run(a: CurvesArgs, server: &str) -> Result<()> {
     let fig = CurvesFigure { cells };
     render::save(&fig, &a.out, "learning-curves")?;
     Ok(())
-}
-
-/// GET `url` and return the body of a 2xx answer.
-fn http_get(url: &str) -> Result<String> {
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    runtime.block_on(async {
-        let resp = reqwest::get(url).await.with_context(|| format!("cannot reach {url}"))?;
-        let status = resp.status();
-        let body = resp.text().await.with_context(|| format!("cannot read the answer of {url}"))?;
-        if !status.is_success() {
-            bail!("{url} answered {status}: {}", body.lines().next().unwrap_or(""));
-        }
-        Ok(body)
-    })
 }
 
 /// An algorithm name, ordered as the paper's columns: PPO, A2C, QL, then others.

@@ -55,7 +55,7 @@ struct Map {
 pub fn run(a: PolicyMapArgs) -> Result<()> {
     let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
     let named: Vec<NamedPolicy> = a.policies.iter().map(|s| policies::parse(s, &cfg, a.tau)).collect::<Result<_>>()?;
-    let env = envs::build(cfg)?;
+    let env = envs::build_in(cfg, a.env_args.data_dir.as_deref())?;
     let view = FlowView::of(&env)?;
     let t0 = a.t0.unwrap_or(env.config.start.first);
     let observable = env.config.observable;

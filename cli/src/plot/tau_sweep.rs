@@ -53,7 +53,7 @@ pub fn run(a: TauSweepArgs) -> Result<()> {
     let mut sweeps = Vec::new();
     for &name in &a.envs {
         let cfg = envs::env_config(name, &a.env_args, Split::Test)?;
-        let env = envs::build(cfg)?;
+        let env = envs::build_in(cfg, a.env_args.data_dir.as_deref())?;
         let mut taus = a.taus.as_ref().map(|t| t.0.clone()).unwrap_or_else(|| default_taus(name));
         taus.sort_by(f64::total_cmp);
         taus.dedup();
