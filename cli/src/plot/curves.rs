@@ -116,6 +116,14 @@ pub fn run(a: CurvesArgs, server: &str) -> Result<()> {
             cells.entry((env, AlgoKey::new(&exp.algo))).or_default().jobs.extend(doc.jobs);
         }
     }
+    // Jobs that have not reported a point yet (queued, cancelled early) draw nothing.
+    for cell in cells.values_mut() {
+        cell.jobs.retain(|j| !j.points.is_empty());
+    }
+    cells.retain(|_, c| !c.jobs.is_empty());
+    if cells.is_empty() {
+        bail!("no learning-curve points in the given experiments yet");
+    }
     for ((env, algo), cell) in &cells {
         let finals: Vec<String> = cell
             .jobs

@@ -144,7 +144,7 @@ impl TauSweepFigure {
             .legend(move |(x, y)| Cross::new((x + 12, y), 6, ShapeStyle::from(&red).stroke_width(3)));
         chart
             .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
+            .position(SeriesLabelPosition::LowerMiddle)
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK.mix(0.4))
             .label_font((FONT, 14))
