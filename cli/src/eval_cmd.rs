@@ -12,7 +12,7 @@ use crate::envs::{self, EnvArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// naive, surf or surf-discrete.
+    /// naive, surf, surf-discrete or model:PATH (a saved model).
     pub policy: String,
     /// TGV, ABC or TURB.
     #[arg(value_parser = crate::args::env_name)]
@@ -32,6 +32,9 @@ pub struct EvalArgs {
 }
 
 pub fn eval(a: EvalArgs) -> Result<()> {
+    if let Some(path) = a.policy.strip_prefix("model:") {
+        return crate::train_cmd::eval_model(path, &a);
+    }
     let name: BaselineName = a.policy.parse()?;
     // Baselines are judged on unseen flow, like the learners (SPEC §5).
     let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;

@@ -9,6 +9,7 @@ mod eval_cmd;
 mod flow_cmd;
 mod plot;
 mod service;
+mod train_cmd;
 
 use clap::{Parser, Subcommand};
 
@@ -32,6 +33,8 @@ enum Command {
     Eval(eval_cmd::EvalArgs),
     /// Score surfing over a list of τ and report the best (the paper's Fig. 5).
     SweepTau(eval_cmd::SweepArgs),
+    /// Train one agent in-process (no server): ALGO ENV, with the paper's presets.
+    Train(train_cmd::TrainArgs),
     /// Draw the paper's figures as SVG and PNG files.
     Plot(plot::PlotArgs),
     /// The TURB dataset: generate, stats, verify.
@@ -73,6 +76,7 @@ fn main() {
     let result = match cli.command {
         Command::Eval(a) => eval_cmd::eval(a),
         Command::SweepTau(a) => eval_cmd::sweep_tau(a),
+        Command::Train(a) => train_cmd::train_cmd(a),
         Command::Plot(a) => plot::plot(a, &cli.server),
         Command::Flow(a) => flow_cmd::run(a),
         Command::Submit(a) => service::submit(a, &conn),

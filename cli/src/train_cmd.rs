@@ -1,10 +1,10 @@
 //! `train`: one training run (algorithm, environment, seed) in-process, no server.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use rlflow_core::env::{EnvConfig, EnvName, Environment};
+use rlflow_core::env::{EnvConfig, EnvName};
 use rlflow_core::train::{
     default_episodes, train, validate_spec, Algo, Checkpoint, CurvePoint, TrainOptions, TrainSink, TrainSpec,
 };
@@ -28,7 +28,8 @@ pub struct TrainArgs {
     /// Override a hyperparameter or an environment parameter (v, dt, decision_interval, decisions, observable).
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = crate::args::key_value)]
     pub set: Vec<(String, String)>,
-    /// Where the TURB flow record lives.
+    /// Where the TURB dataset lives (default: the per-user data directory);
+    /// generated there on first use.
     #[arg(long)]
     pub data_dir: Option<PathBuf>,
     /// Write the best agent as a saved model (see `rlflow_core::model`).
@@ -86,7 +87,7 @@ pub fn train_cmd(a: TrainArgs) -> Result<()> {
     };
     validate_spec(&spec)?;
     let budget = spec.episodes.unwrap_or_else(|| default_episodes(a.algo, a.env));
-    let env = build_env(EnvConfig::preset(a.env), a.data_dir.as_deref())?;
+    let env = envs::build_in(EnvConfig::preset(a.env), a.data_dir.as_deref())?;
     let opts =
         TrainOptions { curve_every: a.curve_every as u64, checkpoint_every: u64::MAX, eval_episodes: a.eval_episodes };
     let mut sink = ProgressSink { points: Vec::new(), started: Instant::now(), last_report: 0.0, budget };
@@ -129,12 +130,6 @@ pub fn train_cmd(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
-/// The preset environment with its flow loaded (TURB reads its record from `data_dir`).
-fn build_env(cfg: EnvConfig, data_dir: Option<&Path>) -> Result<Environment> {
-    let _ = data_dir;
-    envs::build(cfg)
-}
-
 /// `eval model:PATH ENV`: the deterministic policy of a saved model.
 pub fn eval_model(path: &str, a: &crate::eval_cmd::EvalArgs) -> Result<()> {
     use rlflow_core::env::Split;
@@ -150,7 +145,7 @@ pub fn eval_model(path: &str, a: &crate::eval_cmd::EvalArgs) -> Result<()> {
     if cfg.observable != model.env.observable {
         anyhow::bail!("model {path:?} observes {}, not {}", model.env.observable, cfg.observable);
     }
-    let env = build_env(cfg, None)?;
+    let env = envs::build_in(cfg, a.env_args.data_dir.as_deref())?;
     let policy = model.policy();
     let started = Instant::now();
     let r =
