@@ -266,7 +266,9 @@ pub fn validate_spec(spec: &TrainSpec) -> Result<(), TrainError> {
     Ok(())
 }
 
-/// One of the three learners.
+/// One of the three learners (a run holds exactly one, so the size
+/// difference between the variants costs nothing).
+#[allow(clippy::large_enum_variant)]
 enum Learner {
     Ql(QlLearner),
     A2c(A2cLearner),

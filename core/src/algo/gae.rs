@@ -29,7 +29,7 @@ pub fn gae(seg: &Segment<'_>, gamma: f64, lambda: f64, advantages: &mut [f64], r
     let n = seg.n_envs;
     let len = seg.rewards.len();
     assert!(
-        len % n == 0
+        len.is_multiple_of(n)
             && seg.values.len() == len
             && seg.dones.len() == len
             && seg.terminal_values.len() == len

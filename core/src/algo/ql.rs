@@ -69,7 +69,7 @@ impl QlConfig {
 /// Axis action `k` in dimension `dim`: `+e_{k/2}` for even `k`, `−e_{k/2}` for odd.
 pub fn axis_action(k: usize, dim: usize, out: &mut [f64]) {
     out[..dim].fill(0.0);
-    out[k / 2] = if k % 2 == 0 { 1.0 } else { -1.0 };
+    out[k / 2] = if k.is_multiple_of(2) { 1.0 } else { -1.0 };
 }
 
 /// The greedy action of row `q` (ties to the first, for a deterministic policy).
