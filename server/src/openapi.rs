@@ -98,7 +98,7 @@ pub fn document() -> Value {
                     "responses": {
                         "201": ok("submitted", json!({ "type": "object", "properties": {
                             "experiment_id": { "type": "integer" }, "jobs": { "type": "array", "items": { "type": "integer" } } } })),
-                        "400": error("not JSON"), "401": error("no or wrong token"), "413": error("body too large"),
+                        "400": error("not JSON, or body too large"), "401": error("no or wrong token"),
                         "415": error("not application/json"), "422": error("invalid submission")
                     }
                 }

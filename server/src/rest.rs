@@ -2,7 +2,7 @@
 //!
 //! [`app`] builds the router from an [`AppState`], so tests drive it with
 //! `oneshot` and no port. Errors become responses in one place
-//! ([`ApiError`]): bad input answers 400/413/422 with `{"error": message}`,
+//! ([`ApiError`]): bad input answers 400/422 with `{"error": message}`,
 //! and database details never leave the log.
 
 use std::path::PathBuf;
@@ -66,11 +66,15 @@ impl From<queue::Error> for ApiError {
 
 impl From<JsonRejection> for ApiError {
     fn from(r: JsonRejection) -> Self {
-        let message = match r.status() {
-            StatusCode::PAYLOAD_TOO_LARGE => format!("request body too large (at most {MAX_BODY_BYTES} bytes)"),
-            _ => r.body_text(),
-        };
-        ApiError::Rejected { status: r.status(), message }
+        // CONTRACT.md: a malformed or invalid body answers 400 or 422, so an
+        // oversize body is a 400 that says why, rather than a bare 413.
+        match r.status() {
+            StatusCode::PAYLOAD_TOO_LARGE => ApiError::Rejected {
+                status: StatusCode::BAD_REQUEST,
+                message: format!("request body too large (at most {MAX_BODY_BYTES} bytes)"),
+            },
+            status => ApiError::Rejected { status, message: r.body_text() },
+        }
     }
 }
 
@@ -156,7 +160,7 @@ async fn not_found(req: Request) -> ApiError {
 }
 
 async fn dashboard() -> Html<&'static str> {
-    Html(include_str!("dashboard.html"))
+    Html(include_str!("../assets/dashboard.html"))
 }
 
 async fn health() -> Json<Value> {

@@ -152,7 +152,7 @@ async fn jobs_survive_a_killed_worker_and_a_killed_server() {
     assert!(resumed, "worker B did not resume job {job_of_a} from a checkpoint:\n{b_log}");
 }
 
-/// The edge: 401 without a token, 400/413/422 with a message for bad bodies.
+/// The edge: 401 without a token, 400/422 with a message for bad bodies.
 #[tokio::test]
 async fn the_server_refuses_bad_requests_with_a_message() {
     let dir = tempfile::tempdir().unwrap();
@@ -184,7 +184,7 @@ async fn the_server_refuses_bad_requests_with_a_message() {
     }
     let huge = format!(r#"{{"algo":"ppo","env":"TGV","seeds":1,"pad":"{}"}}"#, "x".repeat(1 << 20));
     let (s, v) = post(&http, &submit, &huge, Some(TOKEN)).await;
-    assert_eq!(s, 413, "{v}");
+    assert_eq!(s, 400, "{v}");
     assert!(v["error"].as_str().unwrap().contains("too large"));
     let list = get(&http, &submit).await.unwrap();
     assert_eq!(list["experiments"], json!([]), "nothing bad was stored");
