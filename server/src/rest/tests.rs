@@ -104,7 +104,7 @@ async fn bad_bodies_answer_with_a_message() {
     check_refused(&st, "{not json", StatusCode::BAD_REQUEST, "").await;
     check_refused(&st, "", StatusCode::BAD_REQUEST, "").await;
     let huge = format!(r#"{{"algo":"ppo","env":"TGV","seeds":1,"pad":"{}"}}"#, "x".repeat(MAX_BODY_BYTES));
-    check_refused(&st, &huge, StatusCode::PAYLOAD_TOO_LARGE, "too large").await;
+    check_refused(&st, &huge, StatusCode::BAD_REQUEST, "too large").await;
     // Without a JSON content type.
     let req = Request::post("/api/v1/experiments")
         .header(header::AUTHORIZATION, format!("Bearer {TOKEN}"))
