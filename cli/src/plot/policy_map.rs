@@ -159,19 +159,7 @@ impl PolicyMapFigure {
                 }
             }
         }
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_desc("x")
-            .y_desc(if self.view.dim == 2 { "z" } else { "y" })
-            .x_labels(6)
-            .y_labels(6)
-            .x_label_formatter(&render::tick)
-            .y_label_formatter(&render::tick)
-            .label_style((FONT, 15))
-            .axis_desc_style((FONT, 17))
-            .draw()?;
-        Ok(())
+        super::trajectories::axes(&mut chart, if self.view.dim == 2 { "z" } else { "y" })
     }
 }
 

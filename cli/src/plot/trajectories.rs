@@ -211,7 +211,7 @@ impl TrajectoryFigure {
             6,
             ShapeStyle::from(&BLACK).stroke_width(3),
         ))?;
-        axes(&mut chart)?;
+        axes(&mut chart, "z")?;
         render::color_bar(&bar, ColorMap::VORTICITY, limit, "vorticity ω")?;
         Ok(())
     }
@@ -253,7 +253,7 @@ impl TrajectoryFigure {
             let end = path.last().expect("a path has its start");
             chart.draw_series(std::iter::once(Circle::new((end[0], end[d - 1]), 3, color.filled())))?;
         }
-        axes(&mut chart)?;
+        axes(&mut chart, "z")?;
         Ok(())
     }
 }
@@ -287,13 +287,14 @@ where
     Ok(())
 }
 
-/// Axis labels in the figures' style.
+/// Axis labels in the figures' style; `y_desc` names the vertical axis.
 pub fn axes<DB: DrawingBackend>(
     chart: &mut ChartContext<
         '_,
         DB,
         Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
     >,
+    y_desc: &str,
 ) -> Result<()>
 where
     DB::ErrorType: 'static,
@@ -302,7 +303,7 @@ where
         .configure_mesh()
         .disable_mesh()
         .x_desc("x")
-        .y_desc("z")
+        .y_desc(y_desc)
         .x_labels(6)
         .y_labels(6)
         .x_label_formatter(&render::tick)
