@@ -112,9 +112,34 @@ impl IntoResponse for ApiError {
 #[derive(Debug)]
 pub struct ApiJson<T>(pub T);
 
+/// How much of an oversize body is read and discarded before answering.
+///
+/// A server that answers and closes while the client is still sending makes
+/// the client fail with a broken pipe instead of reading the 400 and its
+/// message; draining (up to this cap) lets the answer arrive.
+const DRAIN_CAP_BYTES: usize = 16 * 1024 * 1024;
+
 impl<S: Send + Sync, T: serde::de::DeserializeOwned> FromRequest<S> for ApiJson<T> {
     type Rejection = ApiError;
     async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
+        use tokio_stream::StreamExt;
+        let (parts, body) = req.into_parts();
+        let mut chunks = body.into_data_stream();
+        let mut kept = Vec::new();
+        let mut seen = 0usize;
+        while let Some(chunk) = chunks.next().await {
+            let chunk = chunk.map_err(|e| ApiError::BadRequest(format!("could not read the request body: {e}")))?;
+            seen += chunk.len();
+            if seen <= MAX_BODY_BYTES {
+                kept.extend_from_slice(&chunk);
+            } else if seen > DRAIN_CAP_BYTES {
+                break;
+            }
+        }
+        if seen > MAX_BODY_BYTES {
+            return Err(ApiError::BadRequest(format!("request body too large (at most {MAX_BODY_BYTES} bytes)")));
+        }
+        let req = Request::from_parts(parts, Body::from(kept));
         Ok(ApiJson(Json::<T>::from_request(req, state).await?.0))
     }
 }
