@@ -192,3 +192,66 @@ async fn the_server_refuses_bad_requests_with_a_message() {
     let (s, v) = post(&http, &submit, good, Some(TOKEN)).await;
     assert_eq!(s, 201, "{v}");
 }
+
+/// SIGTERM: a worker gives its running job back at once, not after its lease
+/// expires, keeping the checkpointed progress, and exits cleanly; the next
+/// worker resumes the job from that checkpoint.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_terminated_worker_gives_its_job_back() {
+    let dir = tempfile::tempdir().unwrap();
+    // A lease far longer than the test waits: only a give-back requeues in time.
+    let extra = ["--lease-ttl-ms", "600000", "--baseline-episodes", "64"];
+    let (_server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &extra);
+    let http = reqwest::Client::new();
+    let body = json!({"algo": "ppo", "env": "TGV", "seeds": 1, "episodes": 1_000_000,
+                      "curve_every": 100, "checkpoint_every": 500, "eval_episodes": 200});
+    let (status, sub) = post(&http, &format!("{url}/api/v1/experiments"), &body.to_string(), Some(TOKEN)).await;
+    assert_eq!(status, 201, "{sub}");
+    let exp = sub["experiment_id"].as_i64().unwrap();
+    let exp_url = format!("{url}/api/v1/experiments/{exp}");
+
+    let mut a = start_worker(dir.path(), &url, TOKEN, 1, "wa");
+    let job = wait_for("worker A to run the job", Duration::from_secs(60), || async {
+        let e = get(&http, &exp_url).await?;
+        let j = &e["jobs"][0];
+        (j["state"] == "running").then(|| j["id"].as_i64())?
+    })
+    .await;
+    let job_url = format!("{url}/api/v1/jobs/{job}");
+    let ckpt_url = format!("{job_url}/checkpoint");
+    let stored_at = wait_for("a checkpoint of the job", Duration::from_secs(120), || async {
+        let r = http.get(&ckpt_url).send().await.ok()?;
+        r.status().is_success().then(|| r.headers()["x-episodes-done"].to_str().unwrap().parse::<u64>().unwrap())
+    })
+    .await;
+
+    let exit =
+        a.terminate(Duration::from_secs(30)).unwrap_or_else(|| panic!("worker A ignored SIGTERM:\n{}", a.log_text()));
+    assert!(exit.success(), "worker A exited with {exit}:\n{}", a.log_text());
+    let j = get(&http, &job_url).await.unwrap();
+    assert_eq!(j["state"], "queued", "given back on exit, not left to its lease: {j}");
+    assert_eq!(j["attempts"], 0, "a give-back is not a failed attempt: {j}");
+    assert!(j["episodes_done"].as_u64().unwrap() >= stored_at, "progress kept: {j}");
+
+    let b = start_worker(dir.path(), &url, TOKEN, 1, "wb");
+    let b_tag = format!("wb-{}/", b.child.id());
+    wait_for("worker B to take the job over", Duration::from_secs(60), || async {
+        let j = get(&http, &job_url).await?;
+        (j["state"] == "running" && j["worker"].as_str().is_some_and(|w| w.starts_with(&b_tag))).then_some(())
+    })
+    .await;
+    wait_for("worker B to log the resume", Duration::from_secs(30), || async {
+        b.log_text()
+            .lines()
+            .any(|l| l.contains(&format!("job.id={job}")) && l.contains("training") && l.contains("resume_from="))
+            .then_some(())
+    })
+    .await;
+
+    let (s, v) = post(&http, &format!("{exp_url}/cancel"), "", Some(TOKEN)).await;
+    assert_eq!(s, 200, "{v}");
+    wait_for("the cancel to reach worker B", Duration::from_secs(60), || async {
+        (get(&http, &job_url).await?["state"] == "cancelled").then_some(())
+    })
+    .await;
+}
