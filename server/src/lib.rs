@@ -14,6 +14,7 @@
 pub mod auth;
 pub mod dataset;
 pub mod db;
+pub mod events;
 pub mod grpc;
 pub mod openapi;
 pub mod queue;
@@ -136,6 +137,8 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
     let (token, token_source) = Token::load_or_create(cfg.token.clone(), &cfg.data_dir)
         .with_context(|| format!("cannot create a token in {}", cfg.data_dir.display()))?;
     let token = Arc::new(token);
+    let stop_server = CancellationToken::new();
+    let stop_workers = CancellationToken::new();
 
     let state = rest::AppState {
         queue: queue.clone(),
@@ -143,6 +146,7 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
         defaults: cfg.defaults,
         tables: table::Tables::new(cfg.baseline_episodes, cfg.data_dir.clone()),
         data_dir: cfg.data_dir.clone(),
+        shutdown: stop_server.clone(),
     };
     let grpc_state = grpc::GrpcState { queue: queue.clone(), defaults: cfg.defaults };
     let queue_svc = tonic::service::interceptor::InterceptedService::new(
@@ -159,8 +163,6 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
     let listener =
         tokio::net::TcpListener::bind(cfg.listen).await.with_context(|| format!("cannot listen on {}", cfg.listen))?;
     let addr = listener.local_addr()?;
-    let stop_server = CancellationToken::new();
-    let stop_workers = CancellationToken::new();
 
     // The reaper: expired leases go back to the queue even when nobody leases.
     {

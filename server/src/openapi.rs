@@ -143,6 +143,22 @@ pub fn document() -> Value {
                                  "surf-discrete": { "$ref": "#/components/schemas/Cell" }, "naive": { "$ref": "#/components/schemas/Cell" } } } },
                              "aggregate": { "type": "object" } } })) } }
             },
+            "/api/v1/events": {
+                "get": {
+                    "summary": "server-sent events: one whenever the queue changed (experiment submitted or cancelled, \
+                                job state, progress, curve points, result, baseline); at most one per 250 ms per client",
+                    "description": "`text/event-stream`. On connecting, `event: hello` with the current change; then \
+                                    `event: change` after writes, coalesced (the data is the latest change; none is lost, \
+                                    `seq` counts every write since the server started). A `: keep-alive` comment every 15 s \
+                                    while quiet. Events carry no state: clients refetch what they show. The stream ends \
+                                    when the server shuts down.",
+                    "responses": { "200": { "description": "an endless event stream", "content": { "text/event-stream": {
+                        "schema": { "type": "object", "description": "the data of each event", "required": ["seq", "kind"],
+                                    "properties": { "seq": { "type": "integer" },
+                                                    "kind": { "type": "string", "enum": ["start", "submitted", "cancelled", "job",
+                                                              "progress", "curve", "result", "baseline"] } } } } } } }
+                }
+            },
             "/api/v1/datasets/turb": {
                 "get": { "summary": "the TURB dataset file (header x-sha256)", "responses": { "200": blob, "404": error("no dataset here") } }
             },

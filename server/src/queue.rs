@@ -8,6 +8,11 @@
 //! running under that very token: a worker that lost its lease cannot write
 //! (fencing). Expired leases go back to the queue until a job has used
 //! `max_attempts` attempts; then it fails.
+//!
+//! Every committed write that a client could see also bumps a [`Change`]
+//! counter in a `watch` channel ([`Queue::subscribe`]): the server-sent
+//! events of `GET /api/v1/events` follow it, so whoever writes (REST, gRPC,
+//! the reaper, the Table-3 baselines) is heard without knowing about events.
 
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -15,7 +20,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use rlflow_core::env::EnvName;
 use rlflow_core::train::Algo;
 use sqlx::{Row, SqlitePool};
-use tokio::sync::Notify;
+use tokio::sync::{watch, Notify};
 
 use crate::db::Db;
 
@@ -171,6 +176,35 @@ pub struct BaselineScore {
     pub tau: Option<f64>,
 }
 
+/// What kind of write a [`Change`] announces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ChangeKind {
+    /// The server (re)started: nothing written yet.
+    Start,
+    /// An experiment and its jobs were submitted.
+    Submitted,
+    /// Unfinished jobs of an experiment were cancelled.
+    Cancelled,
+    /// A job changed state: leased, requeued, failed, given back.
+    Job,
+    /// A running job reported progress (heartbeat).
+    Progress,
+    /// New curve points were stored.
+    Curve,
+    /// A job succeeded and its result was stored.
+    Result,
+    /// A Table-3 baseline was evaluated and cached.
+    Baseline,
+}
+
+/// The last write the queue committed: `seq` counts writes since start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct Change {
+    pub seq: u64,
+    pub kind: ChangeKind,
+}
+
 /// The queue over a database.
 #[derive(Debug, Clone)]
 pub struct Queue {
@@ -179,12 +213,28 @@ pub struct Queue {
     max_attempts: u32,
     /// Woken whenever a job may have become available to lease.
     available: Arc<Notify>,
+    /// The last committed change; subscribers see the latest one only.
+    changes: Arc<watch::Sender<Change>>,
 }
 
 impl Queue {
     pub fn new(db: Db, lease_ttl: Duration, max_attempts: u32) -> Self {
         assert!(max_attempts >= 1, "max_attempts must be ≥ 1");
-        Self { db, lease_ttl, max_attempts, available: Arc::new(Notify::new()) }
+        let (changes, _) = watch::channel(Change { seq: 0, kind: ChangeKind::Start });
+        Self { db, lease_ttl, max_attempts, available: Arc::new(Notify::new()), changes: Arc::new(changes) }
+    }
+
+    /// Follow the queue's changes (the receiver starts at the current one).
+    pub fn subscribe(&self) -> watch::Receiver<Change> {
+        self.changes.subscribe()
+    }
+
+    /// Announce a committed write (works with no subscriber too).
+    fn changed(&self, kind: ChangeKind) {
+        self.changes.send_modify(|c| {
+            c.seq += 1;
+            c.kind = kind;
+        });
     }
 
     pub fn lease_ttl(&self) -> Duration {
@@ -241,6 +291,7 @@ impl Queue {
         }
         tx.commit().await?;
         self.available.notify_waiters();
+        self.changed(ChangeKind::Submitted);
         Ok((experiment_id, job_ids))
     }
 
@@ -265,6 +316,7 @@ impl Queue {
         if n > 0 {
             tracing::warn!(jobs = n, "leases expired");
             self.available.notify_waiters();
+            self.changed(ChangeKind::Job);
         }
         Ok(n)
     }
@@ -305,6 +357,7 @@ impl Queue {
             .await?
             .map(|c| (c.get::<i64, _>("episodes_done") as u64, c.get::<Vec<u8>, _>("bytes")));
         tx.commit().await?;
+        self.changed(ChangeKind::Job);
         let overrides: Vec<(String, String)> = serde_json::from_str(e.get::<&str, _>("overrides")).unwrap_or_default();
         Ok(Some(LeasedJob {
             lease: Lease { job_id, lease_token: row.get("lease_token") },
@@ -363,6 +416,7 @@ impl Queue {
         .await?
         .rows_affected();
         if n == 1 {
+            self.changed(ChangeKind::Progress);
             return Ok(Heartbeat::Alive);
         }
         match self.refusal(&mut conn, lease).await {
@@ -396,6 +450,9 @@ impl Queue {
             .execute(&mut *tx)
             .await?;
         tx.commit().await?;
+        if new > 0 {
+            self.changed(ChangeKind::Curve);
+        }
         Ok(new)
     }
 
@@ -451,6 +508,7 @@ impl Queue {
         .execute(&mut *tx)
         .await?;
         tx.commit().await?;
+        self.changed(ChangeKind::Result);
         Ok(())
     }
 
@@ -475,6 +533,7 @@ impl Queue {
         .await?;
         tx.commit().await?;
         self.available.notify_waiters();
+        self.changed(ChangeKind::Job);
         Ok(())
     }
 
@@ -492,6 +551,7 @@ impl Queue {
         .await?;
         tx.commit().await?;
         self.available.notify_waiters();
+        self.changed(ChangeKind::Job);
         Ok(())
     }
 
@@ -514,6 +574,9 @@ impl Queue {
         .execute(self.w())
         .await?
         .rows_affected();
+        if n > 0 {
+            self.changed(ChangeKind::Cancelled);
+        }
         Ok(n)
     }
 
@@ -704,6 +767,7 @@ impl Queue {
         .bind(score.ci95)
         .execute(self.w())
         .await?;
+        self.changed(ChangeKind::Baseline);
         Ok(())
     }
 }

@@ -34,6 +34,8 @@ pub struct AppState {
     pub defaults: JobOptions,
     pub tables: Tables,
     pub data_dir: PathBuf,
+    /// Cancelled when the server shuts down: ends the event streams.
+    pub shutdown: tokio_util::sync::CancellationToken,
 }
 
 /// Every way a request can fail.
@@ -174,6 +176,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/jobs/{id}/model", get(jobs_model))
         .route("/api/v1/jobs/{id}/checkpoint", get(jobs_checkpoint))
         .route("/api/v1/table", get(table_get))
+        .route("/api/v1/events", get(crate::events::events))
         .route("/api/v1/datasets/turb", get(dataset_turb))
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))

@@ -227,3 +227,37 @@ fn result() -> JobResult {
         model: b"model".to_vec(),
     }
 }
+
+#[tokio::test]
+async fn every_visible_write_announces_a_change_and_refused_or_empty_ones_do_not() {
+    let (_d, q) = queue(3).await;
+    let mut rx = q.subscribe();
+    assert_eq!(*rx.borrow_and_update(), Change { seq: 0, kind: ChangeKind::Start });
+    // The latest change, if there was one since the last look.
+    let mut next = move || rx.has_changed().unwrap().then(|| *rx.borrow_and_update());
+    let (id, _) = q.submit(&experiment(2)).await.unwrap();
+    assert_eq!(next(), Some(Change { seq: 1, kind: ChangeKind::Submitted }));
+    let a = q.lease("w1").await.unwrap().unwrap();
+    assert_eq!(next().map(|c| c.kind), Some(ChangeKind::Job));
+    q.record_points(a.lease, &points([100, 200])).await.unwrap();
+    assert_eq!(next().map(|c| c.kind), Some(ChangeKind::Curve));
+    q.record_points(a.lease, &points([100, 200])).await.unwrap();
+    assert_eq!(next(), None, "points already stored change nothing");
+    q.heartbeat(a.lease, 250).await.unwrap();
+    assert_eq!(next().map(|c| c.kind), Some(ChangeKind::Progress));
+    q.succeed(a.lease, &result()).await.unwrap();
+    assert_eq!(next().map(|c| c.kind), Some(ChangeKind::Result));
+    assert!(q.record_points(a.lease, &points([300])).await.is_err());
+    assert_eq!(next(), None, "a refused write changes nothing");
+    assert_eq!(q.cancel_experiment(id).await.unwrap(), 1);
+    assert_eq!(next(), Some(Change { seq: 6, kind: ChangeKind::Cancelled }));
+    assert_eq!(q.cancel_experiment(id).await.unwrap(), 0);
+    assert_eq!(next(), None, "nothing left to cancel");
+    let score = BaselineScore { mean: 1.0, ci95: 0.1, tau: None };
+    q.store_baseline(EnvName::Tgv, "naive", 10, 0, &score).await.unwrap();
+    assert_eq!(next(), Some(Change { seq: 7, kind: ChangeKind::Baseline }));
+    // Several writes between two looks: one change, the latest.
+    q.submit(&experiment(1)).await.unwrap();
+    q.lease("w2").await.unwrap().unwrap();
+    assert_eq!(next(), Some(Change { seq: 9, kind: ChangeKind::Job }));
+}

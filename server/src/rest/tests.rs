@@ -22,6 +22,7 @@ async fn state() -> (tempfile::TempDir, AppState) {
         defaults: JobOptions { curve_every: 100, checkpoint_every: 5000, eval_episodes: 100 },
         tables: Tables::new(64, dir.path().to_path_buf()),
         data_dir: dir.path().to_path_buf(),
+        shutdown: tokio_util::sync::CancellationToken::new(),
     };
     (dir, st)
 }
@@ -63,7 +64,13 @@ async fn health_and_openapi_answer() {
     let (s, doc) = send(&st, "GET", "/api/v1/openapi.json", None, None).await;
     assert_eq!(s, StatusCode::OK);
     assert_eq!(doc["openapi"], "3.1.0");
-    for p in ["/api/v1/experiments", "/api/v1/experiments/{id}/curves", "/api/v1/table", "/api/v1/jobs/{id}/model"] {
+    for p in [
+        "/api/v1/experiments",
+        "/api/v1/experiments/{id}/curves",
+        "/api/v1/table",
+        "/api/v1/jobs/{id}/model",
+        "/api/v1/events",
+    ] {
         assert!(doc["paths"][p].is_object(), "{p} missing from the OpenAPI document");
     }
     let (s, v) = send(&st, "GET", "/nope", None, None).await;
@@ -222,4 +229,100 @@ async fn the_table_has_every_env_and_column_with_baselines_computed_by_the_serve
     let (s, m) = send(&st, "GET", &format!("/api/v1/jobs/{}/model", l.job_id), None, None).await;
     assert_eq!(s, StatusCode::OK);
     let _ = m;
+}
+
+/// A client of `GET /api/v1/events` on the real router: its frames parsed
+/// into `(event name, data as JSON)`, comments (keep-alives) skipped.
+struct EventStream {
+    body: axum::body::BodyDataStream,
+    buf: String,
+}
+
+impl EventStream {
+    async fn open(st: &AppState) -> Self {
+        let req =
+            Request::get("/api/v1/events").header(header::ACCEPT, "text/event-stream").body(Body::empty()).unwrap();
+        let resp = app(st.clone()).oneshot(req).await.unwrap();
+        assert_eq!(resp.status(), StatusCode::OK);
+        let ct = resp.headers()[header::CONTENT_TYPE].to_str().unwrap().to_string();
+        assert!(ct.starts_with("text/event-stream"), "content type {ct}");
+        EventStream { body: resp.into_body().into_data_stream(), buf: String::new() }
+    }
+
+    /// The next event, `None` when the stream ended; panics after `within`.
+    async fn next(&mut self, within: Duration) -> Option<(String, Value)> {
+        use tokio_stream::StreamExt;
+        let deadline = tokio::time::Instant::now() + within;
+        loop {
+            while let Some(end) = self.buf.find("\n\n") {
+                let frame: String = self.buf.drain(..end + 2).collect();
+                let field =
+                    |name: &str| frame.lines().find_map(|l| l.strip_prefix(name).map(|v| v.trim_start().to_string()));
+                if let Some(data) = field("data:") {
+                    let name = field("event:").unwrap_or_else(|| "message".into());
+                    return Some((name, serde_json::from_str(&data).unwrap()));
+                }
+            }
+            match tokio::time::timeout_at(deadline, self.body.next()).await {
+                Err(_) => panic!("no event within {within:?} (buffered: {:?})", self.buf),
+                Ok(None) => return None,
+                Ok(Some(chunk)) => self.buf.push_str(std::str::from_utf8(&chunk.unwrap()).unwrap()),
+            }
+        }
+    }
+}
+
+#[tokio::test]
+async fn the_event_stream_says_hello_then_announces_a_submission() {
+    let (_d, st) = state().await;
+    let mut events = EventStream::open(&st).await;
+    let (name, hello) = events.next(Duration::from_secs(5)).await.expect("a hello");
+    assert_eq!((name.as_str(), &hello), ("hello", &json!({"seq": 0, "kind": "start"})));
+    let (s, _) = submit(&st, r#"{"algo":"ql","env":"TGV","seeds":2}"#).await;
+    assert_eq!(s, StatusCode::CREATED);
+    let (name, change) = events.next(Duration::from_secs(5)).await.expect("an event after the submission");
+    assert_eq!((name.as_str(), &change), ("change", &json!({"seq": 1, "kind": "submitted"})));
+    let (s, _) = send(&st, "POST", "/api/v1/experiments/1/cancel", None, Some(TOKEN)).await;
+    assert_eq!(s, StatusCode::OK);
+    let (name, change) = events.next(Duration::from_secs(5)).await.expect("an event after the cancellation");
+    assert_eq!((name.as_str(), &change), ("change", &json!({"seq": 2, "kind": "cancelled"})));
+    // A refused write is not a change: nothing arrives.
+    let (s, _) = submit(&st, r#"{"algo":"ql","env":"TGV","seeds":0}"#).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    use tokio_stream::StreamExt;
+    let quiet = tokio::time::timeout(3 * crate::events::MIN_GAP, events.body.next()).await;
+    assert!(quiet.is_err(), "unexpected frame {quiet:?}");
+}
+
+#[tokio::test]
+async fn a_burst_of_writes_reaches_a_client_coalesced_and_none_is_lost() {
+    let (_d, st) = state().await;
+    let mut events = EventStream::open(&st).await;
+    assert_eq!(events.next(Duration::from_secs(5)).await.unwrap().0, "hello");
+    let start = std::time::Instant::now();
+    const N: u64 = 20;
+    for _ in 0..N {
+        assert_eq!(submit(&st, r#"{"algo":"ql","env":"TGV","seeds":1}"#).await.0, StatusCode::CREATED);
+    }
+    let mut received = Vec::new();
+    while received.last() != Some(&N) {
+        let (name, change) = events.next(Duration::from_secs(5)).await.expect("the stream goes on");
+        assert_eq!(name, "change");
+        received.push(change["seq"].as_u64().unwrap());
+    }
+    let elapsed = start.elapsed();
+    assert!(received.windows(2).all(|w| w[0] < w[1]), "seqs {received:?}");
+    // At most one event per MIN_GAP (the first at once).
+    let allowed = 1 + (elapsed.as_secs_f64() / crate::events::MIN_GAP.as_secs_f64()).floor() as usize;
+    assert!(received.len() <= allowed, "{} events in {elapsed:?} for {N} writes: {received:?}", received.len());
+    assert!((received.len() as u64) < N, "not coalesced: {received:?}");
+}
+
+#[tokio::test]
+async fn the_event_stream_ends_when_the_server_shuts_down() {
+    let (_d, st) = state().await;
+    let mut events = EventStream::open(&st).await;
+    assert_eq!(events.next(Duration::from_secs(5)).await.unwrap().0, "hello");
+    st.shutdown.cancel();
+    assert_eq!(events.next(Duration::from_secs(5)).await, None, "the stream ended");
 }
