@@ -255,3 +255,46 @@ async fn a_terminated_worker_gives_its_job_back() {
     })
     .await;
 }
+
+/// A remote worker with an empty data directory downloads the server's TURB
+/// record, checks it against the announced sha256, trains on it, and ends up
+/// with exactly the server's bytes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_remote_worker_fetches_the_servers_turb_record() {
+    use rlflow_core::flow::turb::{dataset_path, generate, TurbDatasetConfig};
+    let dir = tempfile::tempdir().unwrap();
+    let server_dir = dir.path().join("server");
+    // The default record takes minutes to compute; a 32² one with the same
+    // frames and layout takes a second and travels the same way. It sits
+    // under the default record's name, where the server looks.
+    let mut cfg = TurbDatasetConfig::default();
+    cfg.dns.n = 32;
+    cfg.dns.hyperviscosity = 1e-7;
+    cfg.spinup_time = 1.0;
+    let record = dataset_path(&server_dir);
+    std::fs::create_dir_all(&server_dir).unwrap();
+    generate(&record, &cfg, &mut |_| {}).expect("small TURB record");
+    let server_sha = rlflow_core::dataset::verify(&record).unwrap();
+
+    let extra = ["--baseline-episodes", "32"];
+    let (_server, url) = start_server(&server_dir, "127.0.0.1:0", TOKEN, &extra);
+    let http = reqwest::Client::new();
+    let body = json!({"algo": "ppo", "env": "TURB", "seeds": 1, "episodes": 100,
+                      "curve_every": 50, "checkpoint_every": 50, "eval_episodes": 50});
+    let (status, sub) = post(&http, &format!("{url}/api/v1/experiments"), &body.to_string(), Some(TOKEN)).await;
+    assert_eq!(status, 201, "{sub}");
+    let exp_url = format!("{url}/api/v1/experiments/{}", sub["experiment_id"]);
+
+    let w = start_worker(dir.path(), &url, TOKEN, 1, "remote");
+    let job = wait_for("the TURB job to succeed", Duration::from_secs(180), || async {
+        let e = get(&http, &exp_url).await?;
+        let j = e["jobs"][0].clone();
+        assert_ne!(j["state"], "failed", "{j}\n{}", w.log_text());
+        (j["state"] == "succeeded").then_some(j)
+    })
+    .await;
+    assert_eq!(job["episodes_done"], 100, "{job}");
+    let local = dataset_path(&dir.path().join("remote"));
+    assert_eq!(rlflow_core::dataset::verify(&local).unwrap(), server_sha, "the worker's copy differs");
+    assert!(w.log_text().contains("TURB dataset downloaded and verified"), "{}", w.log_text());
+}
