@@ -2,7 +2,11 @@
 //! experiment, `/` loaded in headless Chromium, and the rendered DOM must
 //! hold the experiment, its learning curves (one SVG path per job, with as
 //! many points as the API serves, their mean and the naive level) and
-//! Table 3 (the same numbers as `GET /api/v1/table`).
+//! Table 3 (the same numbers as `GET /api/v1/table`). Then, with a job
+//! still training, a page kept open (Chromium driven over the DevTools
+//! protocol) must redraw its curve as points arrive, through the server-sent
+//! events alone (its fallback poll set to 10 minutes, and no poll counted),
+//! and must fit a phone's width.
 //!
 //! The server and worker are the real binaries (`rlflow_e2e` helpers).
 //! Needs Debian's `chromium` (or `RLFLOW_CHROMIUM=/path/to/chrome`). Without
@@ -40,9 +44,8 @@ fn in_ci() -> bool {
     std::env::var("CI").map(|v| !v.is_empty() && v != "0" && v != "false").unwrap_or(false)
 }
 
-/// Run headless Chromium on `url` with `extra` flags; returns stdout.
-async fn chromium(binary: &Path, url: &str, extra: &[String]) -> String {
-    let profile = tempfile::tempdir().expect("a temporary Chromium profile");
+/// The flags every headless run gets.
+fn headless_args(profile: &Path) -> Vec<String> {
     let mut args: Vec<String> = [
         "--headless",
         "--no-sandbox",
@@ -58,57 +61,163 @@ async fn chromium(binary: &Path, url: &str, extra: &[String]) -> String {
     .iter()
     .map(|s| s.to_string())
     .collect();
-    args.push(format!("--user-data-dir={}", profile.path().display()));
-    args.extend(extra.iter().cloned());
-    args.push(url.to_string());
-    let binary = binary.to_path_buf();
-    // Blocking process handling on its own thread (the workspace's tokio has
-    // no `process` feature), with a deadline after which the browser is killed.
-    let out = tokio::task::spawn_blocking(move || {
-        use std::io::Read;
-        let mut child = std::process::Command::new(&binary)
+    args.push(format!("--user-data-dir={}", profile.display()));
+    args
+}
+
+/// A headless Chromium kept open and driven over the DevTools protocol on a
+/// pipe (`--remote-debugging-pipe`: commands on its fd 3, answers and events
+/// on its fd 4, each message JSON ended by a NUL byte), attached to one page.
+/// `sh` maps the child's stdin and stdout onto fds 3 and 4, so no crate and
+/// no port are needed.
+struct Browser {
+    child: std::process::Child,
+    commands: std::process::ChildStdin,
+    messages: std::sync::mpsc::Receiver<Value>,
+    next_id: u64,
+    session: String,
+    _profile: tempfile::TempDir,
+}
+
+impl Browser {
+    fn launch(binary: &Path) -> Browser {
+        use std::io::{BufRead, BufReader};
+        let profile = tempfile::tempdir().expect("a temporary Chromium profile");
+        let mut args = headless_args(profile.path());
+        args.push("--remote-debugging-pipe".into());
+        args.push("about:blank".into());
+        let mut child = std::process::Command::new("sh")
+            .arg("-c")
+            .arg(r#"exec "$0" "$@" 3<&0 4>&1 0</dev/null 1>&2"#)
+            .arg(binary)
             .args(&args)
-            .stdin(std::process::Stdio::null())
+            .stdin(std::process::Stdio::piped())
             .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
             .spawn()
             .unwrap_or_else(|e| panic!("cannot start {}: {e}", binary.display()));
-        let mut stdout = child.stdout.take().unwrap();
-        let mut stderr = child.stderr.take().unwrap();
-        let reader = std::thread::spawn(move || {
-            let mut s = Vec::new();
-            stdout.read_to_end(&mut s).ok();
-            s
-        });
-        let err_reader = std::thread::spawn(move || {
-            let mut s = Vec::new();
-            stderr.read_to_end(&mut s).ok();
-            s
-        });
-        let deadline = Instant::now() + Duration::from_secs(120);
-        let status = loop {
-            if let Some(status) = child.try_wait().expect("waiting for chromium") {
-                break status;
+        let commands = child.stdin.take().unwrap();
+        let out = child.stdout.take().unwrap();
+        let (tx, messages) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for msg in BufReader::new(out).split(0) {
+                let Ok(msg) = msg else { break };
+                if let Ok(v) = serde_json::from_slice::<Value>(&msg) {
+                    if tx.send(v).is_err() {
+                        break;
+                    }
+                }
             }
-            if Instant::now() > deadline {
-                child.kill().ok();
-                child.wait().ok();
-                panic!("chromium did not finish within 120 s");
+        });
+        let mut b = Browser { child, commands, messages, next_id: 0, session: String::new(), _profile: profile };
+        let target = b.call(None, "Target.createTarget", json!({"url": "about:blank"}));
+        let target_id = target["targetId"].as_str().expect("a target id").to_string();
+        let attached = b.call(None, "Target.attachToTarget", json!({"targetId": target_id, "flatten": true}));
+        b.session = attached["sessionId"].as_str().expect("a session id").to_string();
+        b
+    }
+
+    /// One command (to the page's session, or to the browser); its result.
+    fn call(&mut self, session: Option<&str>, method: &str, params: Value) -> Value {
+        use std::io::Write;
+        self.next_id += 1;
+        let id = self.next_id;
+        let mut msg = json!({"id": id, "method": method, "params": params});
+        if let Some(s) = session {
+            msg["sessionId"] = json!(s);
+        }
+        let mut bytes = serde_json::to_vec(&msg).unwrap();
+        bytes.push(0);
+        self.commands.write_all(&bytes).and_then(|_| self.commands.flush()).expect("writing to chromium");
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let m = self.messages.recv_timeout(left).unwrap_or_else(|_| panic!("no answer from chromium to {method}"));
+            if m["id"] == json!(id) {
+                assert!(m.get("error").is_none(), "{method} failed: {m}");
+                return m["result"].clone();
             }
-            std::thread::sleep(Duration::from_millis(50));
-        };
-        (status, reader.join().unwrap(), err_reader.join().unwrap())
-    })
-    .await
-    .expect("the chromium thread");
-    let (status, stdout, stderr) = out;
-    drop(profile);
-    assert!(
-        status.success(),
-        "chromium failed ({status}): {}",
-        String::from_utf8_lossy(&stderr).lines().rev().take(15).collect::<Vec<_>>().join("\n")
-    );
-    String::from_utf8_lossy(&stdout).into_owned()
+        }
+    }
+
+    fn page(&mut self, method: &str, params: Value) -> Value {
+        let session = self.session.clone();
+        self.call(Some(&session), method, params)
+    }
+
+    /// The value of a JavaScript expression in the page.
+    fn eval(&mut self, expression: &str) -> Value {
+        let r = self.page("Runtime.evaluate", json!({"expression": expression, "returnByValue": true}));
+        assert!(r.get("exceptionDetails").is_none(), "{expression} threw: {r}");
+        r["result"]["value"].clone()
+    }
+
+    /// Evaluate `expression` every 100 ms until it is truthy, or panic
+    /// (while the page loads it may throw: that counts as not yet).
+    fn wait_until(&mut self, what: &str, timeout: Duration, expression: &str) -> Value {
+        let end = Instant::now() + timeout;
+        let guarded = format!("(() => {{ try {{ return ({expression}); }} catch (e) {{ return null; }} }})()");
+        loop {
+            let v = self.eval(&guarded);
+            if !(v.is_null() || v == json!(false) || v == json!(0) || v == json!("")) {
+                return v;
+            }
+            assert!(Instant::now() < end, "timed out after {timeout:?} waiting for {what} ({expression})");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+impl Browser {
+    /// Save the page at a laptop's and a phone's size as `DIR/NAME.png` and
+    /// `DIR/NAME-phone.png` (whole pages), then restore the window's size.
+    fn screenshots(&mut self, dir: &Path, name: &str) {
+        std::fs::create_dir_all(dir).unwrap();
+        for (suffix, width, height, scale, mobile) in [("", 1440, 900, 1, false), ("-phone", 390, 844, 2, true)] {
+            self.page(
+                "Emulation.setDeviceMetricsOverride",
+                json!({"width": width, "height": height, "deviceScaleFactor": scale, "mobile": mobile}),
+            );
+            self.wait_until("the new size", Duration::from_secs(5), &format!("innerWidth === {width}"));
+            std::thread::sleep(Duration::from_millis(300));
+            let shot = self.page("Page.captureScreenshot", json!({"format": "png", "captureBeyondViewport": true}));
+            let png = base64_decode(shot["data"].as_str().expect("screenshot data"));
+            assert!(png.starts_with(b"\x89PNG"), "not a PNG");
+            let path = dir.join(format!("{name}{suffix}.png"));
+            std::fs::write(&path, png).unwrap();
+        }
+        self.page("Emulation.clearDeviceMetricsOverride", json!({}));
+    }
+}
+
+/// Standard base64 (what DevTools sends screenshots in).
+fn base64_decode(text: &str) -> Vec<u8> {
+    let value = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        b'/' => 63,
+        _ => panic!("not base64: {:?}", c as char),
+    };
+    let mut out = Vec::with_capacity(text.len() * 3 / 4);
+    let (mut acc, mut bits) = (0u32, 0);
+    for c in text.bytes().filter(|c| *c != b'=' && !c.is_ascii_whitespace()) {
+        acc = (acc << 6) | value(c) as u32;
+        bits += 6;
+        if bits >= 8 {
+            bits -= 8;
+            out.push((acc >> bits) as u8);
+        }
+    }
+    out
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
 
 /// Every start tag `<NAME …>` in `html` whose attributes include
@@ -203,8 +312,20 @@ async fn dashboard_shows_curves_and_table_in_headless_chromium() {
     // are computed and cached and the page gets them at once.
     let table: Value = http.get(format!("{base}/api/v1/table")).send().await.unwrap().json().await.unwrap();
 
-    let dom =
-        chromium(&browser, &format!("{base}/"), &["--virtual-time-budget=8000".into(), "--dump-dom".into()]).await;
+    // One page, kept open for the whole test. Its fallback poll is every
+    // 10 minutes: within this test only server-sent events make it refetch
+    // (and it counts its polls: none is allowed).
+    let mut b = tokio::task::block_in_place(|| Browser::launch(&browser));
+    let dom = tokio::task::block_in_place(|| {
+        b.page("Page.navigate", json!({"url": format!("{base}/?poll=600000")}));
+        b.wait_until("the event stream", Duration::from_secs(20), "document.body.dataset.live === 'events'");
+        b.wait_until(
+            "the first render",
+            Duration::from_secs(20),
+            "document.body.dataset.loaded === '1' && document.querySelector('td.score[data-mean]')",
+        );
+        b.eval("document.documentElement.outerHTML").as_str().expect("the DOM").to_string()
+    });
     assert!(dom.contains(r#"data-loaded="1""#), "the page never finished loading; DOM:\n{dom}");
 
     // The experiment, finished.
@@ -277,22 +398,92 @@ async fn dashboard_shows_curves_and_table_in_headless_chromium() {
     if let Some(out) = std::env::var_os("RLFLOW_SCREENSHOT_DIR") {
         let out = PathBuf::from(out);
         std::fs::create_dir_all(&out).unwrap();
-        for (name, size) in [("dashboard.png", "1400,1500"), ("dashboard-phone.png", "412,1800")] {
-            let path = out.join(name);
-            chromium(
-                &browser,
-                &format!("{base}/"),
-                &[
-                    "--virtual-time-budget=8000".into(),
-                    format!("--window-size={size}"),
-                    format!("--screenshot={}", path.display()),
-                ],
-            )
-            .await;
-            assert!(path.is_file(), "no screenshot at {}", path.display());
-        }
+        tokio::task::block_in_place(|| b.screenshots(&out, "dashboard"));
     }
+
+    live_updates_and_phone_width(&mut b, &http, &base).await;
     server.terminate(Duration::from_secs(10));
+}
+
+/// A page kept open follows a running job through server-sent events alone,
+/// and fits a phone's width.
+async fn live_updates_and_phone_width(b: &mut Browser, http: &reqwest::Client, base: &str) {
+    // A long Q-learning run that streams points; it is cancelled below.
+    let created: Value = http
+        .post(format!("{base}/api/v1/experiments"))
+        .bearer_auth(TOKEN)
+        .json(&json!({"algo": "ql", "env": "TGV", "seeds": 1, "episodes": 1_000_000, "curve_every": 20, "eval_episodes": 10}))
+        .send()
+        .await
+        .unwrap()
+        .error_for_status()
+        .expect("submission accepted")
+        .json()
+        .await
+        .unwrap();
+    let id = created["experiment_id"].as_i64().unwrap();
+    let job = created["jobs"][0].as_i64().unwrap();
+    let points_now = || async {
+        let c: Value =
+            http.get(format!("{base}/api/v1/experiments/{id}/curves")).send().await.ok()?.json().await.ok()?;
+        c["jobs"][0]["points"].as_array().map(Vec::len)
+    };
+    rlflow_e2e::wait_for("the long job's first curve points", Duration::from_secs(60), || async {
+        points_now().await.filter(|n| *n > 0)
+    })
+    .await;
+
+    // The page was opened before this experiment existed.
+    let line = format!(r#"document.querySelector('path.seed-line[data-job-id="{job}"]')"#);
+    let first: u64 = tokio::task::block_in_place(|| {
+        let n = b.wait_until("the running job's curve", Duration::from_secs(20), &format!("{line}?.dataset.points"));
+        n.as_str().unwrap().parse().unwrap()
+    });
+    assert!(first > 0);
+    // The worker keeps streaming: the open page must redraw a longer curve.
+    let grown: u64 = tokio::task::block_in_place(|| {
+        let n = b.wait_until(
+            "the open page to draw new points",
+            Duration::from_secs(30),
+            &format!("(+{line}?.dataset.points > {first}) && {line}.dataset.points"),
+        );
+        n.as_str().unwrap().parse().unwrap()
+    });
+    assert!(grown > first);
+    let served = points_now().await.unwrap();
+    assert!(grown as usize <= served, "the page drew {grown} points, the API serves {served}");
+    // Cancelling is an event too: the row turns cancelled without a reload.
+    http.post(format!("{base}/api/v1/experiments/{id}/cancel")).bearer_auth(TOKEN).send().await.unwrap();
+    tokio::task::block_in_place(|| {
+        b.wait_until(
+            "the cancelled state on the open page",
+            Duration::from_secs(20),
+            &format!(r#"document.querySelector('tr.exp[data-experiment-id="{id}"]')?.dataset.state === 'cancelled'"#),
+        );
+        let polls = b.eval("document.body.dataset.refreshPolls ?? '0'");
+        assert_eq!(polls, json!("0"), "the page polled: the updates must come from events alone");
+        let events: u64 = b.eval("document.body.dataset.refreshEvents").as_str().unwrap().parse().unwrap();
+        assert!(events >= 2, "{events} refreshes on events");
+
+        // A phone: the page's main layout must not scroll sideways (tables
+        // scroll inside their own box).
+        b.page(
+            "Emulation.setDeviceMetricsOverride",
+            json!({"width": 390, "height": 844, "deviceScaleFactor": 2, "mobile": true}),
+        );
+        let widths = b.wait_until(
+            "the phone layout",
+            Duration::from_secs(5),
+            "innerWidth === 390 && [document.documentElement.scrollWidth, document.body.scrollWidth]",
+        );
+        assert_eq!(widths, json!([390, 390]), "the page is wider than a 390 px phone");
+        let cells =
+            b.eval("[...document.querySelectorAll('svg.curve-cell')].map(s => s.getBoundingClientRect().right)");
+        assert!(
+            cells.as_array().unwrap().iter().all(|r| r.as_f64().unwrap() <= 390.0),
+            "a curve cell overflows the phone's width: {cells}"
+        );
+    });
 }
 
 #[test]
@@ -304,4 +495,11 @@ fn the_attribute_reader_reads_what_chromium_writes() {
     assert_eq!(lines[0]["d"], "M1,2L3,4");
     assert_eq!(tags_with_class(html, "svg", "curve-cell")[0]["data-env"], "TGV");
     assert!(tags_with_class(html, "path", "seed").is_empty());
+}
+
+#[test]
+fn base64_decodes_what_devtools_sends() {
+    assert_eq!(base64_decode("iVBORw0KGgo="), b"\x89PNG\r\n\x1a\n");
+    assert_eq!(base64_decode("TWFu"), b"Man");
+    assert_eq!(base64_decode("TWE="), b"Ma");
 }
