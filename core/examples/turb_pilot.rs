@@ -16,6 +16,7 @@ fn main() {
     let mut cfg = TurbDatasetConfig::default();
     let mut taus = vec![0.1, 0.15, 0.2, 0.25, 0.3, 0.4];
     let mut episodes = 1000;
+    let mut window_tau = 0.23;
     for arg in args {
         let (k, v) = arg.split_once('=').expect("KEY=VALUE");
         let x: f64 = v.split(',').next().unwrap().parse().expect("number");
@@ -34,6 +35,7 @@ fn main() {
             "spin" => cfg.spinup_time = x,
             "probe_every" => cfg.probe_every = x as usize,
             "episodes" => episodes = x as usize,
+            "window_tau" => window_tau = x,
             "taus" => taus = v.split(',').map(|t| t.parse().unwrap()).collect(),
             _ => panic!("unknown key {k}"),
         }
@@ -52,6 +54,29 @@ fn main() {
     let last_start = flow.duration() - env_cfg.episode_time();
     if last_start < 0.0 {
         return;
+    }
+    // The SPEC's splits are 10-unit windows; how much one window's surfing
+    // score depends on which stretch of the record it is tells whether the
+    // record is stationary enough for its test split to stand for the flow.
+    let per_frame = &flow.header().frame_u_rms;
+    let window = 10.0;
+    let mut w0 = 0.0;
+    while w0 + window <= flow.duration() + 1e-9 {
+        let (a, b) = ((w0 / 0.01).round() as usize, ((w0 + window) / 0.01).round() as usize);
+        let u = (per_frame[a..b.min(per_frame.len())].iter().map(|u| u * u).sum::<f64>() / (b - a) as f64).sqrt();
+        let mut c = env_cfg.clone();
+        c.start = StartTimes { first: w0, last: w0 + window - c.episode_time(), step: 0.01 };
+        let env = Environment::turb(c, flow.clone()).unwrap();
+        let ec = EvalConfig { episodes, seed: 0, ..EvalConfig::default() };
+        let p = Surfing::new(window_tau, env.config.observable, 2).unwrap();
+        let r = evaluate(&env, &p, &ec);
+        println!(
+            "window [{w0:4.0},{:4.0}) u_rms {u:.3} surf tau={window_tau} {:.3} ± {:.3}",
+            w0 + window,
+            r.mean,
+            r.ci95
+        );
+        w0 += window;
     }
     env_cfg.start = StartTimes { first: 0.0, last: (last_start / 0.01).floor() * 0.01, step: 0.01 };
     let env = Environment::turb(env_cfg, flow).unwrap();

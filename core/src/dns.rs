@@ -70,16 +70,20 @@ pub struct DnsConfig {
 }
 
 impl Default for DnsConfig {
+    /// A forcing correlation time five times shorter than `τ_ω` makes the
+    /// forcing white in time for the flow, so the injection rate is `ε`
+    /// whatever the flow does (with `τ_f ≈ τ_ω` it follows the flow's own
+    /// correlation with the forcing). docs/turb.md has the pilot runs.
     fn default() -> Self {
         Self {
             n: 256,
-            hyperviscosity: 1.81e-14,
+            hyperviscosity: 1.681e-14,
             hyper_order: 4,
-            drag: 0.906,
+            drag: 0.842,
             forcing_k_min: 2.0,
             forcing_k_max: 3.0,
-            energy_injection: 14.87,
-            forcing_time: 0.110,
+            energy_injection: 11.92,
+            forcing_time: 0.0215,
             cfl: 0.8,
             seed: 0,
         }
