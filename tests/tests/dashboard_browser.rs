@@ -503,3 +503,37 @@ fn base64_decodes_what_devtools_sends() {
     assert_eq!(base64_decode("TWFu"), b"Man");
     assert_eq!(base64_decode("TWE="), b"Ma");
 }
+
+/// Not a test of this build but a tool that checks and photographs a running
+/// server's dashboard (how docs/dashboard*.png were made):
+/// `RLFLOW_DASHBOARD_URL=http://HOST:PORT RLFLOW_SCREENSHOT_DIR=docs cargo test
+/// -p rlflow-e2e --test dashboard_browser -- --ignored running_server`.
+/// The page must go live on events, render every experiment's curves and a
+/// filled Table 3, and fit a phone's width; then it is saved at 1440×900 and
+/// 390×844 (whole pages).
+#[test]
+#[ignore = "needs RLFLOW_DASHBOARD_URL: a running server to photograph"]
+fn screenshots_of_a_running_server() {
+    let url = std::env::var("RLFLOW_DASHBOARD_URL").expect("RLFLOW_DASHBOARD_URL");
+    let out = PathBuf::from(std::env::var_os("RLFLOW_SCREENSHOT_DIR").expect("RLFLOW_SCREENSHOT_DIR"));
+    let browser = find_chromium().expect("chromium");
+    let mut b = Browser::launch(&browser);
+    b.page("Page.navigate", json!({"url": url}));
+    b.wait_until("the event stream", Duration::from_secs(30), "document.body.dataset.live === 'events'");
+    b.wait_until(
+        "curves and a filled table",
+        Duration::from_secs(120),
+        "document.querySelector('svg.curve-cell') && !document.querySelector('td.score[data-empty]')",
+    );
+    b.page(
+        "Emulation.setDeviceMetricsOverride",
+        json!({"width": 390, "height": 844, "deviceScaleFactor": 2, "mobile": true}),
+    );
+    let widths = b.wait_until(
+        "the phone layout",
+        Duration::from_secs(5),
+        "innerWidth === 390 && [document.documentElement.scrollWidth, document.body.scrollWidth]",
+    );
+    assert_eq!(widths, json!([390, 390]), "the page is wider than a 390 px phone");
+    b.screenshots(&out, "dashboard");
+}

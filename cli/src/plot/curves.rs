@@ -399,7 +399,7 @@ mod tests {
 
     #[test]
     fn columns_follow_the_paper_and_labels_are_short() {
-        let mut v = vec![AlgoKey::new("QL"), AlgoKey::new("ppo"), AlgoKey::new("A2C")];
+        let mut v = [AlgoKey::new("QL"), AlgoKey::new("ppo"), AlgoKey::new("A2C")];
         v.sort();
         assert_eq!(v.iter().map(|a| a.name()).collect::<Vec<_>>(), ["PPO", "A2C", "QL"]);
         assert_eq!(episodes_label(12000.0), "12k");

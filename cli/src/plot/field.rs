@@ -5,19 +5,21 @@ use anyhow::{bail, Result};
 use rlflow_core::env::{Environment, FlowKind};
 use rlflow_core::flow::{Flow, PERIOD};
 
+/// `(u, A)` at `(x, t)`, the gradient row-major.
+type Sampler = Box<dyn Fn(&[f64], f64) -> (Vec<f64>, Vec<f64>) + Sync>;
+
 /// A flow behind an environment, seen without its dimension in the type.
 pub struct FlowView {
     pub dim: usize,
-    /// `(u, A)` at `(x, t)`, the gradient row-major.
-    sample: Box<dyn Fn(&[f64], f64) -> (Vec<f64>, Vec<f64>) + Sync>,
+    sample: Sampler,
 }
 
 impl FlowView {
     pub fn of(env: &Environment) -> Result<Self> {
         #[allow(unreachable_patterns)]
         let view = match &env.flow {
-            FlowKind::Tgv(f) => Self::new2(f.clone()),
-            FlowKind::Abc(f) => Self::new3(f.clone()),
+            FlowKind::Tgv(f) => Self::new2(*f),
+            FlowKind::Abc(f) => Self::new3(*f),
             FlowKind::Turb(f) => Self::new2(f.clone()),
             _ => bail!("plotting the {} flow is not supported yet", env.config.name),
         };
