@@ -506,7 +506,7 @@ fn base64_decodes_what_devtools_sends() {
 
 /// Not a test of this build but a tool that checks and photographs a running
 /// server's dashboard (how docs/dashboard*.png were made):
-/// `RLFLOW_DASHBOARD_URL=http://HOST:PORT RLFLOW_SCREENSHOT_DIR=docs cargo test
+/// `RLFLOW_DASHBOARD_URL=http://HOST:PORT RLFLOW_SCREENSHOT_DIR=$PWD/docs cargo test
 /// -p rlflow-e2e --test dashboard_browser -- --ignored running_server`.
 /// The page must go live on events, render every experiment's curves and a
 /// filled Table 3, and fit a phone's width; then it is saved at 1440×900 and
