@@ -40,7 +40,9 @@ fn main() {
             _ => panic!("unknown key {k}"),
         }
     }
+    let started = std::time::Instant::now();
     let flow = ensure_dataset_with(&dir, &cfg, &mut |s| eprintln!("{s}")).expect("dataset");
+    let wall = started.elapsed().as_secs_f64();
     let s = flow.stats();
     println!("{}", serde_json::to_string(&s).unwrap());
     println!(
@@ -48,7 +50,7 @@ fn main() {
         flow.path().display(),
         flow.sha256(),
         flow.header().solver_steps,
-        flow.header().wall_s
+        wall
     );
     let mut env_cfg = EnvConfig::preset(EnvName::Turb);
     let last_start = flow.duration() - env_cfg.episode_time();

@@ -56,12 +56,5 @@ fn main() {
         let slope = ((sp[k + 1] / sp[k - 1]).ln()) / (((k + 1) as f64) / ((k - 1).max(1) as f64)).ln();
         println!("| {k} | {:.3e} | {:.2} |", sp[k], if k > 1 { slope } else { f64::NAN });
     }
-    println!(
-        "\nsolver steps {}, generation wall time {:.0} s, {} frames of {}², sha256 {}",
-        h.solver_steps,
-        h.wall_s,
-        h.frames,
-        h.grid,
-        flow.sha256()
-    );
+    println!("\nsolver steps {}, {} frames of {}², sha256 {}", h.solver_steps, h.frames, h.grid, flow.sha256());
 }

@@ -118,7 +118,9 @@ pub struct Header {
     /// The program that wrote the file.
     pub generator: String,
     pub solver_steps: usize,
-    pub wall_s: f64,
+    // No wall time or date: the same configuration on the same machine must
+    // give the same file, sha256 included (files of the first release carry
+    // a `wall_s` field, which readers ignore).
 }
 
 impl Header {
@@ -493,7 +495,6 @@ pub(crate) mod testing {
             probes: vec![],
             generator: "test".into(),
             solver_steps: 0,
-            wall_s: 0.0,
         }
     }
 

@@ -194,7 +194,6 @@ pub fn generate(
         probes,
         generator: format!("rlflow-core {}", env!("CARGO_PKG_VERSION")),
         solver_steps: steps,
-        wall_s: started.elapsed().as_secs_f64(),
     };
     let sha256 = writer.finish(header)?;
     Ok(GenerateReport {
@@ -619,6 +618,25 @@ mod tests {
         fs::write(&path, &bytes).unwrap();
         let e = ensure_dataset_with(&dir, &cfg, &mut |_| {}).unwrap_err();
         assert!(e.to_string().contains("damaged"), "{e}");
+        fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn the_same_configuration_writes_the_same_file() {
+        // A remote worker may compare a regenerated record with the server's
+        // by sha256, so nothing that varies between runs (a wall time, a
+        // date) may enter the file.
+        let dir = temp_dir("turb-same");
+        let mut cfg = small_config();
+        cfg.dns.n = 32;
+        cfg.dns.hyperviscosity = 1e-7;
+        let a = generate(&dir.join("a.rlfturb"), &cfg, &mut |_| {}).unwrap();
+        let b = generate(&dir.join("b.rlfturb"), &cfg, &mut |_| {}).unwrap();
+        assert_eq!(a.sha256, b.sha256);
+        assert_eq!(fs::read(&a.path).unwrap(), fs::read(&b.path).unwrap());
+        cfg.dns.seed += 1;
+        let c = generate(&dir.join("c.rlfturb"), &cfg, &mut |_| {}).unwrap();
+        assert_ne!(c.sha256, a.sha256);
         fs::remove_dir_all(dir).unwrap();
     }
 
