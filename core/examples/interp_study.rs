@@ -120,7 +120,9 @@ fn main() {
     };
     let f128: Vec<Vec<f64>> = fields.iter().map(sub).collect();
     let mut rng = rng::stream(5, 0);
-    let pts: Vec<(f64, f64)> = (0..400).map(|_| (rng.random::<f64>() * 6.283, rng.random::<f64>() * 6.283)).collect();
+    let pts: Vec<(f64, f64)> = (0..400)
+        .map(|_| (rng.random::<f64>() * std::f64::consts::TAU, rng.random::<f64>() * std::f64::consts::TAU))
+        .collect();
     let truth: Vec<[f64; 5]> = pts.iter().map(|&(x, z)| dns.evaluate(x, z)).collect();
     let report = |name: &str, get: &dyn Fn(f64, f64) -> [f64; 5]| {
         let (mut eu, mut nu, mut eg, mut ng) = (0.0, 0.0, 0.0, 0.0);

@@ -488,8 +488,8 @@ impl Environment {
     /// episode restarts at once from a random start drawn from `seed`'s stream.
     pub fn vec_env(&self, n: usize, reset: AutoReset, seed: u64) -> Box<dyn VecEnvironment> {
         match &self.flow {
-            FlowKind::Tgv(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), f.clone(), n, reset, seed)),
-            FlowKind::Abc(f) => Box::new(VecEnv::<3, _>::new(self.config.clone(), f.clone(), n, reset, seed)),
+            FlowKind::Tgv(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), *f, n, reset, seed)),
+            FlowKind::Abc(f) => Box::new(VecEnv::<3, _>::new(self.config.clone(), *f, n, reset, seed)),
             FlowKind::Turb(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), f.clone(), n, reset, seed)),
         }
     }
