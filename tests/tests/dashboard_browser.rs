@@ -154,6 +154,21 @@ impl Browser {
 
     /// Evaluate `expression` every 100 ms until it is truthy, or panic
     /// (while the page loads it may throw: that counts as not yet).
+    /// Switch to a 390 × 844 phone and check that the page's main layout
+    /// does not scroll sideways (tables scroll inside their own box).
+    fn assert_fits_a_phone(&mut self) {
+        self.page(
+            "Emulation.setDeviceMetricsOverride",
+            json!({"width": 390, "height": 844, "deviceScaleFactor": 2, "mobile": true}),
+        );
+        let widths = self.wait_until(
+            "the phone layout",
+            Duration::from_secs(5),
+            "innerWidth === 390 && [document.documentElement.scrollWidth, document.body.scrollWidth]",
+        );
+        assert_eq!(widths, json!([390, 390]), "the page is wider than a 390 px phone");
+    }
+
     fn wait_until(&mut self, what: &str, timeout: Duration, expression: &str) -> Value {
         let end = Instant::now() + timeout;
         let guarded = format!("(() => {{ try {{ return ({expression}); }} catch (e) {{ return null; }} }})()");
@@ -465,18 +480,7 @@ async fn live_updates_and_phone_width(b: &mut Browser, http: &reqwest::Client, b
         let events: u64 = b.eval("document.body.dataset.refreshEvents").as_str().unwrap().parse().unwrap();
         assert!(events >= 2, "{events} refreshes on events");
 
-        // A phone: the page's main layout must not scroll sideways (tables
-        // scroll inside their own box).
-        b.page(
-            "Emulation.setDeviceMetricsOverride",
-            json!({"width": 390, "height": 844, "deviceScaleFactor": 2, "mobile": true}),
-        );
-        let widths = b.wait_until(
-            "the phone layout",
-            Duration::from_secs(5),
-            "innerWidth === 390 && [document.documentElement.scrollWidth, document.body.scrollWidth]",
-        );
-        assert_eq!(widths, json!([390, 390]), "the page is wider than a 390 px phone");
+        b.assert_fits_a_phone();
         let cells =
             b.eval("[...document.querySelectorAll('svg.curve-cell')].map(s => s.getBoundingClientRect().right)");
         assert!(
@@ -525,15 +529,6 @@ fn screenshots_of_a_running_server() {
         Duration::from_secs(120),
         "document.querySelector('svg.curve-cell') && !document.querySelector('td.score[data-empty]')",
     );
-    b.page(
-        "Emulation.setDeviceMetricsOverride",
-        json!({"width": 390, "height": 844, "deviceScaleFactor": 2, "mobile": true}),
-    );
-    let widths = b.wait_until(
-        "the phone layout",
-        Duration::from_secs(5),
-        "innerWidth === 390 && [document.documentElement.scrollWidth, document.body.scrollWidth]",
-    );
-    assert_eq!(widths, json!([390, 390]), "the page is wider than a 390 px phone");
+    b.assert_fits_a_phone();
     b.screenshots(&out, "dashboard");
 }
