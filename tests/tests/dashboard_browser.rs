@@ -295,20 +295,12 @@ async fn dashboard_shows_curves_and_table_in_headless_chromium() {
     let http = reqwest::Client::new();
 
     // A finished experiment: Q-learning in TGV, two seeds.
-    let created: Value = http
-        .post(format!("{base}/api/v1/experiments"))
-        .bearer_auth(TOKEN)
-        .json(
-            &json!({"algo": "ql", "env": "TGV", "seeds": 2, "episodes": 400, "curve_every": 20, "eval_episodes": 200}),
-        )
-        .send()
-        .await
-        .unwrap()
-        .error_for_status()
-        .expect("submission accepted")
-        .json()
-        .await
-        .unwrap();
+    let created = submit(
+        &http,
+        &base,
+        json!({"algo": "ql", "env": "TGV", "seeds": 2, "episodes": 400, "curve_every": 20, "eval_episodes": 200}),
+    )
+    .await;
     let id = created["experiment_id"].as_i64().expect("an experiment id");
     let started = Instant::now();
     let experiment = loop {
@@ -422,12 +414,11 @@ async fn dashboard_shows_curves_and_table_in_headless_chromium() {
 
 /// A page kept open follows a running job through server-sent events alone,
 /// and fits a phone's width.
-async fn live_updates_and_phone_width(b: &mut Browser, http: &reqwest::Client, base: &str) {
-    // A long Q-learning run that streams points; it is cancelled below.
-    let created: Value = http
-        .post(format!("{base}/api/v1/experiments"))
+/// Submit an experiment with the token; its JSON answer.
+async fn submit(http: &reqwest::Client, base: &str, body: Value) -> Value {
+    http.post(format!("{base}/api/v1/experiments"))
         .bearer_auth(TOKEN)
-        .json(&json!({"algo": "ql", "env": "TGV", "seeds": 1, "episodes": 1_000_000, "curve_every": 20, "eval_episodes": 10}))
+        .json(&body)
         .send()
         .await
         .unwrap()
@@ -435,7 +426,17 @@ async fn live_updates_and_phone_width(b: &mut Browser, http: &reqwest::Client, b
         .expect("submission accepted")
         .json()
         .await
-        .unwrap();
+        .unwrap()
+}
+
+async fn live_updates_and_phone_width(b: &mut Browser, http: &reqwest::Client, base: &str) {
+    // A long Q-learning run that streams points; it is cancelled below.
+    let created = submit(
+        http,
+        base,
+        json!({"algo": "ql", "env": "TGV", "seeds": 1, "episodes": 1_000_000, "curve_every": 20, "eval_episodes": 10}),
+    )
+    .await;
     let id = created["experiment_id"].as_i64().unwrap();
     let job = created["jobs"][0].as_i64().unwrap();
     let points_now = || async {
