@@ -23,6 +23,7 @@ pub mod flow;
 pub mod model;
 pub mod nn;
 pub mod normalise;
+pub mod paths;
 pub mod policy;
 pub mod rng;
 pub mod stats;

@@ -81,10 +81,9 @@ impl TurbDatasetConfig {
     }
 }
 
-/// The per-user default data directory: `$XDG_DATA_HOME/rlflow` (or the
-/// platform's equivalent), else `./rlflow-data`.
+/// The data directory when none is given: [`crate::paths::data_dir`]`(None)`.
 pub fn default_data_dir() -> PathBuf {
-    dirs::data_dir().map(|d| d.join("rlflow")).unwrap_or_else(|| PathBuf::from("rlflow-data"))
+    crate::paths::data_dir(None)
 }
 
 /// Where the default dataset lives in `data_dir`.
