@@ -13,8 +13,13 @@
 //! allocates nothing per sample.
 
 pub mod adam;
+pub(crate) mod kernels;
+pub mod net;
+pub mod simd;
 
 pub use adam::Adam;
+pub use net::{Adam32, Buf, Net};
+pub use simd::Isa;
 
 use rand::Rng as _;
 
