@@ -10,13 +10,15 @@
 //! TD target bootstraps from the value of the observation it ended in
 //! (a truncation, as in PPO). With `n_envs > 1` the agents' per-decision
 //! gradients are averaged into one step (synchronous A2C); the default of 1
-//! is the textbook algorithm.
+//! is the textbook algorithm. The networks are the `f32` [`Net`]s, held in
+//! checkpoints in their exact `f64` form.
 
 use crate::algo::{parse, SetError};
 use crate::dist::Directions;
 use crate::env::{EnvName, Environment};
 use crate::model::Agent;
-use crate::nn::{clip_grad_norm, Adam, LastLayerInit, Mlp, Workspace};
+use crate::nn::net::{write_row, Workspace};
+use crate::nn::{Adam, Adam32, Buf, LastLayerInit, Mlp, Net};
 use crate::normalise::{sample_observations, Normaliser};
 use crate::rng::{self, Rng};
 use crate::vecenv::{AutoReset, StepOutput, VecEnvState, VecEnvironment};
@@ -94,18 +96,23 @@ pub struct A2cLearner {
     cfg: A2cConfig,
     dist: Directions,
     venv: Box<dyn VecEnvironment>,
-    s: Saved,
+    normaliser: Normaliser,
+    actor: Net,
+    critic: Net,
+    actor_opt: Adam32,
+    critic_opt: Adam32,
+    rng_policy: Rng,
     obs: Vec<f64>,
     next_obs: Vec<f64>,
     actions: Vec<f64>,
-    values: Vec<f64>,
+    /// The actor's outputs `η` (one row per agent).
+    eta: Vec<f64>,
     d_eta: Vec<f64>,
-    d_val: Vec<f64>,
-    grad_actor: Vec<f64>,
-    grad_critic: Vec<f64>,
+    grad_actor: Buf,
+    grad_critic: Buf,
     ws_actor: Workspace,
+    /// The critic's batch: `o` of every agent, then `o'`.
     ws_critic: Workspace,
-    ws_next: Workspace,
     out: StepOutput,
 }
 
@@ -138,8 +145,17 @@ impl A2cLearner {
         s.actor.validate()?;
         s.critic.validate()?;
         s.normaliser.validate(env.config.obs_dim())?;
-        if s.actor.n_in() != env.config.obs_dim() || s.actor.n_out() != env.config.dim() {
+        if s.actor.n_in() != env.config.obs_dim()
+            || s.actor.n_out() != env.config.dim()
+            || s.critic.n_in() != env.config.obs_dim()
+            || s.critic.n_out() != 1
+        {
             return Err("networks of the wrong shape for this environment".into());
+        }
+        for (opt, net) in [(&s.actor_opt, &s.actor), (&s.critic_opt, &s.critic)] {
+            if opt.m.len() != net.params.len() || opt.v.len() != net.params.len() {
+                return Err(format!("optimiser state of {} values for {} parameters", opt.m.len(), net.params.len()));
+            }
         }
         if s.env.positions.len() != cfg.n_envs {
             return Err("checkpoint of another number of agents".into());
@@ -151,52 +167,67 @@ impl A2cLearner {
         let mut venv = env.vec_env(cfg.n_envs, AutoReset::On, seed);
         venv.restore(&s.env);
         let (n, od, dim) = (cfg.n_envs, venv.obs_dim(), venv.act_dim());
+        let (actor, critic) = (Net::from_mlp(&s.actor), Net::from_mlp(&s.critic));
         Self {
             dist: Directions::for_dim(dim),
             obs: vec![0.0; n * od],
             next_obs: vec![0.0; n * od],
             actions: vec![0.0; n * dim],
-            values: vec![0.0; n],
+            eta: vec![0.0; n * dim],
             d_eta: vec![0.0; n * dim],
-            d_val: vec![0.0; n],
-            grad_actor: vec![0.0; s.actor.params.len()],
-            grad_critic: vec![0.0; s.critic.params.len()],
-            ws_actor: Workspace::default(),
-            ws_critic: Workspace::default(),
-            ws_next: Workspace::default(),
+            grad_actor: actor.zeros_like(),
+            grad_critic: critic.zeros_like(),
+            ws_actor: actor.workspace(n),
+            ws_critic: critic.workspace(2 * n),
             out: StepOutput::default(),
             venv,
-            s,
+            normaliser: s.normaliser,
+            actor_opt: Adam32::from_adam(&s.actor_opt, &actor),
+            critic_opt: Adam32::from_adam(&s.critic_opt, &critic),
+            actor,
+            critic,
+            rng_policy: s.rng_policy,
             cfg,
         }
     }
 
     pub fn save(&self) -> serde_json::Value {
-        let mut s = self.s.clone();
-        s.env = self.venv.state();
+        let s = Saved {
+            normaliser: self.normaliser.clone(),
+            actor: self.actor.to_mlp(),
+            critic: self.critic.to_mlp(),
+            actor_opt: self.actor_opt.to_adam(&self.actor),
+            critic_opt: self.critic_opt.to_adam(&self.critic),
+            rng_policy: self.rng_policy.clone(),
+            env: self.venv.state(),
+        };
         serde_json::to_value(s).expect("serialising an A2C learner")
     }
 
     pub fn agent(&self) -> Agent {
-        Agent::Actor { normaliser: self.s.normaliser.clone(), actor: self.s.actor.clone() }
+        Agent::Actor { normaliser: self.normaliser.clone(), actor: self.actor.to_mlp() }
     }
 
     /// One decision for every agent, then one actor and one critic step.
     pub fn step(&mut self, finished: &mut Vec<f64>) {
         let n = self.cfg.n_envs;
         let (od, dim) = (self.venv.obs_dim(), self.dist.dim());
+        let s = self.actor.in_stride();
         self.venv.observe(&mut self.obs);
-        self.s.normaliser.apply(&mut self.obs);
-        let eta = self.s.actor.forward(&self.obs, n, &mut self.ws_actor);
-        for i in 0..n {
-            self.dist.sample(
-                &eta[i * dim..(i + 1) * dim],
-                &mut self.s.rng_policy,
-                &mut self.actions[i * dim..(i + 1) * dim],
-            );
+        self.normaliser.apply(&mut self.obs);
+        let rows = self.ws_actor.input_mut(n);
+        for (r, o) in rows.chunks_exact_mut(s).zip(self.obs.chunks_exact(od)) {
+            write_row(r, o);
         }
-        let v = self.s.critic.forward(&self.obs, n, &mut self.ws_critic);
-        self.values.copy_from_slice(v);
+        self.actor.forward(&mut self.ws_actor);
+        let os = self.actor.out_stride();
+        for i in 0..n {
+            let e = &mut self.eta[i * dim..(i + 1) * dim];
+            for (e, &y) in e.iter_mut().zip(&self.ws_actor.output()[i * os..]) {
+                *e = y as f64;
+            }
+            self.dist.sample(e, &mut self.rng_policy, &mut self.actions[i * dim..(i + 1) * dim]);
+        }
         self.venv.step(&self.actions, &mut self.out);
         // The next observation: the one the episode ended in, for ended episodes.
         self.venv.observe(&mut self.next_obs);
@@ -206,26 +237,33 @@ impl A2cLearner {
                 finished.push(self.out.scores[i]);
             }
         }
-        self.s.normaliser.apply(&mut self.next_obs);
-        let next_v = self.s.critic.forward(&self.next_obs, n, &mut self.ws_next);
+        self.normaliser.apply(&mut self.next_obs);
+        // V(o) and V(o') in one batch: the critic has not moved in between.
+        let rows = self.ws_critic.input_mut(2 * n);
+        for (r, o) in rows.chunks_exact_mut(s).zip(self.obs.chunks_exact(od).chain(self.next_obs.chunks_exact(od))) {
+            write_row(r, o);
+        }
+        self.critic.forward(&mut self.ws_critic);
         let inv_n = 1.0 / n as f64;
-        let eta = self.ws_actor.output();
+        let cs = self.critic.out_stride();
         for i in 0..n {
-            let delta = self.out.rewards[i] + self.cfg.gamma * next_v[i] - self.values[i];
+            let (v, next_v) = (self.ws_critic.output()[i * cs] as f64, self.ws_critic.output()[(n + i) * cs] as f64);
+            let delta = self.out.rewards[i] + self.cfg.gamma * next_v - v;
             // Critic: semi-gradient of ½ (V − target)², i.e. −δ per sample.
-            self.d_val[i] = -delta * inv_n;
+            self.ws_critic.d_out_mut()[i * cs] = (-delta * inv_n) as f32;
             // Actor: ascend δ log π(a | o), i.e. descend −δ log π.
             let d = &mut self.d_eta[i * dim..(i + 1) * dim];
-            self.dist.grad_log_prob(&eta[i * dim..(i + 1) * dim], &self.actions[i * dim..(i + 1) * dim], d);
-            d.iter_mut().for_each(|x| *x *= -delta * inv_n);
+            self.dist.grad_log_prob(&self.eta[i * dim..(i + 1) * dim], &self.actions[i * dim..(i + 1) * dim], d);
+            let row = &mut self.ws_actor.d_out_mut()[i * os..i * os + dim];
+            for (r, d) in row.iter_mut().zip(d.iter()) {
+                *r = (d * (-delta * inv_n)) as f32;
+            }
         }
-        self.grad_actor.fill(0.0);
-        self.s.actor.backward(&self.d_eta, &mut self.ws_actor, &mut self.grad_actor);
-        clip_grad_norm(&mut self.grad_actor, self.cfg.max_grad_norm);
-        self.s.actor_opt.step(&mut self.s.actor.params, &self.grad_actor, self.cfg.actor_lr);
-        self.grad_critic.fill(0.0);
-        self.s.critic.backward(&self.d_val, &mut self.ws_critic, &mut self.grad_critic);
-        clip_grad_norm(&mut self.grad_critic, self.cfg.max_grad_norm);
-        self.s.critic_opt.step(&mut self.s.critic.params, &self.grad_critic, self.cfg.critic_lr);
+        self.actor.backward(&mut self.ws_actor, &mut self.grad_actor);
+        self.actor_opt.step(&mut self.actor, &self.grad_actor, self.cfg.actor_lr, self.cfg.max_grad_norm);
+        // Backward through the first n rows only: the o' rows carry no gradient.
+        self.ws_critic.truncate(n);
+        self.critic.backward(&mut self.ws_critic, &mut self.grad_critic);
+        self.critic_opt.step(&mut self.critic, &self.grad_critic, self.cfg.critic_lr, self.cfg.max_grad_norm);
     }
 }

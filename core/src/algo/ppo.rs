@@ -15,7 +15,10 @@
 //!
 //! The actor outputs the natural parameter of a von Mises(–Fisher)
 //! distribution ([`crate::dist`]); the critic is a separate network with its
-//! own Adam. Nothing here allocates per sample: every buffer is sized once.
+//! own Adam. Both networks are the `f32` [`Net`]s (the distribution, the
+//! head, GAE and the losses stay in `f64`); checkpoints hold them in the
+//! reference `f64` form, which converts both ways exactly. Nothing here
+//! allocates per sample: every buffer is sized once.
 
 use rand::Rng as _;
 
@@ -24,7 +27,8 @@ use crate::algo::{parse, SetError};
 use crate::dist::Directions;
 use crate::env::{EnvName, Environment};
 use crate::model::Agent;
-use crate::nn::{clip_grad_norm, Adam, LastLayerInit, Mlp, Workspace};
+use crate::nn::net::{write_row, Workspace};
+use crate::nn::{Adam, Adam32, Buf, LastLayerInit, Mlp, Net};
 use crate::normalise::{sample_observations, Normaliser};
 use crate::rng::{self, Rng};
 use crate::vecenv::{AutoReset, StepOutput, VecEnvState, VecEnvironment};
@@ -279,10 +283,10 @@ pub struct PpoLearner {
     dist: Directions,
     venv: Box<dyn VecEnvironment>,
     normaliser: Normaliser,
-    actor: Mlp,
-    critic: Mlp,
-    actor_opt: Adam,
-    critic_opt: Adam,
+    actor: Net,
+    critic: Net,
+    actor_opt: Adam32,
+    critic_opt: Adam32,
     log_scale: f64,
     scale_opt: Adam,
     rng_policy: Rng,
@@ -292,7 +296,9 @@ pub struct PpoLearner {
     /// Step within the current segment (0 between updates).
     t: usize,
     // Segment buffers, step-major.
-    seg_obs: Vec<f64>,
+    /// Normalised observations as network input rows ([`write_row`]).
+    seg_obs: Buf,
+    obs_stride: usize,
     seg_act: Vec<f64>,
     seg_logp: Vec<f64>,
     seg_val: Vec<f64>,
@@ -310,17 +316,16 @@ pub struct PpoLearner {
     ws_actor: Workspace,
     ws_critic: Workspace,
     perm: Vec<usize>,
-    mb_obs: Vec<f64>,
     mb_act: Vec<f64>,
     mb_logp: Vec<f64>,
     mb_adv: Vec<f64>,
     mb_ret: Vec<f64>,
     d_eta: Vec<f64>,
-    d_val: Vec<f64>,
-    grad_actor: Vec<f64>,
-    grad_critic: Vec<f64>,
+    grad_actor: Buf,
+    grad_critic: Buf,
     scratch_dim: Vec<f64>,
-    /// `η` of a batch: the actor's output times `eˢ`.
+    /// The actor's outputs `u` of a batch, and `η = eˢ f(u)`.
+    raw: Vec<f64>,
     eta: Vec<f64>,
     pub timing: Timing,
 }
@@ -381,6 +386,15 @@ impl PpoLearner {
         if s.actor.n_in() != od || s.actor.n_out() != dim || s.critic.n_in() != od || s.critic.n_out() != 1 {
             return Err("networks of the wrong shape for this environment".into());
         }
+        for (opt, net) in [
+            (&s.actor_opt, &s.actor),
+            (&s.critic_opt, &s.critic),
+            (&s.scale_opt, &Mlp { sizes: vec![], params: vec![0.0] }),
+        ] {
+            if opt.m.len() != net.params.len() || opt.v.len() != net.params.len() {
+                return Err(format!("optimiser state of {} values for {} parameters", opt.m.len(), net.params.len()));
+            }
+        }
         if s.env.positions.len() != cfg.n_envs {
             return Err("checkpoint of another number of agents".into());
         }
@@ -393,11 +407,14 @@ impl PpoLearner {
         let (n, od, dim) = (cfg.n_envs, venv.obs_dim(), venv.act_dim());
         let len = n * cfg.rollout;
         let mb_max = len.div_ceil(cfg.minibatches);
+        let (actor, critic) = (Net::from_mlp(&s.actor), Net::from_mlp(&s.critic));
+        let obs_stride = actor.in_stride();
         Self {
             dist: Directions::for_dim(dim),
             n_updates: n_updates(&cfg, budget, env.config.decisions),
             t: 0,
-            seg_obs: vec![0.0; len * od],
+            seg_obs: Buf::zeros(len * obs_stride),
+            obs_stride,
             seg_act: vec![0.0; len * dim],
             seg_logp: vec![0.0; len],
             seg_val: vec![0.0; len],
@@ -411,27 +428,26 @@ impl PpoLearner {
             term_obs: Vec::with_capacity(n * od),
             term_idx: Vec::with_capacity(n),
             out: StepOutput::default(),
-            ws_actor: Workspace::default(),
-            ws_critic: Workspace::default(),
+            ws_actor: actor.workspace(mb_max.max(n)),
+            ws_critic: critic.workspace(mb_max.max(n)),
             perm: (0..len).collect(),
-            mb_obs: vec![0.0; mb_max * od],
             mb_act: vec![0.0; mb_max * dim],
             mb_logp: vec![0.0; mb_max],
             mb_adv: vec![0.0; mb_max],
             mb_ret: vec![0.0; mb_max],
             d_eta: vec![0.0; mb_max * dim],
-            d_val: vec![0.0; mb_max],
-            grad_actor: vec![0.0; s.actor.params.len()],
-            grad_critic: vec![0.0; s.critic.params.len()],
+            grad_actor: actor.zeros_like(),
+            grad_critic: critic.zeros_like(),
             scratch_dim: vec![0.0; dim],
+            raw: vec![0.0; mb_max.max(n) * dim],
             eta: vec![0.0; mb_max.max(n) * dim],
             timing: Timing::default(),
             venv,
             normaliser: s.normaliser,
-            actor: s.actor,
-            critic: s.critic,
-            actor_opt: s.actor_opt,
-            critic_opt: s.critic_opt,
+            actor_opt: Adam32::from_adam(&s.actor_opt, &actor),
+            critic_opt: Adam32::from_adam(&s.critic_opt, &critic),
+            actor,
+            critic,
             log_scale: s.log_scale,
             scale_opt: s.scale_opt,
             rng_policy: s.rng_policy,
@@ -445,10 +461,10 @@ impl PpoLearner {
         assert_eq!(self.t, 0, "PPO checkpoints are taken between updates");
         let s = Saved {
             normaliser: self.normaliser.clone(),
-            actor: self.actor.clone(),
-            critic: self.critic.clone(),
-            actor_opt: self.actor_opt.clone(),
-            critic_opt: self.critic_opt.clone(),
+            actor: self.actor.to_mlp(),
+            critic: self.critic.to_mlp(),
+            actor_opt: self.actor_opt.to_adam(&self.actor),
+            critic_opt: self.critic_opt.to_adam(&self.critic),
             log_scale: self.log_scale,
             scale_opt: self.scale_opt.clone(),
             rng_policy: self.rng_policy.clone(),
@@ -464,16 +480,37 @@ impl PpoLearner {
     }
 
     pub fn agent(&self) -> Agent {
-        Agent::Actor { normaliser: self.normaliser.clone(), actor: self.actor.clone() }
+        Agent::Actor { normaliser: self.normaliser.clone(), actor: self.actor.to_mlp() }
     }
 
-    /// Observations of every agent, normalised, into `out`.
-    fn observe_normalised(&mut self, out_offset: usize) {
+    /// Observations of every agent, normalised, into segment rows from `row`.
+    fn observe_normalised(&mut self, row: usize) {
         self.venv.observe(&mut self.raw_obs);
-        let od = self.venv.obs_dim();
-        let n = self.cfg.n_envs;
-        let dst = &mut self.seg_obs[out_offset * od..(out_offset + n) * od];
-        self.normaliser.apply_into(&self.raw_obs, dst);
+        self.normaliser.apply(&mut self.raw_obs);
+        let (od, s) = (self.venv.obs_dim(), self.obs_stride);
+        let dst = &mut self.seg_obs.as_mut_slice()[row * s..];
+        for (d, o) in dst.chunks_exact_mut(s).zip(self.raw_obs.chunks_exact(od)) {
+            write_row(d, o);
+        }
+    }
+
+    /// The actor's outputs of the last forward pass (`m` rows) into `self.raw`.
+    fn read_actor_outputs(&mut self, m: usize) {
+        let (dim, os) = (self.dist.dim(), self.actor.out_stride());
+        for (r, row) in self.raw[..m * dim].chunks_exact_mut(dim).zip(self.ws_actor.output().chunks_exact(os)) {
+            for (r, &y) in r.iter_mut().zip(row) {
+                *r = y as f64;
+            }
+        }
+    }
+
+    /// Critic values of the `m` input rows already in its workspace, into `out`.
+    fn critic_values(critic: &Net, ws: &mut Workspace, out: &mut [f64]) {
+        critic.forward(ws);
+        let os = critic.out_stride();
+        for (o, row) in out.iter_mut().zip(ws.output().chunks_exact(os)) {
+            *o = row[0] as f64;
+        }
     }
 
     /// One decision for every agent; at the end of a segment, one update.
@@ -484,17 +521,20 @@ impl PpoLearner {
         let base = self.t * n;
         let clock = std::time::Instant::now();
         self.observe_normalised(base);
-        let obs = &self.seg_obs[base * od..(base + n) * od];
-        let raw = self.actor.forward(obs, n, &mut self.ws_actor);
-        head_forward(self.cfg.head, self.log_scale, raw, dim, &mut self.eta[..n * dim]);
+        let s = self.obs_stride;
+        let rows = &self.seg_obs.as_slice()[base * s..(base + n) * s];
+        self.ws_actor.input_mut(n).copy_from_slice(rows);
+        self.ws_critic.input_mut(n).copy_from_slice(rows);
+        self.actor.forward(&mut self.ws_actor);
+        self.read_actor_outputs(n);
+        head_forward(self.cfg.head, self.log_scale, &self.raw[..n * dim], dim, &mut self.eta[..n * dim]);
         for i in 0..n {
             let a = &mut self.seg_act[(base + i) * dim..(base + i + 1) * dim];
             let e = &self.eta[i * dim..(i + 1) * dim];
             self.dist.sample(e, &mut self.rng_policy, a);
             self.seg_logp[base + i] = self.dist.log_prob(e, a);
         }
-        let v = self.critic.forward(obs, n, &mut self.ws_critic);
-        self.seg_val[base..base + n].copy_from_slice(v);
+        Self::critic_values(&self.critic, &mut self.ws_critic, &mut self.seg_val[base..base + n]);
         let t_nets = clock.elapsed().as_secs_f64();
 
         let clock = std::time::Instant::now();
@@ -516,9 +556,15 @@ impl PpoLearner {
         }
         if !self.term_idx.is_empty() {
             self.normaliser.apply(&mut self.term_obs);
-            let tv = self.critic.forward(&self.term_obs, self.term_idx.len(), &mut self.ws_critic);
+            let k = self.term_idx.len();
+            let rows = self.ws_critic.input_mut(k);
+            for (d, o) in rows.chunks_exact_mut(s).zip(self.term_obs.chunks_exact(od)) {
+                write_row(d, o);
+            }
+            // last_val is free until the segment ends: it takes the values first.
+            Self::critic_values(&self.critic, &mut self.ws_critic, &mut self.last_val[..k]);
             for (j, &i) in self.term_idx.iter().enumerate() {
-                self.seg_term_val[base + i] = tv[j];
+                self.seg_term_val[base + i] = self.last_val[j];
             }
         }
         self.timing.rollout_nets_s += t_nets + clock.elapsed().as_secs_f64();
@@ -537,8 +583,12 @@ impl PpoLearner {
         // V(o_T): the next observation of every agent, from the current critic.
         self.venv.observe(&mut self.raw_obs);
         self.normaliser.apply(&mut self.raw_obs);
-        let lv = self.critic.forward(&self.raw_obs, n, &mut self.ws_critic);
-        self.last_val.copy_from_slice(lv);
+        let (od, s) = (self.venv.obs_dim(), self.obs_stride);
+        let rows = self.ws_critic.input_mut(n);
+        for (d, o) in rows.chunks_exact_mut(s).zip(self.raw_obs.chunks_exact(od)) {
+            write_row(d, o);
+        }
+        Self::critic_values(&self.critic, &mut self.ws_critic, &mut self.last_val);
         let seg = Segment {
             n_envs: n,
             rewards: &self.seg_rew,
@@ -561,7 +611,7 @@ impl PpoLearner {
     }
 
     fn optimise(&mut self) {
-        let od = self.venv.obs_dim();
+        let s = self.obs_stride;
         let dim = self.dist.dim();
         let len = self.perm.len();
         let frac = self.lr_fraction();
@@ -581,13 +631,16 @@ impl PpoLearner {
                 // Minibatch sizes differ by at most one when n_mb does not divide len.
                 let (lo, hi) = (mb * len / n_mb, (mb + 1) * len / n_mb);
                 let m = hi - lo;
+                let seg_obs = self.seg_obs.as_slice();
+                let rows = self.ws_actor.input_mut(m);
                 for (r, &k) in self.perm[lo..hi].iter().enumerate() {
-                    self.mb_obs[r * od..(r + 1) * od].copy_from_slice(&self.seg_obs[k * od..(k + 1) * od]);
+                    rows[r * s..(r + 1) * s].copy_from_slice(&seg_obs[k * s..(k + 1) * s]);
                     self.mb_act[r * dim..(r + 1) * dim].copy_from_slice(&self.seg_act[k * dim..(k + 1) * dim]);
                     self.mb_logp[r] = self.seg_logp[k];
                     self.mb_adv[r] = self.adv[k];
                     self.mb_ret[r] = self.ret[k];
                 }
+                self.ws_critic.input_mut(m).copy_from_slice(rows);
                 if self.cfg.norm_adv && m > 1 {
                     let mean = self.mb_adv[..m].iter().sum::<f64>() / m as f64;
                     let var = self.mb_adv[..m].iter().map(|a| (a - mean) * (a - mean)).sum::<f64>() / (m - 1) as f64;
@@ -605,10 +658,10 @@ impl PpoLearner {
     /// One clipped-surrogate step on the first `m` minibatch rows; false when
     /// the minibatch's approximate KL exceeds the target (nothing is applied).
     fn actor_step(&mut self, m: usize, lr: f64) -> bool {
-        let od = self.venv.obs_dim();
         let dim = self.dist.dim();
-        let raw = self.actor.forward(&self.mb_obs[..m * od], m, &mut self.ws_actor);
-        head_forward(self.cfg.head, self.log_scale, raw, dim, &mut self.eta[..m * dim]);
+        self.actor.forward(&mut self.ws_actor);
+        self.read_actor_outputs(m);
+        head_forward(self.cfg.head, self.log_scale, &self.raw[..m * dim], dim, &mut self.eta[..m * dim]);
         let eta = &self.eta;
         let (lo, hi) = (1.0 - self.cfg.clip, 1.0 + self.cfg.clip);
         let mut kl = 0.0;
@@ -643,7 +696,7 @@ impl PpoLearner {
         let d_s = head_backward(
             self.cfg.head,
             self.log_scale,
-            self.ws_actor.output(),
+            &self.raw[..m * dim],
             &self.eta[..m * dim],
             dim,
             &mut self.d_eta[..m * dim],
@@ -653,25 +706,28 @@ impl PpoLearner {
             self.scale_opt.step(&mut s, &[d_s], lr / self.cfg.actor_lr * self.cfg.kappa_lr);
             self.log_scale = s[0];
         }
-        self.grad_actor.fill(0.0);
-        self.actor.backward(&self.d_eta[..m * dim], &mut self.ws_actor, &mut self.grad_actor);
-        clip_grad_norm(&mut self.grad_actor, self.cfg.max_grad_norm);
-        self.actor_opt.step(&mut self.actor.params, &self.grad_actor, lr);
+        let os = self.actor.out_stride();
+        for (row, d) in self.ws_actor.d_out_mut().chunks_exact_mut(os).zip(self.d_eta.chunks_exact(dim)) {
+            for (r, &d) in row.iter_mut().zip(d) {
+                *r = d as f32;
+            }
+        }
+        self.actor.backward(&mut self.ws_actor, &mut self.grad_actor);
+        self.actor_opt.step(&mut self.actor, &self.grad_actor, lr, self.cfg.max_grad_norm);
         true
     }
 
     /// One step of the critic on `½ mean (V − R)²`.
     fn critic_step(&mut self, m: usize, lr: f64) {
-        let od = self.venv.obs_dim();
-        let v = self.critic.forward(&self.mb_obs[..m * od], m, &mut self.ws_critic);
+        self.critic.forward(&mut self.ws_critic);
         let inv_m = 1.0 / m as f64;
+        let os = self.critic.out_stride();
         for r in 0..m {
-            self.d_val[r] = (v[r] - self.mb_ret[r]) * inv_m;
+            let v = self.ws_critic.output()[r * os] as f64;
+            self.ws_critic.d_out_mut()[r * os] = ((v - self.mb_ret[r]) * inv_m) as f32;
         }
-        self.grad_critic.fill(0.0);
-        self.critic.backward(&self.d_val[..m], &mut self.ws_critic, &mut self.grad_critic);
-        clip_grad_norm(&mut self.grad_critic, self.cfg.max_grad_norm);
-        self.critic_opt.step(&mut self.critic.params, &self.grad_critic, lr);
+        self.critic.backward(&mut self.ws_critic, &mut self.grad_critic);
+        self.critic_opt.step(&mut self.critic, &self.grad_critic, lr, self.cfg.max_grad_norm);
     }
 }
 
@@ -719,9 +775,12 @@ mod tests {
             let mut l = PpoLearner::new(cfg, &env, 0, 100);
             l.observe_normalised(0);
             let n = l.cfg.n_envs;
-            let raw = l.actor.forward(&l.seg_obs[..n * 3], n, &mut l.ws_actor).to_vec();
+            let rows = &l.seg_obs.as_slice()[..n * l.obs_stride];
+            l.ws_actor.input_mut(n).copy_from_slice(rows);
+            l.actor.forward(&mut l.ws_actor);
+            l.read_actor_outputs(n);
             let mut eta = vec![0.0; n * 3];
-            head_forward(head, l.log_scale, &raw, 3, &mut eta);
+            head_forward(head, l.log_scale, &l.raw[..n * 3], 3, &mut eta);
             for e in eta.chunks_exact(3) {
                 // A(κ) ≈ κ/3 is the mean resultant length: ≤ 0.04 is nearly uniform.
                 assert!(Directions::Sphere.mean_resultant(crate::dist::norm(e)) < 0.04, "{head:?}: η = {e:?}");

@@ -545,6 +545,13 @@ impl Workspace {
     pub fn batch(&self) -> usize {
         self.batch
     }
+
+    /// Keep only the first `batch` rows of the last forward pass (their
+    /// activations are row by row, so a backward pass then sees just them).
+    pub fn truncate(&mut self, batch: usize) {
+        assert!(batch <= self.batch, "truncate to {batch} rows of {}", self.batch);
+        self.batch = batch;
+    }
 }
 
 /// Write `values` into an input row: the values, 1, then zeros.
@@ -594,13 +601,18 @@ impl Adam32 {
     }
 
     /// Clip `grad` to norm `max_norm` (`inf`: no clip) and take one step of
-    /// size `lr`; returns the norm before clipping.
-    pub fn step(&mut self, net: &mut Net, grad: &Buf, lr: f64, max_norm: f64) -> f64 {
+    /// size `lr`; returns the norm before clipping (`None` without a clip:
+    /// it is not computed).
+    pub fn step(&mut self, net: &mut Net, grad: &Buf, lr: f64, max_norm: f64) -> Option<f64> {
         assert!(grad.len() == net.params.len() && self.m.len() == grad.len(), "adam: shape mismatch");
         let isa = net.isa;
-        // SAFETY: a net's isa is always one the CPU has (Isa::detect, set_isa).
-        let norm = (unsafe { kernels::sum_squares_on(isa, grad.as_slice()) } as f64).sqrt();
-        let scale = if norm > max_norm && norm.is_finite() { max_norm / norm } else { 1.0 };
+        let norm = (max_norm < f64::INFINITY)
+            // SAFETY: a net's isa is always one the CPU has (Isa::detect, set_isa).
+            .then(|| (unsafe { kernels::sum_squares_on(isa, grad.as_slice()) } as f64).sqrt());
+        let scale = match norm {
+            Some(norm) if norm > max_norm && norm.is_finite() => max_norm / norm,
+            _ => 1.0,
+        };
         self.t += 1;
         let t = self.t.min(i32::MAX as u64) as i32;
         let (b1, b2) = (self.beta1, self.beta2);
@@ -822,7 +834,7 @@ mod tests {
             crate::nn::clip_grad_norm(&mut gc, 0.5);
             ref_adam.step(&mut reference.params, &gc, 1e-3);
             let packed = net.pack_buf(&g);
-            let norm = adam.step(&mut net, &packed, 1e-3, 0.5);
+            let norm = adam.step(&mut net, &packed, 1e-3, 0.5).unwrap();
             let want = g.iter().map(|x| x * x).sum::<f64>().sqrt();
             assert!((norm - want).abs() < 1e-5 * want);
         }
