@@ -22,15 +22,13 @@ use rlflow_core::algo::ppo::{PpoConfig, PpoLearner, Timing};
 use rlflow_core::env::{EnvConfig, EnvName, Environment};
 use rlflow_core::flow::turb::{self, TurbDatasetConfig};
 
-/// CPU time of this thread in seconds (Linux; wall time elsewhere).
+/// CPU time of this thread in seconds.
 fn thread_cpu() -> f64 {
-    if let Ok(s) = std::fs::read_to_string("/proc/thread-self/schedstat") {
-        if let Some(ns) = s.split_whitespace().next().and_then(|x| x.parse::<f64>().ok()) {
-            return ns * 1e-9;
-        }
-    }
-    static START: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
-    START.get_or_init(std::time::Instant::now).elapsed().as_secs_f64()
+    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: a valid clock id and a valid out-pointer.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    t.tv_sec as f64 + 1e-9 * t.tv_nsec as f64
 }
 
 fn environment(name: EnvName) -> Environment {
@@ -133,9 +131,14 @@ fn env_only(env: &Environment, n: usize, decisions: usize) -> f64 {
 }
 
 fn main() {
-    // `--profile ENV`: only the new PPO learner, long enough for a profiler.
+    // `--profile ENV` (or `a2c`): only the new PPO (A2C TGV) learner, long
+    // enough for a profiler.
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "--profile") {
+        if args[i + 1] == "a2c" {
+            println!("{:.0} decisions/s", a2c(&environment(EnvName::Tgv), 300_000, false));
+            return;
+        }
         let name: EnvName = args[i + 1].parse().unwrap();
         let updates = if name == EnvName::Abc { 5000 } else { 500 };
         println!("{:.0} decisions/s", ppo(&environment(name), updates, false).decisions_per_s);

@@ -16,15 +16,13 @@ use rlflow_core::nn::net::{write_row, Workspace};
 use rlflow_core::nn::{clip_grad_norm, Adam, Adam32, Isa, LastLayerInit, Mlp, Net, Workspace as RefWorkspace};
 use rlflow_core::rng;
 
-/// CPU time of this thread in seconds (Linux; wall time elsewhere).
+/// CPU time of this thread in seconds.
 fn thread_cpu() -> f64 {
-    if let Ok(s) = std::fs::read_to_string("/proc/thread-self/schedstat") {
-        if let Some(ns) = s.split_whitespace().next().and_then(|x| x.parse::<f64>().ok()) {
-            return ns * 1e-9;
-        }
-    }
-    static START: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
-    START.get_or_init(std::time::Instant::now).elapsed().as_secs_f64()
+    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: a valid clock id and a valid out-pointer.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    t.tv_sec as f64 + 1e-9 * t.tv_nsec as f64
 }
 
 /// Best of `reps` of the CPU seconds `f` takes.
@@ -113,7 +111,8 @@ fn main() {
     if let Some(i) = args.iter().position(|a| a == "--profile") {
         let (name, m): (&str, usize) = (&args[i + 1], args[i + 2].parse().unwrap());
         let sizes = shapes.iter().find(|s| s.0.starts_with(name)).expect("critic or actor").1;
-        println!("{:.3} µs per sample", fast_step(sizes, m, Isa::detect(), 100_000 / m));
+        let best = (0..15).map(|_| fast_step(sizes, m, Isa::detect(), 100_000 / m)).fold(f64::INFINITY, f64::min);
+        println!("{best:.3} µs per sample");
         return;
     }
     if quick {
@@ -129,7 +128,8 @@ fn main() {
     println!(" {:>10} {:>8}", "f64 ref", "speed-up");
     for (name, sizes) in shapes {
         for m in batches {
-            let steps = (40_000 / m).clamp(20, 5000);
+            // About 0.1 s per measurement (the f64 path's m = 1 takes longer).
+            let steps = if m == 1 { 20_000 } else { 300_000 / m };
             print!("{name:>20} {m:>6}");
             let mut best = f64::INFINITY;
             for &isa in &isas {

@@ -147,7 +147,11 @@ pub(crate) unsafe fn gemm<V: V16>(
     ldc: usize,
     epi: Epilogue,
 ) {
-    let max_vecs = V::ACC_BUDGET.min(MAX_VECS);
+    // Many rows: tiles of at most 4 vectors (B's block is then 4 vectors
+    // wide, stays in L1 across the rows, and tiles have 6 rows to share each
+    // load of B); a few rows: as many vectors as fit, for more independent
+    // chains. (Measured at the critic's shapes; blocking K as well was slower.)
+    let max_vecs = V::ACC_BUDGET.min(if m >= 8 { 4 } else { MAX_VECS });
     let mut v0 = 0;
     while v0 < nv {
         let nr = (nv - v0).min(max_vecs);
