@@ -669,7 +669,8 @@ impl PpoLearner {
         for r in 0..m {
             let e = &eta[r * dim..(r + 1) * dim];
             let a = &self.mb_act[r * dim..(r + 1) * dim];
-            let log_ratio = self.dist.log_prob(e, a) - self.mb_logp[r];
+            let d = &mut self.d_eta[r * dim..(r + 1) * dim];
+            let log_ratio = self.dist.log_prob_and_grad(e, a, d) - self.mb_logp[r];
             let ratio = log_ratio.exp();
             // The low-variance, always-positive estimator (r − 1) − log r.
             kl += (ratio - 1.0) - log_ratio;
@@ -679,8 +680,6 @@ impl PpoLearner {
             // there its gradient is zero.
             let clipped = (adv > 0.0 && ratio > hi) || (adv < 0.0 && ratio < lo);
             let coef = if clipped { 0.0 } else { -adv * ratio * inv_m };
-            let d = &mut self.d_eta[r * dim..(r + 1) * dim];
-            self.dist.grad_log_prob(e, a, d);
             d.iter_mut().for_each(|x| *x *= coef);
             if self.cfg.ent_coef > 0.0 {
                 self.dist.grad_entropy(e, &mut self.scratch_dim);

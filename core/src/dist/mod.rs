@@ -73,6 +73,21 @@ impl Directions {
         dot - self.log_norm(norm(eta))
     }
 
+    /// [`Self::log_prob`] and [`Self::grad_log_prob`] together, from one
+    /// evaluation of the normaliser (the same numbers as the two calls).
+    pub fn log_prob_and_grad(self, eta: &[f64], x: &[f64], grad: &mut [f64]) -> f64 {
+        let kappa = norm(eta);
+        let (log_norm, r) = match self {
+            Directions::Circle => von_mises::log_norm_and_a_over_kappa(kappa),
+            Directions::Sphere => (vmf::log_norm(kappa), vmf::a_over_kappa(kappa)),
+        };
+        let dot: f64 = eta.iter().zip(x).map(|(e, x)| e * x).sum();
+        for ((o, &e), &x) in grad.iter_mut().zip(eta).zip(x) {
+            *o = x - r * e;
+        }
+        dot - log_norm
+    }
+
     /// `∂ log p(x | η) / ∂η = x − A(κ) μ`, written into `out`.
     pub fn grad_log_prob(self, eta: &[f64], x: &[f64], out: &mut [f64]) {
         let r = self.a_over_kappa(norm(eta));
@@ -143,6 +158,9 @@ mod tests {
                 let mut ge = vec![0.0; d.dim()];
                 d.grad_log_prob(&eta, &x, &mut g);
                 d.grad_entropy(&eta, &mut ge);
+                let mut g2 = vec![0.0; d.dim()];
+                let lp = d.log_prob_and_grad(&eta, &x, &mut g2);
+                assert_eq!((lp, &g2), (d.log_prob(&eta, &x), &g), "{d:?}: the fused form differs");
                 for j in 0..d.dim() {
                     let (mut p, mut m) = (eta.clone(), eta.clone());
                     p[j] += h;

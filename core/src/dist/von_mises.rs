@@ -57,6 +57,18 @@ pub fn log_norm(kappa: f64) -> f64 {
     (2.0 * PI).ln() + log_i0
 }
 
+/// [`log_norm`] and [`a_over_kappa`] from one evaluation of the Bessel functions.
+pub fn log_norm_and_a_over_kappa(kappa: f64) -> (f64, f64) {
+    if kappa <= SERIES_MAX {
+        let (i0, i1) = bessel_series(kappa);
+        ((2.0 * PI).ln() + i0.ln(), 0.5 * i1 / i0)
+    } else {
+        let a0 = bessel_asymptotic(0.0, kappa);
+        let log_i0 = kappa - 0.5 * (2.0 * PI * kappa).ln() + a0.ln();
+        ((2.0 * PI).ln() + log_i0, bessel_asymptotic(1.0, kappa) / a0 / kappa)
+    }
+}
+
 /// `A(κ)/κ = I₁(κ) / (κ I₀(κ))`.
 pub fn a_over_kappa(kappa: f64) -> f64 {
     if kappa <= SERIES_MAX {

@@ -319,6 +319,41 @@ pub(crate) unsafe fn dots_elu_grad<V: V16>(
     }
 }
 
+/// `W` from a wide layer's `Wᵀ` (`n_in + 1` rows of stride `s_out`, the
+/// last one the bias): `w[j, k] = wt[k, j]` for `j < n_out`, `k < n_in`, and
+/// zero for the other lanes of `w`'s rows (stride `s_in`), 16 × 16 blocks
+/// at a time.
+///
+/// # Safety
+/// `wt` covers `n_in + 1` rows of `s_out ≥ 16·⌈n_out/16⌉` floats; `w` covers
+/// `n_out` rows of `s_in` floats, `s_in` a multiple of 16 above `n_in`.
+#[inline(always)]
+pub(crate) unsafe fn transpose_weights<V: V16>(
+    wt: *const f32,
+    n_in: usize,
+    s_out: usize,
+    n_out: usize,
+    w: *mut f32,
+    s_in: usize,
+) {
+    for k0 in (0..s_in).step_by(16) {
+        for j0 in (0..n_out).step_by(16) {
+            // SAFETY: rows k < n_in of wt, lanes j0..j0 + 16 ≤ s_out.
+            let rows: [V; 16] = std::array::from_fn(|r| {
+                if k0 + r < n_in {
+                    unsafe { V::load(wt.add((k0 + r) * s_out + j0)) }
+                } else {
+                    V::zero()
+                }
+            });
+            for (q, t) in V::transpose16(rows).iter().enumerate().take(n_out - j0) {
+                // SAFETY: row j0 + q < n_out of w, lanes k0..k0 + 16 ≤ s_in.
+                unsafe { t.store(w.add((j0 + q) * s_in + k0)) };
+            }
+        }
+    }
+}
+
 /// ELU of `m` rows of `nv` vectors, in place.
 ///
 /// # Safety
@@ -417,6 +452,10 @@ entry_point!(
 entry_point!(
     /// [`dots_elu_grad`] for `isa`.
     dots_elu_grad_on => dots_elu_grad(m: usize, nv: usize, d: *const f32, ldd: usize, w: *const f32, ldw: usize, n_out: usize, y: *mut f32, ldy: usize, nvy: usize, x: *const f32, ldx: usize)
+);
+entry_point!(
+    /// [`transpose_weights`] for `isa`.
+    transpose_weights_on => transpose_weights(wt: *const f32, n_in: usize, s_out: usize, n_out: usize, w: *mut f32, s_in: usize)
 );
 entry_point!(
     /// [`elu_rows`] for `isa`.

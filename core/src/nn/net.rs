@@ -274,17 +274,15 @@ impl Net {
             return;
         }
         self.copies_fresh = true;
-        let p = self.params.as_slice();
-        let c = self.copies.as_mut_slice();
+        let p = self.params.as_slice().as_ptr();
+        let c = self.copies.as_mut_slice().as_mut_ptr();
         for l in &self.layers {
             let Some(co) = l.copy else { continue };
-            // W[j][k] = Wᵀ[k][j]; the bias row is not copied (its lane stays 0).
-            for j in 0..l.n_out {
-                let dst = &mut c[co + j * l.s_in..co + j * l.s_in + l.n_in];
-                for (k, d) in dst.iter_mut().enumerate() {
-                    *d = p[l.offset + k * l.s_out + j];
-                }
-            }
+            // SAFETY: the layer's Wᵀ block lies in params, its copy in copies
+            // (n_out rows of s_in, from_mlp), and the isa is the CPU's.
+            unsafe {
+                kernels::transpose_weights_on(self.isa, p.add(l.offset), l.n_in, l.s_out, l.n_out, c.add(co), l.s_in)
+            };
         }
     }
 

@@ -52,6 +52,8 @@ pub(crate) unsafe trait V16: Copy {
     fn pow2i(self) -> Self;
     /// Sum of the lanes: `(l + h)` of the two halves, recursively (8, 4, 2, 1).
     fn hsum(self) -> f32;
+    /// The 16 × 16 transpose: lane `j` of output `i` is lane `i` of input `j`.
+    fn transpose16(rows: [Self; 16]) -> [Self; 16];
 
     #[inline(always)]
     fn zero() -> Self {
@@ -227,6 +229,10 @@ unsafe impl V16 for Portable {
         }
         v[0]
     }
+    #[inline(always)]
+    fn transpose16(rows: [Self; 16]) -> [Self; 16] {
+        std::array::from_fn(|i| lanes(|j| rows[j].0[i]))
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -315,6 +321,46 @@ mod x86 {
                 let lo = _mm512_castps512_ps256(self.0);
                 let hi = _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(self.0)));
                 hsum8(_mm256_add_ps(lo, hi))
+            }
+        }
+        #[inline(always)]
+        fn transpose16(rows: [Self; 16]) -> [Self; 16] {
+            unsafe {
+                let r = rows.map(|x| x.0);
+                // Pairs of rows interleaved, then pairs of pairs: 4 × 4 blocks
+                // transposed inside each 128-bit lane.
+                let t: [__m512; 16] = std::array::from_fn(|i| {
+                    let (a, b) = (r[2 * (i / 2)], r[2 * (i / 2) + 1]);
+                    if i % 2 == 0 {
+                        _mm512_unpacklo_ps(a, b)
+                    } else {
+                        _mm512_unpackhi_ps(a, b)
+                    }
+                });
+                let u: [__m512; 16] = std::array::from_fn(|i| {
+                    // Within each group of 4 rows: (t0,t2) lo/hi, (t1,t3) lo/hi.
+                    let g = 4 * (i / 4);
+                    let (a, b) = (t[g + (i % 4) / 2], t[g + 2 + (i % 4) / 2]);
+                    if i % 2 == 0 {
+                        _mm512_shuffle_ps::<0x44>(a, b)
+                    } else {
+                        _mm512_shuffle_ps::<0xEE>(a, b)
+                    }
+                });
+                // Then the 128-bit blocks: groups 4 apart, then 8 apart.
+                let v: [__m512; 16] = std::array::from_fn(|i| {
+                    let g = 8 * (i / 8);
+                    let (a, b) = (u[g + i % 4], u[g + 4 + i % 4]);
+                    if i % 8 < 4 {
+                        _mm512_shuffle_f32x4::<0x88>(a, b)
+                    } else {
+                        _mm512_shuffle_f32x4::<0xDD>(a, b)
+                    }
+                });
+                std::array::from_fn(|i| {
+                    let (a, b) = (v[i % 8], v[8 + i % 8]);
+                    Avx512(if i < 8 { _mm512_shuffle_f32x4::<0x88>(a, b) } else { _mm512_shuffle_f32x4::<0xDD>(a, b) })
+                })
             }
         }
     }
@@ -419,6 +465,48 @@ mod x86 {
         fn hsum(self) -> f32 {
             unsafe { hsum8(_mm256_add_ps(self.0, self.1)) }
         }
+        #[inline(always)]
+        fn transpose16(rows: [Self; 16]) -> [Self; 16] {
+            // Four 8 × 8 blocks: output rows 0–7 are (block 00ᵀ, block 10ᵀ),
+            // rows 8–15 (block 01ᵀ, block 11ᵀ).
+            let lo0 = transpose8(std::array::from_fn(|i| rows[i].0));
+            let hi0 = transpose8(std::array::from_fn(|i| rows[i].1));
+            let lo1 = transpose8(std::array::from_fn(|i| rows[8 + i].0));
+            let hi1 = transpose8(std::array::from_fn(|i| rows[8 + i].1));
+            std::array::from_fn(|i| if i < 8 { Avx2(lo0[i], lo1[i]) } else { Avx2(hi0[i - 8], hi1[i - 8]) })
+        }
+    }
+
+    /// The 8 × 8 transpose of AVX2 registers.
+    #[inline(always)]
+    fn transpose8(r: [__m256; 8]) -> [__m256; 8] {
+        unsafe {
+            let t: [__m256; 8] = std::array::from_fn(|i| {
+                let (a, b) = (r[2 * (i / 2)], r[2 * (i / 2) + 1]);
+                if i % 2 == 0 {
+                    _mm256_unpacklo_ps(a, b)
+                } else {
+                    _mm256_unpackhi_ps(a, b)
+                }
+            });
+            let u: [__m256; 8] = std::array::from_fn(|i| {
+                let g = 4 * (i / 4);
+                let (a, b) = (t[g + (i % 4) / 2], t[g + 2 + (i % 4) / 2]);
+                if i % 2 == 0 {
+                    _mm256_shuffle_ps::<0x44>(a, b)
+                } else {
+                    _mm256_shuffle_ps::<0xEE>(a, b)
+                }
+            });
+            std::array::from_fn(|i| {
+                let (a, b) = (u[i % 4], u[4 + i % 4]);
+                if i < 4 {
+                    _mm256_permute2f128_ps::<0x20>(a, b)
+                } else {
+                    _mm256_permute2f128_ps::<0x31>(a, b)
+                }
+            })
+        }
     }
 }
 
@@ -450,6 +538,33 @@ mod tests {
         put(V::splat(-3.0).pow2i());
         put(V::splat(va.hsum()));
         out
+    }
+
+    #[inline(always)]
+    unsafe fn transpose<V: V16>(m: &[f32; 256]) -> [f32; 256] {
+        // SAFETY: 16 rows of 16 lanes.
+        let rows: [V; 16] = std::array::from_fn(|i| unsafe { V::load(m.as_ptr().add(16 * i)) });
+        let mut out = [0.0; 256];
+        for (i, r) in V::transpose16(rows).iter().enumerate() {
+            // SAFETY: as above.
+            unsafe { r.store(out.as_mut_ptr().add(16 * i)) };
+        }
+        out
+    }
+
+    #[test]
+    fn the_transpose_transposes_on_every_instruction_set() {
+        entry_point!(transpose_on => transpose(m: &[f32; 256]) -> [f32; 256]);
+        let m: [f32; 256] = std::array::from_fn(|k| k as f32);
+        for isa in Isa::available() {
+            // SAFETY: an available instruction set.
+            let t = unsafe { transpose_on(isa, &m) };
+            for i in 0..16 {
+                for j in 0..16 {
+                    assert_eq!(t[16 * i + j], m[16 * j + i], "{isa:?} ({i}, {j})");
+                }
+            }
+        }
     }
 
     #[test]
