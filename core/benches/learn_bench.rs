@@ -140,7 +140,7 @@ fn main() {
             return;
         }
         let name: EnvName = args[i + 1].parse().unwrap();
-        let updates = if name == EnvName::Abc { 5000 } else { 500 };
+        let updates = if name == EnvName::Abc { 10_000 } else { 1600 };
         println!("{:.0} decisions/s", ppo(&environment(name), updates, false).decisions_per_s);
         return;
     }

@@ -24,7 +24,7 @@ use rand::Rng as _;
 
 use crate::algo::gae::{gae, Segment};
 use crate::algo::{parse, SetError};
-use crate::dist::Directions;
+use crate::dist::{Directions, NormTerms};
 use crate::env::{EnvName, Environment};
 use crate::model::Agent;
 use crate::nn::net::{write_row, Workspace};
@@ -115,6 +115,25 @@ impl std::str::FromStr for Head {
             "direction" => Ok(Head::Direction),
             _ => Err(()),
         }
+    }
+}
+
+/// The normaliser's terms shared by every row of a batch: with the
+/// direction head every `η` has `|η| = κ = eˢ`, so `log_norm(κ)` and
+/// `A(κ)/κ` (a Bessel series in 2D, the costliest part of a row) are
+/// computed once. (This takes `κ = eˢ` exactly where the per-row form took
+/// `|η|`, equal to it up to rounding.) `None` for the natural head, whose
+/// rows each have their own κ.
+fn shared_terms(head: Head, dist: Directions, log_scale: f64) -> Option<NormTerms> {
+    (head == Head::Direction).then(|| dist.normaliser_terms(log_scale.exp()))
+}
+
+/// `log π(a | η)` and its gradient, with the batch's shared terms if any.
+fn log_prob_and_grad(dist: Directions, shared: Option<NormTerms>, eta: &[f64], a: &[f64], grad: &mut [f64]) -> f64 {
+    match shared {
+        // (A zero output makes η = 0 whatever eˢ: that row is uniform.)
+        Some(t) if eta.iter().any(|&e| e != 0.0) => dist.log_prob_and_grad_with(t, eta, a, grad),
+        _ => dist.log_prob_and_grad(eta, a, grad),
     }
 }
 
@@ -528,11 +547,12 @@ impl PpoLearner {
         self.actor.forward(&mut self.ws_actor);
         self.read_actor_outputs(n);
         head_forward(self.cfg.head, self.log_scale, &self.raw[..n * dim], dim, &mut self.eta[..n * dim]);
+        let shared = shared_terms(self.cfg.head, self.dist, self.log_scale);
         for i in 0..n {
             let a = &mut self.seg_act[(base + i) * dim..(base + i + 1) * dim];
             let e = &self.eta[i * dim..(i + 1) * dim];
             self.dist.sample(e, &mut self.rng_policy, a);
-            self.seg_logp[base + i] = self.dist.log_prob(e, a);
+            self.seg_logp[base + i] = log_prob_and_grad(self.dist, shared, e, a, &mut self.scratch_dim);
         }
         Self::critic_values(&self.critic, &mut self.ws_critic, &mut self.seg_val[base..base + n]);
         let t_nets = clock.elapsed().as_secs_f64();
@@ -663,6 +683,7 @@ impl PpoLearner {
         self.read_actor_outputs(m);
         head_forward(self.cfg.head, self.log_scale, &self.raw[..m * dim], dim, &mut self.eta[..m * dim]);
         let eta = &self.eta;
+        let shared = shared_terms(self.cfg.head, self.dist, self.log_scale);
         let (lo, hi) = (1.0 - self.cfg.clip, 1.0 + self.cfg.clip);
         let mut kl = 0.0;
         let inv_m = 1.0 / m as f64;
@@ -670,7 +691,7 @@ impl PpoLearner {
             let e = &eta[r * dim..(r + 1) * dim];
             let a = &self.mb_act[r * dim..(r + 1) * dim];
             let d = &mut self.d_eta[r * dim..(r + 1) * dim];
-            let log_ratio = self.dist.log_prob_and_grad(e, a, d) - self.mb_logp[r];
+            let log_ratio = log_prob_and_grad(self.dist, shared, e, a, d) - self.mb_logp[r];
             let ratio = log_ratio.exp();
             // The low-variance, always-positive estimator (r − 1) − log r.
             kl += (ratio - 1.0) - log_ratio;

@@ -13,6 +13,15 @@ pub mod von_mises;
 
 use crate::rng::Rng;
 
+/// What the density's normaliser contributes at one concentration κ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NormTerms {
+    /// `log ∫ exp(κ μ·x) dx`.
+    pub log_norm: f64,
+    /// `A(κ)/κ`: the score is `x − (A/κ) η`.
+    pub a_over_kappa: f64,
+}
+
 /// The direction distribution for a swimming dimension (2 or 3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Directions {
@@ -73,19 +82,29 @@ impl Directions {
         dot - self.log_norm(norm(eta))
     }
 
-    /// [`Self::log_prob`] and [`Self::grad_log_prob`] together, from one
-    /// evaluation of the normaliser (the same numbers as the two calls).
-    pub fn log_prob_and_grad(self, eta: &[f64], x: &[f64], grad: &mut [f64]) -> f64 {
-        let kappa = norm(eta);
-        let (log_norm, r) = match self {
+    /// `(log_norm(κ), A(κ)/κ)`, from one evaluation of the normaliser.
+    pub fn normaliser_terms(self, kappa: f64) -> NormTerms {
+        let (log_norm, a_over_kappa) = match self {
             Directions::Circle => von_mises::log_norm_and_a_over_kappa(kappa),
             Directions::Sphere => (vmf::log_norm(kappa), vmf::a_over_kappa(kappa)),
         };
+        NormTerms { log_norm, a_over_kappa }
+    }
+
+    /// [`Self::log_prob`] and [`Self::grad_log_prob`] together, from one
+    /// evaluation of the normaliser (the same numbers as the two calls).
+    pub fn log_prob_and_grad(self, eta: &[f64], x: &[f64], grad: &mut [f64]) -> f64 {
+        self.log_prob_and_grad_with(self.normaliser_terms(norm(eta)), eta, x, grad)
+    }
+
+    /// [`Self::log_prob_and_grad`] with the normaliser's terms given, for
+    /// many `η` of one concentration (the direction head's `κ = eˢ`).
+    pub fn log_prob_and_grad_with(self, t: NormTerms, eta: &[f64], x: &[f64], grad: &mut [f64]) -> f64 {
         let dot: f64 = eta.iter().zip(x).map(|(e, x)| e * x).sum();
         for ((o, &e), &x) in grad.iter_mut().zip(eta).zip(x) {
-            *o = x - r * e;
+            *o = x - t.a_over_kappa * e;
         }
-        dot - log_norm
+        dot - t.log_norm
     }
 
     /// `∂ log p(x | η) / ∂η = x − A(κ) μ`, written into `out`.
