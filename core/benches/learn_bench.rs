@@ -1,8 +1,14 @@
 //! Speed of the learners, one thread, with their presets' hyperparameters:
 //! environment decisions per CPU-second for PPO on TGV, ABC and TURB and for
 //! A2C on TGV, each beside the `f64` learner as it was before the `f32`
-//! networks (kept under `benches/f64/`), in the same run; and the part of
-//! PPO's time spent outside the environment (the networks, sampling, GAE).
+//! networks (kept under `benches/f64/`), in the same run; and the part
+//! outside the environment ("nets": the networks, sampling, GAE), as the
+//! learner's time less that of the environment stepped alone.
+//!
+//! PPO's speed changes along a run (the von Mises normaliser costs more
+//! while κ is between 5 and 30), so each figure is over the first episodes
+//! of a whole run: the default budgets of TGV and ABC, and a 2,000-episode
+//! TURB run (a fifth of its default budget).
 //!
 //! Run with `cargo bench -p rlflow-core --bench learn_bench`. TURB uses the
 //! default record when it is in the data directory (`RLFLOW_DATA_DIR`, else
@@ -18,9 +24,10 @@ mod a2c_f64;
 mod ppo_f64;
 
 use rlflow_core::algo::a2c::{A2cConfig, A2cLearner};
-use rlflow_core::algo::ppo::{PpoConfig, PpoLearner, Timing};
+use rlflow_core::algo::ppo::{PpoConfig, PpoLearner};
 use rlflow_core::env::{EnvConfig, EnvName, Environment};
 use rlflow_core::flow::turb::{self, TurbDatasetConfig};
+use rlflow_core::vecenv::{AutoReset, StepOutput};
 
 /// CPU time of this thread in seconds.
 fn thread_cpu() -> f64 {
@@ -56,29 +63,7 @@ fn environment(name: EnvName) -> Environment {
     Environment::turb(cfg, turb::TurbFlow::open(&path).unwrap()).unwrap()
 }
 
-/// What one measurement gives.
-struct Rate {
-    decisions_per_s: f64,
-    /// Shares of the learner's time: environment, rollout networks and
-    /// sampling, update (from the learner's own clocks).
-    timing: Timing,
-}
-
-impl Rate {
-    fn shares(&self) -> (f64, f64, f64) {
-        let t = self.timing;
-        let total = t.env_s + t.rollout_nets_s + t.update_s;
-        (t.env_s / total, t.rollout_nets_s / total, t.update_s / total)
-    }
-
-    /// CPU microseconds per decision outside the environment.
-    fn nets_us(&self) -> f64 {
-        let (env, ..) = self.shares();
-        1e6 * (1.0 - env) / self.decisions_per_s
-    }
-}
-
-/// Run `steps` steps of a learner and time them.
+/// Run `steps` steps of a learner; decisions per CPU-second.
 fn timed(steps: usize, per_step: usize, mut step: impl FnMut(&mut Vec<f64>)) -> f64 {
     let mut finished = Vec::new();
     let t = thread_cpu();
@@ -88,18 +73,18 @@ fn timed(steps: usize, per_step: usize, mut step: impl FnMut(&mut Vec<f64>)) -> 
     (steps * per_step) as f64 / (thread_cpu() - t)
 }
 
-fn ppo(env: &Environment, updates: usize, old: bool) -> Rate {
+/// A whole PPO run of `episodes` on `env`'s preset (without the normaliser's
+/// sampling and the final evaluation): decisions per CPU-second.
+fn ppo(env: &Environment, episodes: u64, old: bool) -> f64 {
     let cfg = PpoConfig::preset(env.config.name);
     let (n, rollout) = (cfg.n_envs, cfg.rollout);
-    let budget = 1_000_000;
+    let updates = (episodes as usize * env.config.decisions).div_ceil(n * rollout);
     if old {
-        let mut l = ppo_f64::PpoLearner::new(cfg, env, 0, budget);
-        let decisions_per_s = timed(updates * rollout, n, |f| l.step(f));
-        Rate { decisions_per_s, timing: l.timing }
+        let mut l = ppo_f64::PpoLearner::new(cfg, env, 0, episodes);
+        timed(updates * rollout, n, |f| l.step(f))
     } else {
-        let mut l = PpoLearner::new(cfg, env, 0, budget);
-        let decisions_per_s = timed(updates * rollout, n, |f| l.step(f));
-        Rate { decisions_per_s, timing: l.timing }
+        let mut l = PpoLearner::new(cfg, env, 0, episodes);
+        timed(updates * rollout, n, |f| l.step(f))
     }
 }
 
@@ -115,19 +100,26 @@ fn a2c(env: &Environment, decisions: usize, old: bool) -> f64 {
     }
 }
 
-/// Decisions per second of the environment alone: `n` agents, one fixed direction.
+/// Decisions per CPU-second of the environment alone: `n` agents stepping
+/// (and observing) as a learner's do, with directions turning from step to step.
 fn env_only(env: &Environment, n: usize, decisions: usize) -> f64 {
-    let mut venv = env.vec_env(n, rlflow_core::vecenv::AutoReset::On, 0);
+    let mut venv = env.vec_env(n, AutoReset::On, 0);
     let dim = env.config.dim();
-    let actions: Vec<f64> = (0..n * dim).map(|k| if k % dim == dim - 1 { 1.0 } else { 0.0 }).collect();
+    let mut actions = vec![0.0; n * dim];
     let mut obs = vec![0.0; n * env.config.obs_dim()];
-    let mut out = rlflow_core::vecenv::StepOutput::default();
+    let mut out = StepOutput::default();
+    let steps = decisions / n;
     let t = thread_cpu();
-    for _ in 0..decisions / n {
+    for s in 0..steps {
+        for (i, a) in actions.chunks_exact_mut(dim).enumerate() {
+            let th = 0.7 * (s + i) as f64;
+            a.fill(0.0);
+            (a[0], a[dim - 1]) = (th.cos(), th.sin());
+        }
         venv.observe(&mut obs);
         venv.step(&actions, &mut out);
     }
-    (decisions / n * n) as f64 / (thread_cpu() - t)
+    (steps * n) as f64 / (thread_cpu() - t)
 }
 
 fn main() {
@@ -140,50 +132,51 @@ fn main() {
             return;
         }
         let name: EnvName = args[i + 1].parse().unwrap();
-        let updates = if name == EnvName::Abc { 10_000 } else { 1600 };
-        println!("{:.0} decisions/s", ppo(&environment(name), updates, false).decisions_per_s);
+        let episodes = rlflow_core::train::default_episodes(rlflow_core::train::Algo::Ppo, name);
+        println!("{:.0} decisions/s", ppo(&environment(name), episodes, false));
         return;
     }
     // `cargo bench` passes --bench; `cargo test --all-targets` does not, and
     // only needs to know that the benchmark builds and runs.
     if !std::env::args().any(|a| a == "--bench") {
         let env = environment(EnvName::Tgv);
-        assert!(ppo(&env, 1, false).decisions_per_s > 0.0 && ppo(&env, 1, true).decisions_per_s > 0.0);
+        assert!(ppo(&env, 30, false) > 0.0 && ppo(&env, 30, true) > 0.0);
         assert!(a2c(&env, 20, false) > 0.0 && a2c(&env, 20, true) > 0.0);
+        assert!(env_only(&env, 10, 100) > 0.0);
         println!("learn_bench: smoke run only (use cargo bench for figures)");
         return;
     }
-    println!("PPO, one thread, preset hyperparameters; decisions per CPU-second:");
+    println!("PPO, one thread, preset hyperparameters, decisions per CPU-second over a run's first episodes;");
+    println!("\"env\": the environment alone (same agents, same decisions), \"nets\": the rest (µs per decision):");
     println!(
-        "{:>5}  {:>10} {:>10} {:>8}  {:>6} {:>8} {:>7}  {:>14}",
-        "env", "f32 (new)", "f64 (old)", "speed-up", "env", "rollout", "update", "non-env µs/dec"
+        "{:>5} {:>8}  {:>9} {:>9} {:>8}  {:>7}  {:>9} {:>9}  {:>12}",
+        "env", "episodes", "f32 (new)", "f64 (old)", "speed-up", "env µs", "nets new", "nets old", "nets alone/s"
     );
-    for (name, updates) in [(EnvName::Tgv, 300), (EnvName::Abc, 3000), (EnvName::Turb, 300)] {
+    // TGV and ABC: their default budgets; TURB: a fifth of its 10,000.
+    for (name, episodes) in [(EnvName::Tgv, 40_000), (EnvName::Abc, 5_000), (EnvName::Turb, 2_000)] {
         let env = environment(name);
-        let new = ppo(&env, updates, false);
-        let old = ppo(&env, updates / 4, true);
-        let (e, r, u) = new.shares();
+        let n = PpoConfig::preset(name).n_envs;
+        let decisions = episodes as usize * env.config.decisions;
+        let env_us = 1e6 / env_only(&env, n, decisions.min(1_000_000));
+        let (new, old) = (ppo(&env, episodes, false), ppo(&env, episodes, true));
+        let (nets_new, nets_old) = (1e6 / new - env_us, 1e6 / old - env_us);
         println!(
-            "{:>5}  {:>10.0} {:>10.0} {:>7.2}×  {:>5.1}% {:>7.1}% {:>6.1}%  {:>6.2} (old {:.2})",
+            "{:>5} {episodes:>8}  {new:>9.0} {old:>9.0} {:>7.2}×  {env_us:>7.2}  {nets_new:>9.2} {nets_old:>9.2}  {:>12.0}",
             name.as_str(),
-            new.decisions_per_s,
-            old.decisions_per_s,
-            new.decisions_per_s / old.decisions_per_s,
-            100.0 * e,
-            100.0 * r,
-            100.0 * u,
-            new.nets_us(),
-            old.nets_us()
+            new / old,
+            1e6 / nets_new
         );
     }
     let env = environment(EnvName::Tgv);
-    let (new, old) = (a2c(&env, 200_000, false), a2c(&env, 20_000, true));
-    let env_rate = env_only(&env, 1, 200_000);
-    println!("\nA2C TGV (one agent, one update per decision), decisions per CPU-second:");
+    let decisions = 200_000;
+    let env_us = 1e6 / env_only(&env, 1, decisions);
+    let (new, old) = (a2c(&env, decisions, false), a2c(&env, decisions, true));
+    println!("\nA2C TGV, one agent, one update per decision, {decisions} decisions, per CPU-second:");
     println!(
-        "  f32 {new:.0}, f64 {old:.0} ({:.2}×); {:.1} µs per decision, of which the environment {:.1} µs",
+        "  f32 {new:.0} decisions/s, f64 {old:.0} ({:.2}×); {:.1} µs per decision: environment {env_us:.1}, nets {:.1} (f64 {:.1})",
         new / old,
         1e6 / new,
-        1e6 / env_rate
+        1e6 / new - env_us,
+        1e6 / old - env_us
     );
 }
