@@ -11,7 +11,7 @@ use crate::env::Environment;
 use crate::policy::Policy;
 use crate::rng;
 use crate::stats::{mean_ci, MeanCi};
-use crate::vecenv::{AutoReset, StepOutput};
+use crate::vecenv::{AutoReset, StepOutput, VecEnvironment};
 
 /// How to evaluate.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -54,12 +54,20 @@ pub fn evaluate(env: &Environment, policy: &dyn Policy, cfg: &EvalConfig) -> Eva
     EvalResult { mean, ci95, episodes: cfg.episodes, scores }
 }
 
+/// Start agent `slot` of `venv` on episode `episode` of the evaluator's
+/// `seed`: the start position (and start time) that [`evaluate`] gives that
+/// episode. Anything that wants to replay an evaluator episode (the Python
+/// package's `reset(seed=…)`) starts it here, so the rule lives in one place.
+pub fn start_episode(venv: &mut dyn VecEnvironment, slot: usize, seed: u64, episode: u64) {
+    let mut r = rng::stream(seed, rng::purpose::EVAL_EPISODE + episode);
+    venv.reset_slot(slot, &mut r);
+}
+
 /// Episodes `first .. first + n`, simulated together.
 fn run_batch(env: &Environment, policy: &dyn Policy, seed: u64, first: usize, n: usize) -> Vec<f64> {
     let mut venv = env.vec_env(n, AutoReset::Off, seed);
     for i in 0..n {
-        let mut r = rng::stream(seed, rng::purpose::EVAL_EPISODE + (first + i) as u64);
-        venv.reset_slot(i, &mut r);
+        start_episode(venv.as_mut(), i, seed, (first + i) as u64);
     }
     let (od, ad) = (venv.obs_dim(), venv.act_dim());
     let mut obs = vec![0.0; n * od];
@@ -96,6 +104,24 @@ mod tests {
         let one = run(1, 64);
         assert_eq!(one, run(2, 64));
         assert_eq!(one, run(2, 17));
+    }
+
+    #[test]
+    fn one_started_episode_replays_the_evaluators() {
+        // Episode 70 of seed 5 falls in the second batch of 64; started alone
+        // in a batch of one, it must score exactly what the evaluator gave it.
+        let env = tgv();
+        let p = Surfing::new(2.0, env.config.observable, 2).unwrap();
+        let r = evaluate(&env, &p, &EvalConfig { episodes: 80, seed: 5, batch: 64 });
+        let mut venv = env.vec_env(1, AutoReset::Off, 999);
+        start_episode(venv.as_mut(), 0, 5, 70);
+        let (mut obs, mut act, mut out) = (vec![0.0; 2], vec![0.0; 2], StepOutput::default());
+        for _ in 0..env.config.decisions {
+            venv.observe(&mut obs);
+            p.act(&obs, &mut act);
+            venv.step(&act, &mut out);
+        }
+        assert_eq!(out.scores[0], r.scores[70]);
     }
 
     #[test]
