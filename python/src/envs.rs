@@ -1,0 +1,245 @@
+//! Environments from Python: a preset, keyword overrides, and TURB's dataset.
+//!
+//! [`EnvHandle`] is a validated [`EnvConfig`] joined to its flow. TURB's flow
+//! comes from the one data-directory rule of every rlflow program
+//! ([`rlflow_core::paths::data_dir`]: the `data_dir=` keyword, else
+//! `RLFLOW_DATA_DIR`, else the platform default); the dataset is generated
+//! there on first use, with progress lines, and opened once per process.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, RecvTimeoutError};
+use std::sync::{Mutex, OnceLock};
+use std::time::Duration;
+
+use pyo3::exceptions::{PyOSError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
+use rlflow_core::dataset::DatasetError;
+use rlflow_core::env::{EnvConfig, EnvName, Environment, FlowKind, Observable};
+use rlflow_core::flow::turb::{self, TurbDatasetConfig, TurbFlow};
+
+/// How often a thread waiting for the dataset looks at Python's signals (Ctrl-C).
+const SIGNAL_POLL: Duration = Duration::from_millis(100);
+
+/// An environment: preset, overrides and flow, ready to make simulators.
+#[pyclass(module = "rlflow._rlflow", name = "EnvHandle", frozen)]
+pub struct EnvHandle {
+    pub env: Environment,
+}
+
+pub fn value_error(e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// An override's value as the text that [`EnvConfig::set`] parses. Floats
+/// go through Rust's shortest round-trip formatting, so no bit is lost.
+fn override_text(key: &str, value: &Bound<'_, PyAny>) -> PyResult<String> {
+    if value.is_instance_of::<PyBool>() {
+        return Err(PyTypeError::new_err(format!("override {key}={value}: expected a number or a string, not a bool")));
+    }
+    if value.is_instance_of::<PyInt>() {
+        return Ok(value.str()?.to_string());
+    }
+    if value.is_instance_of::<PyFloat>() {
+        return Ok(value.extract::<f64>()?.to_string());
+    }
+    if let Ok(s) = value.cast::<PyString>() {
+        return Ok(s.to_string());
+    }
+    // numpy scalars and other numbers.
+    match value.extract::<f64>() {
+        Ok(x) => Ok(x.to_string()),
+        Err(_) => Err(PyTypeError::new_err(format!(
+            "override {key}={}: expected a number or a string, not {}",
+            value.repr()?,
+            value.get_type().name()?
+        ))),
+    }
+}
+
+/// The preset of `name` with `overrides` applied in order, validated.
+pub fn env_config(name: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResult<EnvConfig> {
+    let env_name: EnvName = name.parse().map_err(value_error)?;
+    let mut cfg = EnvConfig::preset(env_name);
+    if let Some(d) = overrides {
+        for (k, v) in d.iter() {
+            let key: String = k.extract()?;
+            let text = override_text(&key, &v)?;
+            cfg.set(&key, &text).map_err(value_error)?;
+        }
+    }
+    cfg.validate().map_err(value_error)?;
+    Ok(cfg)
+}
+
+/// TURB flows already opened by this process, by data directory.
+fn opened() -> &'static Mutex<HashMap<PathBuf, TurbFlow>> {
+    static OPENED: OnceLock<Mutex<HashMap<PathBuf, TurbFlow>>> = OnceLock::new();
+    OPENED.get_or_init(Default::default)
+}
+
+fn lock_opened() -> PyResult<std::sync::MutexGuard<'static, HashMap<PathBuf, TurbFlow>>> {
+    opened().lock().map_err(|_| PyRuntimeError::new_err("the cache of opened TURB datasets is poisoned"))
+}
+
+enum Progress {
+    Line(String),
+    Done(Result<TurbFlow, DatasetError>),
+}
+
+/// The default TURB dataset in `dir`: from this process's cache, else opened,
+/// else generated (minutes) with each progress line passed to `progress`.
+/// The work runs on its own thread with the interpreter released; Ctrl-C
+/// interrupts the wait (a generation already under way finishes in the
+/// background and writes its file atomically).
+fn turb_flow(py: Python<'_>, dir: &Path, progress: Option<&Bound<'_, PyAny>>) -> PyResult<TurbFlow> {
+    let key = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
+    // The lock is held only to look up and to insert, never across Python
+    // calls. Two threads that miss at once both open (or generate, into
+    // separate temporary files renamed into place): correct, only slower.
+    if let Some(f) = lock_opened()?.get(&key) {
+        return Ok(f.clone());
+    }
+    let (tx, rx) = mpsc::channel();
+    let rx = Mutex::new(rx);
+    let owned = dir.to_path_buf();
+    std::thread::spawn(move || {
+        let line_tx = tx.clone();
+        let r = turb::ensure_dataset_with(&owned, &TurbDatasetConfig::default(), &mut |line| {
+            let _ = line_tx.send(Progress::Line(line.to_string()));
+        });
+        let _ = tx.send(Progress::Done(r));
+    });
+    let flow = loop {
+        // (A Receiver is not Sync; the Mutex only lets `detach` borrow it.)
+        let next = py.detach(|| match rx.lock() {
+            Ok(r) => r.recv_timeout(SIGNAL_POLL),
+            Err(_) => Err(RecvTimeoutError::Disconnected),
+        });
+        match next {
+            Ok(Progress::Line(line)) => {
+                if let Some(p) = progress {
+                    p.call1((line,))?;
+                }
+            }
+            Ok(Progress::Done(r)) => break r.map_err(|e| PyOSError::new_err(e.to_string()))?,
+            Err(RecvTimeoutError::Timeout) => py.check_signals()?,
+            Err(RecvTimeoutError::Disconnected) => {
+                return Err(PyRuntimeError::new_err("the thread opening the TURB dataset stopped without an answer"))
+            }
+        }
+    };
+    Ok(lock_opened()?.entry(key).or_insert(flow).clone())
+}
+
+#[pymethods]
+impl EnvHandle {
+    /// `name` (TGV, ABC, TURB, any case) with `overrides` (key → number or
+    /// string, applied in order); TURB's dataset from `data_dir` by the data
+    /// directory rule, progress lines to `progress(line)`.
+    #[new]
+    #[pyo3(signature = (name, overrides=None, data_dir=None, progress=None))]
+    fn new(
+        py: Python<'_>,
+        name: &str,
+        overrides: Option<&Bound<'_, PyDict>>,
+        data_dir: Option<PathBuf>,
+        progress: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let cfg = env_config(name, overrides)?;
+        let env = if cfg.name == EnvName::Turb {
+            let dir = rlflow_core::paths::data_dir(data_dir.as_deref());
+            let flow = turb_flow(py, &dir, progress)?;
+            Environment::turb(cfg, flow).map_err(value_error)?
+        } else {
+            Environment::analytic(cfg).map_err(value_error)?
+        };
+        Ok(Self { env })
+    }
+
+    #[getter]
+    fn name(&self) -> &'static str {
+        self.env.config.name.as_str()
+    }
+
+    /// Spatial dimension, and the length of an action.
+    #[getter]
+    fn dim(&self) -> usize {
+        self.env.config.dim()
+    }
+
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.env.config.obs_dim()
+    }
+
+    #[getter]
+    fn observable(&self) -> String {
+        self.env.config.observable.to_string()
+    }
+
+    #[getter]
+    fn split(&self) -> String {
+        self.env.config.split.to_string()
+    }
+
+    #[getter]
+    fn speed(&self) -> f64 {
+        self.env.config.speed
+    }
+
+    #[getter]
+    fn dt(&self) -> f64 {
+        self.env.config.dt
+    }
+
+    #[getter]
+    fn decision_interval(&self) -> f64 {
+        self.env.config.decision_interval
+    }
+
+    #[getter]
+    fn decisions(&self) -> usize {
+        self.env.config.decisions
+    }
+
+    /// Duration of an episode, `T`.
+    #[getter]
+    fn episode_time(&self) -> f64 {
+        self.env.config.episode_time()
+    }
+
+    /// The paper's optimal surfing parameter for this flow.
+    #[getter]
+    fn tau_star(&self) -> f64 {
+        self.env.config.name.tau_star()
+    }
+
+    /// Path of the TURB dataset this environment reads (None for TGV, ABC).
+    #[getter]
+    fn dataset(&self) -> Option<PathBuf> {
+        match &self.env.flow {
+            FlowKind::Turb(f) => Some(f.path().to_path_buf()),
+            _ => None,
+        }
+    }
+
+    /// The whole configuration as JSON (the `env` object of a saved model).
+    fn config_json(&self) -> String {
+        serde_json::to_string(&self.env.config).expect("an EnvConfig serialises")
+    }
+
+    fn __repr__(&self) -> String {
+        let c = &self.env.config;
+        format!(
+            "EnvHandle({} v={} dt={} decision_interval={} decisions={} observable={} split={})",
+            c.name, c.speed, c.dt, c.decision_interval, c.decisions, c.observable, c.split
+        )
+    }
+}
+
+/// The observable named `s`, as a Python error naming it if unknown.
+pub fn observable(s: &str) -> PyResult<Observable> {
+    s.parse().map_err(value_error)
+}
