@@ -20,6 +20,7 @@ import argparse
 import time
 
 import numpy as np
+import torch
 from gymnasium.vector import AutoresetMode
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv
@@ -84,6 +85,7 @@ def main() -> None:
     p.add_argument("--eval-episodes", type=int, default=4000)
     a = p.parse_args()
 
+    torch.set_num_threads(1)  # small networks: one thread is fastest, and the swimmers use the cores
     envs = rlflow.make_vec(a.env, a.num_envs, autoreset_mode=AutoresetMode.SAME_STEP)
     venv = SB3VecEnv(envs)
     venv.seed(a.seed)

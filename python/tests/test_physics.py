@@ -63,6 +63,16 @@ def test_successive_episodes_of_one_seed_are_the_evaluators_episodes_in_order():
     np.testing.assert_array_equal(scores, rlflow.evaluate("TGV", surf, 5, seed=3).scores)
 
 
+def test_wrapped_envs_are_evaluated_in_their_own_configuration():
+    import gymnasium as gym
+
+    wrapped = gym.make("rlflow/TGV-v0", decision_interval=0.5)
+    surf = policies.surfing(env=wrapped)
+    r = rlflow.evaluate(wrapped, surf, 100, seed=0)
+    assert r.scores.shape == (100,) and surf.env == "TGV"
+    np.testing.assert_array_equal(r.scores, rlflow.evaluate("TGV", surf, 100, seed=0, decision_interval=0.5).scores)
+
+
 def test_a_python_callable_policy_is_evaluated_like_the_native_one():
     surf = policies.surfing(2.0)
     native = rlflow.evaluate("TGV", surf, 200, seed=1)

@@ -40,9 +40,9 @@ def test_train_and_test_splits_start_in_their_parts_of_the_record(turb_dir):
 
 def test_a_missing_record_is_generated_with_progress(tmp_path):
     # The default record takes minutes on two cores: this test runs only
-    # when asked for (RLFLOW_SLOW_TESTS=1), by hand; docs/python.md says so.
-    if not os.environ.get("RLFLOW_SLOW_TESTS"):
-        pytest.skip("generates the full TURB record (minutes); set RLFLOW_SLOW_TESTS=1")
+    # when asked for (RUN_SLOW_TESTS=1), by hand; docs/python.md says so.
+    if not os.environ.get("RUN_SLOW_TESTS"):
+        pytest.skip("generates the full TURB record (minutes); set RUN_SLOW_TESTS=1")
     lines: list[str] = []
     env = rlflow.make("TURB", data_dir=tmp_path, progress=lines.append)
     assert lines[0].startswith("generating the TURB dataset into ")

@@ -23,6 +23,17 @@ def print_progress(line: str) -> None:
     print(f"rlflow: {line}", file=sys.stderr, flush=True)
 
 
+def handle_of(env: Any) -> _rlflow.EnvHandle | None:
+    """The `EnvHandle` of an rlflow environment (wrapped by Gymnasium or not)."""
+    if isinstance(env, _rlflow.EnvHandle):
+        return env
+    for obj in (env, getattr(env, "unwrapped", None)):
+        handle = getattr(obj, "handle", None)
+        if isinstance(handle, _rlflow.EnvHandle):
+            return handle
+    return None
+
+
 def env_handle(
     env: Any,
     overrides: Mapping[str, Any],
@@ -31,16 +42,14 @@ def env_handle(
 ) -> _rlflow.EnvHandle:
     """The `EnvHandle` for an env name with overrides, or the handle of an
     rlflow environment (which then takes no overrides)."""
-    handle = getattr(env, "handle", None)
-    if isinstance(handle, _rlflow.EnvHandle):
+    handle = handle_of(env)
+    if handle is not None:
         if overrides:
             raise TypeError(
                 f"overrides {sorted(overrides)} given with an environment object; "
                 "pass an env name to override its parameters"
             )
         return handle
-    if isinstance(env, _rlflow.EnvHandle):
-        return env
     if not isinstance(env, str):
         raise TypeError(f"env={env!r}: expected an env name (TGV, ABC or TURB) or an rlflow environment")
     return _rlflow.EnvHandle(

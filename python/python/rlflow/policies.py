@@ -22,13 +22,14 @@ from __future__ import annotations
 
 from typing import Any
 
+from ._common import handle_of
 from ._rlflow import Baseline
 
 __all__ = ["Baseline", "naive", "surfing", "surfing_discrete"]
 
 
 def _env(env: Any) -> Any:
-    handle = getattr(env, "handle", None)
+    handle = handle_of(env)
     return handle if handle is not None else env
 
 
