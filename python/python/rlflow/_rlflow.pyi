@@ -3,28 +3,43 @@
 from collections.abc import Callable
 from os import PathLike
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, final
 
 import numpy as np
 import numpy.typing as npt
 
-F64 = npt.NDArray[np.float64]
+_F64 = npt.NDArray[np.float64]
+
+__all__ = [
+    "EnvHandle",
+    "Simulator",
+    "Baseline",
+    "Model",
+    "evaluate",
+    "trajectory",
+    "bench_core",
+    "data_dir",
+    "dataset_path",
+    "write_test_turb_record",
+    "DATA_DIR_ENV",
+]
 
 DATA_DIR_ENV: str
 
 def data_dir(explicit: str | PathLike[str] | None = None) -> Path: ...
 def dataset_path(data_dir: str | PathLike[str]) -> Path: ...
 
+@final
 class EnvHandle:
     """A validated environment: preset, overrides and flow."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         name: str,
         overrides: dict[str, float | int | str] | None = None,
         data_dir: str | PathLike[str] | None = None,
         progress: Callable[[str], Any] | None = None,
-    ) -> None: ...
+    ) -> EnvHandle: ...
     @property
     def name(self) -> Literal["TGV", "ABC", "TURB"]: ...
     @property
@@ -51,12 +66,13 @@ class EnvHandle:
     def dataset(self) -> Path | None: ...
     def config_json(self) -> str: ...
 
+@final
 class Simulator:
     """`num_envs` agents stepped together in Rust."""
 
-    def __init__(
-        self, env: EnvHandle, num_envs: int, autoreset: Literal["next_step", "same_step", "disabled"]
-    ) -> None: ...
+    def __new__(
+        cls, env: EnvHandle, num_envs: int, autoreset: Literal["next_step", "same_step", "disabled"]
+    ) -> Simulator: ...
     @property
     def num_envs(self) -> int: ...
     @property
@@ -67,30 +83,31 @@ class Simulator:
     def chunks(self) -> int: ...
     @property
     def autoreset(self) -> str: ...
-    def reset(self, seeds: list[int], episodes: list[int]) -> tuple[F64, npt.NDArray[np.uint64]]: ...
+    def reset(self, seeds: list[int], episodes: list[int]) -> tuple[_F64, npt.NDArray[np.uint64]]: ...
     def step(
-        self, actions: F64
+        self, actions: _F64
     ) -> tuple[
-        F64,
-        F64,
+        _F64,
+        _F64,
         npt.NDArray[np.bool_],
-        F64,
+        _F64,
         npt.NDArray[np.bool_],
         npt.NDArray[np.uint64],
-        F64 | None,
+        _F64 | None,
     ]: ...
-    def positions(self) -> tuple[F64, F64]: ...
+    def positions(self) -> tuple[_F64, _F64]: ...
 
+@final
 class Baseline:
     """An analytic baseline policy: observations → unit directions."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         kind: Literal["naive", "surf", "surf-discrete"],
         tau: float | None = None,
         env: str | EnvHandle | None = None,
         observable: str | None = None,
-    ) -> None: ...
+    ) -> Baseline: ...
     @property
     def kind(self) -> str: ...
     @property
@@ -99,8 +116,9 @@ class Baseline:
     def env(self) -> str | None: ...
     @property
     def observable(self) -> str | None: ...
-    def __call__(self, obs: npt.ArrayLike) -> F64: ...
+    def __call__(self, obs: npt.ArrayLike) -> _F64: ...
 
+@final
 class Model:
     """A saved model's deterministic policy."""
 
@@ -123,14 +141,14 @@ class Model:
     @property
     def episode(self) -> int: ...
     def env_config_json(self) -> str: ...
-    def predict(self, obs: npt.ArrayLike) -> F64: ...
-    def __call__(self, obs: npt.ArrayLike) -> F64: ...
+    def predict(self, obs: npt.ArrayLike) -> _F64: ...
+    def __call__(self, obs: npt.ArrayLike) -> _F64: ...
 
 def evaluate(
-    env: EnvHandle, policy: Baseline | Model | Callable[[F64], F64], episodes: int, seed: int
-) -> tuple[float, float, F64]: ...
+    env: EnvHandle, policy: Baseline | Model | Callable[[_F64], _F64], episodes: int, seed: int
+) -> tuple[float, float, _F64]: ...
 def trajectory(
-    env: EnvHandle, policy: Baseline | Model | Callable[[F64], F64], seed: int, episode: int
+    env: EnvHandle, policy: Baseline | Model | Callable[[_F64], _F64], seed: int, episode: int
 ) -> dict[str, Any]: ...
 def bench_core(env: EnvHandle, num_envs: int, steps: int, seed: int) -> float: ...
 def write_test_turb_record(data_dir: str | PathLike[str]) -> Path: ...

@@ -154,14 +154,13 @@ class FlowEnv(gym.Env[np.ndarray, np.ndarray]):
 
 
 def _autoreset_mode(mode: Any) -> AutoresetMode:
-    if isinstance(mode, AutoresetMode):
-        m = mode
-    else:
-        by_name = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
-        by_name.update({m.value: m for m in AutoresetMode})
-        m = by_name.get(str(mode).lower()) or by_name.get(str(mode))
-        if m is None:
-            raise ValueError(f"autoreset_mode={mode!r}: expected next_step or same_step")
+    """Gymnasium's enum, its value ("NextStep") or a snake-case name ("next_step")."""
+    by_name = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
+    by_name.update({e.value: e for e in AutoresetMode})
+    found = mode if isinstance(mode, AutoresetMode) else by_name.get(str(mode).lower()) or by_name.get(str(mode))
+    if found is None:
+        raise ValueError(f"autoreset_mode={mode!r}: expected next_step or same_step")
+    m: AutoresetMode = found
     if m == AutoresetMode.DISABLED:
         raise ValueError("autoreset_mode=DISABLED is not supported: use next_step or same_step")
     return m
@@ -214,15 +213,18 @@ class FlowVecEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        if isinstance(seed, bool):
+            raise TypeError(f"seed={seed!r}: expected an integer or a list of them")
+        if isinstance(seed, (int, np.integer)):
             seed = check_seed(seed)
             super().reset(seed=seed)
         if options:
             raise ValueError(f"unknown reset options {sorted(options)} (a vector env takes none)")
         n = self.num_envs
+        per_env: list[int | None]
         if seed is None:
-            per_env: list[int | None] = [None] * n
-        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            per_env = [None] * n
+        elif isinstance(seed, (int, np.integer)):
             base = check_seed(seed)
             per_env = [check_seed(base + i, f"seed + {i}") for i in range(n)]
         else:
@@ -253,7 +255,7 @@ class FlowVecEnv(VectorEnv):
         self._episodes = eps.astype(np.int64)
         infos: dict[str, Any] = {}
         ended = truncated.any()
-        if self._mode == AutoresetMode.SAME_STEP and ended:
+        if final_obs is not None and ended:
             final = np.full(n, None, dtype=object)
             for i in np.flatnonzero(truncated):
                 final[i] = final_obs[i].copy()
