@@ -2,6 +2,7 @@
 //! what is allowed, so clap can print it on one line.
 
 use rlflow_core::env::{EnvName, Split};
+use rlflow_core::spec::{BestRule, Variant};
 
 pub fn env_name(s: &str) -> Result<EnvName, String> {
     s.parse().map_err(|e: rlflow_core::env::EnvError| e.to_string())
@@ -9,6 +10,14 @@ pub fn env_name(s: &str) -> Result<EnvName, String> {
 
 pub fn split(s: &str) -> Result<Split, String> {
     s.parse().map_err(|e: rlflow_core::env::EnvError| e.to_string())
+}
+
+pub fn variant(s: &str) -> Result<Variant, String> {
+    s.parse()
+}
+
+pub fn best_rule(s: &str) -> Result<BestRule, String> {
+    s.parse()
 }
 
 pub fn positive_usize(s: &str) -> Result<usize, String> {

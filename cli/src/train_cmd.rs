@@ -4,10 +4,10 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use rlflow_core::algo::Algo;
 use rlflow_core::env::{EnvConfig, EnvName};
-use rlflow_core::train::{
-    default_episodes, train, validate_spec, Algo, Checkpoint, CurvePoint, TrainOptions, TrainSink, TrainSpec,
-};
+use rlflow_core::spec::{BestRule, Variant, MAX_EPISODES};
+use rlflow_core::train::{train, Checkpoint, CurvePoint, TrainOptions, TrainSink, TrainSpec};
 use serde_json::json;
 
 use crate::envs;
@@ -28,8 +28,18 @@ pub struct TrainArgs {
     /// Override a hyperparameter or an environment parameter (v, dt, decision_interval, decisions, observable).
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = crate::args::key_value)]
     pub set: Vec<(String, String)>,
-    /// Where the TURB dataset lives (default: the per-user data directory);
-    /// generated there on first use.
+    /// Start from the paper's hyperparameters or the authors' released code's
+    /// (defined for ql in every env, a2c TURB and ppo TURB).
+    #[arg(long, default_value = "paper", value_parser = crate::args::variant)]
+    pub variant: Variant,
+    /// Which agent is the result: curve_peak (the peak of the 1000-episode
+    /// moving average), eval_peak[:EVERY[:EPISODES]] (the best deterministic
+    /// training-split score, evaluated every EVERY episodes) or final
+    /// (default: the variant's, curve_peak for the paper).
+    #[arg(long, value_parser = crate::args::best_rule)]
+    pub best: Option<BestRule>,
+    /// Where the TURB dataset lives (default: RLFLOW_DATA_DIR, else the
+    /// per-user data directory); generated there on first use.
     #[arg(long)]
     pub data_dir: Option<PathBuf>,
     /// Write the best agent as a saved model (see `rlflow_core::model`).
@@ -41,6 +51,11 @@ pub struct TrainArgs {
     /// Emit a learning-curve point every this many episodes.
     #[arg(long, default_value = "100", value_parser = crate::args::positive_usize)]
     pub curve_every: usize,
+    /// Also evaluate the agents the other best-agent rules would keep (the
+    /// curve peak, the final agent; the eval peak with --best eval_peak) and
+    /// list them under "rules".
+    #[arg(long)]
+    pub compare_rules: bool,
     /// Include the learning curve in the JSON document.
     #[arg(long)]
     pub curve: bool,
@@ -50,7 +65,7 @@ pub struct TrainArgs {
 }
 
 fn algo_name(s: &str) -> Result<Algo, String> {
-    s.parse().map_err(|e: rlflow_core::train::UnknownAlgo| e.to_string())
+    s.parse().map_err(|e: rlflow_core::algo::UnknownAlgo| e.to_string())
 }
 
 /// Keeps the curve and reports progress on stderr about once a second.
@@ -79,17 +94,21 @@ impl TrainSink for ProgressSink {
 
 pub fn train_cmd(a: TrainArgs) -> Result<()> {
     let spec = TrainSpec {
-        algo: a.algo,
-        env: a.env,
-        seed: a.seed,
-        episodes: a.episodes.map(|n| n as u64),
         overrides: a.set.clone(),
-    };
-    validate_spec(&spec)?;
-    let budget = spec.episodes.unwrap_or_else(|| default_episodes(a.algo, a.env));
+        variant: a.variant,
+        best: a.best,
+        ..TrainSpec::new(a.algo, a.env, a.seed, a.episodes.map(|n| n as u64))
+    }
+    .resolve()
+    .map_err(anyhow::Error::msg)?;
+    let budget = spec.budget;
     let env = envs::build_in(EnvConfig::preset(a.env), a.data_dir.as_deref())?;
-    let opts =
-        TrainOptions { curve_every: a.curve_every as u64, checkpoint_every: u64::MAX, eval_episodes: a.eval_episodes };
+    let opts = TrainOptions {
+        curve_every: a.curve_every as u64,
+        checkpoint_every: MAX_EPISODES,
+        eval_episodes: a.eval_episodes,
+        compare_rules: a.compare_rules,
+    };
     let mut sink = ProgressSink { points: Vec::new(), started: Instant::now(), last_report: 0.0, budget };
     let started = Instant::now();
     let outcome = train(&spec, &env, None, &opts, &mut sink)?;
@@ -102,6 +121,11 @@ pub fn train_cmd(a: TrainArgs) -> Result<()> {
             "algo": a.algo.as_str(), "env": a.env.as_str(), "seed": a.seed, "episodes": outcome.episodes,
             "eval_mean": outcome.eval_mean, "eval_ci95": outcome.eval_ci95, "eval_episodes": outcome.eval_episodes,
             "best_episode": outcome.best_episode, "best_curve_score": outcome.best_curve_score,
+            "best_rule": outcome.best_rule.to_string(), "variant": a.variant.as_str(),
+            "rules": outcome.rules.iter().map(|r| json!({
+                "rule": r.rule.to_string(), "episode": r.episode, "eval_mean": r.eval_mean, "eval_ci95": r.eval_ci95,
+            })).collect::<Vec<_>>(),
+            "eval_curve": outcome.eval_curve.iter().map(|p| json!({"episode": p.episode, "score": p.score})).collect::<Vec<_>>(),
             "final_curve_score": sink.points.last().map(|p| p.score),
             "overrides": a.set.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>(),
             "model": a.out.as_ref().map(|p| p.display().to_string()),

@@ -4,9 +4,10 @@
 
 use std::time::Instant;
 
-use rlflow_core::env::{EnvConfig, EnvName, Environment};
-use rlflow_core::flow::turb;
-use rlflow_core::train::{train, Algo, TrainOptions, TrainSpec, VecSink};
+use rlflow_core::algo::Algo;
+use rlflow_core::env::{EnvConfig, EnvName, Environment, IfMissing};
+use rlflow_core::paths;
+use rlflow_core::train::{train, TrainOptions, TrainSpec, VecSink};
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -16,14 +17,10 @@ fn main() {
     let data_dir = args.get(3).filter(|s| !s.contains('=')).cloned();
     let overrides =
         args.iter().skip(2).filter_map(|a| a.split_once('=').map(|(k, v)| (k.to_string(), v.to_string()))).collect();
-    let cfg = EnvConfig::preset(name);
-    let env = if name == EnvName::Turb {
-        let dir = data_dir.map(Into::into).unwrap_or_else(turb::default_data_dir);
-        Environment::turb(cfg, turb::ensure_dataset(&dir).unwrap()).unwrap()
-    } else {
-        Environment::analytic(cfg).unwrap()
-    };
-    let spec = TrainSpec { algo, env: name, seed: 0, episodes, overrides };
+    let dir = paths::data_dir(data_dir.as_deref().map(std::path::Path::new));
+    let env =
+        Environment::open(EnvConfig::preset(name), &dir, IfMissing::Generate, &mut |line| eprintln!("{line}")).unwrap();
+    let spec = TrainSpec { overrides, ..TrainSpec::new(algo, name, 0, episodes) }.resolve().unwrap();
     let started = Instant::now();
     let mut sink = VecSink::default();
     let out = train(&spec, &env, None, &TrainOptions::default(), &mut sink).unwrap();

@@ -3,13 +3,13 @@
 //! An [`EnvConfig`] is plain data (speed, time step, decision interval, episode
 //! length, observable, start times); every field can be overridden by name
 //! with [`EnvConfig::set`]. An [`Environment`] joins a validated config to its
-//! flow and makes batched simulators ([`crate::vecenv`]) from it.
+//! flow; [`crate::vecenv`] makes batched simulators from it.
 
 use std::fmt;
+use std::path::Path;
 use std::str::FromStr;
 
 use crate::flow::{Abc, Gradient, Tgv, TurbFlow};
-use crate::vecenv::{AutoReset, VecEnv, VecEnvironment};
 
 /// Errors in environment names, parameters and overrides.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -432,6 +432,15 @@ impl EnvConfig {
     }
 }
 
+/// What [`Environment::open`] does when TURB's record is not in the data directory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IfMissing {
+    /// Generate it (minutes of simulation; progress is reported).
+    Generate,
+    /// Refuse, saying how to make it (for answers that must come quickly).
+    Fail,
+}
+
 /// The flow behind an environment.
 #[derive(Debug, Clone)]
 pub enum FlowKind {
@@ -466,6 +475,33 @@ impl Environment {
         Ok(Self { config, flow })
     }
 
+    /// The environment of `config` with its flow loaded: TGV and ABC are
+    /// analytic; TURB opens the default record in `data_dir` (see
+    /// [`crate::paths`]), generating it first when it is missing and
+    /// `if_missing` allows, with `progress` told how it goes. Every binary
+    /// builds its environments through this one constructor.
+    pub fn open(
+        config: EnvConfig,
+        data_dir: &Path,
+        if_missing: IfMissing,
+        progress: &mut dyn FnMut(&str),
+    ) -> Result<Self, EnvError> {
+        if config.name != EnvName::Turb {
+            return Self::analytic(config);
+        }
+        let ds = crate::flow::turb::TurbDatasetConfig::default();
+        let path = data_dir.join(ds.file_name());
+        if if_missing == IfMissing::Fail && !path.exists() {
+            return Err(EnvError::FlowUnavailable(
+                EnvName::Turb,
+                format!("no TURB record at {} (make it with `rlflow-cli flow generate turb`)", path.display()),
+            ));
+        }
+        let flow = crate::flow::turb::ensure_dataset_with(data_dir, &ds, progress)
+            .map_err(|e| EnvError::FlowUnavailable(EnvName::Turb, e.to_string()))?;
+        Self::turb(config, flow)
+    }
+
     /// The TURB environment over a loaded dataset (see
     /// [`crate::flow::turb::ensure_dataset`]). Every episode of `config`'s
     /// split must lie inside the record.
@@ -482,16 +518,6 @@ impl Environment {
             ));
         }
         Ok(Self { config, flow: FlowKind::Turb(flow) })
-    }
-
-    /// A batch of `n` simulated agents. With [`AutoReset::On`] a finished
-    /// episode restarts at once from a random start drawn from `seed`'s stream.
-    pub fn vec_env(&self, n: usize, reset: AutoReset, seed: u64) -> Box<dyn VecEnvironment> {
-        match &self.flow {
-            FlowKind::Tgv(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), *f, n, reset, seed)),
-            FlowKind::Abc(f) => Box::new(VecEnv::<3, _>::new(self.config.clone(), *f, n, reset, seed)),
-            FlowKind::Turb(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), f.clone(), n, reset, seed)),
-        }
     }
 }
 

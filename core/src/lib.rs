@@ -12,6 +12,7 @@
 //! parallelism over episodes (rayon), arranged so that results never depend on
 //! the number of threads.
 
+pub mod agent;
 pub mod algo;
 pub mod dataset;
 pub mod dist;
@@ -25,7 +26,9 @@ pub mod nn;
 pub mod normalise;
 pub mod paths;
 pub mod policy;
+pub mod protocol;
 pub mod rng;
+pub mod spec;
 pub mod stats;
 pub mod train;
 pub mod vecenv;

@@ -27,25 +27,13 @@
 //! action `k` is `+e_{k/2}` for even `k`, `−e_{k/2}` for odd. Floats are
 //! written so that they parse back to the same bits.
 
-use crate::dist::Directions;
+pub use crate::agent::Agent;
+use crate::algo::Algo;
 use crate::env::EnvConfig;
-use crate::nn::{Mlp, Workspace};
-use crate::normalise::{tercile_state, Normaliser};
 use crate::policy::Policy;
-use crate::train::Algo;
 
 pub const FORMAT: &str = "rlflow-model";
 pub const VERSION: u32 = 1;
-
-/// A trained agent, without its environment.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(tag = "kind", rename_all = "lowercase")]
-pub enum Agent {
-    /// An actor network (A2C, PPO) and the scaler of its inputs.
-    Actor { normaliser: Normaliser, actor: Mlp },
-    /// A Q-table over tercile states (QL).
-    Table { cuts: Vec<[f64; 2]>, q: Vec<f64>, n_actions: usize },
-}
 
 /// A saved model: the agent and everything needed to run it.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -92,97 +80,21 @@ impl Model {
     fn validate(&self) -> Result<(), ModelError> {
         let bad = |s: String| ModelError::Invalid(s);
         self.env.validate().map_err(|e| bad(e.to_string()))?;
-        let (od, dim) = (self.env.obs_dim(), self.env.dim());
-        match &self.agent {
-            Agent::Actor { normaliser, actor } => {
-                if self.algo == Algo::Ql {
-                    return Err(bad("a Q-learning model holds a table, not an actor".into()));
-                }
-                actor.validate().map_err(bad)?;
-                normaliser.validate(od).map_err(bad)?;
-                if actor.n_in() != od || actor.n_out() != dim {
-                    return Err(bad(format!(
-                        "actor maps {} inputs to {} outputs; {} needs {od} to {dim}",
-                        actor.n_in(),
-                        actor.n_out(),
-                        self.env.name
-                    )));
-                }
+        match (&self.agent, self.algo) {
+            (Agent::Actor { .. }, Algo::Ql) => {
+                return Err(bad("a Q-learning model holds a table, not an actor".into()));
             }
-            Agent::Table { cuts, q, n_actions } => {
-                if self.algo != Algo::Ql {
-                    return Err(bad(format!("a {} model holds an actor, not a table", self.algo)));
-                }
-                if cuts.len() != od || *n_actions != 2 * dim || q.len() != 3usize.pow(od as u32) * n_actions {
-                    return Err(bad(format!(
-                        "Q-table shape does not fit {} ({od} observations, {dim}D)",
-                        self.env.name
-                    )));
-                }
-                if q.iter().chain(cuts.iter().flatten()).any(|x| !x.is_finite()) {
-                    return Err(bad("non-finite Q value or cut".into()));
-                }
+            (Agent::Table { .. }, algo) if algo != Algo::Ql => {
+                return Err(bad(format!("a {algo} model holds an actor, not a table")));
             }
+            _ => {}
         }
-        Ok(())
+        self.agent.validate(self.env.obs_dim(), self.env.dim()).map_err(|e| bad(format!("{e} ({})", self.env.name)))
     }
 
     /// The deterministic policy of this model (mean direction; argmax Q).
     pub fn policy(&self) -> Box<dyn Policy> {
-        let dim = self.env.dim();
-        match &self.agent {
-            Agent::Actor { normaliser, actor } => Box::new(ActorPolicy {
-                normaliser: normaliser.clone(),
-                actor: actor.clone(),
-                dist: Directions::for_dim(dim),
-            }),
-            Agent::Table { cuts, q, n_actions } => {
-                Box::new(TablePolicy { cuts: cuts.clone(), q: q.clone(), n_actions: *n_actions, dim })
-            }
-        }
-    }
-}
-
-/// The mean direction of an actor network's distribution.
-pub struct ActorPolicy {
-    pub normaliser: Normaliser,
-    pub actor: Mlp,
-    pub dist: Directions,
-}
-
-impl Policy for ActorPolicy {
-    fn act(&self, obs: &[f64], dir: &mut [f64]) {
-        self.act_batch(obs, obs.len(), dir, dir.len());
-    }
-
-    fn act_batch(&self, obs: &[f64], obs_dim: usize, dirs: &mut [f64], act_dim: usize) {
-        assert_eq!(obs_dim, self.actor.n_in(), "observation of the wrong dimension for this model");
-        let n = obs.len() / obs_dim;
-        // One batched forward pass per call; the buffers are per call because
-        // a Policy is shared between evaluator threads (Sync, no interior state).
-        let mut x = obs.to_vec();
-        self.normaliser.apply(&mut x);
-        let mut ws = Workspace::default();
-        let eta = self.actor.forward(&x, n, &mut ws);
-        for (e, d) in eta.chunks_exact(act_dim).zip(dirs.chunks_exact_mut(act_dim)) {
-            self.dist.mean_direction(e, d);
-        }
-    }
-}
-
-/// The greedy axis action of a Q-table.
-pub struct TablePolicy {
-    pub cuts: Vec<[f64; 2]>,
-    pub q: Vec<f64>,
-    pub n_actions: usize,
-    pub dim: usize,
-}
-
-impl Policy for TablePolicy {
-    fn act(&self, obs: &[f64], dir: &mut [f64]) {
-        let s = tercile_state(&self.cuts, obs);
-        let k = crate::algo::ql::argmax(&self.q[s * self.n_actions..(s + 1) * self.n_actions]);
-        crate::algo::ql::axis_action(k, self.dim, dir);
+        self.agent.policy(self.env.dim())
     }
 }
 
@@ -197,7 +109,8 @@ pub fn load_policy(bytes: &[u8]) -> Result<(Model, Box<dyn Policy>), ModelError>
 mod tests {
     use super::*;
     use crate::env::{EnvConfig, EnvName};
-    use crate::nn::LastLayerInit;
+    use crate::nn::{LastLayerInit, Mlp, Workspace};
+    use crate::normalise::Normaliser;
     use crate::rng;
 
     fn actor_model() -> Model {
@@ -256,16 +169,5 @@ mod tests {
         let mut bad = q.clone();
         bad.algo = Algo::Ppo;
         assert!(Model::from_bytes(&bad.to_bytes()).is_err());
-    }
-
-    #[test]
-    fn a_table_policy_takes_the_greedy_axis_action() {
-        // State (bin 2, bin 0) = 6; its best action is 3 = −z.
-        let mut q = vec![0.0; 9 * 4];
-        q[6 * 4 + 3] = 1.0;
-        let p = TablePolicy { cuts: vec![[-1.0, 1.0], [-1.0, 1.0]], q, n_actions: 4, dim: 2 };
-        let mut d = [0.0; 2];
-        p.act(&[5.0, -5.0], &mut d);
-        assert_eq!(d, [0.0, -1.0]);
     }
 }

@@ -33,4 +33,8 @@ pub mod purpose {
     pub const POLICY: u64 = 4 << 40;
     pub const NORMALISER: u64 = 5 << 40;
     pub const FLOW: u64 = 6 << 40;
+    /// The training-split episodes on which the best-agent rule `eval_peak` judges.
+    pub const BEST_AGENT: u64 = 7 << 40;
+    /// Resampling of Table 3's bootstrap intervals.
+    pub const BOOTSTRAP: u64 = 8 << 40;
 }

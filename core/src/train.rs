@@ -1,73 +1,22 @@
 //! The training API: the seam between the learners and whoever runs them.
 //!
-//! A caller (the CLI's `train`, a worker) describes a run with a
-//! [`TrainSpec`], hands [`train`] an environment and a [`TrainSink`], and gets
-//! back a [`TrainOutcome`]. Training pushes its learning curve and its
+//! A caller (the CLI's `train`, a worker) resolves a [`TrainSpec`] into a
+//! [`ResolvedSpec`] ([`crate::spec`]), hands [`train`] it, the environment's
+//! flow and a [`TrainSink`], and gets back a [`TrainOutcome`]. Training pushes its learning curve and its
 //! checkpoints into the sink as it goes (ripgrep's `Sink` pattern): the sink
 //! returns `Ok(false)` to stop the run (cancellation), and a run resumed from
 //! any checkpoint it emitted continues bit-identically.
 
+use std::collections::VecDeque;
 use std::fmt;
-use std::str::FromStr;
 
-use crate::env::EnvName;
-
-/// The three learners of the paper.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Algo {
-    Ql,
-    A2c,
-    Ppo,
-}
-
-impl Algo {
-    pub const ALL: [Algo; 3] = [Algo::Ppo, Algo::A2c, Algo::Ql];
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Algo::Ql => "ql",
-            Algo::A2c => "a2c",
-            Algo::Ppo => "ppo",
-        }
-    }
-}
-
-impl fmt::Display for Algo {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// Error for an unknown algorithm name.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("unknown algorithm {0:?} (expected ql, a2c or ppo)")]
-pub struct UnknownAlgo(pub String);
-
-impl FromStr for Algo {
-    type Err = UnknownAlgo;
-    fn from_str(s: &str) -> Result<Self, UnknownAlgo> {
-        match s.to_ascii_lowercase().as_str() {
-            "ql" => Ok(Algo::Ql),
-            "a2c" => Ok(Algo::A2c),
-            "ppo" => Ok(Algo::Ppo),
-            _ => Err(UnknownAlgo(s.to_string())),
-        }
-    }
-}
-
-/// One training run: (algorithm, environment, seed), its budget and overrides.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct TrainSpec {
-    pub algo: Algo,
-    pub env: EnvName,
-    pub seed: u64,
-    /// Training budget in episodes; `None` takes the preset's default budget.
-    pub episodes: Option<u64>,
-    /// `KEY=VALUE` overrides, in order: environment keys (`v`, `dt`, …) and
-    /// the algorithm's hyperparameters alike.
-    pub overrides: Vec<(String, String)>,
-}
+use crate::agent::Agent;
+use crate::algo::Learner;
+use crate::env::{Environment, Split};
+use crate::eval::{evaluate, EvalConfig};
+use crate::model::Model;
+use crate::rng;
+pub use crate::spec::{BestRule, ResolvedSpec, TrainOptions, TrainSpec, CURVE_WINDOW};
 
 /// A point of the learning curve.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -112,23 +61,6 @@ impl TrainSink for VecSink {
     }
 }
 
-/// How a run reports and evaluates, independent of the science.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TrainOptions {
-    /// Emit a curve point every this many finished episodes. Default 100.
-    pub curve_every: u64,
-    /// Emit a checkpoint every this many finished episodes. Default 5000.
-    pub checkpoint_every: u64,
-    /// Episodes for the final evaluation of the best agent. Default 4000.
-    pub eval_episodes: usize,
-}
-
-impl Default for TrainOptions {
-    fn default() -> Self {
-        Self { curve_every: 100, checkpoint_every: 5000, eval_episodes: 4000 }
-    }
-}
-
 /// What a finished (or stopped) run delivers.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainOutcome {
@@ -136,15 +68,35 @@ pub struct TrainOutcome {
     pub episodes: u64,
     /// True when the sink stopped the run before its budget was spent.
     pub stopped: bool,
-    /// Episode count at which the best agent was taken, and its curve score.
+    /// Episode count at which the best agent was taken, and its score by
+    /// the run's best-agent rule (curve peak: the moving average; eval peak:
+    /// the deterministic training-split score; final: the last curve point).
     pub best_episode: u64,
     pub best_curve_score: f64,
+    /// The rule that chose the best agent.
+    pub best_rule: BestRule,
+    /// Deterministic training-split scores of the policy during the run
+    /// (only with [`BestRule::EvalPeak`]).
+    pub eval_curve: Vec<CurvePoint>,
+    /// With [`TrainOptions::compare_rules`]: the agent each best-agent rule
+    /// the run could apply would have kept, and its deterministic score
+    /// (TURB: on the test split) — the same run judged by every rule.
+    pub rules: Vec<RuleScore>,
     /// The best agent's deterministic score (TURB: on the test split).
     pub eval_mean: f64,
     pub eval_ci95: f64,
     pub eval_episodes: usize,
     /// The best agent as a saved-model file (see the `model` module).
     pub model: Vec<u8>,
+}
+
+/// The agent one best-agent rule keeps, and how it scores.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RuleScore {
+    pub rule: BestRule,
+    pub episode: u64,
+    pub eval_mean: f64,
+    pub eval_ci95: f64,
 }
 
 /// Why a run could not start or go on.
@@ -164,174 +116,7 @@ pub enum TrainError<E: fmt::Debug + fmt::Display = std::convert::Infallible> {
 // ---------------------------------------------------------------------------
 // Running a training run.
 
-use std::collections::VecDeque;
-
-use crate::algo::a2c::A2cLearner;
-use crate::algo::ppo::PpoLearner;
-use crate::algo::ql::QlLearner;
-use crate::algo::{AlgoConfig, SetError};
-use crate::env::{EnvConfig, Environment, Split, ENV_KEYS};
-use crate::eval::{evaluate, EvalConfig};
-use crate::model::{Agent, Model};
-
-/// Window of the learning curve's moving average (the paper's Fig. 4).
-pub const CURVE_WINDOW: usize = 1000;
-
-/// Largest budget a spec may ask for: 10⁹ episodes, a thousand times the paper's.
-pub const MAX_EPISODES: u64 = 1_000_000_000;
-
-/// Environment keys a training override may change (`split` is not one:
-/// training always uses the train split and judges on the test split).
-pub const TRAIN_ENV_KEYS: &[&str] = &["v", "speed", "dt", "decision_interval", "decisions", "observable"];
-
-/// The default budget of (algorithm, environment), in episodes.
-///
-/// The paper trains 10⁶ episodes and shows that PPO has converged after
-/// about 10⁵ (Fig. 4). These budgets reach the paper's PPO scores here (see
-/// BENCHMARKS.md, "Learning") at a fraction of that; QL and A2C get the same
-/// number of episodes, so the comparison between algorithms is fair. Pass
-/// `episodes` explicitly for the paper's 10⁶.
-pub fn default_episodes(algo: Algo, env: EnvName) -> u64 {
-    let _ = algo;
-    match env {
-        EnvName::Tgv => 40_000,
-        EnvName::Abc => 5_000,
-        EnvName::Turb => 10_000,
-    }
-}
-
-/// A short budget for `reproduce --quick`: a few minutes for the whole grid,
-/// long enough that PPO already stands above QL and A2C.
-pub fn quick_episodes(algo: Algo, env: EnvName) -> u64 {
-    let _ = algo;
-    match env {
-        EnvName::Tgv => 8_000,
-        EnvName::Abc => 3_000,
-        EnvName::Turb => 2_000,
-    }
-}
-
-/// The configs a spec asks for: the presets of `base` and of the algorithm,
-/// with the spec's overrides applied in order.
-pub fn resolve_configs(spec: &TrainSpec, base: &EnvConfig) -> Result<(EnvConfig, AlgoConfig), String> {
-    let mut env = base.clone();
-    env.set_split(Split::Train);
-    let mut algo = AlgoConfig::preset(spec.algo, spec.env);
-    for (key, value) in &spec.overrides {
-        if key == "split" {
-            return Err(
-                "split cannot be overridden in training (it trains on the train split and is judged on the test split)"
-                    .into(),
-            );
-        }
-        if TRAIN_ENV_KEYS.contains(&key.as_str()) {
-            env.set(key, value).map_err(|e| e.to_string())?;
-            continue;
-        }
-        match algo.set(key, value) {
-            Ok(()) => {}
-            Err(SetError::UnknownKey(k)) => {
-                return Err(format!(
-                    "unknown key {k:?} for {} (expected one of: {}; or an env key: {})",
-                    spec.algo,
-                    algo.keys().join(", "),
-                    TRAIN_ENV_KEYS.join(", ")
-                ))
-            }
-            Err(e) => return Err(e.to_string()),
-        }
-    }
-    if let AlgoConfig::Ppo(c) = &algo {
-        c.validate()?;
-    }
-    env.validate().map_err(|e| e.to_string())?;
-    let _ = ENV_KEYS;
-    Ok((env, algo))
-}
-
-/// The budget a spec asks for, checked.
-pub fn resolve_budget(spec: &TrainSpec) -> Result<u64, String> {
-    match spec.episodes {
-        None => Ok(default_episodes(spec.algo, spec.env)),
-        Some(n) if (1..=MAX_EPISODES).contains(&n) => Ok(n),
-        Some(n) => Err(format!("invalid episodes {n} (expected an integer in [1, {MAX_EPISODES}])")),
-    }
-}
-
-/// Check a spec's overrides and budget without running anything (the
-/// server refuses bad submissions with this).
-pub fn validate_spec(spec: &TrainSpec) -> Result<(), TrainError> {
-    resolve_budget(spec).map_err(TrainError::Config)?;
-    resolve_configs(spec, &EnvConfig::preset(spec.env)).map_err(TrainError::Config)?;
-    Ok(())
-}
-
-/// One of the three learners (a run holds exactly one, so the size
-/// difference between the variants costs nothing).
-#[allow(clippy::large_enum_variant)]
-enum Learner {
-    Ql(QlLearner),
-    A2c(A2cLearner),
-    Ppo(PpoLearner),
-}
-
-impl Learner {
-    fn new(cfg: &AlgoConfig, env: &Environment, seed: u64, budget: u64) -> Self {
-        match cfg.clone() {
-            AlgoConfig::Ql(c) => Learner::Ql(QlLearner::new(c, env, seed, budget)),
-            AlgoConfig::A2c(c) => Learner::A2c(A2cLearner::new(c, env, seed)),
-            AlgoConfig::Ppo(c) => Learner::Ppo(PpoLearner::new(c, env, seed, budget)),
-        }
-    }
-
-    fn restore(
-        cfg: &AlgoConfig,
-        env: &Environment,
-        seed: u64,
-        budget: u64,
-        saved: serde_json::Value,
-    ) -> Result<Self, String> {
-        Ok(match cfg.clone() {
-            AlgoConfig::Ql(c) => Learner::Ql(QlLearner::restore(c, env, seed, budget, saved)?),
-            AlgoConfig::A2c(c) => Learner::A2c(A2cLearner::restore(c, env, seed, saved)?),
-            AlgoConfig::Ppo(c) => Learner::Ppo(PpoLearner::restore(c, env, seed, budget, saved)?),
-        })
-    }
-
-    fn step(&mut self, finished: &mut Vec<f64>) {
-        match self {
-            Learner::Ql(l) => l.step(finished),
-            Learner::A2c(l) => l.step(finished),
-            Learner::Ppo(l) => l.step(finished),
-        }
-    }
-
-    /// Whether a checkpoint can be taken now (PPO: between updates).
-    fn at_boundary(&self) -> bool {
-        match self {
-            Learner::Ppo(l) => l.at_boundary(),
-            _ => true,
-        }
-    }
-
-    fn agent(&self) -> Agent {
-        match self {
-            Learner::Ql(l) => l.agent(),
-            Learner::A2c(l) => l.agent(),
-            Learner::Ppo(l) => l.agent(),
-        }
-    }
-
-    fn save(&self) -> serde_json::Value {
-        match self {
-            Learner::Ql(l) => l.save(),
-            Learner::A2c(l) => l.save(),
-            Learner::Ppo(l) => l.save(),
-        }
-    }
-}
-
-/// The best agent so far (SPEC §5): the snapshot at the highest curve score.
+/// A snapshot of the best agent so far.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct Best {
     score: f64,
@@ -347,7 +132,16 @@ struct Tracker {
     next_curve: u64,
     next_checkpoint: u64,
     last_point: u64,
+    /// The agent at the peak of the learning curve (always tracked).
     best: Option<Best>,
+    /// The agent with the best periodic deterministic score ([`BestRule::EvalPeak`]).
+    #[serde(default)]
+    best_eval: Option<Best>,
+    /// Next episode count at which [`BestRule::EvalPeak`] evaluates.
+    #[serde(default)]
+    next_eval: u64,
+    #[serde(default)]
+    eval_curve: Vec<CurvePoint>,
 }
 
 impl Tracker {
@@ -362,6 +156,13 @@ impl Tracker {
     /// Mean of the window, summed in order so it is reproducible.
     fn score(&self) -> f64 {
         self.window.iter().sum::<f64>() / self.window.len() as f64
+    }
+}
+
+/// Keep `(score, episode, agent)` in `slot` if it beats what is there.
+fn offer(slot: &mut Option<Best>, score: f64, episode: u64, agent: impl FnOnce() -> Agent) {
+    if slot.as_ref().is_none_or(|b| score > b.score) {
+        *slot = Some(Best { score, episode, agent: agent() });
     }
 }
 
@@ -381,14 +182,24 @@ struct CheckpointDoc {
     learner: serde_json::Value,
 }
 
-/// Train `spec` in `env` (the preset environment for `spec.env`, its flow
-/// loaded), pushing the learning curve and checkpoints into `sink`, and
-/// evaluate the best agent deterministically (TURB: on the test split).
+/// The deterministic score of `agent` on `episodes` training-split episodes
+/// of `env`, always from the same starts (drawn from `seed`), so that two
+/// agents of a run are compared on the same episodes.
+fn train_split_score(env: &Environment, agent: &Agent, episodes: usize, seed: u64) -> f64 {
+    let policy = agent.policy(env.config.dim());
+    let cfg = EvalConfig { episodes, seed: rng::mix64(seed ^ rng::purpose::BEST_AGENT), ..EvalConfig::default() };
+    evaluate(env, policy.as_ref(), &cfg).mean
+}
+
+/// Train `spec` in the flow of `env` (whose config must be `spec`'s
+/// environment; only its flow is used), pushing the learning curve and
+/// checkpoints into `sink`, and evaluate the best agent deterministically
+/// (TURB: on the test split).
 ///
 /// With `resume`, the run continues from that checkpoint of the same spec,
 /// bit-identically to a run that was never interrupted.
 pub fn train<S: TrainSink>(
-    spec: &TrainSpec,
+    spec: &ResolvedSpec,
     env: &Environment,
     resume: Option<&Checkpoint>,
     opts: &TrainOptions,
@@ -397,19 +208,20 @@ pub fn train<S: TrainSink>(
 where
     S::Error: fmt::Debug + fmt::Display,
 {
-    if env.config.name != spec.env {
-        return Err(TrainError::Config(format!("spec is for {} but the environment is {}", spec.env, env.config.name)));
+    if env.config.name != spec.spec.env {
+        return Err(TrainError::Config(format!(
+            "spec is for {} but the environment is {}",
+            spec.spec.env, env.config.name
+        )));
     }
-    if opts.curve_every == 0 || opts.checkpoint_every == 0 {
-        return Err(TrainError::Config("curve_every and checkpoint_every must be ≥ 1".into()));
-    }
-    let budget = resolve_budget(spec).map_err(TrainError::Config)?;
-    let (env_cfg, algo_cfg) = resolve_configs(spec, &env.config).map_err(TrainError::Config)?;
-    let train_env = Environment { config: env_cfg.clone(), flow: env.flow.clone() };
+    opts.validate().map_err(TrainError::Config)?;
+    let budget = spec.budget;
+    let seed = spec.spec.seed;
+    let train_env = Environment { config: spec.env.clone(), flow: env.flow.clone() };
 
-    let (mut learner, mut tracker) = match resume {
+    let (mut learner, mut tracker): (Box<dyn Learner>, Tracker) = match resume {
         None => (
-            Learner::new(&algo_cfg, &train_env, spec.seed, budget),
+            spec.algo.learner(&train_env, seed, budget),
             Tracker {
                 window: VecDeque::with_capacity(CURVE_WINDOW),
                 episodes_done: 0,
@@ -417,6 +229,12 @@ where
                 next_checkpoint: opts.checkpoint_every,
                 last_point: 0,
                 best: None,
+                best_eval: None,
+                next_eval: match spec.best {
+                    BestRule::EvalPeak { every, .. } => every,
+                    _ => 0,
+                },
+                eval_curve: Vec::new(),
             },
         ),
         Some(ck) => {
@@ -428,19 +246,13 @@ where
                     doc.format, doc.version
                 )));
             }
-            if doc.spec.algo != spec.algo
-                || doc.spec.env != spec.env
-                || doc.spec.seed != spec.seed
-                || doc.spec.overrides != spec.overrides
-                || doc.budget != budget
-            {
+            if doc.spec != spec.spec || doc.budget != budget {
                 return Err(TrainError::Checkpoint("it belongs to another spec".into()));
             }
             if doc.tracker.episodes_done != ck.episodes_done {
                 return Err(TrainError::Checkpoint("episode count does not match its contents".into()));
             }
-            let l = Learner::restore(&algo_cfg, &train_env, spec.seed, budget, doc.learner)
-                .map_err(TrainError::Checkpoint)?;
+            let l = spec.algo.restore_learner(&train_env, seed, budget, doc.learner).map_err(TrainError::Checkpoint)?;
             (l, doc.tracker)
         }
     };
@@ -454,14 +266,26 @@ where
         for &s in &finished {
             tracker.push(s);
         }
+        if let BestRule::EvalPeak { every, episodes } = spec.best {
+            // Evaluated where the learner can hand over a consistent agent
+            // (PPO: between updates), at the first boundary past each period.
+            if learner.at_boundary() && tracker.episodes_done >= tracker.next_eval {
+                let episode = tracker.episodes_done;
+                let agent = learner.agent();
+                let score = train_split_score(&train_env, &agent, episodes, seed);
+                tracker.eval_curve.push(CurvePoint { episode, score });
+                offer(&mut tracker.best_eval, score, episode, || agent);
+                tracker.next_eval = (episode / every + 1) * every;
+            }
+        }
         if tracker.episodes_done >= tracker.next_curve
             || (tracker.episodes_done >= budget && tracker.last_point < tracker.episodes_done)
         {
             let point = CurvePoint { episode: tracker.episodes_done, score: tracker.score() };
             // Early points average fewer than 1000 episodes: too noisy to crown
             // a best agent on, so only a full window counts.
-            if tracker.window.len() >= full_window && tracker.best.as_ref().is_none_or(|b| point.score > b.score) {
-                tracker.best = Some(Best { score: point.score, episode: point.episode, agent: learner.agent() });
+            if tracker.window.len() >= full_window {
+                offer(&mut tracker.best, point.score, point.episode, || learner.agent());
             }
             tracker.next_curve = (tracker.episodes_done / opts.curve_every + 1) * opts.curve_every;
             tracker.last_point = tracker.episodes_done;
@@ -475,7 +299,7 @@ where
             let doc = CheckpointDoc {
                 format: CHECKPOINT_FORMAT.into(),
                 version: CHECKPOINT_VERSION,
-                spec: spec.clone(),
+                spec: spec.spec.clone(),
                 budget,
                 tracker: tracker.clone(),
                 learner: learner.save(),
@@ -488,32 +312,68 @@ where
         }
     }
 
-    let best = tracker.best.clone().unwrap_or_else(|| Best {
-        score: if tracker.window.is_empty() { f64::NAN } else { tracker.score() },
-        episode: tracker.episodes_done,
-        agent: learner.agent(),
-    });
-    let model = Model::new(spec.algo, env_cfg.clone(), spec.seed, best.episode, best.agent);
+    if let BestRule::EvalPeak { episodes, .. } = spec.best {
+        // The last agent is a candidate too, when the budget did not end on a period.
+        if !stopped && tracker.eval_curve.last().is_none_or(|p| p.episode < tracker.episodes_done) {
+            let episode = tracker.episodes_done;
+            let agent = learner.agent();
+            let score = train_split_score(&train_env, &agent, episodes, seed);
+            tracker.eval_curve.push(CurvePoint { episode, score });
+            offer(&mut tracker.best_eval, score, episode, || agent);
+        }
+    }
+    let last_score = if tracker.window.is_empty() { f64::NAN } else { tracker.score() };
+    let last = Best { score: last_score, episode: tracker.episodes_done, agent: learner.agent() };
+    // The candidate of every rule this run tracked; a rule without one (no
+    // full curve window yet) falls back to the last agent.
+    let mut candidates = vec![(BestRule::CurvePeak, tracker.best.clone().unwrap_or_else(|| last.clone()))];
+    if let BestRule::EvalPeak { .. } = spec.best {
+        candidates.push((spec.best, tracker.best_eval.clone().unwrap_or_else(|| last.clone())));
+    }
+    candidates.push((BestRule::Final, last));
+    let best =
+        candidates.iter().find(|(r, _)| *r == spec.best).map(|(_, b)| b.clone()).expect("the spec's rule is tracked");
+    let model = Model::new(spec.spec.algo, spec.env.clone(), seed, best.episode, best.agent.clone());
+
+    let mut test_cfg = spec.env.clone();
+    test_cfg.set_split(Split::Test);
+    let test_env = Environment { config: test_cfg, flow: env.flow.clone() };
+    let judge = |agent: &Agent| {
+        let policy = agent.policy(spec.env.dim());
+        evaluate(
+            &test_env,
+            policy.as_ref(),
+            &EvalConfig { episodes: opts.eval_episodes, seed, ..EvalConfig::default() },
+        )
+    };
     let (eval_mean, eval_ci95, eval_episodes) = if stopped || opts.eval_episodes == 0 {
         // A stopped run is being cancelled or preempted: answer at once.
         (f64::NAN, f64::NAN, 0)
     } else {
-        let mut test_cfg = env_cfg;
-        test_cfg.set_split(Split::Test);
-        let test_env = Environment { config: test_cfg, flow: env.flow.clone() };
-        let policy = model.policy();
-        let r = evaluate(
-            &test_env,
-            policy.as_ref(),
-            &EvalConfig { episodes: opts.eval_episodes, seed: spec.seed, ..EvalConfig::default() },
-        );
+        let r = judge(&best.agent);
         (r.mean, r.ci95, r.episodes)
     };
+    let mut rules = Vec::new();
+    if opts.compare_rules && !stopped && opts.eval_episodes > 0 {
+        for (rule, b) in &candidates {
+            // Agents taken at the same episode are the same agent.
+            let (mean, ci95) = if b.episode == best.episode {
+                (eval_mean, eval_ci95)
+            } else {
+                let r = judge(&b.agent);
+                (r.mean, r.ci95)
+            };
+            rules.push(RuleScore { rule: *rule, episode: b.episode, eval_mean: mean, eval_ci95: ci95 });
+        }
+    }
     Ok(TrainOutcome {
         episodes: tracker.episodes_done,
         stopped,
         best_episode: best.episode,
         best_curve_score: best.score,
+        best_rule: spec.best,
+        eval_curve: tracker.eval_curve,
+        rules,
         eval_mean,
         eval_ci95,
         eval_episodes,
@@ -524,7 +384,8 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::EnvConfig;
+    use crate::algo::Algo;
+    use crate::env::{EnvConfig, EnvName};
 
     fn tgv() -> Environment {
         Environment::analytic(EnvConfig::preset(EnvName::Tgv)).unwrap()
@@ -532,11 +393,8 @@ mod tests {
 
     fn spec(algo: Algo, episodes: u64, overrides: &[(&str, &str)]) -> TrainSpec {
         TrainSpec {
-            algo,
-            env: EnvName::Tgv,
-            seed: 3,
-            episodes: Some(episodes),
             overrides: overrides.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
+            ..TrainSpec::new(algo, EnvName::Tgv, 3, Some(episodes))
         }
     }
 
@@ -550,20 +408,31 @@ mod tests {
     }
 
     fn opts() -> TrainOptions {
-        TrainOptions { curve_every: 20, checkpoint_every: 50, eval_episodes: 64 }
+        TrainOptions { curve_every: 20, checkpoint_every: 50, eval_episodes: 64, compare_rules: false }
+    }
+
+    fn run<S: TrainSink>(
+        s: &TrainSpec,
+        resume: Option<&Checkpoint>,
+        sink: &mut S,
+    ) -> Result<TrainOutcome, TrainError<S::Error>>
+    where
+        S::Error: fmt::Debug + fmt::Display,
+    {
+        train(&s.resolve().unwrap(), &tgv(), resume, &opts(), sink)
     }
 
     #[test]
     fn a_resumed_run_continues_bit_identically() {
-        let env = tgv();
-        for algo in Algo::ALL {
-            let spec = small(algo);
+        let eval_peak = BestRule::EvalPeak { every: 40, episodes: 16 };
+        for (algo, best) in Algo::ALL.iter().map(|&a| (a, None)).chain([(Algo::Ppo, Some(eval_peak))]) {
+            let spec = TrainSpec { best, ..small(algo) };
             let mut full = VecSink::default();
-            let whole = train(&spec, &env, None, &opts(), &mut full).unwrap();
+            let whole = run(&spec, None, &mut full).unwrap();
             assert!(full.checkpoints.len() >= 2, "{algo}: {} checkpoints", full.checkpoints.len());
             let ck = &full.checkpoints[1];
             let mut rest = VecSink::default();
-            let resumed = train(&spec, &env, Some(ck), &opts(), &mut rest).unwrap();
+            let resumed = run(&spec, Some(ck), &mut rest).unwrap();
             let tail: Vec<CurvePoint> = full.points.iter().copied().filter(|p| p.episode > ck.episodes_done).collect();
             assert!(!tail.is_empty());
             assert_eq!(rest.points, tail, "{algo}: curve after resume differs");
@@ -574,15 +443,63 @@ mod tests {
 
     #[test]
     fn curve_points_are_moving_averages_with_increasing_episodes() {
-        let env = tgv();
         let mut sink = VecSink::default();
-        let out = train(&small(Algo::Ql), &env, None, &opts(), &mut sink).unwrap();
+        let out = run(&small(Algo::Ql), None, &mut sink).unwrap();
         assert!(sink.points.windows(2).all(|w| w[0].episode < w[1].episode));
         assert_eq!(sink.points.last().unwrap().episode, out.episodes);
         assert!(out.episodes >= 120 && sink.points.iter().all(|p| p.score.is_finite()));
         assert!(out.eval_ci95 > 0.0 && out.eval_episodes == 64);
         let model = Model::from_bytes(&out.model).unwrap();
         assert_eq!((model.algo, model.episode), (Algo::Ql, out.best_episode));
+        assert_eq!((out.best_rule, out.eval_curve.len()), (BestRule::CurvePeak, 0));
+    }
+
+    #[test]
+    fn each_best_agent_rule_keeps_the_agent_it_names() {
+        let base = small(Algo::Ppo);
+        // Final: the last agent, at the last episode.
+        let fin =
+            run(&TrainSpec { best: Some(BestRule::Final), ..base.clone() }, None, &mut VecSink::default()).unwrap();
+        assert_eq!((fin.best_rule, fin.best_episode), (BestRule::Final, fin.episodes));
+        // Eval peak: one deterministic evaluation per period plus the last
+        // agent, and the kept agent is the one with the best of those scores.
+        let rule = BestRule::EvalPeak { every: 50, episodes: 24 };
+        let ev = run(&TrainSpec { best: Some(rule), ..base.clone() }, None, &mut VecSink::default()).unwrap();
+        assert!(ev.eval_curve.len() >= 4, "{:?}", ev.eval_curve);
+        assert!(ev.eval_curve.windows(2).all(|w| w[0].episode < w[1].episode));
+        assert_eq!(ev.eval_curve.last().unwrap().episode, ev.episodes);
+        let top = ev.eval_curve.iter().copied().fold(None::<CurvePoint>, |b, p| match b {
+            Some(b) if b.score >= p.score => Some(b),
+            _ => Some(p),
+        });
+        let top = top.unwrap();
+        assert_eq!((ev.best_episode, ev.best_curve_score), (top.episode, top.score));
+        // Compared on the same run, each rule names its own agent, and the
+        // spec's rule is the outcome's.
+        let o = TrainOptions { compare_rules: true, ..opts() };
+        let cmp = train(
+            &TrainSpec { best: Some(rule), ..base.clone() }.resolve().unwrap(),
+            &tgv(),
+            None,
+            &o,
+            &mut VecSink::default(),
+        )
+        .unwrap();
+        let rules: Vec<BestRule> = cmp.rules.iter().map(|r| r.rule).collect();
+        assert_eq!(rules, vec![BestRule::CurvePeak, rule, BestRule::Final]);
+        assert_eq!((cmp.rules[1].episode, cmp.rules[1].eval_mean), (cmp.best_episode, cmp.eval_mean));
+        assert_eq!(cmp.rules[2].episode, cmp.episodes);
+        assert!(cmp.rules.iter().all(|r| r.eval_mean.is_finite() && r.eval_ci95 > 0.0));
+        assert!(ev.rules.is_empty());
+        // Re-evaluating the kept agent on the same starts gives the same score.
+        let model = Model::from_bytes(&ev.model).unwrap();
+        let again = train_split_score(&tgv(), &model.agent, 24, base.seed);
+        assert_eq!(again, top.score);
+        // The learning itself does not depend on the rule: same curve, same final agent.
+        let (mut a, mut b) = (VecSink::default(), VecSink::default());
+        run(&base, None, &mut a).unwrap();
+        run(&TrainSpec { best: Some(rule), ..base }, None, &mut b).unwrap();
+        assert_eq!(a.points, b.points);
     }
 
     #[test]
@@ -598,7 +515,7 @@ mod tests {
                 Ok(true)
             }
         }
-        let out = train(&small(Algo::Ppo), &tgv(), None, &opts(), &mut StopAfter(3)).unwrap();
+        let out = run(&small(Algo::Ppo), None, &mut StopAfter(3)).unwrap();
         assert!(out.stopped && out.episodes < 240 && out.eval_episodes == 0);
         struct Fails;
         impl TrainSink for Fails {
@@ -610,58 +527,45 @@ mod tests {
                 Ok(true)
             }
         }
-        let e = train(&small(Algo::Ql), &tgv(), None, &opts(), &mut Fails).unwrap_err();
+        let e = run(&small(Algo::Ql), None, &mut Fails).unwrap_err();
         assert_eq!(e.to_string(), "sink failed: network down");
     }
 
     #[test]
     fn results_do_not_depend_on_the_number_of_threads() {
-        let env = tgv();
-        let run = |threads: usize| {
+        let go = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
                 let mut sink = VecSink::default();
-                let out = train(&small(Algo::Ppo), &env, None, &opts(), &mut sink).unwrap();
+                let spec = TrainSpec { best: Some(BestRule::EvalPeak { every: 60, episodes: 40 }), ..small(Algo::Ppo) };
+                let out = run(&spec, None, &mut sink).unwrap();
                 (sink.points, out)
             })
         };
-        assert_eq!(run(1), run(2));
+        assert_eq!(go(1), go(2));
     }
 
     #[test]
     fn checkpoints_of_another_spec_are_refused() {
-        let env = tgv();
         let mut sink = VecSink::default();
-        train(&small(Algo::Ql), &env, None, &opts(), &mut sink).unwrap();
+        run(&small(Algo::Ql), None, &mut sink).unwrap();
         let mut other = small(Algo::Ql);
         other.seed = 4;
-        let e = train(&other, &env, Some(&sink.checkpoints[0]), &opts(), &mut VecSink::default()).unwrap_err();
+        let e = run(&other, Some(&sink.checkpoints[0]), &mut VecSink::default()).unwrap_err();
+        assert!(matches!(e, TrainError::Checkpoint(_)), "{e}");
+        let rule = TrainSpec { best: Some(BestRule::Final), ..small(Algo::Ql) };
+        let e = run(&rule, Some(&sink.checkpoints[0]), &mut VecSink::default()).unwrap_err();
         assert!(matches!(e, TrainError::Checkpoint(_)), "{e}");
         let damaged = Checkpoint { episodes_done: 50, bytes: b"{not json".to_vec() };
-        let e = train(&small(Algo::Ql), &env, Some(&damaged), &opts(), &mut VecSink::default()).unwrap_err();
+        let e = run(&small(Algo::Ql), Some(&damaged), &mut VecSink::default()).unwrap_err();
         assert!(matches!(e, TrainError::Checkpoint(_)), "{e}");
     }
 
     #[test]
-    fn bad_specs_are_refused_with_what_is_allowed() {
-        let check = |s: TrainSpec, want: &[&str]| {
-            let e = validate_spec(&s).unwrap_err().to_string();
-            for w in want {
-                assert!(e.contains(w), "{e:?} should mention {w:?}");
-            }
-        };
-        check(spec(Algo::Ppo, 10, &[("clipp", "0.2")]), &["\"clipp\"", "clip", "gae_lambda", "decision_interval"]);
-        check(spec(Algo::Ppo, 10, &[("clip", "-1")]), &["\"-1\"", "clip", "expected"]);
-        check(spec(Algo::Ppo, 10, &[("gamma", "1.5")]), &["\"1.5\"", "[0, 1]"]);
-        check(spec(Algo::Ql, 10, &[("v", "fast")]), &["\"fast\"", "v"]);
-        check(spec(Algo::A2c, 10, &[("split", "test")]), &["split"]);
-        check(spec(Algo::Ppo, 0, &[]), &["0", "expected"]);
-        check(spec(Algo::Ppo, 10, &[("minibatches", "2000")]), &["minibatches", "2000"]);
-        validate_spec(&spec(Algo::Ppo, 10, &[("clip", "0.2"), ("decision_interval", "0.5"), ("head", "natural")]))
-            .unwrap();
-        let mut s = spec(Algo::Ppo, 10, &[]);
-        s.episodes = None;
-        validate_spec(&s).unwrap();
+    fn bad_options_are_refused() {
+        let o = TrainOptions { curve_every: 0, ..opts() };
+        let e = train(&small(Algo::Ql).resolve().unwrap(), &tgv(), None, &o, &mut VecSink::default()).unwrap_err();
+        assert!(e.to_string().contains("curve_every"), "{e}");
     }
 
     #[test]
@@ -684,15 +588,20 @@ mod tests {
             assert_eq!((a.actor_lr, a.critic_lr, a.gamma), (1e-6, 1e-4, if env == EnvName::Tgv { 0.95 } else { 0.99 }));
             let AlgoConfig::Ql(q) = AlgoConfig::preset(Algo::Ql, env) else { unreachable!() };
             assert_eq!((q.lr, q.epsilon, q.q_init), (0.8, 0.1, 20.0));
-            assert!(q.anneal && q.gamma == if env == EnvName::Turb { 0.99 } else { 0.95 });
+            assert!(q.gamma == if env == EnvName::Turb { 0.99 } else { 0.95 });
         }
     }
 
     #[test]
     fn a_short_ppo_run_on_tgv_beats_naive() {
         let env = tgv();
-        let s = TrainSpec { algo: Algo::Ppo, env: EnvName::Tgv, seed: 1, episodes: Some(3000), overrides: vec![] };
-        let o = TrainOptions { curve_every: 100, checkpoint_every: u64::MAX, eval_episodes: 500 };
+        let s = TrainSpec::new(Algo::Ppo, EnvName::Tgv, 1, Some(3000)).resolve().unwrap();
+        let o = TrainOptions {
+            curve_every: 100,
+            checkpoint_every: crate::spec::MAX_EPISODES,
+            eval_episodes: 500,
+            ..TrainOptions::default()
+        };
         let out = train(&s, &env, None, &o, &mut VecSink::default()).unwrap();
         let naive = evaluate(&env, &crate::policy::Naive, &EvalConfig { episodes: 500, seed: 1, batch: 64 });
         assert!(

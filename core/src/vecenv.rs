@@ -12,7 +12,7 @@
 
 use rand::Rng as _;
 
-use crate::env::EnvConfig;
+use crate::env::{EnvConfig, Environment, FlowKind};
 use crate::flow::{Flow, PERIOD};
 use crate::rng::{self, Rng};
 
@@ -303,6 +303,20 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnvironment for VecEnv<D, F> {
         self.substeps_done.clone_from(&s.substeps_done);
         self.decisions_done.clone_from(&s.decisions_done);
         self.rng = s.rng.clone();
+    }
+}
+
+// Making a batch lives here rather than in `env`, so that `env` (configs and
+// flows) does not depend on the simulator built on it.
+impl Environment {
+    /// A batch of `n` simulated agents. With [`AutoReset::On`] a finished
+    /// episode restarts at once from a random start drawn from `seed`'s stream.
+    pub fn vec_env(&self, n: usize, reset: AutoReset, seed: u64) -> Box<dyn VecEnvironment> {
+        match &self.flow {
+            FlowKind::Tgv(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), *f, n, reset, seed)),
+            FlowKind::Abc(f) => Box::new(VecEnv::<3, _>::new(self.config.clone(), *f, n, reset, seed)),
+            FlowKind::Turb(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), f.clone(), n, reset, seed)),
+        }
     }
 }
 

@@ -17,8 +17,8 @@
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
+use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
-use rlflow_core::train::Algo;
 use sqlx::{Row, SqlitePool};
 use tokio::sync::{watch, Notify};
 

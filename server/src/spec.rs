@@ -2,20 +2,19 @@
 //!
 //! Names parse with the core's `FromStr` (whose messages name the bad value),
 //! budgets and seeds must be sane, and the overrides must make a spec that
-//! the core's `validate_spec` accepts, so a bad experiment is refused with a
+//! the core's `TrainSpec::resolve` accepts, so a bad experiment is refused with a
 //! message instead of failing later on a worker.
 
+use rlflow_core::algo::{Algo, UnknownAlgo};
 use rlflow_core::env::EnvName;
-use rlflow_core::train::{self, Algo, TrainSpec};
+use rlflow_core::spec::{self as core_spec, TrainSpec};
 
 use crate::queue::{JobOptions, NewExperiment};
 
-/// At most this many seeds per experiment.
-pub const MAX_SEEDS: i64 = 100;
-/// At most this many training episodes per job.
-pub const MAX_EPISODES: i64 = 100_000_000;
-/// At most this many evaluation episodes for the best agent.
-pub const MAX_EVAL_EPISODES: i64 = 1_000_000;
+/// The core's limits, as the signed integers SQL and JSON carry.
+pub const MAX_SEEDS: i64 = core_spec::MAX_SEEDS as i64;
+pub const MAX_EPISODES: i64 = core_spec::MAX_EPISODES as i64;
+pub const MAX_EVAL_EPISODES: i64 = core_spec::MAX_EVAL_EPISODES as i64;
 /// At most this many overrides.
 pub const MAX_OVERRIDES: usize = 64;
 
@@ -47,7 +46,7 @@ fn in_range(name: &str, value: i64, lo: i64, hi: i64) -> Result<u64, Invalid> {
 
 /// Validate `s`; `defaults` fills the reporting options it leaves out.
 pub fn validate(s: &Submission, defaults: &JobOptions) -> Result<NewExperiment, Invalid> {
-    let algo: Algo = s.algo.parse().map_err(|e: train::UnknownAlgo| Invalid(e.to_string()))?;
+    let algo: Algo = s.algo.parse().map_err(|e: UnknownAlgo| Invalid(e.to_string()))?;
     let env: EnvName = s.env.parse().map_err(|e: rlflow_core::env::EnvError| Invalid(e.to_string()))?;
     let seeds = in_range("seeds", s.seeds, 1, MAX_SEEDS)? as u32;
     let episodes = s.episodes.map(|n| in_range("episodes", n, 1, MAX_EPISODES)).transpose()?;
@@ -71,9 +70,8 @@ pub fn validate(s: &Submission, defaults: &JobOptions) -> Result<NewExperiment, 
             None => defaults.eval_episodes,
         },
     };
-    let spec = TrainSpec { algo, env, seed: 0, episodes, overrides: s.overrides.clone() };
-    train::validate_spec(&spec).map_err(|e| Invalid(e.to_string()))?;
-    let episodes_total = episodes.unwrap_or_else(|| train::default_episodes(algo, env));
+    let spec = TrainSpec { overrides: s.overrides.clone(), ..TrainSpec::new(algo, env, 0, episodes) };
+    let episodes_total = spec.resolve().map_err(Invalid)?.budget;
     Ok(NewExperiment { algo, env, seeds, episodes, episodes_total, overrides: s.overrides.clone(), options })
 }
 
@@ -102,7 +100,7 @@ mod tests {
         let mut s = ok();
         s.episodes = None;
         let e = validate(&s, &DEFAULTS).unwrap();
-        assert_eq!(e.episodes_total, train::default_episodes(Algo::Ppo, EnvName::Tgv));
+        assert_eq!(e.episodes_total, core_spec::default_episodes(Algo::Ppo, EnvName::Tgv));
     }
 
     #[test]

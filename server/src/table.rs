@@ -15,11 +15,11 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use rand::{Rng, SeedableRng};
+use rlflow_core::algo::Algo;
 use rlflow_core::env::{EnvName, Split};
 use rlflow_core::eval::{evaluate, EvalConfig};
 use rlflow_core::policy::{baseline, BaselineName};
-use rlflow_core::train::Algo;
+use rlflow_core::stats::{iqm, normalize, stratified_bootstrap_iqm};
 use serde::Serialize;
 
 use rlflow_worker::envs::IfMissing;
@@ -103,50 +103,6 @@ pub struct Table {
     pub aggregate: std::collections::BTreeMap<String, Aggregate>,
     pub baseline_episodes: u64,
     pub bootstrap_resamples: usize,
-}
-
-/// The interquartile mean: the mean of the middle half after cutting
-/// `⌊n/4⌋` values at each end (`scipy.stats.trim_mean(x, 0.25)`, as rliable).
-pub fn iqm(xs: &[f64]) -> f64 {
-    assert!(!xs.is_empty(), "iqm of an empty sample");
-    let mut v = xs.to_vec();
-    v.sort_by(f64::total_cmp);
-    let cut = v.len() / 4;
-    let mid = &v[cut..v.len() - cut];
-    mid.iter().sum::<f64>() / mid.len() as f64
-}
-
-/// 95% percentile interval of the IQM under the stratified bootstrap:
-/// each resample draws, within every stratum, as many runs as it has, with
-/// replacement, and pools them.
-pub fn stratified_bootstrap_iqm(strata: &[Vec<f64>], resamples: usize, seed: u64) -> Option<[f64; 2]> {
-    let strata: Vec<&Vec<f64>> = strata.iter().filter(|s| !s.is_empty()).collect();
-    if strata.is_empty() || resamples == 0 {
-        return None;
-    }
-    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-    let total: usize = strata.iter().map(|s| s.len()).sum();
-    let mut pooled = Vec::with_capacity(total);
-    let mut stats: Vec<f64> = (0..resamples)
-        .map(|_| {
-            pooled.clear();
-            for s in &strata {
-                for _ in 0..s.len() {
-                    pooled.push(s[rng.random_range(0..s.len())]);
-                }
-            }
-            iqm(&pooled)
-        })
-        .collect();
-    stats.sort_by(f64::total_cmp);
-    let at = |q: f64| stats[((q * (resamples - 1) as f64).round() as usize).min(resamples - 1)];
-    Some([at(0.025), at(0.975)])
-}
-
-/// `(x − naive) / (surf − naive)`, when both baselines are known and differ.
-pub fn normalize(x: f64, naive: Option<f64>, surf: Option<f64>) -> Option<f64> {
-    let (n, s) = (naive?, surf?);
-    ((s - n).abs() > 1e-12).then(|| (x - n) / (s - n))
 }
 
 /// A learned cell from the succeeded runs of one experiment.
@@ -290,46 +246,6 @@ impl Tables {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn iqm_cuts_a_quarter_at_each_end() {
-        assert_eq!(iqm(&[5.0]), 5.0);
-        assert_eq!(iqm(&[1.0, 3.0]), 2.0);
-        // n = 4: cut one at each end.
-        assert_eq!(iqm(&[100.0, 2.0, 3.0, -50.0]), 2.5);
-        // n = 10: cut two at each end → mean of 3..=8.
-        let xs: Vec<f64> = (1..=10).map(f64::from).collect();
-        assert_eq!(iqm(&xs), 5.5);
-    }
-
-    #[test]
-    fn bootstrap_interval_brackets_the_iqm_and_is_deterministic() {
-        let xs: Vec<f64> = (0..10).map(|i| 1.0 + 0.1 * i as f64).collect();
-        let ci = stratified_bootstrap_iqm(std::slice::from_ref(&xs), 2000, 3).unwrap();
-        assert!(ci[0] < iqm(&xs) && iqm(&xs) < ci[1], "{ci:?}");
-        assert!(ci[0] >= 1.0 && ci[1] <= 1.9);
-        assert_eq!(Some(ci), stratified_bootstrap_iqm(&[xs], 2000, 3));
-        // A constant sample has a zero-width interval.
-        assert_eq!(stratified_bootstrap_iqm(&[vec![2.0; 5]], 100, 1), Some([2.0, 2.0]));
-        assert_eq!(stratified_bootstrap_iqm(&[vec![]], 100, 1), None);
-    }
-
-    #[test]
-    fn stratified_resamples_keep_each_stratum_size() {
-        // Stratum A is all 0, stratum B all 1: every pooled resample has
-        // exactly 2 zeros and 6 ones, so the IQM never moves.
-        let ci = stratified_bootstrap_iqm(&[vec![0.0; 2], vec![1.0; 6]], 500, 9).unwrap();
-        let expect = iqm(&[0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
-        assert_eq!(ci, [expect, expect]);
-    }
-
-    #[test]
-    fn normalisation_puts_naive_at_zero_and_surf_at_one() {
-        assert_eq!(normalize(1.0, Some(1.0), Some(1.5)), Some(0.0));
-        assert_eq!(normalize(1.5, Some(1.0), Some(1.5)), Some(1.0));
-        assert_eq!(normalize(1.62, Some(1.0), Some(1.48)).map(|x| (x * 1000.0).round()), Some(1292.0));
-        assert_eq!(normalize(1.0, None, Some(1.5)), None);
-    }
 
     #[test]
     fn learned_cell_takes_the_best_seed() {

@@ -5,8 +5,9 @@
 //! `impl From<core::X> for pb::X` here; the local [`IntoWire`] trait plays
 //! that part instead.
 
+use rlflow_core::algo::UnknownAlgo;
 use rlflow_core::env::{EnvError, EnvName};
-use rlflow_core::train::{Checkpoint, CurvePoint, TrainOptions, TrainOutcome, TrainSpec, UnknownAlgo};
+use rlflow_core::train::{Checkpoint, CurvePoint, TrainOptions, TrainOutcome, TrainSpec};
 use rlflow_proto as pb;
 
 /// A core value's wire form.
@@ -69,11 +70,8 @@ pub enum SpecError {
 /// The core spec of a leased job.
 pub fn train_spec(s: &pb::TrainSpec) -> Result<TrainSpec, SpecError> {
     Ok(TrainSpec {
-        algo: s.algo.parse()?,
-        env: s.env.parse::<EnvName>()?,
-        seed: s.seed,
-        episodes: s.episodes,
         overrides: s.overrides.iter().map(|o| (o.key.clone(), o.value.clone())).collect(),
+        ..TrainSpec::new(s.algo.parse()?, s.env.parse::<EnvName>()?, s.seed, s.episodes)
     })
 }
 
@@ -86,6 +84,7 @@ pub fn train_options(o: Option<&pb::TrainOptions>) -> TrainOptions {
             curve_every: if o.curve_every > 0 { o.curve_every } else { d.curve_every },
             checkpoint_every: if o.checkpoint_every > 0 { o.checkpoint_every } else { d.checkpoint_every },
             eval_episodes: if o.eval_episodes > 0 { o.eval_episodes as usize } else { d.eval_episodes },
+            ..d
         },
     }
 }
@@ -93,7 +92,7 @@ pub fn train_options(o: Option<&pb::TrainOptions>) -> TrainOptions {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rlflow_core::train::Algo;
+    use rlflow_core::algo::Algo;
 
     #[test]
     fn specs_round_trip_and_bad_names_are_named() {

@@ -294,14 +294,18 @@ async fn run_inner(ctx: Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb
         Ok(s) => s,
         Err(e) => return report(&ctx, client, lease, failure(e.to_string(), false)).await,
     };
-    let env = match crate::envs::prepare(&ctx, spec.env, Split::Train).await {
+    let spec = match spec.resolve() {
+        Ok(s) => s,
+        Err(e) => return report(&ctx, client, lease, failure(format!("bad spec: {e}"), false)).await,
+    };
+    let env = match crate::envs::prepare(&ctx, spec.spec.env, Split::Train).await {
         Ok(env) => env,
         Err(e) => return report(&ctx, client, lease, failure(e, false)).await,
     };
     let opts = convert::train_options(job.options.as_ref());
     let resume = job.checkpoint.clone().map(|c| CoreCheckpoint::from(c).0);
     tracing::info!(
-        algo = %spec.algo, env = %spec.env, seed = spec.seed, attempt = job.attempt,
+        algo = %spec.spec.algo, env = %spec.spec.env, seed = spec.spec.seed, attempt = job.attempt,
         resume_from = resume.as_ref().map(|c| c.episodes_done), "training"
     );
     let control = Arc::new(Control::default());

@@ -5,8 +5,8 @@ use std::time::Duration;
 
 use anyhow::Result;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
-use rlflow_core::train::Algo;
 use serde_json::{json, Value};
 
 use super::client::Client;
@@ -14,7 +14,7 @@ use super::{block_on, Conn};
 
 /// `ql`, `a2c` or `ppo`, in any case.
 pub fn algo_name(s: &str) -> Result<Algo, String> {
-    s.parse().map_err(|e: rlflow_core::train::UnknownAlgo| e.to_string())
+    s.parse().map_err(|e: rlflow_core::algo::UnknownAlgo| e.to_string())
 }
 
 #[derive(Debug, clap::Args)]

@@ -10,9 +10,10 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
 use rlflow_core::flow::turb;
-use rlflow_core::train::{self, Algo};
+use rlflow_core::spec as train;
 use rlflow_server::spec::{self, Submission};
 use rlflow_server::ServerConfig;
 

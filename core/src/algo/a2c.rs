@@ -12,16 +12,14 @@
 //! gradients are averaged into one step (synchronous A2C); the default of 1
 //! is the textbook algorithm.
 
-use crate::algo::{parse, SetError};
+use crate::agent::Agent;
+use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
 use crate::dist::Directions;
 use crate::env::{EnvName, Environment};
-use crate::model::Agent;
 use crate::nn::{clip_grad_norm, Adam, LastLayerInit, Mlp, Workspace};
 use crate::normalise::{sample_observations, Normaliser};
 use crate::rng::{self, Rng};
 use crate::vecenv::{AutoReset, StepOutput, VecEnvState, VecEnvironment};
-
-use super::ppo::{ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
 
 /// A2C hyperparameters.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -1,10 +1,11 @@
-//! The three learners of the paper and their typed, overridable configs.
+//! The learners of the paper, their names and their typed, overridable configs.
 //!
-//! [`AlgoConfig::preset`] holds the paper's hyperparameters (Table A2) for
-//! each (environment, algorithm); [`AlgoConfig::set`] overrides one by name
-//! and refuses unknown keys and bad values, naming the value and what is
-//! allowed. The learners themselves (`ql`, `a2c`, `ppo`) are driven by
-//! [`crate::train`], which owns the learning curve and checkpoints.
+//! [`Algo`] names a learner; [`AlgoConfig::preset`] holds the paper's
+//! hyperparameters (Table A2) for each (environment, algorithm);
+//! [`AlgoConfig::set`] overrides one by name and refuses unknown keys and bad
+//! values, naming the value and what is allowed. Every learner implements
+//! [`Learner`], which is all that [`crate::train`] (the learning curve,
+//! checkpoints, the best agent) knows of it.
 
 pub mod a2c;
 pub mod gae;
@@ -15,8 +16,119 @@ pub use a2c::A2cConfig;
 pub use ppo::PpoConfig;
 pub use ql::QlConfig;
 
-use crate::env::EnvName;
-use crate::train::Algo;
+use std::fmt;
+use std::str::FromStr;
+
+use crate::agent::Agent;
+use crate::env::{EnvName, Environment};
+
+/// Hidden widths of the actor and the critic of A2C and PPO (paper, Table A1).
+pub const ACTOR_HIDDEN: [usize; 2] = [40, 40];
+pub const CRITIC_HIDDEN: [usize; 2] = [100, 100];
+/// The critic's last layer is drawn in ±0.005 (paper, Table A1).
+pub const CRITIC_LAST_INIT: f64 = 0.005;
+
+/// The three learners of the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    Ql,
+    A2c,
+    Ppo,
+}
+
+impl Algo {
+    pub const ALL: [Algo; 3] = [Algo::Ppo, Algo::A2c, Algo::Ql];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Algo::Ql => "ql",
+            Algo::A2c => "a2c",
+            Algo::Ppo => "ppo",
+        }
+    }
+}
+
+impl fmt::Display for Algo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Error for an unknown algorithm name.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("unknown algorithm {0:?} (expected ql, a2c or ppo)")]
+pub struct UnknownAlgo(pub String);
+
+impl FromStr for Algo {
+    type Err = UnknownAlgo;
+    fn from_str(s: &str) -> Result<Self, UnknownAlgo> {
+        match s.to_ascii_lowercase().as_str() {
+            "ql" => Ok(Algo::Ql),
+            "a2c" => Ok(Algo::A2c),
+            "ppo" => Ok(Algo::Ppo),
+            _ => Err(UnknownAlgo(s.to_string())),
+        }
+    }
+}
+
+/// A learner, as the training loop drives it.
+///
+/// A learner draws only from its own seeded streams and updates in a fixed
+/// order, so a run depends on its seed alone, and everything it needs to go
+/// on is in [`Learner::save`], so a run resumed from it is bit-identical.
+pub trait Learner: Send {
+    /// One decision of every agent (and whatever update that completes);
+    /// the scores of the episodes that ended are pushed onto `finished`.
+    fn step(&mut self, finished: &mut Vec<f64>);
+    /// Whether a checkpoint can be taken now (PPO: only between updates).
+    fn at_boundary(&self) -> bool {
+        true
+    }
+    /// The current policy, as a trained agent.
+    fn agent(&self) -> Agent;
+    /// The complete state of the learner, for a checkpoint.
+    fn save(&self) -> serde_json::Value;
+}
+
+impl Learner for ql::QlLearner {
+    fn step(&mut self, finished: &mut Vec<f64>) {
+        ql::QlLearner::step(self, finished)
+    }
+    fn agent(&self) -> Agent {
+        ql::QlLearner::agent(self)
+    }
+    fn save(&self) -> serde_json::Value {
+        ql::QlLearner::save(self)
+    }
+}
+
+impl Learner for a2c::A2cLearner {
+    fn step(&mut self, finished: &mut Vec<f64>) {
+        a2c::A2cLearner::step(self, finished)
+    }
+    fn agent(&self) -> Agent {
+        a2c::A2cLearner::agent(self)
+    }
+    fn save(&self) -> serde_json::Value {
+        a2c::A2cLearner::save(self)
+    }
+}
+
+impl Learner for ppo::PpoLearner {
+    fn step(&mut self, finished: &mut Vec<f64>) {
+        ppo::PpoLearner::step(self, finished)
+    }
+    fn at_boundary(&self) -> bool {
+        ppo::PpoLearner::at_boundary(self)
+    }
+    fn agent(&self) -> Agent {
+        ppo::PpoLearner::agent(self)
+    }
+    fn save(&self) -> serde_json::Value {
+        ppo::PpoLearner::save(self)
+    }
+}
 
 /// A learner's hyperparameters.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -51,6 +163,39 @@ impl AlgoConfig {
             AlgoConfig::Ql(_) => QlConfig::KEYS,
             AlgoConfig::A2c(_) => A2cConfig::KEYS,
             AlgoConfig::Ppo(_) => PpoConfig::KEYS,
+        }
+    }
+
+    /// A new learner of this config for `env`, seeded by `seed`, planning
+    /// for `budget` episodes (annealing schedules run over the budget).
+    pub fn learner(&self, env: &Environment, seed: u64, budget: u64) -> Box<dyn Learner> {
+        match self.clone() {
+            AlgoConfig::Ql(c) => Box::new(ql::QlLearner::new(c, env, seed, budget)),
+            AlgoConfig::A2c(c) => Box::new(a2c::A2cLearner::new(c, env, seed)),
+            AlgoConfig::Ppo(c) => Box::new(ppo::PpoLearner::new(c, env, seed, budget)),
+        }
+    }
+
+    /// A learner of this config continued from its saved state.
+    pub fn restore_learner(
+        &self,
+        env: &Environment,
+        seed: u64,
+        budget: u64,
+        saved: serde_json::Value,
+    ) -> Result<Box<dyn Learner>, String> {
+        Ok(match self.clone() {
+            AlgoConfig::Ql(c) => Box::new(ql::QlLearner::restore(c, env, seed, budget, saved)?),
+            AlgoConfig::A2c(c) => Box::new(a2c::A2cLearner::restore(c, env, seed, saved)?),
+            AlgoConfig::Ppo(c) => Box::new(ppo::PpoLearner::restore(c, env, seed, budget, saved)?),
+        })
+    }
+
+    /// Check combinations of values that single keys cannot.
+    pub fn validate(&self) -> Result<(), String> {
+        match self {
+            AlgoConfig::Ppo(c) => c.validate(),
+            _ => Ok(()),
         }
     }
 

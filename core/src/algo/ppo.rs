@@ -19,21 +19,15 @@
 
 use rand::Rng as _;
 
+use crate::agent::Agent;
 use crate::algo::gae::{gae, Segment};
-use crate::algo::{parse, SetError};
+use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
 use crate::dist::Directions;
 use crate::env::{EnvName, Environment};
-use crate::model::Agent;
 use crate::nn::{clip_grad_norm, Adam, LastLayerInit, Mlp, Workspace};
 use crate::normalise::{sample_observations, Normaliser};
 use crate::rng::{self, Rng};
 use crate::vecenv::{AutoReset, StepOutput, VecEnvState, VecEnvironment};
-
-/// Hidden widths of the actor and critic (paper, Table A1).
-pub const ACTOR_HIDDEN: [usize; 2] = [40, 40];
-pub const CRITIC_HIDDEN: [usize; 2] = [100, 100];
-/// The critic's last layer is drawn in ±0.005 (paper, Table A1).
-pub const CRITIC_LAST_INIT: f64 = 0.005;
 
 /// PPO hyperparameters.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

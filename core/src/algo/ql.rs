@@ -4,15 +4,17 @@
 //! sampled observations, giving `3^d` states; the actions are the axis
 //! directions (±x, ±z in 2D; ±x, ±y, ±z in 3D). Q starts optimistic (20.0)
 //! so every action gets tried; ε-greedy exploration and the learning rate
-//! both decay linearly to 0 over the budget. Agents of a batch update the one
+//! both decay linearly to 0 over the budget (the paper's text). The authors'
+//! released code decayed them differently ([`Decay::Compound`] for ε,
+//! [`Decay::Constant`] for α): both are options. Agents of a batch update the one
 //! table in agent order after each decision, so the result does not depend on
 //! anything but the seed.
 
 use rand::Rng as _;
 
+use crate::agent::{axis_action, Agent};
 use crate::algo::{parse, SetError};
 use crate::env::{EnvName, Environment};
-use crate::model::Agent;
 use crate::normalise::{sample_observations, tercile_state, terciles};
 use crate::rng::{self, Rng};
 use crate::vecenv::{AutoReset, StepOutput, VecEnvState, VecEnvironment};
@@ -24,8 +26,10 @@ pub struct QlConfig {
     pub lr: f64,
     /// ε of ε-greedy exploration at the start. Default: 0.1 (paper, Table A2).
     pub epsilon: f64,
-    /// Anneal α and ε linearly to 0 over the budget. Default: true (paper, Table A2).
-    pub anneal: bool,
+    /// How ε decays over the budget. Default: linear (paper, Table A2).
+    pub epsilon_decay: Decay,
+    /// How α decays over the budget. Default: linear (paper, Table A2).
+    pub lr_decay: Decay,
     /// Discount factor γ. Default: 0.95 in TGV and ABC, 0.99 in TURB (paper, Table A2).
     pub gamma: f64,
     /// Initial value of every Q entry. Default: 20.0 (the authors' optimistic start, SPEC §4).
@@ -37,13 +41,15 @@ pub struct QlConfig {
 }
 
 impl QlConfig {
-    pub const KEYS: &'static [&'static str] = &["lr", "epsilon", "anneal", "gamma", "q_init", "n_envs", "norm_samples"];
+    pub const KEYS: &'static [&'static str] =
+        &["lr", "epsilon", "epsilon_decay", "lr_decay", "anneal", "gamma", "q_init", "n_envs", "norm_samples"];
 
     pub fn preset(env: EnvName) -> Self {
         Self {
             lr: 0.8,
             epsilon: 0.1,
-            anneal: true,
+            epsilon_decay: Decay::Linear,
+            lr_decay: Decay::Linear,
             gamma: if env == EnvName::Turb { 0.99 } else { 0.95 },
             q_init: 20.0,
             n_envs: 1,
@@ -55,7 +61,24 @@ impl QlConfig {
         match key {
             "lr" => self.lr = parse::f64_in(key, value, 0.0, 1.0)?,
             "epsilon" => self.epsilon = parse::f64_in(key, value, 0.0, 1.0)?,
-            "anneal" => self.anneal = parse::bool(key, value)?,
+            "epsilon_decay" => self.epsilon_decay = Decay::parse(key, value)?,
+            "lr_decay" => {
+                self.lr_decay = match Decay::parse(key, value)? {
+                    Decay::Compound => {
+                        return Err(SetError::BadValue {
+                            key: key.into(),
+                            value: value.into(),
+                            expected: "linear or constant".into(),
+                        })
+                    }
+                    d => d,
+                }
+            }
+            // Both at once: linear (true) or constant (false).
+            "anneal" => {
+                let d = if parse::bool(key, value)? { Decay::Linear } else { Decay::Constant };
+                (self.epsilon_decay, self.lr_decay) = (d, d);
+            }
             "gamma" => self.gamma = parse::f64_in(key, value, 0.0, 1.0)?,
             "q_init" => self.q_init = parse::f64_in(key, value, -1e6, 1e6)?,
             "n_envs" => self.n_envs = parse::usize_in(key, value, 1, 100_000)?,
@@ -66,15 +89,34 @@ impl QlConfig {
     }
 }
 
-/// Axis action `k` in dimension `dim`: `+e_{k/2}` for even `k`, `−e_{k/2}` for odd.
-pub fn axis_action(k: usize, dim: usize, out: &mut [f64]) {
-    out[..dim].fill(0.0);
-    out[k / 2] = if k.is_multiple_of(2) { 1.0 } else { -1.0 };
+/// How ε or α goes from its initial value towards 0 over the budget of `E` episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Decay {
+    /// `x₀ (1 − e/E)` during episode `e` (the paper's "annealed to 0").
+    Linear,
+    /// Multiplied by `1 − e/(E − 1)` at every decision of episode `e`, as
+    /// the authors' released code does for ε: ε is below 10⁻³ after a few
+    /// hundred episodes, so exploration comes from the optimistic start and
+    /// random tie-breaks.
+    Compound,
+    /// `x₀` throughout (the authors' α).
+    Constant,
 }
 
-/// The greedy action of row `q` (ties to the first, for a deterministic policy).
-pub fn argmax(q: &[f64]) -> usize {
-    q.iter().enumerate().fold(0, |best, (k, &v)| if v > q[best] { k } else { best })
+impl Decay {
+    fn parse(key: &str, value: &str) -> Result<Self, SetError> {
+        match value.trim().to_ascii_lowercase().as_str() {
+            "linear" => Ok(Decay::Linear),
+            "compound" => Ok(Decay::Compound),
+            "constant" => Ok(Decay::Constant),
+            _ => Err(SetError::BadValue {
+                key: key.into(),
+                value: value.into(),
+                expected: "linear, compound or constant".into(),
+            }),
+        }
+    }
 }
 
 /// The part of a Q-learner that a checkpoint keeps.
@@ -85,6 +127,9 @@ struct Saved {
     rng: Rng,
     episodes_done: u64,
     env: VecEnvState,
+    /// The running ε of [`Decay::Compound`].
+    #[serde(default)]
+    epsilon_now: Option<f64>,
 }
 
 pub struct QlLearner {
@@ -97,6 +142,8 @@ pub struct QlLearner {
     rng: Rng,
     episodes_done: u64,
     budget: u64,
+    /// The running ε of [`Decay::Compound`] (the initial ε otherwise).
+    epsilon_now: f64,
     obs: Vec<f64>,
     states: Vec<usize>,
     act_idx: Vec<usize>,
@@ -114,7 +161,8 @@ impl QlLearner {
         let n_actions = 2 * env.config.dim();
         let q = vec![cfg.q_init; n_states * n_actions];
         let venv = env.vec_env(cfg.n_envs, AutoReset::On, seed);
-        Self::assemble(cfg, venv, cuts, q, rng::stream(seed, rng::purpose::POLICY), 0, budget)
+        let eps = cfg.epsilon;
+        Self::assemble(cfg, venv, cuts, q, rng::stream(seed, rng::purpose::POLICY), 0, eps, budget)
     }
 
     fn assemble(
@@ -124,6 +172,7 @@ impl QlLearner {
         q: Vec<f64>,
         rng: Rng,
         episodes_done: u64,
+        epsilon_now: f64,
         budget: u64,
     ) -> Self {
         let (n, od, dim) = (venv.n_envs(), venv.obs_dim(), venv.act_dim());
@@ -134,6 +183,7 @@ impl QlLearner {
             q,
             rng,
             episodes_done,
+            epsilon_now,
             budget,
             obs: vec![0.0; n * od],
             states: vec![0; n],
@@ -159,7 +209,8 @@ impl QlLearner {
             return Err("checkpoint of another number of agents".into());
         }
         venv.restore(&s.env);
-        let me = Self::assemble(cfg, venv, s.cuts, s.q, s.rng, s.episodes_done, budget);
+        let eps = s.epsilon_now.unwrap_or(cfg.epsilon);
+        let me = Self::assemble(cfg, venv, s.cuts, s.q, s.rng, s.episodes_done, eps, budget);
         if me.q.len() != 3usize.pow(me.cuts.len() as u32) * me.n_actions {
             return Err("Q-table of the wrong size".into());
         }
@@ -173,6 +224,7 @@ impl QlLearner {
             rng: self.rng.clone(),
             episodes_done: self.episodes_done,
             env: self.venv.state(),
+            epsilon_now: Some(self.epsilon_now),
         };
         serde_json::to_value(s).expect("serialising a Q-learner")
     }
@@ -181,13 +233,29 @@ impl QlLearner {
         Agent::Table { cuts: self.cuts.clone(), q: self.q.clone(), n_actions: self.n_actions }
     }
 
-    /// Linear decay from 1 to 0 over the budget (or 1 without annealing).
-    fn schedule(&self) -> f64 {
-        if self.cfg.anneal {
-            (1.0 - self.episodes_done as f64 / self.budget as f64).max(0.0)
-        } else {
-            1.0
-        }
+    /// `1 − e/E`: the linear schedule's fraction during episode `e`.
+    fn linear(&self) -> f64 {
+        (1.0 - self.episodes_done as f64 / self.budget as f64).max(0.0)
+    }
+
+    /// ε and α for the next decision.
+    fn rates(&mut self) -> (f64, f64) {
+        let eps = match self.cfg.epsilon_decay {
+            Decay::Linear => self.cfg.epsilon * self.linear(),
+            Decay::Constant => self.cfg.epsilon,
+            Decay::Compound => {
+                let e = self.episodes_done as f64;
+                let frac = if self.budget > 1 { (1.0 - e / (self.budget - 1) as f64).max(0.0) } else { 1.0 };
+                self.epsilon_now *= frac;
+                self.epsilon_now
+            }
+        };
+        let lr = match self.cfg.lr_decay {
+            Decay::Linear => self.cfg.lr * self.linear(),
+            // `lr_decay` refuses compound.
+            Decay::Constant | Decay::Compound => self.cfg.lr,
+        };
+        (eps, lr)
     }
 
     /// One decision for every agent, then one Q update per agent, in order.
@@ -195,8 +263,7 @@ impl QlLearner {
         let od = self.venv.obs_dim();
         let na = self.n_actions;
         self.venv.observe(&mut self.obs);
-        let frac = self.schedule();
-        let (eps, lr) = (self.cfg.epsilon * frac, self.cfg.lr * frac);
+        let (eps, lr) = self.rates();
         for (i, row) in self.obs.chunks_exact(od).enumerate() {
             let s = tercile_state(&self.cuts, row);
             self.states[i] = s;
@@ -234,5 +301,38 @@ impl QlLearner {
                 self.episodes_done += 1;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::EnvConfig;
+
+    #[test]
+    fn compound_epsilon_is_the_authors_running_product() {
+        let env = Environment::analytic(EnvConfig::preset(EnvName::Tgv)).unwrap();
+        let mut cfg = QlConfig::preset(EnvName::Tgv);
+        cfg.set("norm_samples", "500").unwrap();
+        cfg.set("epsilon_decay", "compound").unwrap();
+        cfg.set("lr_decay", "constant").unwrap();
+        let budget = 2000;
+        let mut l = QlLearner::new(cfg, &env, 0, budget);
+        let mut finished = Vec::new();
+        let mut want = 0.1f64;
+        while l.episodes_done < 60 {
+            // ε is multiplied by 1 − e/(E − 1) at each decision of episode e.
+            want *= 1.0 - l.episodes_done as f64 / (budget - 1) as f64;
+            l.step(&mut finished);
+            assert_eq!(l.epsilon_now, want);
+        }
+        // After 60 of 2000 episodes of 40 decisions: 0.1 Π (1 − k/1999)^40 ≈ 0.1 e^{−40·60²/(2·1999)}.
+        assert!(want < 1e-16 && want > 0.0, "{want}");
+        // α stays 0.8, and a checkpoint carries the running ε.
+        assert_eq!(l.rates().1, 0.8);
+        let back = QlLearner::restore(l.cfg.clone(), &env, 0, budget, l.save()).unwrap();
+        assert_eq!(back.epsilon_now, l.epsilon_now);
+        let e = QlConfig::preset(EnvName::Tgv).set("lr_decay", "compound").unwrap_err().to_string();
+        assert!(e.contains("linear or constant"), "{e}");
     }
 }

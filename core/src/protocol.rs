@@ -1,0 +1,229 @@
+//! Protocols: how many seeds, how many episodes and which best-agent rule
+//! each (environment, algorithm) cell of Table 3 gets, and what that costs.
+//!
+//! - `quick`: 3 seeds at [`quick_episodes`], for a first look in minutes;
+//! - `default`: 5 seeds at [`default_episodes`], the budgets at which PPO
+//!   already reaches the paper's scores here;
+//! - `paper`: the paper's own protocol — 10 seeds × 10⁶ episodes per cell,
+//!   the best agent by periodic deterministic evaluation on training-split
+//!   episodes ([`BestRule::EvalPeak`]), judged on 4000 deterministic episodes
+//!   (TURB: on the test split).
+//!
+//! [`cpu_hours`] projects a plan's cost from the learners' measured
+//! throughput ([`decisions_per_cpu_second`]).
+
+use std::fmt;
+use std::str::FromStr;
+
+use crate::algo::Algo;
+use crate::env::EnvName;
+use crate::spec::{default_episodes, quick_episodes, BestRule, TrainSpec, Variant, DEFAULT_EVAL_EPISODES};
+
+/// A named protocol.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Protocol {
+    Quick,
+    #[default]
+    Default,
+    Paper,
+}
+
+impl Protocol {
+    pub const ALL: [Protocol; 3] = [Protocol::Quick, Protocol::Default, Protocol::Paper];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Protocol::Quick => "quick",
+            Protocol::Default => "default",
+            Protocol::Paper => "paper",
+        }
+    }
+
+    /// Seeds per cell (seeds `0..n`).
+    pub fn seeds(self) -> u32 {
+        match self {
+            Protocol::Quick => 3,
+            Protocol::Default => 5,
+            Protocol::Paper => 10,
+        }
+    }
+
+    /// Training episodes per seed of `(algo, env)`.
+    pub fn episodes(self, algo: Algo, env: EnvName) -> u64 {
+        match self {
+            Protocol::Quick => quick_episodes(algo, env),
+            Protocol::Default => default_episodes(algo, env),
+            Protocol::Paper => PAPER_EPISODES,
+        }
+    }
+
+    /// The best-agent rule of every run.
+    pub fn best(self) -> BestRule {
+        match self {
+            Protocol::Quick | Protocol::Default => BestRule::CurvePeak,
+            Protocol::Paper => BestRule::EvalPeak { every: BestRule::EVAL_EVERY, episodes: BestRule::EVAL_EPISODES },
+        }
+    }
+
+    /// Episodes of the final deterministic evaluation of each best agent.
+    pub fn eval_episodes(self) -> usize {
+        DEFAULT_EVAL_EPISODES
+    }
+
+    /// Every cell of Table 3's learned columns under this protocol.
+    pub fn grid(self) -> Vec<Cell> {
+        let mut cells = Vec::new();
+        for env in EnvName::ALL {
+            for algo in Algo::ALL {
+                cells.push(self.cell(algo, env, Variant::Paper));
+            }
+        }
+        cells
+    }
+
+    /// One cell under this protocol.
+    pub fn cell(self, algo: Algo, env: EnvName, variant: Variant) -> Cell {
+        Cell { algo, env, variant, seeds: self.seeds(), episodes: self.episodes(algo, env), best: self.best() }
+    }
+}
+
+impl fmt::Display for Protocol {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Protocol {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "quick" => Ok(Protocol::Quick),
+            "default" => Ok(Protocol::Default),
+            "paper" => Ok(Protocol::Paper),
+            _ => Err(format!("unknown protocol {s:?} (expected quick, default or paper)")),
+        }
+    }
+}
+
+/// The paper's budget: 10⁶ episodes per seed.
+pub const PAPER_EPISODES: u64 = 1_000_000;
+
+/// One (environment, algorithm) cell of a plan: seeds `0..seeds` of the same spec.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Cell {
+    pub algo: Algo,
+    pub env: EnvName,
+    pub variant: Variant,
+    pub seeds: u32,
+    pub episodes: u64,
+    pub best: BestRule,
+}
+
+impl Cell {
+    /// The spec of seed `seed` of this cell.
+    pub fn spec(&self, seed: u64) -> TrainSpec {
+        TrainSpec {
+            variant: self.variant,
+            best: Some(self.best),
+            ..TrainSpec::new(self.algo, self.env, seed, Some(self.episodes))
+        }
+    }
+
+    /// Projected CPU-hours of all its seeds (training, periodic evaluations
+    /// and the final evaluation), from [`decisions_per_cpu_second`].
+    pub fn cpu_hours(&self) -> f64 {
+        self.seeds as f64 * cpu_hours(&self.spec(0), DEFAULT_EVAL_EPISODES)
+    }
+}
+
+/// Decisions per CPU-second of one learner on its preset, training
+/// (rollout and updates, one thread), and of the deterministic evaluator,
+/// as measured on the project machine by `cargo bench -p rlflow-core --bench
+/// learn_bench` (BENCHMARKS.md, "Learning", records the run these come from).
+pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
+    match (algo, env) {
+        (Some(Algo::Ppo), EnvName::Tgv) => 57_000.0,
+        (Some(Algo::Ppo), EnvName::Abc) => 32_000.0,
+        (Some(Algo::Ppo), EnvName::Turb) => 32_000.0,
+        (Some(Algo::A2c), _) => 13_000.0,
+        (Some(Algo::Ql), EnvName::Tgv) => 200_000.0,
+        (Some(Algo::Ql), EnvName::Abc) => 500_000.0,
+        (Some(Algo::Ql), EnvName::Turb) => 250_000.0,
+        // The evaluator: the deterministic policy and the flow, no learning.
+        (None, EnvName::Tgv) => 220_000.0,
+        (None, EnvName::Abc) => 1_000_000.0,
+        (None, EnvName::Turb) => 250_000.0,
+    }
+}
+
+/// Projected CPU-hours of one run of `spec` followed by an evaluation of
+/// `eval_episodes` episodes: its decisions (with the spec's own decision
+/// interval) over the measured throughput, plus its periodic evaluations.
+/// A spec that does not resolve costs nothing (it would be refused).
+pub fn cpu_hours(spec: &TrainSpec, eval_episodes: usize) -> f64 {
+    let Ok(r) = spec.resolve() else { return 0.0 };
+    let decisions = r.env.decisions as f64;
+    // The figures are per decision of the preset (and for its numbers of
+    // agents); a coarser decision interval than the preset's costs its extra
+    // substeps of flow on top.
+    let preset = crate::env::EnvConfig::preset(spec.env);
+    let substeps_ratio = r.env.substeps() as f64 * decisions / (preset.substeps() as f64 * preset.decisions as f64);
+    let learner = decisions_per_cpu_second(Some(spec.algo), spec.env);
+    let eval = decisions_per_cpu_second(None, spec.env);
+    let train_s = r.budget as f64 * decisions / learner * substeps_ratio.max(1.0);
+    let periodic = match r.best {
+        BestRule::EvalPeak { every, episodes } => (r.budget / every) as f64 * episodes as f64,
+        _ => 0.0,
+    };
+    let eval_s = (eval_episodes as f64 + periodic) * decisions / eval;
+    (train_s + eval_s) / 3600.0
+}
+
+/// The whole plan's projected CPU-hours.
+pub fn plan_cpu_hours(cells: &[Cell]) -> f64 {
+    cells.iter().map(Cell::cpu_hours).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_paper_protocol_is_ninety_runs_of_a_million_episodes() {
+        let grid = Protocol::Paper.grid();
+        assert_eq!(grid.len(), 9);
+        assert!(grid.iter().all(|c| c.seeds == 10 && c.episodes == 1_000_000));
+        assert_eq!(grid.iter().map(|c| c.seeds).sum::<u32>(), 90);
+        assert!(grid.iter().all(|c| matches!(c.best, BestRule::EvalPeak { .. })));
+        for c in &grid {
+            c.spec(9).resolve().unwrap();
+        }
+    }
+
+    #[test]
+    fn protocols_parse_and_differ() {
+        for p in Protocol::ALL {
+            assert_eq!(p.as_str().parse::<Protocol>().unwrap(), p);
+        }
+        let e = "full".parse::<Protocol>().unwrap_err();
+        assert!(e.contains("\"full\"") && e.contains("quick, default or paper"), "{e}");
+        assert_eq!(Protocol::Quick.episodes(Algo::Ppo, EnvName::Tgv), quick_episodes(Algo::Ppo, EnvName::Tgv));
+        assert_eq!(Protocol::Default.seeds(), 5);
+    }
+
+    #[test]
+    fn cost_grows_with_the_budget_and_the_decisions() {
+        let base = TrainSpec::new(Algo::Ppo, EnvName::Tgv, 0, Some(1000));
+        let double = TrainSpec::new(Algo::Ppo, EnvName::Tgv, 0, Some(2000));
+        let (a, b) = (cpu_hours(&base, 0), cpu_hours(&double, 0));
+        assert!(a > 0.0 && (b / a - 2.0).abs() < 1e-12, "{a} {b}");
+        // A decision every 0.1 in TGV: ten times the decisions, the same flow.
+        let fine = TrainSpec { overrides: vec![("decision_interval".into(), "0.1".into())], ..base.clone() };
+        assert!((cpu_hours(&fine, 0) / a - 10.0).abs() < 1e-9);
+        // Periodic evaluations cost on top.
+        let ev = TrainSpec { best: Some(BestRule::EvalPeak { every: 100, episodes: 100 }), ..base.clone() };
+        assert!(cpu_hours(&ev, 0) > a);
+        assert!(plan_cpu_hours(&Protocol::Paper.grid()) > plan_cpu_hours(&Protocol::Quick.grid()));
+    }
+}

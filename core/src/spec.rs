@@ -1,0 +1,452 @@
+//! What a training run is: the request a user makes, the one place where it
+//! is resolved into typed configs, and the one set of defaults and limits.
+//!
+//! A [`TrainSpec`] is what crosses the system (CLI flags, a REST body, a
+//! stored job): names, a seed, a budget and `KEY=VALUE` overrides.
+//! [`TrainSpec::resolve`] turns it, once, into a [`ResolvedSpec`] — the
+//! environment's and the algorithm's configs with every override applied and
+//! checked, the budget, the best-agent rule — and everything that runs a job
+//! takes that. Bad input is refused here with a message that names the bad
+//! value and what is allowed; nothing downstream parses a string again.
+//!
+//! The constants below are the project's defaults and limits; every binary
+//! refers to them rather than writing its own.
+
+use std::fmt;
+use std::str::FromStr;
+
+use crate::algo::{Algo, AlgoConfig, SetError};
+use crate::env::{EnvConfig, EnvName, Split};
+
+/// Largest training budget a spec may ask for: 10⁹ episodes, a thousand
+/// times the paper's 10⁶.
+pub const MAX_EPISODES: u64 = 1_000_000_000;
+/// Most seeds in one experiment.
+pub const MAX_SEEDS: u32 = 100;
+/// Largest seed value (seeds are stored as SQLite integers, which are signed).
+pub const MAX_SEED: u64 = i64::MAX as u64;
+/// Most episodes of one evaluation (the paper's Table 3 uses a few thousand).
+pub const MAX_EVAL_EPISODES: usize = 10_000_000;
+
+/// Default episodes between two points of the learning curve.
+pub const DEFAULT_CURVE_EVERY: u64 = 100;
+/// Default episodes between two checkpoints.
+pub const DEFAULT_CHECKPOINT_EVERY: u64 = 5000;
+/// Default episodes of the final deterministic evaluation (the paper's Table 3).
+pub const DEFAULT_EVAL_EPISODES: usize = 4000;
+
+/// Window of the learning curve's moving average (the paper's Fig. 4).
+pub const CURVE_WINDOW: usize = 1000;
+
+/// Environment keys a training override may change (`split` is not one:
+/// training always uses the train split and is judged on the test split).
+pub const TRAIN_ENV_KEYS: &[&str] = &["v", "speed", "dt", "decision_interval", "decisions", "observable"];
+
+/// Whose hyperparameters a run starts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Variant {
+    /// The paper's text and tables (the default, and Table 3's).
+    #[default]
+    Paper,
+    /// What the authors' released code did where it departs from the text
+    /// (see [`Variant::overrides`]); defined only for the cells where it does.
+    Authors,
+}
+
+impl Variant {
+    pub const ALL: [Variant; 2] = [Variant::Paper, Variant::Authors];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Variant::Paper => "paper",
+            Variant::Authors => "authors",
+        }
+    }
+
+    /// The overrides that make this variant of `(algo, env)` out of the
+    /// paper's preset, and the best-agent rule it implies (`None`: the
+    /// paper's). `Err` names the cells where the variant exists.
+    ///
+    /// The authors' released code (public repository C0PEP0D/RLfl0w) differs
+    /// from the paper's text in these configurable ways:
+    /// - Q-learning: ε is multiplied by `1 − e/(E−1)` at every step of
+    ///   episode `e` (so it is ≈ 0 after a few hundred episodes) and the
+    ///   learning rate is never annealed;
+    /// - A2C in TURB decides every 0.1 (50 decisions of 10 substeps);
+    /// - PPO in TURB runs 1000 environments of 100 steps with γ = 0.999 and
+    ///   keeps the final, fully annealed agent.
+    pub fn overrides(
+        self,
+        algo: Algo,
+        env: EnvName,
+    ) -> Result<(&'static [(&'static str, &'static str)], Option<BestRule>), String> {
+        match (self, algo, env) {
+            (Variant::Paper, _, _) => Ok((&[], None)),
+            (Variant::Authors, Algo::Ql, _) => Ok((&[("epsilon_decay", "compound"), ("lr_decay", "constant")], None)),
+            // The decision interval keeps the episode's duration: 50 decisions.
+            (Variant::Authors, Algo::A2c, EnvName::Turb) => Ok((&[("decision_interval", "0.1")], None)),
+            (Variant::Authors, Algo::Ppo, EnvName::Turb) => {
+                Ok((&[("n_envs", "1000"), ("rollout", "100"), ("gamma", "0.999")], Some(BestRule::Final)))
+            }
+            (Variant::Authors, _, _) => Err(format!(
+                "no authors' variant of {algo} {env} (it exists for ql in every env, a2c TURB and ppo TURB)"
+            )),
+        }
+    }
+}
+
+impl fmt::Display for Variant {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Variant {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "paper" => Ok(Variant::Paper),
+            "authors" => Ok(Variant::Authors),
+            _ => Err(format!("unknown variant {s:?} (expected paper or authors)")),
+        }
+    }
+}
+
+/// Which agent of a run is "the best agent" that Table 3 evaluates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "rule", rename_all = "snake_case")]
+pub enum BestRule {
+    /// The agent at the peak of the learning curve: the 1000-episode moving
+    /// average of the (stochastic) training score. The default.
+    #[default]
+    CurvePeak,
+    /// Every `every` training episodes, the current policy is evaluated
+    /// deterministically on `episodes` training-split episodes (the same
+    /// starts each time); the agent with the best such score is kept. This is
+    /// the paper's "highest performance at any point during training" read
+    /// with its own deterministic measure.
+    EvalPeak { every: u64, episodes: usize },
+    /// The agent at the end of training (the authors' TURB PPO).
+    Final,
+}
+
+impl BestRule {
+    /// Default period and size of [`BestRule::EvalPeak`]'s evaluations.
+    pub const EVAL_EVERY: u64 = 10_000;
+    pub const EVAL_EPISODES: usize = 500;
+
+    /// Check the numbers of the rule.
+    pub fn validate(&self) -> Result<(), String> {
+        if let BestRule::EvalPeak { every, episodes } = *self {
+            if !(1..=MAX_EPISODES).contains(&every) {
+                return Err(format!("invalid eval_peak period {every} (expected an integer in [1, {MAX_EPISODES}])"));
+            }
+            if !(1..=100_000).contains(&episodes) {
+                return Err(format!("invalid eval_peak episodes {episodes} (expected an integer in [1, 100000])"));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl fmt::Display for BestRule {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            BestRule::CurvePeak => f.write_str("curve_peak"),
+            BestRule::EvalPeak { every, episodes } => write!(f, "eval_peak:{every}:{episodes}"),
+            BestRule::Final => f.write_str("final"),
+        }
+    }
+}
+
+impl FromStr for BestRule {
+    type Err = String;
+    /// `curve_peak`, `final`, or `eval_peak[:EVERY[:EPISODES]]`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || {
+            format!(
+                "unknown best-agent rule {s:?} (expected curve_peak, final or eval_peak[:EVERY[:EPISODES]], e.g. eval_peak:10000:500)"
+            )
+        };
+        let t = s.trim().to_ascii_lowercase();
+        let mut parts = t.split(':');
+        let rule = match parts.next().unwrap_or("") {
+            "curve_peak" | "curve" => BestRule::CurvePeak,
+            "final" => BestRule::Final,
+            "eval_peak" | "eval" => {
+                let every = match parts.next() {
+                    Some(p) => p.parse().map_err(|_| bad())?,
+                    None => Self::EVAL_EVERY,
+                };
+                let episodes = match parts.next() {
+                    Some(p) => p.parse().map_err(|_| bad())?,
+                    None => Self::EVAL_EPISODES,
+                };
+                BestRule::EvalPeak { every, episodes }
+            }
+            _ => return Err(bad()),
+        };
+        if parts.next().is_some() || (!matches!(rule, BestRule::EvalPeak { .. }) && t.contains(':')) {
+            return Err(bad());
+        }
+        rule.validate()?;
+        Ok(rule)
+    }
+}
+
+/// One training run as asked for: (algorithm, environment, seed), its budget,
+/// overrides, variant and best-agent rule. This is what is stored and sent.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainSpec {
+    pub algo: Algo,
+    pub env: EnvName,
+    pub seed: u64,
+    /// Training budget in episodes; `None` takes [`default_episodes`].
+    pub episodes: Option<u64>,
+    /// `KEY=VALUE` overrides, in order: environment keys (`v`, `dt`, …) and
+    /// the algorithm's hyperparameters alike, applied after the variant's.
+    pub overrides: Vec<(String, String)>,
+    /// Whose hyperparameters to start from. Default: the paper's.
+    #[serde(default)]
+    pub variant: Variant,
+    /// Which agent is the result; `None` takes the variant's (the paper's
+    /// is [`BestRule::CurvePeak`]).
+    #[serde(default)]
+    pub best: Option<BestRule>,
+}
+
+impl TrainSpec {
+    /// A spec of the paper's preset with no overrides.
+    pub fn new(algo: Algo, env: EnvName, seed: u64, episodes: Option<u64>) -> Self {
+        Self { algo, env, seed, episodes, overrides: Vec::new(), variant: Variant::Paper, best: None }
+    }
+
+    /// Resolve the spec into typed configs, checking everything.
+    pub fn resolve(&self) -> Result<ResolvedSpec, String> {
+        if self.seed > MAX_SEED {
+            return Err(format!("invalid seed {} (expected an integer in [0, {MAX_SEED}])", self.seed));
+        }
+        let budget = match self.episodes {
+            None => default_episodes(self.algo, self.env),
+            Some(n) if (1..=MAX_EPISODES).contains(&n) => n,
+            Some(n) => return Err(format!("invalid episodes {n} (expected an integer in [1, {MAX_EPISODES}])")),
+        };
+        let mut env = EnvConfig::preset(self.env);
+        env.set_split(Split::Train);
+        let mut algo = AlgoConfig::preset(self.algo, self.env);
+        let (variant_overrides, variant_best) = self.variant.overrides(self.algo, self.env)?;
+        let variant_pairs = variant_overrides.iter().map(|&(k, v)| (k, v));
+        let user_pairs = self.overrides.iter().map(|(k, v)| (k.as_str(), v.as_str()));
+        for (key, value) in variant_pairs.chain(user_pairs) {
+            if key == "split" {
+                return Err("split cannot be overridden in training (it trains on the train split and is judged on the test split)".into());
+            }
+            if TRAIN_ENV_KEYS.contains(&key) {
+                env.set(key, value).map_err(|e| e.to_string())?;
+                continue;
+            }
+            match algo.set(key, value) {
+                Ok(()) => {}
+                Err(SetError::UnknownKey(k)) => {
+                    return Err(format!(
+                        "unknown key {k:?} for {} (expected one of: {}; or an env key: {})",
+                        self.algo,
+                        algo.keys().join(", "),
+                        TRAIN_ENV_KEYS.join(", ")
+                    ))
+                }
+                Err(e) => return Err(e.to_string()),
+            }
+        }
+        algo.validate()?;
+        env.validate().map_err(|e| e.to_string())?;
+        let best = self.best.or(variant_best).unwrap_or_default();
+        best.validate()?;
+        Ok(ResolvedSpec { spec: self.clone(), env, algo, budget, best })
+    }
+}
+
+/// A spec resolved: what a run actually trains.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResolvedSpec {
+    /// The spec as asked for (its identity: checkpoints belong to it).
+    pub spec: TrainSpec,
+    /// The environment, on the train split, with every override applied.
+    pub env: EnvConfig,
+    /// The algorithm's hyperparameters, with every override applied.
+    pub algo: AlgoConfig,
+    /// Training budget in episodes.
+    pub budget: u64,
+    /// Which agent is the result.
+    pub best: BestRule,
+}
+
+/// How a run reports and evaluates, independent of the science.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainOptions {
+    /// Emit a curve point every this many finished episodes. Default [`DEFAULT_CURVE_EVERY`].
+    pub curve_every: u64,
+    /// Emit a checkpoint every this many finished episodes. Default [`DEFAULT_CHECKPOINT_EVERY`].
+    pub checkpoint_every: u64,
+    /// Episodes for the final evaluation of the best agent (0: none).
+    /// Default [`DEFAULT_EVAL_EPISODES`].
+    pub eval_episodes: usize,
+    /// Also evaluate the agent every other best-agent rule would keep
+    /// (the curve peak, the final agent, and the eval peak when the spec's
+    /// rule is it), to compare rules on the same run. Default: false.
+    #[serde(default)]
+    pub compare_rules: bool,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        Self {
+            curve_every: DEFAULT_CURVE_EVERY,
+            checkpoint_every: DEFAULT_CHECKPOINT_EVERY,
+            eval_episodes: DEFAULT_EVAL_EPISODES,
+            compare_rules: false,
+        }
+    }
+}
+
+impl TrainOptions {
+    /// Check every count against its limit.
+    pub fn validate(&self) -> Result<(), String> {
+        for (name, v) in [("curve_every", self.curve_every), ("checkpoint_every", self.checkpoint_every)] {
+            if !(1..=MAX_EPISODES).contains(&v) {
+                return Err(format!("invalid {name} {v} (expected an integer in [1, {MAX_EPISODES}])"));
+            }
+        }
+        if self.eval_episodes > MAX_EVAL_EPISODES {
+            return Err(format!(
+                "invalid eval_episodes {} (expected an integer in [0, {MAX_EVAL_EPISODES}])",
+                self.eval_episodes
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The default budget of (algorithm, environment), in episodes.
+///
+/// The paper trains 10⁶ episodes and shows that PPO has converged after
+/// about 10⁵ (Fig. 4). These budgets reach the paper's PPO scores here (see
+/// BENCHMARKS.md, "Learning") at a fraction of that; QL and A2C get the same
+/// number of episodes, so the comparison between algorithms is fair. Pass
+/// `episodes` explicitly for the paper's 10⁶.
+pub fn default_episodes(algo: Algo, env: EnvName) -> u64 {
+    let _ = algo;
+    match env {
+        EnvName::Tgv => 40_000,
+        EnvName::Abc => 5_000,
+        EnvName::Turb => 10_000,
+    }
+}
+
+/// A short budget for `reproduce --quick`: a few minutes for the whole grid,
+/// long enough that PPO already stands above QL and A2C.
+pub fn quick_episodes(algo: Algo, env: EnvName) -> u64 {
+    let _ = algo;
+    match env {
+        EnvName::Tgv => 8_000,
+        EnvName::Abc => 3_000,
+        EnvName::Turb => 2_000,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(algo: Algo, env: EnvName, overrides: &[(&str, &str)]) -> TrainSpec {
+        TrainSpec {
+            overrides: overrides.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
+            ..TrainSpec::new(algo, env, 3, Some(10))
+        }
+    }
+
+    #[test]
+    fn bad_specs_are_refused_with_what_is_allowed() {
+        let check = |s: TrainSpec, want: &[&str]| {
+            let e = s.resolve().unwrap_err();
+            for w in want {
+                assert!(e.contains(w), "{e:?} should mention {w:?}");
+            }
+        };
+        let tgv = EnvName::Tgv;
+        check(spec(Algo::Ppo, tgv, &[("clipp", "0.2")]), &["\"clipp\"", "clip", "gae_lambda", "decision_interval"]);
+        check(spec(Algo::Ppo, tgv, &[("clip", "-1")]), &["\"-1\"", "clip", "expected"]);
+        check(spec(Algo::Ppo, tgv, &[("gamma", "1.5")]), &["\"1.5\"", "[0, 1]"]);
+        check(spec(Algo::Ql, tgv, &[("v", "fast")]), &["\"fast\"", "v"]);
+        check(spec(Algo::A2c, tgv, &[("split", "test")]), &["split"]);
+        check(TrainSpec::new(Algo::Ppo, tgv, 0, Some(0)), &["0", "expected"]);
+        check(TrainSpec::new(Algo::Ppo, tgv, 0, Some(MAX_EPISODES + 1)), &["1000000001", "expected"]);
+        check(TrainSpec::new(Algo::Ppo, tgv, u64::MAX, None), &["seed", "expected"]);
+        check(spec(Algo::Ppo, tgv, &[("minibatches", "2000")]), &["minibatches", "2000"]);
+        let mut authors = spec(Algo::Ppo, tgv, &[]);
+        authors.variant = Variant::Authors;
+        check(authors, &["authors", "ppo TGV", "ppo TURB"]);
+        spec(Algo::Ppo, tgv, &[("clip", "0.2"), ("decision_interval", "0.5"), ("head", "natural")]).resolve().unwrap();
+        TrainSpec::new(Algo::Ppo, tgv, 0, None).resolve().unwrap();
+    }
+
+    #[test]
+    fn overrides_apply_in_order_after_the_variant() {
+        let r = spec(Algo::Ppo, EnvName::Tgv, &[("gamma", "0.9"), ("gamma", "0.95"), ("decisions", "20")])
+            .resolve()
+            .unwrap();
+        let AlgoConfig::Ppo(p) = &r.algo else { unreachable!() };
+        assert_eq!((p.gamma, r.env.decisions, r.env.split), (0.95, 20, Split::Train));
+        assert_eq!((r.budget, r.best), (10, BestRule::CurvePeak));
+
+        let mut s = TrainSpec::new(Algo::Ppo, EnvName::Turb, 0, None);
+        s.variant = Variant::Authors;
+        let r = s.resolve().unwrap();
+        let AlgoConfig::Ppo(p) = &r.algo else { unreachable!() };
+        assert_eq!((p.n_envs, p.rollout, p.gamma, r.best), (1000, 100, 0.999, BestRule::Final));
+        // An explicit rule beats the variant's, and a user's override beats the variant's.
+        s.best = Some(BestRule::CurvePeak);
+        s.overrides = vec![("gamma".into(), "0.99".into())];
+        let r = s.resolve().unwrap();
+        let AlgoConfig::Ppo(p) = &r.algo else { unreachable!() };
+        assert_eq!((p.gamma, r.best), (0.99, BestRule::CurvePeak));
+
+        let mut a = TrainSpec::new(Algo::A2c, EnvName::Turb, 0, None);
+        a.variant = Variant::Authors;
+        let r = a.resolve().unwrap();
+        assert_eq!((r.env.substeps(), r.env.decisions), (10, 50));
+        assert!((r.env.episode_time() - 5.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn best_rules_parse_and_print_back() {
+        for s in ["curve_peak", "final", "eval_peak:10000:500", "eval_peak:7:3"] {
+            assert_eq!(s.parse::<BestRule>().unwrap().to_string(), s);
+        }
+        assert_eq!("eval".parse::<BestRule>().unwrap(), BestRule::EvalPeak { every: 10_000, episodes: 500 });
+        for bad in ["best", "eval_peak:0", "eval_peak:10:0", "eval_peak:x", "final:3", "eval_peak:1:2:3"] {
+            let e = bad.parse::<BestRule>().unwrap_err();
+            assert!(e.contains("expected"), "{bad}: {e}");
+        }
+        let json = serde_json::to_string(&BestRule::EvalPeak { every: 5, episodes: 6 }).unwrap();
+        assert_eq!(json, r#"{"rule":"eval_peak","every":5,"episodes":6}"#);
+    }
+
+    #[test]
+    fn specs_stored_before_variants_existed_still_read() {
+        let old = r#"{"algo":"ppo","env":"TGV","seed":1,"episodes":null,"overrides":[["clip","0.2"]]}"#;
+        let s: TrainSpec = serde_json::from_str(old).unwrap();
+        assert_eq!((s.variant, s.best), (Variant::Paper, None));
+    }
+
+    #[test]
+    fn options_are_bounded() {
+        TrainOptions::default().validate().unwrap();
+        let e = TrainOptions { curve_every: 0, ..TrainOptions::default() }.validate().unwrap_err();
+        assert!(e.contains("curve_every 0") && e.contains("expected"), "{e}");
+        let e =
+            TrainOptions { eval_episodes: MAX_EVAL_EPISODES + 1, ..TrainOptions::default() }.validate().unwrap_err();
+        assert!(e.contains("eval_episodes"), "{e}");
+    }
+}
