@@ -1,10 +1,11 @@
 //! Environments from Python: a preset, keyword overrides, and TURB's dataset.
 //!
-//! [`EnvHandle`] is a validated [`EnvConfig`] joined to its flow. TURB's flow
-//! comes from the one data-directory rule of every rlflow program
-//! ([`rlflow_core::paths::data_dir`]: the `data_dir=` keyword, else
-//! `RLFLOW_DATA_DIR`, else the platform default); the dataset is generated
-//! there on first use, with progress lines, and opened once per process.
+//! [`EnvHandle`] is a validated [`EnvConfig`] joined to its flow by core's
+//! [`Environment::open`], as in every rlflow program. TURB's record comes from
+//! the one data-directory rule ([`rlflow_core::paths::data_dir`]: the
+//! `data_dir=` keyword, else `RLFLOW_DATA_DIR`, else the platform default); it
+//! is generated there on first use, with progress lines, and opened once per
+//! process.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -15,9 +16,8 @@ use std::time::Duration;
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
-use rlflow_core::dataset::DatasetError;
-use rlflow_core::env::{EnvConfig, EnvName, Environment, FlowKind, Observable};
-use rlflow_core::flow::turb::{self, TurbDatasetConfig, TurbFlow};
+use rlflow_core::env::{EnvConfig, EnvError, EnvName, Environment, FlowKind, IfMissing, Observable};
+use rlflow_core::flow::TurbFlow;
 
 /// How often a thread waiting for the dataset looks at Python's signals (Ctrl-C).
 const SIGNAL_POLL: Duration = Duration::from_millis(100);
@@ -85,33 +85,46 @@ fn lock_opened() -> PyResult<std::sync::MutexGuard<'static, HashMap<PathBuf, Tur
 
 enum Progress {
     Line(String),
-    Done(Result<TurbFlow, DatasetError>),
+    Done(Result<Environment, EnvError>),
 }
 
-/// The default TURB dataset in `dir`: from this process's cache, else opened,
-/// else generated (minutes) with each progress line passed to `progress`.
-/// The work runs on its own thread with the interpreter released; Ctrl-C
-/// interrupts the wait (a generation already under way finishes in the
-/// background and writes its file atomically).
-fn turb_flow(py: Python<'_>, dir: &Path, progress: Option<&Bound<'_, PyAny>>) -> PyResult<TurbFlow> {
+/// Why an environment could not be made: its flow's data (an `OSError`) or
+/// its configuration (a `ValueError`).
+fn open_error(e: EnvError) -> PyErr {
+    match e {
+        EnvError::FlowUnavailable(..) => PyOSError::new_err(e.to_string()),
+        _ => value_error(e),
+    }
+}
+
+/// The environment of `cfg` through core's one constructor,
+/// [`Environment::open`]. TURB's record comes from `dir`: from this
+/// process's cache, else opened, else generated (minutes) with each progress
+/// line passed to `progress`. That work runs on its own thread with the
+/// interpreter released; Ctrl-C interrupts the wait (a generation already
+/// under way finishes in the background and writes its file atomically).
+fn open_env(py: Python<'_>, cfg: EnvConfig, dir: &Path, progress: Option<&Bound<'_, PyAny>>) -> PyResult<Environment> {
+    if cfg.name != EnvName::Turb {
+        return Environment::open(cfg, dir, IfMissing::Generate, &mut |_| {}).map_err(open_error);
+    }
     let key = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
     // The lock is held only to look up and to insert, never across Python
     // calls. Two threads that miss at once both open (or generate, into
     // separate temporary files renamed into place): correct, only slower.
     if let Some(f) = lock_opened()?.get(&key) {
-        return Ok(f.clone());
+        return Environment::turb(cfg, f.clone()).map_err(open_error);
     }
     let (tx, rx) = mpsc::channel();
     let rx = Mutex::new(rx);
     let owned = dir.to_path_buf();
     std::thread::spawn(move || {
         let line_tx = tx.clone();
-        let r = turb::ensure_dataset_with(&owned, &TurbDatasetConfig::default(), &mut |line| {
+        let r = Environment::open(cfg, &owned, IfMissing::Generate, &mut |line| {
             let _ = line_tx.send(Progress::Line(line.to_string()));
         });
         let _ = tx.send(Progress::Done(r));
     });
-    let flow = loop {
+    let env = loop {
         // (A Receiver is not Sync; the Mutex only lets `detach` borrow it.)
         let next = py.detach(|| match rx.lock() {
             Ok(r) => r.recv_timeout(SIGNAL_POLL),
@@ -123,14 +136,17 @@ fn turb_flow(py: Python<'_>, dir: &Path, progress: Option<&Bound<'_, PyAny>>) ->
                     p.call1((line,))?;
                 }
             }
-            Ok(Progress::Done(r)) => break r.map_err(|e| PyOSError::new_err(e.to_string()))?,
+            Ok(Progress::Done(r)) => break r.map_err(open_error)?,
             Err(RecvTimeoutError::Timeout) => py.check_signals()?,
             Err(RecvTimeoutError::Disconnected) => {
                 return Err(PyRuntimeError::new_err("the thread opening the TURB dataset stopped without an answer"))
             }
         }
     };
-    Ok(lock_opened()?.entry(key).or_insert(flow).clone())
+    if let FlowKind::Turb(f) = &env.flow {
+        lock_opened()?.entry(key).or_insert_with(|| f.clone());
+    }
+    Ok(env)
 }
 
 #[pymethods]
@@ -148,14 +164,8 @@ impl EnvHandle {
         progress: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let cfg = env_config(name, overrides)?;
-        let env = if cfg.name == EnvName::Turb {
-            let dir = rlflow_core::paths::data_dir(data_dir.as_deref());
-            let flow = turb_flow(py, &dir, progress)?;
-            Environment::turb(cfg, flow).map_err(value_error)?
-        } else {
-            Environment::analytic(cfg).map_err(value_error)?
-        };
-        Ok(Self { env })
+        let dir = rlflow_core::paths::data_dir(data_dir.as_deref());
+        Ok(Self { env: open_env(py, cfg, &dir, progress)? })
     }
 
     #[getter]
