@@ -42,6 +42,9 @@ pub const CURVE_WINDOW: usize = 1000;
 /// training always uses the train split and is judged on the test split).
 pub const TRAIN_ENV_KEYS: &[&str] = &["v", "speed", "dt", "decision_interval", "decisions", "observable"];
 
+/// `KEY=VALUE` overrides written into the code (a variant's).
+pub type StaticOverrides = &'static [(&'static str, &'static str)];
+
 /// Whose hyperparameters a run starts from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -76,11 +79,7 @@ impl Variant {
     /// - A2C in TURB decides every 0.1 (50 decisions of 10 substeps);
     /// - PPO in TURB runs 1000 environments of 100 steps with γ = 0.999 and
     ///   keeps the final, fully annealed agent.
-    pub fn overrides(
-        self,
-        algo: Algo,
-        env: EnvName,
-    ) -> Result<(&'static [(&'static str, &'static str)], Option<BestRule>), String> {
+    pub fn overrides(self, algo: Algo, env: EnvName) -> Result<(StaticOverrides, Option<BestRule>), String> {
         match (self, algo, env) {
             (Variant::Paper, _, _) => Ok((&[], None)),
             (Variant::Authors, Algo::Ql, _) => Ok((&[("epsilon_decay", "compound"), ("lr_decay", "constant")], None)),
