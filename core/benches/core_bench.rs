@@ -1,8 +1,12 @@
-//! Speed of the simulation core: RK4 substeps per second per core for the
-//! analytic flows, and the wall time of the paper's 4000-episode evaluation.
+//! Speed of the simulation core: decisions per second of a `VecEnv` (observe
+//! and step, one thread) at the PPO presets' agent counts and larger batches,
+//! RK4 substeps per second per core for the analytic flows, and the wall time
+//! of the paper's 4000-episode evaluation.
 //!
-//! Run with `cargo bench -p rlflow-core --bench core_bench`. Each figure is
-//! the best of a few repetitions; ratios are computed within one run.
+//! Run with `cargo bench -p rlflow-core --bench core_bench [-- SECTION]`
+//! (sections: vecenv, substeps, eval). Each figure is the best of a few
+//! repetitions; ratios are computed within one run (`bench/env_compare.sh`
+//! runs this binary built at two commits, alternately).
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -12,6 +16,28 @@ use rlflow_core::eval::{evaluate, EvalConfig};
 use rlflow_core::flow::{Abc, Flow, Gradient, Tgv};
 use rlflow_core::policy::Surfing;
 use rlflow_core::vecenv::{AutoReset, StepOutput, VecEnv, VecEnvironment};
+
+/// Decisions per second of `n` agents of `env` on one thread: observe, then
+/// step with fixed pseudo-random directions, as a learner's rollout does
+/// (without the networks). About `budget` decisions per repetition.
+fn decisions_per_s(env: &Environment, n: usize, budget: usize) -> f64 {
+    let mut venv = env.vec_env(n, AutoReset::On, 1);
+    let (od, ad) = (venv.obs_dim(), venv.act_dim());
+    let mut obs = vec![0.0; n * od];
+    let act: Vec<f64> = (0..n * ad).map(|k| ((k * 7919) as f64).sin()).collect();
+    let mut out = StepOutput::default();
+    let steps = (budget / n).max(1);
+    let secs = best_of(3, || {
+        let t = Instant::now();
+        for _ in 0..steps {
+            venv.observe(&mut obs);
+            venv.step(black_box(&act), &mut out);
+        }
+        black_box(&obs);
+        t.elapsed().as_secs_f64()
+    });
+    (n * steps) as f64 / secs
+}
 
 /// TGV through libm's sin/cos: what the fast kernel is measured against.
 #[derive(Clone)]
@@ -56,25 +82,50 @@ fn main() {
     if !std::env::args().any(|a| a == "--bench") {
         let tgv = EnvConfig::preset(EnvName::Tgv);
         assert!(substeps_per_s::<2, _>(&tgv, Tgv::default(), 8, 1) > 0.0);
+        assert!(decisions_per_s(&Environment::analytic(tgv).unwrap(), 8, 8) > 0.0);
         println!("core_bench: smoke run only (use cargo bench for figures)");
         return;
     }
+    let only: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let run = |section: &str| only.is_empty() || only.iter().any(|o| section.contains(o.as_str()));
     let tgv_cfg = EnvConfig::preset(EnvName::Tgv);
     let abc_cfg = EnvConfig::preset(EnvName::Abc);
-    let n = 1024;
 
-    let tgv_fast = substeps_per_s::<2, _>(&tgv_cfg, Tgv::default(), n, 10);
-    let tgv_libm = substeps_per_s::<2, _>(&tgv_cfg, TgvLibm(Tgv::default()), n, 10);
-    let abc = substeps_per_s::<3, _>(&abc_cfg, Abc::default(), n, 100);
-    println!("RK4 substeps per second, one core, {n} agents per batch:");
-    println!("  TGV (fast sin/cos)  {:>8.2} M/s", tgv_fast / 1e6);
-    println!("  TGV (libm sin/cos)  {:>8.2} M/s   fast/libm = {:.2}", tgv_libm / 1e6, tgv_fast / tgv_libm);
-    println!("  ABC (fast sin/cos)  {:>8.2} M/s", abc / 1e6);
+    if run("vecenv") {
+        println!("VecEnv decisions per second, one thread (observe + step; PPO preset agent count first):");
+        for (name, cfg, budget, counts) in
+            [("TGV", &tgv_cfg, 20_000, [100, 64, 256, 1024]), ("ABC", &abc_cfg, 200_000, [10, 64, 256, 1024])]
+        {
+            let env = Environment::analytic(cfg.clone()).unwrap();
+            for n in counts {
+                let rate = decisions_per_s(&env, n, budget);
+                println!(
+                    "  vecenv {name:<4} n={n:<5} {:>10.0} decisions/s  {:>7.1} ns/decision  {:>7.2} M substeps/s",
+                    rate,
+                    1e9 / rate,
+                    rate * cfg.substeps() as f64 / 1e6
+                );
+            }
+        }
+    }
+    if run("substeps") {
+        let n = 1024;
+        let tgv_fast = substeps_per_s::<2, _>(&tgv_cfg, Tgv::default(), n, 10);
+        let tgv_libm = substeps_per_s::<2, _>(&tgv_cfg, TgvLibm(Tgv::default()), n, 10);
+        let abc = substeps_per_s::<3, _>(&abc_cfg, Abc::default(), n, 100);
+        println!("RK4 substeps per second, one core, {n} agents per batch (step only):");
+        println!("  TGV (fast sin/cos)  {:>8.2} M/s", tgv_fast / 1e6);
+        println!("  TGV (libm sin/cos)  {:>8.2} M/s   fast/libm = {:.2}", tgv_libm / 1e6, tgv_fast / tgv_libm);
+        println!("  ABC (fast sin/cos)  {:>8.2} M/s", abc / 1e6);
+    }
+    if !run("eval") {
+        return;
+    }
 
     let env = Environment::analytic(tgv_cfg.clone()).unwrap();
     let surf = Surfing::new(2.0, tgv_cfg.observable, 2).unwrap();
     let cfg = EvalConfig { episodes: 4000, seed: 0, ..EvalConfig::default() };
-    let run = |threads: usize| {
+    let timed = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         let mut mean = 0.0;
         let secs = best_of(3, || {
@@ -84,8 +135,8 @@ fn main() {
         });
         (secs, mean)
     };
-    let (one, m1) = run(1);
-    let (two, m2) = run(2);
+    let (one, m1) = timed(1);
+    let (two, m2) = timed(2);
     assert_eq!(m1, m2, "thread count changed the result");
     println!("4000 TGV surfing episodes (τ = 2, 40 decisions × 100 substeps), Z/(vT) = {m1:.4}:");
     println!("  1 thread   {one:>6.3} s");

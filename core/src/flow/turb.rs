@@ -204,6 +204,79 @@ pub fn generate(
     })
 }
 
+/// Write a synthetic record of `frames` frames of `ψ` at `grid²` points: a
+/// sum of a few dozen travelling Fourier modes with a `|k|⁻³` amplitude
+/// spectrum, drawn from `seed`. It is not turbulence, but it is smooth,
+/// multi-scale and unsteady, so interpolating it exercises every stencil
+/// read and weight that the real record does, at the size a test or a
+/// benchmark chooses (a 256² frame is the real record's; a few hundred frames
+/// touch as many distinct cache lines per decision). Pure IEEE arithmetic
+/// (the branch-free `sin_cos`), so the file is the same on every machine.
+pub fn write_synthetic(path: &Path, grid: usize, frames: usize, seed: u64) -> Result<String, DatasetError> {
+    use crate::fastmath::sin_cos;
+    if grid < STENCIL || frames < 2 {
+        return Err(DatasetError::Generate(format!(
+            "a {grid}² record of {frames} frames: need grid ≥ {STENCIL} and ≥ 2 frames"
+        )));
+    }
+    let frame_dt = crate::env::TURB_FRAME_DT;
+    let mut r = rng::stream(seed, rng::purpose::FLOW + 3);
+    // (kx, kz, amplitude, phase, angular frequency)
+    let modes: Vec<(f64, f64, f64, f64, f64)> = (0..32)
+        .map(|_| {
+            let kx = r.random_range(-8i32..=8) as f64;
+            let kz = r.random_range(1i32..=8) as f64;
+            let k = (kx * kx + kz * kz).sqrt();
+            (kx, kz, k.powi(-3), r.random::<f64>() * PERIOD, (r.random::<f64>() - 0.5) * 20.0)
+        })
+        .collect();
+    let step = PERIOD / grid as f64;
+    let mut w = Writer::create(path, grid * grid)?;
+    let mut frame = vec![0f32; grid * grid];
+    let (mut cx, mut sx, mut cz, mut sz) = (vec![0.0; grid], vec![0.0; grid], vec![0.0; grid], vec![0.0; grid]);
+    let mut acc = vec![0.0f64; grid * grid];
+    for f in 0..frames {
+        acc.iter_mut().for_each(|a| *a = 0.0);
+        let t = f as f64 * frame_dt;
+        for &(kx, kz, amp, phase, omega) in &modes {
+            // cos(kx x + kz z + φ + ωt) = cos(a) cos(b) − sin(a) sin(b)
+            for i in 0..grid {
+                (sx[i], cx[i]) = sin_cos(kx * i as f64 * step + phase + omega * t);
+                (sz[i], cz[i]) = sin_cos(kz * i as f64 * step);
+            }
+            for j in 0..grid {
+                for i in 0..grid {
+                    acc[j * grid + i] += amp * (cx[i] * cz[j] - sx[i] * sz[j]);
+                }
+            }
+        }
+        for (d, a) in frame.iter_mut().zip(&acc) {
+            *d = *a as f32;
+        }
+        w.push_frame(&frame)?;
+    }
+    let header = Header {
+        format: "rlflow-turb".into(),
+        version: FORMAT_VERSION,
+        fields: FIELDS.iter().map(|s| s.to_string()).collect(),
+        layout: format!("synthetic: 32 travelling Fourier modes, seed {seed}; same layout as the DNS record"),
+        grid,
+        frames,
+        frame_dt,
+        spinup_time: 0.0,
+        dns: DnsConfig { n: grid, ..DnsConfig::default() },
+        data_sha256: String::new(),
+        frame_u_rms: vec![1.0; frames],
+        frame_omega_rms: vec![1.0; frames],
+        spinup: vec![],
+        spectrum: vec![],
+        probes: vec![],
+        generator: format!("rlflow-core {} write_synthetic", env!("CARGO_PKG_VERSION")),
+        solver_steps: 0,
+    };
+    w.finish(header)
+}
+
 /// The default dataset in `data_dir`: opened if it is there (and refused if it
 /// is damaged), generated first if it is not.
 pub fn ensure_dataset(data_dir: &Path) -> Result<TurbFlow, DatasetError> {

@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Environment speed before and after: builds core_bench, turb_bench and
+# rlflow-cli at BASE (a commit) and at the work tree, then runs them
+# alternately, ROUNDS times, so that both sets of figures come from one run
+# on one machine state. Usage (from the repository root):
+#
+#   bench/env_compare.sh BASE [ROUNDS]
+#
+# The base's sources are exported with `git archive` into
+# target/compare/src-BASE and built with the same target directory, so only
+# the workspace crates are compiled twice. Binaries are copied to
+# target/compare/{base,new}/. Every figure is one thread except the
+# evaluator's (`rlflow-cli eval surf TGV`, 4000 episodes, 2 threads).
+set -euo pipefail
+base=${1:?usage: bench/env_compare.sh BASE [ROUNDS]}
+rounds=${2:-2}
+root=$(git rev-parse --show-toplevel)
+out=$root/target/compare
+mkdir -p "$out"
+
+# Build the benches and the CLI in $1 (a source tree) and copy them to $2.
+build() {
+    local src=$1 dest=$2
+    mkdir -p "$dest"
+    (cd "$src" && CARGO_TARGET_DIR=$root/target cargo bench -p rlflow-core --bench core_bench --bench turb_bench \
+        --no-run --message-format=json 2>/dev/null; CARGO_TARGET_DIR=$root/target cargo build --release \
+        -p rlflow-cli --message-format=json 2>/dev/null) |
+        python3 -c '
+import json, shutil, sys
+dest = sys.argv[1]
+for line in sys.stdin:
+    try:
+        m = json.loads(line)
+    except ValueError:
+        continue
+    exe = m.get("executable")
+    if m.get("reason") == "compiler-artifact" and exe:
+        name = m["target"]["name"]
+        shutil.copy(exe, f"{dest}/{name}")
+        print(f"built {name} -> {dest}/{name}")
+' "$dest"
+}
+
+rev=$(git rev-parse --short "$base")
+src=$out/src-$rev
+if [ ! -d "$src" ]; then
+    mkdir -p "$src"
+    git archive "$rev" | tar -x -C "$src"
+fi
+build "$src" "$out/base"
+build "$root" "$out/new"
+
+eval_tgv() {
+    RAYON_NUM_THREADS=2 "$1/rlflow-cli" eval surf TGV --episodes 4000 --json |
+        python3 -c 'import json,sys; d=json.load(sys.stdin); print(f"  eval surf TGV 4000 episodes, 2 threads: {d[\"wall_s\"]:.3f} s wall, mean {d[\"mean\"]}")'
+}
+
+for r in $(seq "$rounds"); do
+    for which in base new; do
+        echo "== round $r: $which ($([ $which = base ] && echo "$rev" || echo "work tree"))"
+        "$out/$which/core_bench" --bench vecenv substeps
+        "$out/$which/turb_bench" --bench synthetic record
+        eval_tgv "$out/$which"
+    done
+done
