@@ -9,8 +9,9 @@
 # The base's sources are exported with `git archive` into
 # target/compare/src-BASE and built with the same target directory, so only
 # the workspace crates are compiled twice. Binaries are copied to
-# target/compare/{base,new}/. Every figure is one thread except the
-# evaluator's (`rlflow-cli eval surf TGV`, 4000 episodes, 2 threads).
+# target/compare/{base,new}/. Every figure is one thread, per core-second of
+# that thread's CPU time, except the evaluator's (`rlflow-cli eval surf TGV`,
+# 4000 episodes, 2 threads: wall time, and the process's CPU time).
 set -euo pipefail
 base=${1:?usage: bench/env_compare.sh BASE [ROUNDS]}
 rounds=${2:-2}
@@ -51,8 +52,14 @@ build "$src" "$out/base"
 build "$root" "$out/new"
 
 eval_tgv() {
-    RAYON_NUM_THREADS=2 "$1/rlflow-cli" eval surf TGV --episodes 4000 --json |
-        python3 -c 'import json,sys; d=json.load(sys.stdin); print(f"  eval surf TGV 4000 episodes, 2 threads: {d[\"wall_s\"]:.3f} s wall, mean {d[\"mean\"]}")'
+    local tm=$out/time.txt
+    RAYON_NUM_THREADS=2 /usr/bin/time -f "%U %S" -o "$tm" "$1/rlflow-cli" eval surf TGV --episodes 4000 --json |
+        python3 -c '
+import json, sys
+d = json.load(sys.stdin)
+cpu = sum(map(float, open(sys.argv[1]).read().split()))
+print(f"  eval surf TGV 4000 episodes, 2 threads: {d[\"wall_s\"]:.3f} s wall, {cpu:.2f} s CPU (whole process), mean {d[\"mean\"]}")
+' "$tm"
 }
 
 for r in $(seq "$rounds"); do

@@ -17,7 +17,7 @@ use rlflow_core::flow::{Abc, Flow, Gradient, Tgv};
 use rlflow_core::policy::Surfing;
 use rlflow_core::vecenv::{AutoReset, StepOutput, VecEnv, VecEnvironment};
 
-/// Decisions per second of `n` agents of `env` on one thread: observe, then
+/// Decisions per core-second of `n` agents of `env` on one thread: observe, then
 /// step with fixed pseudo-random directions, as a learner's rollout does
 /// (without the networks). About `budget` decisions per repetition.
 fn decisions_per_s(env: &Environment, n: usize, budget: usize) -> f64 {
@@ -28,13 +28,13 @@ fn decisions_per_s(env: &Environment, n: usize, budget: usize) -> f64 {
     let mut out = StepOutput::default();
     let steps = (budget / n).max(1);
     let secs = best_of(3, || {
-        let t = Instant::now();
+        let t = thread_cpu_s();
         for _ in 0..steps {
             venv.observe(&mut obs);
             venv.step(black_box(&act), &mut out);
         }
         black_box(&obs);
-        t.elapsed().as_secs_f64()
+        thread_cpu_s() - t
     });
     (n * steps) as f64 / secs
 }
@@ -54,11 +54,23 @@ impl Flow<2> for TgvLibm {
     }
 }
 
+/// CPU time of this thread in seconds (`/proc/thread-self/schedstat`, in
+/// nanoseconds), so that a rate is per core-second even while other
+/// processes share the cores; the wall clock where that file is missing.
+fn thread_cpu_s() -> f64 {
+    static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|t| t.parse::<u64>().ok()))
+        .map(|ns| ns as f64 * 1e-9)
+        .unwrap_or_else(|| START.get_or_init(Instant::now).elapsed().as_secs_f64())
+}
+
 fn best_of<F: FnMut() -> f64>(reps: usize, mut f: F) -> f64 {
     (0..reps).map(|_| f()).fold(f64::INFINITY, f64::min)
 }
 
-/// Substeps per second on one thread for `n` agents over `decisions` decisions.
+/// Substeps per core-second on one thread for `n` agents over `decisions` decisions.
 fn substeps_per_s<const D: usize, F: Flow<D> + 'static>(cfg: &EnvConfig, flow: F, n: usize, decisions: usize) -> f64 {
     let mut env = VecEnv::<D, F>::new(cfg.clone(), flow, n, AutoReset::On, 1);
     let mut actions = vec![0.0; n * D];
@@ -67,11 +79,11 @@ fn substeps_per_s<const D: usize, F: Flow<D> + 'static>(cfg: &EnvConfig, flow: F
     }
     let mut out = StepOutput::default();
     let secs = best_of(3, || {
-        let t = Instant::now();
+        let t = thread_cpu_s();
         for _ in 0..decisions {
             env.step(black_box(&actions), &mut out);
         }
-        t.elapsed().as_secs_f64()
+        thread_cpu_s() - t
     });
     (n * decisions * cfg.substeps()) as f64 / secs
 }
@@ -92,7 +104,7 @@ fn main() {
     let abc_cfg = EnvConfig::preset(EnvName::Abc);
 
     if run("vecenv") {
-        println!("VecEnv decisions per second, one thread (observe + step; PPO preset agent count first):");
+        println!("VecEnv decisions per core-second (thread CPU time), one thread, observe + step; PPO preset agent count first:");
         for (name, cfg, budget, counts) in
             [("TGV", &tgv_cfg, 20_000, [100, 64, 256, 1024]), ("ABC", &abc_cfg, 200_000, [10, 64, 256, 1024])]
         {
@@ -100,7 +112,7 @@ fn main() {
             for n in counts {
                 let rate = decisions_per_s(&env, n, budget);
                 println!(
-                    "  vecenv {name:<4} n={n:<5} {:>10.0} decisions/s  {:>7.1} ns/decision  {:>7.2} M substeps/s",
+                    "  vecenv {name:<4} n={n:<5} {:>10.0} decisions/core-s  {:>7.1} ns/decision  {:>7.2} M substeps/core-s",
                     rate,
                     1e9 / rate,
                     rate * cfg.substeps() as f64 / 1e6
@@ -113,7 +125,7 @@ fn main() {
         let tgv_fast = substeps_per_s::<2, _>(&tgv_cfg, Tgv::default(), n, 10);
         let tgv_libm = substeps_per_s::<2, _>(&tgv_cfg, TgvLibm(Tgv::default()), n, 10);
         let abc = substeps_per_s::<3, _>(&abc_cfg, Abc::default(), n, 100);
-        println!("RK4 substeps per second, one core, {n} agents per batch (step only):");
+        println!("RK4 substeps per core-second (thread CPU time), {n} agents per batch (step only):");
         println!("  TGV (fast sin/cos)  {:>8.2} M/s", tgv_fast / 1e6);
         println!("  TGV (libm sin/cos)  {:>8.2} M/s   fast/libm = {:.2}", tgv_libm / 1e6, tgv_fast / tgv_libm);
         println!("  ABC (fast sin/cos)  {:>8.2} M/s", abc / 1e6);

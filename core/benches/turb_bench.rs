@@ -25,7 +25,7 @@ use rlflow_core::flow::{Flow, PERIOD};
 use rlflow_core::rng;
 use rlflow_core::vecenv::{AutoReset, StepOutput};
 
-/// Decisions per second of `n` agents of `env` on one thread (observe, then
+/// Decisions per core-second of `n` agents of `env` on one thread (observe, then
 /// one step with fixed directions), about `budget` decisions per repetition.
 fn decisions_per_s(env: &Environment, n: usize, budget: usize) -> f64 {
     let mut venv = env.vec_env(n, AutoReset::On, 3);
@@ -40,13 +40,13 @@ fn decisions_per_s(env: &Environment, n: usize, budget: usize) -> f64 {
         venv.step(&act, &mut out);
     }
     let secs = best_of(3, || {
-        let t = Instant::now();
+        let t = thread_cpu_s();
         for _ in 0..steps {
             venv.observe(&mut obs);
             venv.step(black_box(&act), &mut out);
         }
         black_box(&obs);
-        t.elapsed().as_secs_f64()
+        thread_cpu_s() - t
     });
     (n * steps) as f64 / secs
 }
@@ -54,7 +54,7 @@ fn decisions_per_s(env: &Environment, n: usize, budget: usize) -> f64 {
 fn print_vecenv(what: &str, env: &Environment) {
     for n in [10, 64, 256, 1024] {
         let rate = decisions_per_s(env, n, 100_000);
-        println!("  vecenv TURB-{what} n={n:<5} {rate:>10.0} decisions/s  {:>7.1} ns/decision", 1e9 / rate);
+        println!("  vecenv TURB-{what} n={n:<5} {rate:>10.0} decisions/core-s  {:>7.1} ns/decision", 1e9 / rate);
     }
 }
 
@@ -67,6 +67,18 @@ fn synthetic_record() -> TurbFlow {
         println!("wrote {} in {:.1} s", path.display(), t.elapsed().as_secs_f64());
     }
     TurbFlow::open(&path).unwrap()
+}
+
+/// CPU time of this thread in seconds (`/proc/thread-self/schedstat`, in
+/// nanoseconds), so that a rate is per core-second even while other
+/// processes share the cores; the wall clock where that file is missing.
+fn thread_cpu_s() -> f64 {
+    static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|t| t.parse::<u64>().ok()))
+        .map(|ns| ns as f64 * 1e-9)
+        .unwrap_or_else(|| START.get_or_init(Instant::now).elapsed().as_secs_f64())
 }
 
 fn best_of<F: FnMut() -> f64>(reps: usize, mut f: F) -> f64 {
@@ -104,7 +116,7 @@ fn main() {
         let mut cfg = EnvConfig::preset(EnvName::Turb);
         cfg.start = StartTimes { first: 0.0, last: 2.0, step: 0.01 };
         let env = Environment::turb(cfg, flow).unwrap();
-        println!("TURB VecEnv on the synthetic 256² × 701-frame record, one thread (observe + one RK4 substep):");
+        println!("TURB VecEnv on the synthetic 256² × 701-frame record, one thread (decisions per core-second, observe + one RK4 substep):");
         print_vecenv("synthetic", &env);
     }
     if !run("record") {
@@ -150,7 +162,7 @@ fn main() {
     let mut cfg = EnvConfig::preset(EnvName::Turb);
     cfg.set_split(Split::Test);
     let env = Environment::turb(cfg, flow).unwrap();
-    println!("TURB VecEnv on the real record, test split, one thread (observe + one RK4 substep):");
+    println!("TURB VecEnv on the real record, test split, one thread (decisions per core-second, observe + one RK4 substep):");
     print_vecenv("record", &env);
 }
 
