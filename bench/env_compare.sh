@@ -47,6 +47,10 @@ src=$out/src-$rev
 if [ ! -d "$src" ]; then
     mkdir -p "$src"
     git archive "$rev" | tar -x -C "$src"
+    # Another version makes other package ids, so the base's workspace crates
+    # get their own artifacts and fingerprints in the shared target directory
+    # (with the same ids, cargo would take one tree's build for the other's).
+    sed -i 's/^version = "\(.*\)"$/version = "\1-base"/' "$src/Cargo.toml"
 fi
 build "$src" "$out/base"
 build "$root" "$out/new"

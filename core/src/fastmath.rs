@@ -55,33 +55,101 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     (f64::from_bits(s.to_bits() ^ sin_sign), f64::from_bits(c.to_bits() ^ cos_sign))
 }
 
-/// Run a batch kernel (an `#[inline(always)]` function) compiled for AVX2
-/// when the CPU has it, else for the baseline target.
+/// Eight f64 lanes: one AVX-512 register, two AVX2 ones, four SSE2 ones.
+/// Kernels written as loops over the lanes of such arrays compile to
+/// straight-line vector code at whatever width the dispatch chose.
+pub type Lanes = [f64; crate::vecenv::LANES];
+
+/// [`sin_cos`] of every lane of `N` (any multiple of the vector width:
+/// several independent vectors in flight hide the latency of the
+/// polynomials' dependency chains).
+#[inline(always)]
+pub fn sin_cos_lanes<const N: usize>(x: &[f64; N]) -> ([f64; N], [f64; N]) {
+    let (mut s, mut c) = ([0.0; N], [0.0; N]);
+    for l in 0..N {
+        (s[l], c[l]) = sin_cos(x[l]);
+    }
+    (s, c)
+}
+
+/// Which instruction set [`simd_fn!`] runs kernels with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum SimdLevel {
+    Baseline = 0,
+    Avx2 = 1,
+    Avx512 = 2,
+}
+
+static SIMD_LIMIT: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(SimdLevel::Avx512 as u8);
+
+/// Use no wider instructions than `level` from now on, in the whole process
+/// (all levels give the same bits; tests use this to run every path on a
+/// machine that has the widest).
+pub fn limit_simd(level: SimdLevel) {
+    SIMD_LIMIT.store(level as u8, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The widest level this CPU supports (the standard library caches the
+/// detection), within the limit set by [`limit_simd`].
+#[inline]
+pub fn simd_level() -> SimdLevel {
+    let limit = SIMD_LIMIT.load(std::sync::atomic::Ordering::Relaxed);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if limit >= SimdLevel::Avx512 as u8
+            && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512dq")
+        {
+            return SimdLevel::Avx512;
+        }
+        if limit >= SimdLevel::Avx2 as u8 && std::arch::is_x86_feature_detected!("avx2") {
+            return SimdLevel::Avx2;
+        }
+    }
+    let _ = limit;
+    SimdLevel::Baseline
+}
+
+/// Define `fn $name(args) -> R` that runs the `#[inline(always)]` kernel
+/// `$kernel(args)` compiled for AVX-512 when the CPU has it, else for AVX2,
+/// else for the baseline target ([`simd_level`]).
 ///
-/// Only the vector width changes: AVX2 without FMA performs the same IEEE
-/// operations in the same order, so results are bit-identical on every
+/// The kernel is inlined into one function per level, each compiled with
+/// that level's target features (a closure handed to such a function would
+/// be compiled on its own, for the baseline, once too big to inline).
+/// Only the vector width changes: Rust never contracts `a * b + c` into a
+/// fused multiply-add nor reassociates, so every build performs the same
+/// IEEE operations in the same order and results are bit-identical on every
 /// x86-64 machine — a requirement for reproducible runs across workers.
 #[macro_export]
-macro_rules! simd_dispatch {
-    ($kernel:ident ( $($arg:expr),* $(,)? )) => {{
-        #[cfg(target_arch = "x86_64")]
-        {
-            #[target_feature(enable = "avx2")]
-            unsafe fn wide(f: impl FnOnce()) {
-                f()
+macro_rules! simd_fn {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $kernel:path;) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512dq")]
+                fn avx512($($arg: $ty),*) $(-> $ret)? {
+                    $kernel($($arg),*)
+                }
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) $(-> $ret)? {
+                    $kernel($($arg),*)
+                }
+                match $crate::fastmath::simd_level() {
+                    // SAFETY: the CPU supports AVX-512F/DQ, checked by simd_level.
+                    $crate::fastmath::SimdLevel::Avx512 => unsafe { avx512($($arg),*) },
+                    // SAFETY: the CPU supports AVX2, checked by simd_level.
+                    $crate::fastmath::SimdLevel::Avx2 => unsafe { avx2($($arg),*) },
+                    $crate::fastmath::SimdLevel::Baseline => $kernel($($arg),*),
+                }
             }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2, checked just above.
-                unsafe { wide(|| $kernel($($arg),*)) }
-            } else {
+            #[cfg(not(target_arch = "x86_64"))]
+            {
                 $kernel($($arg),*)
             }
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            $kernel($($arg),*)
-        }
-    }};
+    };
 }
 
 #[cfg(test)]

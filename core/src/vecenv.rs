@@ -13,7 +13,7 @@
 use rand::Rng as _;
 
 use crate::env::EnvConfig;
-use crate::flow::{Flow, PERIOD};
+use crate::flow::{Flow, Gradient, PERIOD};
 use crate::rng::{self, Rng};
 
 /// What happens to an agent whose episode ends.
@@ -74,6 +74,192 @@ pub trait VecEnvironment: Send {
     fn restore(&mut self, state: &VecEnvState);
 }
 
+/// Agents per SIMD batch: a [`Swarm`]'s arrays are padded to a multiple of it,
+/// so that a flow's vector kernels never handle a partial vector. Eight f64
+/// lanes fill one AVX-512 register (two AVX2 ones).
+pub const LANES: usize = 8;
+
+/// Run `$body` once per block of a padded batch of `$len` agents, with
+/// `$first` the block's first agent and `$n` its size as a constant (one to
+/// four vectors of [`LANES`]). The vectors are spread evenly over
+/// `⌈len / 4 LANES⌉` blocks, so that no block is a lone vector (one
+/// dependency chain, latency-bound) when the batch is not a multiple of four
+/// vectors: 100 agents go as 32 + 24 + 24 + 24, not 32 + 32 + 32 + 8.
+#[macro_export]
+macro_rules! for_blocks {
+    ($len:expr, |$first:ident, $n:ident| $body:expr) => {{
+        let vectors = $len / $crate::vecenv::LANES;
+        let blocks = vectors.div_ceil(4);
+        let mut $first = 0;
+        for b in 0..blocks {
+            let size = vectors / blocks + usize::from(b < vectors % blocks);
+            match size {
+                4 => {
+                    const $n: usize = 4 * $crate::vecenv::LANES;
+                    $body
+                }
+                3 => {
+                    const $n: usize = 3 * $crate::vecenv::LANES;
+                    $body
+                }
+                2 => {
+                    const $n: usize = 2 * $crate::vecenv::LANES;
+                    $body
+                }
+                _ => {
+                    const $n: usize = $crate::vecenv::LANES;
+                    $body
+                }
+            }
+            $first += size * $crate::vecenv::LANES;
+        }
+    }};
+}
+
+/// The agents of a batch as a structure of arrays (one array per coordinate),
+/// the layout in which a flow's kernels step a whole vector of agents at once.
+/// Arrays are padded to a multiple of [`LANES`]: the padding agents sit at the
+/// origin, do not swim, and are stepped and sampled like the others, but
+/// nothing reads them.
+///
+/// `u` and `grad` always hold the flow's velocity and gradient at each agent's
+/// current position and time: the observation reads the gradient, and the
+/// next RK4 substep starts from the velocity (its first stage is evaluated at
+/// that very point), so neither is computed twice.
+#[derive(Debug, Clone)]
+pub struct Swarm<const D: usize> {
+    /// Real agents (the arrays are longer, see [`LANES`]).
+    pub n: usize,
+    /// RK4 time step, and the time unit of `substeps_done`.
+    pub dt: f64,
+    /// Unwrapped positions.
+    pub x: [Vec<f64>; D],
+    /// Swimming velocity `v p` during the current decision.
+    pub swim: [Vec<f64>; D],
+    pub start_t: Vec<f64>,
+    pub substeps_done: Vec<u64>,
+    /// `u(x, t)` at the current state.
+    pub u: [Vec<f64>; D],
+    /// `∇u(x, t)` at the current state, `grad[i][j][k] = ∂u_i/∂x_j` of agent `k`.
+    pub grad: [[Vec<f64>; D]; D],
+}
+
+impl<const D: usize> Swarm<D> {
+    /// `n` agents at the origin at time 0, not swimming (samples not yet taken).
+    pub fn new(n: usize, dt: f64) -> Self {
+        let len = n.div_ceil(LANES).max(1) * LANES;
+        let zeros = || vec![0.0; len];
+        Self {
+            n,
+            dt,
+            x: std::array::from_fn(|_| zeros()),
+            swim: std::array::from_fn(|_| zeros()),
+            start_t: zeros(),
+            substeps_done: vec![0; len],
+            u: std::array::from_fn(|_| zeros()),
+            grad: std::array::from_fn(|_| std::array::from_fn(|_| zeros())),
+        }
+    }
+
+    /// Length of the padded arrays (a multiple of [`LANES`]).
+    pub fn padded_len(&self) -> usize {
+        self.start_t.len()
+    }
+
+    #[inline]
+    pub fn position(&self, k: usize) -> [f64; D] {
+        std::array::from_fn(|d| self.x[d][k])
+    }
+
+    /// Absolute flow time of agent `k`: from an integer count of substeps,
+    /// so that time does not drift by accumulation.
+    #[inline]
+    pub fn time(&self, k: usize) -> f64 {
+        self.start_t[k] + self.substeps_done[k] as f64 * self.dt
+    }
+
+    #[inline]
+    pub fn gradient(&self, k: usize) -> Gradient<D> {
+        std::array::from_fn(|i| std::array::from_fn(|j| self.grad[i][j][k]))
+    }
+
+    /// Store the velocity and gradient of agent `k`.
+    #[inline]
+    pub fn set_sample(&mut self, k: usize, u: [f64; D], a: Gradient<D>) {
+        for i in 0..D {
+            self.u[i][k] = u[i];
+            for j in 0..D {
+                self.grad[i][j][k] = a[i][j];
+            }
+        }
+    }
+}
+
+/// Sample every agent of `range` one point at a time through
+/// [`Flow::velocity_gradient`]: the reference that batch kernels must match.
+pub fn sample_pointwise<const D: usize, F: Flow<D>>(flow: &F, s: &mut Swarm<D>, range: std::ops::Range<usize>) {
+    for k in range {
+        let (u, a) = flow.velocity_gradient(&s.position(k), s.time(k));
+        s.set_sample(k, u, a);
+    }
+}
+
+/// `substeps` classic RK4 steps of every agent of `range`, one agent at a
+/// time through [`Flow::velocity`], then a fresh sample at the end: the
+/// reference that batch kernels must match bit for bit.
+///
+/// The first stage of the first substep is the stored velocity `s.u`;
+/// `dX/dt = u(X, t) + v p` with the stage times `t, t + h/2, t + h/2 + h/2`.
+pub fn advance_pointwise<const D: usize, F: Flow<D>>(
+    flow: &F,
+    s: &mut Swarm<D>,
+    substeps: usize,
+    range: std::ops::Range<usize>,
+) {
+    let h = s.dt;
+    for k in range.clone() {
+        let swim: [f64; D] = std::array::from_fn(|d| s.swim[d][k]);
+        let mut x = s.position(k);
+        let mut u: [f64; D] = std::array::from_fn(|d| s.u[d][k]);
+        for step in 0..substeps {
+            let mut t = s.time(k);
+            if step > 0 {
+                u = flow.velocity(&x, t);
+            }
+            let (mut acc, mut stage) = ([0.0; D], [0.0; D]);
+            for d in 0..D {
+                let k1 = u[d] + swim[d];
+                acc[d] = k1;
+                stage[d] = x[d] + 0.5 * h * k1;
+            }
+            t += 0.5 * h;
+            let k2 = flow.velocity(&stage, t);
+            for d in 0..D {
+                let k = k2[d] + swim[d];
+                acc[d] += 2.0 * k;
+                stage[d] = x[d] + 0.5 * h * k;
+            }
+            let k3 = flow.velocity(&stage, t);
+            for d in 0..D {
+                let k = k3[d] + swim[d];
+                acc[d] += 2.0 * k;
+                stage[d] = x[d] + h * k;
+            }
+            t += 0.5 * h;
+            let k4 = flow.velocity(&stage, t);
+            for d in 0..D {
+                let k = k4[d] + swim[d];
+                x[d] += h / 6.0 * (acc[d] + k);
+            }
+            s.substeps_done[k] += 1;
+        }
+        for d in 0..D {
+            s.x[d][k] = x[d];
+        }
+    }
+    sample_pointwise(flow, s, range);
+}
+
 /// Agents of a `D`-dimensional environment over flow `F`.
 pub struct VecEnv<const D: usize, F: Flow<D> + 'static> {
     config: EnvConfig,
@@ -81,17 +267,11 @@ pub struct VecEnv<const D: usize, F: Flow<D> + 'static> {
     reset: AutoReset,
     rng: Rng,
     substeps: usize,
-    pos: Vec<[f64; D]>,
+    swarm: Swarm<D>,
     start_z: Vec<f64>,
-    start_t: Vec<f64>,
-    substeps_done: Vec<u64>,
     decisions_done: Vec<usize>,
-    // Scratch for RK4, kept to avoid allocating per step.
-    swim: Vec<[f64; D]>,
-    stage: Vec<[f64; D]>,
-    stage_t: Vec<f64>,
-    k: Vec<[f64; D]>,
-    acc: Vec<[f64; D]>,
+    // Scratch, kept to avoid allocating per step.
+    z_before: Vec<f64>,
     obs_scratch: Vec<f64>,
 }
 
@@ -103,22 +283,19 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnv<D, F> {
         let obs_dim = config.obs_dim();
         let mut env = Self {
             substeps: config.substeps(),
+            swarm: Swarm::new(n, config.dt),
             config,
             flow,
             reset,
             rng: rng::stream(seed, rng::purpose::TRAIN_ENV),
-            pos: vec![[0.0; D]; n],
             start_z: vec![0.0; n],
-            start_t: vec![0.0; n],
-            substeps_done: vec![0; n],
             decisions_done: vec![0; n],
-            swim: vec![[0.0; D]; n],
-            stage: vec![[0.0; D]; n],
-            stage_t: vec![0.0; n],
-            k: vec![[0.0; D]; n],
-            acc: vec![[0.0; D]; n],
+            z_before: vec![0.0; n],
             obs_scratch: vec![0.0; obs_dim],
         };
+        // The padding agents too must hold a valid sample.
+        let all = 0..env.swarm.padded_len();
+        env.flow.sample(&mut env.swarm, all);
         env.reset_all();
         env
     }
@@ -127,61 +304,18 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnv<D, F> {
         &self.flow
     }
 
-    #[inline]
-    fn now(&self, i: usize) -> f64 {
-        // From an integer count, so that time does not drift by accumulation.
-        self.start_t[i] + self.substeps_done[i] as f64 * self.config.dt
-    }
-
-    fn observe_one(&self, i: usize, out: &mut [f64]) {
-        let (_, a) = self.flow.velocity_gradient(&self.pos[i], self.now(i));
-        self.config.observable.compute(&a, out);
-    }
-
-    /// One RK4 substep of length `h` for every agent.
-    fn rk4_substep(&mut self, h: f64) {
-        let n = self.pos.len();
-        for i in 0..n {
-            self.stage_t[i] = self.now(i);
+    /// Restart agent `i` from `rng` without sampling the flow there.
+    fn place(&mut self, i: usize, rng: &mut Rng) {
+        let start = self.config.start;
+        let k = if start.count() > 1 { rng.random_range(0..start.count()) } else { 0 };
+        let x: [f64; D] = std::array::from_fn(|_| rng.random::<f64>() * PERIOD);
+        for d in 0..D {
+            self.swarm.x[d][i] = x[d];
         }
-        // k1 at (x, t)
-        self.flow.velocities(&self.pos, &self.stage_t, &mut self.k);
-        for i in 0..n {
-            for d in 0..D {
-                let k = self.k[i][d] + self.swim[i][d];
-                self.acc[i][d] = k;
-                self.stage[i][d] = self.pos[i][d] + 0.5 * h * k;
-            }
-            self.stage_t[i] += 0.5 * h;
-        }
-        // k2 at (x + h/2 k1, t + h/2)
-        self.flow.velocities(&self.stage, &self.stage_t, &mut self.k);
-        for i in 0..n {
-            for d in 0..D {
-                let k = self.k[i][d] + self.swim[i][d];
-                self.acc[i][d] += 2.0 * k;
-                self.stage[i][d] = self.pos[i][d] + 0.5 * h * k;
-            }
-        }
-        // k3 at (x + h/2 k2, t + h/2)
-        self.flow.velocities(&self.stage, &self.stage_t, &mut self.k);
-        for i in 0..n {
-            for d in 0..D {
-                let k = self.k[i][d] + self.swim[i][d];
-                self.acc[i][d] += 2.0 * k;
-                self.stage[i][d] = self.pos[i][d] + h * k;
-            }
-            self.stage_t[i] += 0.5 * h;
-        }
-        // k4 at (x + h k3, t + h)
-        self.flow.velocities(&self.stage, &self.stage_t, &mut self.k);
-        for i in 0..n {
-            for d in 0..D {
-                let k = self.k[i][d] + self.swim[i][d];
-                self.pos[i][d] += h / 6.0 * (self.acc[i][d] + k);
-            }
-            self.substeps_done[i] += 1;
-        }
+        self.start_z[i] = x[D - 1];
+        self.swarm.start_t[i] = start.time(k);
+        self.swarm.substeps_done[i] = 0;
+        self.decisions_done[i] = 0;
     }
 }
 
@@ -191,7 +325,7 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnvironment for VecEnv<D, F> {
     }
 
     fn n_envs(&self) -> usize {
-        self.pos.len()
+        self.swarm.n
     }
 
     fn obs_dim(&self) -> usize {
@@ -203,48 +337,44 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnvironment for VecEnv<D, F> {
     }
 
     fn reset_slot(&mut self, i: usize, rng: &mut Rng) {
-        let start = self.config.start;
-        let k = if start.count() > 1 { rng.random_range(0..start.count()) } else { 0 };
-        let x: [f64; D] = std::array::from_fn(|_| rng.random::<f64>() * PERIOD);
-        self.pos[i] = x;
-        self.start_z[i] = x[D - 1];
-        self.start_t[i] = start.time(k);
-        self.substeps_done[i] = 0;
-        self.decisions_done[i] = 0;
+        assert!(i < self.swarm.n, "agent {i} of a batch of {}", self.swarm.n);
+        self.place(i, rng);
+        self.flow.sample(&mut self.swarm, i..i + 1);
     }
 
     fn reset_all(&mut self) {
         let mut rng = self.rng.clone();
-        for i in 0..self.pos.len() {
-            self.reset_slot(i, &mut rng);
+        for i in 0..self.swarm.n {
+            self.place(i, &mut rng);
         }
         self.rng = rng;
+        let n = self.swarm.n;
+        self.flow.sample(&mut self.swarm, 0..n);
     }
 
     fn observe(&self, obs: &mut [f64]) {
         let od = self.obs_dim();
-        assert_eq!(obs.len(), self.pos.len() * od, "observation buffer of the wrong length");
+        assert_eq!(obs.len(), self.swarm.n * od, "observation buffer of the wrong length");
         for (i, row) in obs.chunks_exact_mut(od).enumerate() {
-            self.observe_one(i, row);
+            self.config.observable.compute(&self.swarm.gradient(i), row);
         }
     }
 
     fn step(&mut self, actions: &[f64], out: &mut StepOutput) {
-        let n = self.pos.len();
+        let n = self.swarm.n;
         assert_eq!(actions.len(), n * D, "action buffer of the wrong length");
         for (i, p) in actions.chunks_exact(D).enumerate() {
             let norm = p.iter().map(|c| c * c).sum::<f64>().sqrt();
             // A zero or non-finite direction means "do not swim" rather than NaN.
-            let scale = if norm > 0.0 && norm.is_finite() { self.config.speed / norm } else { 0.0 };
+            // (Not `0 × p`: that is NaN for a non-finite component.)
+            let finite = norm.is_finite();
+            let scale = if norm > 0.0 && finite { self.config.speed / norm } else { 0.0 };
             for d in 0..D {
-                self.swim[i][d] = scale * p[d];
+                self.swarm.swim[d][i] = if finite { scale * p[d] } else { 0.0 };
             }
         }
-        let z_before: Vec<f64> = self.pos.iter().map(|x| x[D - 1]).collect();
-        let h = self.config.dt;
-        for _ in 0..self.substeps {
-            self.rk4_substep(h);
-        }
+        self.z_before.copy_from_slice(&self.swarm.x[D - 1][..n]);
+        self.flow.advance(&mut self.swarm, self.substeps);
 
         let od = self.obs_dim();
         out.rewards.resize(n, 0.0);
@@ -253,56 +383,66 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnvironment for VecEnv<D, F> {
         out.terminal_obs.resize(n * od, 0.0);
         let norm = self.config.speed * self.config.episode_time();
         let mut rng = self.rng.clone();
+        let mut reset = None::<std::ops::Range<usize>>;
         for i in 0..n {
-            out.rewards[i] = self.pos[i][D - 1] - z_before[i];
+            let z = self.swarm.x[D - 1][i];
+            out.rewards[i] = z - self.z_before[i];
             self.decisions_done[i] += 1;
             let done = self.decisions_done[i] >= self.config.decisions;
             out.dones[i] = done;
             if done {
-                out.scores[i] = (self.pos[i][D - 1] - self.start_z[i]) / norm;
-                let mut row = std::mem::take(&mut self.obs_scratch);
-                self.observe_one(i, &mut row);
-                out.terminal_obs[i * od..(i + 1) * od].copy_from_slice(&row);
-                self.obs_scratch = row;
+                out.scores[i] = (z - self.start_z[i]) / norm;
+                let row = &mut out.terminal_obs[i * od..(i + 1) * od];
+                self.config.observable.compute(&self.swarm.gradient(i), row);
                 if self.reset == AutoReset::On {
-                    self.reset_slot(i, &mut rng);
+                    self.place(i, &mut rng);
+                    reset = Some(reset.map_or(i..i + 1, |r| r.start..i + 1));
                 }
             } else {
                 out.scores[i] = f64::NAN;
             }
         }
         self.rng = rng;
+        if let Some(r) = reset {
+            self.flow.sample(&mut self.swarm, r);
+        }
     }
 
     fn position(&self, i: usize) -> Vec<f64> {
-        self.pos[i].to_vec()
+        self.swarm.position(i).to_vec()
     }
 
     fn time(&self, i: usize) -> f64 {
-        self.now(i)
+        self.swarm.time(i)
     }
 
     fn state(&self) -> VecEnvState {
+        let n = self.swarm.n;
         VecEnvState {
-            positions: self.pos.iter().map(|x| x.to_vec()).collect(),
+            positions: (0..n).map(|i| self.swarm.position(i).to_vec()).collect(),
             start_z: self.start_z.clone(),
-            start_times: self.start_t.clone(),
-            substeps_done: self.substeps_done.clone(),
+            start_times: self.swarm.start_t[..n].to_vec(),
+            substeps_done: self.swarm.substeps_done[..n].to_vec(),
             decisions_done: self.decisions_done.clone(),
             rng: self.rng.clone(),
         }
     }
 
     fn restore(&mut self, s: &VecEnvState) {
-        assert_eq!(s.positions.len(), self.pos.len(), "state of a batch of another size");
-        for (p, q) in self.pos.iter_mut().zip(&s.positions) {
-            p.copy_from_slice(q);
+        let n = self.swarm.n;
+        assert_eq!(s.positions.len(), n, "state of a batch of another size");
+        for (i, q) in s.positions.iter().enumerate() {
+            assert_eq!(q.len(), D, "state of a {}D batch", q.len());
+            for d in 0..D {
+                self.swarm.x[d][i] = q[d];
+            }
         }
         self.start_z.clone_from(&s.start_z);
-        self.start_t.clone_from(&s.start_times);
-        self.substeps_done.clone_from(&s.substeps_done);
+        self.swarm.start_t[..n].copy_from_slice(&s.start_times);
+        self.swarm.substeps_done[..n].copy_from_slice(&s.substeps_done);
         self.decisions_done.clone_from(&s.decisions_done);
         self.rng = s.rng.clone();
+        self.flow.sample(&mut self.swarm, 0..n);
     }
 }
 
@@ -320,10 +460,12 @@ mod tests {
         cfg.decision_interval = t_end;
         cfg.decisions = 1;
         let mut env = VecEnv::<2, _>::new(cfg, Tgv::default(), 1, AutoReset::Off, 0);
-        env.pos[0] = x0;
+        env.swarm.x[0][0] = x0[0];
+        env.swarm.x[1][0] = x0[1];
+        env.flow.sample(&mut env.swarm, 0..1);
         let mut out = StepOutput::default();
         env.step(&[0.0, 1.0], &mut out);
-        env.pos[0]
+        env.swarm.position(0)
     }
 
     #[test]
@@ -357,20 +499,20 @@ mod tests {
         // time integral of u + v p along its path (trapezoid on a fine record).
         let cfg = EnvConfig::preset(EnvName::Abc);
         let mut env = VecEnv::<3, _>::new(cfg.clone(), Abc::default(), 1, AutoReset::Off, 3);
-        let x0 = env.pos[0];
+        let x0 = env.swarm.position(0);
         let flow = Abc::default();
-        let (mut integral, mut prev) = (0.0, flow.velocity(&env.pos[0], 0.0)[2] + cfg.speed);
+        let (mut integral, mut prev) = (0.0, flow.velocity(&env.swarm.position(0), 0.0)[2] + cfg.speed);
         let mut out = StepOutput::default();
         let mut total_reward = 0.0;
         let steps = 200;
         for _ in 0..steps {
             env.step(&[0.0, 0.0, 1.0], &mut out);
             total_reward += out.rewards[0];
-            let now = flow.velocity(&env.pos[0], 0.0)[2] + cfg.speed;
+            let now = flow.velocity(&env.swarm.position(0), 0.0)[2] + cfg.speed;
             integral += 0.5 * (prev + now) * cfg.decision_interval;
             prev = now;
         }
-        let dz = env.pos[0][2] - x0[2];
+        let dz = env.swarm.position(0)[2] - x0[2];
         assert!(dz.abs() > 2.0 * PERIOD, "the swimmer should cross cells (dz = {dz})");
         assert!((total_reward - dz).abs() < 1e-9);
         // Trapezoid error at decision resolution: small compared with dz.
@@ -390,6 +532,17 @@ mod tests {
         for i in 0..4 {
             assert!(out.dones[i] && (out.scores[i] - 1.0).abs() < 1e-12);
         }
+    }
+
+    #[test]
+    fn a_non_finite_direction_means_do_not_swim() {
+        let env = Environment::analytic(EnvConfig::preset(EnvName::Abc)).unwrap();
+        let (mut a, mut b) = (env.vec_env(3, AutoReset::Off, 5), env.vec_env(3, AutoReset::Off, 5));
+        let (mut out_a, mut out_b) = (StepOutput::default(), StepOutput::default());
+        a.step(&[f64::NAN, 0.0, 1.0, f64::INFINITY, 1.0, 1.0, 0.0, 0.0, 0.0], &mut out_a);
+        b.step(&[0.0; 9], &mut out_b);
+        assert_eq!(out_a.rewards, out_b.rewards);
+        assert!(out_a.rewards.iter().all(|r| r.is_finite()));
     }
 
     #[test]

@@ -17,6 +17,7 @@ use std::path::PathBuf;
 use rand::Rng as _;
 use rlflow_core::env::{EnvConfig, EnvName, Environment, Observable, StartTimes};
 use rlflow_core::eval::{evaluate, EvalConfig};
+use rlflow_core::fastmath::{limit_simd, SimdLevel};
 use rlflow_core::flow::turb::{write_synthetic, TurbFlow};
 use rlflow_core::policy::{Naive, Surfing};
 use rlflow_core::rng;
@@ -104,6 +105,15 @@ fn turb(flow: &TurbFlow, overrides: &[(&str, &str)]) -> Environment {
 
 #[test]
 fn trajectories_are_bit_identical_to_the_reference_stepping() {
+    // Every instruction-set path this machine has, widest first.
+    for level in [SimdLevel::Avx512, SimdLevel::Avx2, SimdLevel::Baseline] {
+        limit_simd(level);
+        check_digests(&format!("{level:?}"));
+    }
+    limit_simd(SimdLevel::Avx512);
+}
+
+fn check_digests(path: &str) {
     let (flow, dir) = synthetic_turb();
     let cases: Vec<(&str, String, &str)> = vec![
         (
@@ -186,5 +196,5 @@ fn trajectories_are_bit_identical_to_the_reference_stepping() {
         .filter(|(_, got, want)| got != want)
         .map(|(what, got, want)| format!("{what}: got {got}, recorded {want}"))
         .collect();
-    assert!(bad.is_empty(), "trajectories changed:\n{}", bad.join("\n"));
+    assert!(bad.is_empty(), "trajectories changed on the {path} path:\n{}", bad.join("\n"));
 }

@@ -2,8 +2,11 @@
 //! `u_x = A sin z + C cos y`, `u_y = B sin x + A cos z`, `u_z = C sin y + B cos x`.
 //! It is a Beltrami flow: its vorticity equals its velocity.
 
+use std::ops::Range;
+
 use super::{Flow, Gradient};
-use crate::fastmath::sin_cos;
+use crate::fastmath::{sin_cos, sin_cos_lanes, Lanes};
+use crate::vecenv::{Swarm, LANES};
 
 /// ABC flow with coefficients `a`, `b`, `c`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -46,19 +49,132 @@ impl Flow<3> for Abc {
         self.eval(x)
     }
 
-    fn velocities(&self, xs: &[[f64; 3]], ts: &[f64], out: &mut [[f64; 3]]) {
-        assert!(xs.len() == ts.len() && xs.len() == out.len(), "batch length mismatch");
-        let flow = *self;
-        crate::simd_dispatch!(velocities_kernel(&flow, xs, out));
+    fn sample(&self, s: &mut Swarm<3>, agents: Range<usize>) {
+        sample_simd(self, s, agents);
+    }
+
+    fn advance(&self, s: &mut Swarm<3>, substeps: usize) {
+        advance_simd(self, s, substeps);
     }
 }
 
+/// The velocity of every lane: `Abc::velocity`, lane by lane.
 #[inline(always)]
-fn velocities_kernel(flow: &Abc, xs: &[[f64; 3]], out: &mut [[f64; 3]]) {
-    for (x, u) in xs.iter().zip(out.iter_mut()) {
-        *u = flow.velocity(x, 0.0);
+fn velocity_lanes<const N: usize>(f: &Abc, x: &[[f64; N]; 3]) -> [[f64; N]; 3] {
+    let ((sx, cx), (sy, cy), (sz, cz)) = (sin_cos_lanes(&x[0]), sin_cos_lanes(&x[1]), sin_cos_lanes(&x[2]));
+    let mut u = [[0.0; N]; 3];
+    for l in 0..N {
+        u[0][l] = f.a * sz[l] + f.c * cy[l];
+        u[1][l] = f.b * sx[l] + f.a * cz[l];
+        u[2][l] = f.c * sy[l] + f.b * cx[l];
+    }
+    u
+}
+
+#[inline(always)]
+fn load<const N: usize>(v: &[f64], first: usize) -> [f64; N] {
+    v[first..first + N].try_into().unwrap()
+}
+
+#[inline(always)]
+fn store<const N: usize>(v: &mut [f64], first: usize, x: &[f64; N]) {
+    v[first..first + N].copy_from_slice(x);
+}
+
+/// Velocity and gradient (`Abc::velocity_gradient`) of the vectors of
+/// agents that overlap `agents`.
+#[inline(always)]
+fn sample_kernel(f: &Abc, s: &mut Swarm<3>, agents: Range<usize>) {
+    if agents.is_empty() {
+        return;
+    }
+    let (a, b, c) = (f.a, f.b, f.c);
+    for v in agents.start / LANES..agents.end.div_ceil(LANES) {
+        let first = v * LANES;
+        let x: [Lanes; 3] = [load(&s.x[0], first), load(&s.x[1], first), load(&s.x[2], first)];
+        let u = velocity_lanes(f, &x);
+        let ((sx, cx), (sy, cy), (sz, cz)) = (sin_cos_lanes(&x[0]), sin_cos_lanes(&x[1]), sin_cos_lanes(&x[2]));
+        let mut g = [[[0.0; LANES]; 3]; 3];
+        for l in 0..LANES {
+            g[0][1][l] = -c * sy[l];
+            g[0][2][l] = a * cz[l];
+            g[1][0][l] = b * cx[l];
+            g[1][2][l] = -a * sz[l];
+            g[2][0][l] = -b * sx[l];
+            g[2][1][l] = c * cy[l];
+        }
+        for i in 0..3 {
+            store(&mut s.u[i], first, &u[i]);
+            for j in 0..3 {
+                store(&mut s.grad[i][j], first, &g[i][j]);
+            }
+        }
     }
 }
+
+/// `substeps` RK4 steps of every agent, held in registers from the first
+/// substep to the last (ABC is steady, so no time is needed), in the
+/// operation order of `vecenv::advance_pointwise`, up to four vectors of
+/// agents at a time ([`crate::for_blocks`]).
+#[inline(always)]
+fn advance_kernel(f: &Abc, s: &mut Swarm<3>, substeps: usize) {
+    let len = s.padded_len();
+    crate::for_blocks!(len, |first, N| advance_block::<N>(f, s, substeps, first));
+    for k in &mut s.substeps_done {
+        *k += substeps as u64;
+    }
+    sample_kernel(f, s, 0..len);
+}
+
+#[inline(always)]
+fn advance_block<const N: usize>(f: &Abc, s: &mut Swarm<3>, substeps: usize, first: usize) {
+    let h = s.dt;
+    let mut x: [[f64; N]; 3] = [load(&s.x[0], first), load(&s.x[1], first), load(&s.x[2], first)];
+    let w: [[f64; N]; 3] = [load(&s.swim[0], first), load(&s.swim[1], first), load(&s.swim[2], first)];
+    let mut u: [[f64; N]; 3] = [load(&s.u[0], first), load(&s.u[1], first), load(&s.u[2], first)];
+    for step in 0..substeps {
+        if step > 0 {
+            u = velocity_lanes(f, &x);
+        }
+        let (mut acc, mut p) = ([[0.0; N]; 3], [[0.0; N]; 3]);
+        for d in 0..3 {
+            for l in 0..N {
+                let k = u[d][l] + w[d][l];
+                acc[d][l] = k;
+                p[d][l] = x[d][l] + 0.5 * h * k;
+            }
+        }
+        let k2 = velocity_lanes(f, &p);
+        for d in 0..3 {
+            for l in 0..N {
+                let k = k2[d][l] + w[d][l];
+                acc[d][l] += 2.0 * k;
+                p[d][l] = x[d][l] + 0.5 * h * k;
+            }
+        }
+        let k3 = velocity_lanes(f, &p);
+        for d in 0..3 {
+            for l in 0..N {
+                let k = k3[d][l] + w[d][l];
+                acc[d][l] += 2.0 * k;
+                p[d][l] = x[d][l] + h * k;
+            }
+        }
+        let k4 = velocity_lanes(f, &p);
+        for d in 0..3 {
+            for l in 0..N {
+                let k = k4[d][l] + w[d][l];
+                x[d][l] += h / 6.0 * (acc[d][l] + k);
+            }
+        }
+    }
+    for d in 0..3 {
+        store(&mut s.x[d], first, &x[d]);
+    }
+}
+
+crate::simd_fn! { fn sample_simd(f: &Abc, s: &mut Swarm<3>, agents: Range<usize>) = sample_kernel; }
+crate::simd_fn! { fn advance_simd(f: &Abc, s: &mut Swarm<3>, substeps: usize) = advance_kernel; }
 
 #[cfg(test)]
 mod tests {
@@ -72,7 +188,7 @@ mod tests {
 
     #[test]
     fn batch_matches_pointwise() {
-        check_batch_matches_pointwise(&Abc::default());
+        check_batch_matches_pointwise(&Abc::default(), 0.01, 1.0);
     }
 
     #[test]

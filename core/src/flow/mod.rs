@@ -10,6 +10,12 @@
 //! (an `Arc` to its data for TURB) serves every agent on every thread.
 //!
 //! The gradient convention is `A[i][j] = ∂u_i/∂x_j`.
+//!
+//! Agents are stepped in batches laid out as a structure of arrays
+//! ([`Swarm`]): a flow may override [`Flow::sample`] and [`Flow::advance`]
+//! with vector kernels, which must give the same bits as the pointwise
+//! reference (checked by `check_batch_matches_pointwise` and by
+//! `core/tests/env_golden.rs`).
 
 pub mod abc;
 pub mod tgv;
@@ -18,6 +24,10 @@ pub mod turb;
 pub use abc::Abc;
 pub use tgv::Tgv;
 pub use turb::TurbFlow;
+
+use std::ops::Range;
+
+use crate::vecenv::Swarm;
 
 /// Length of the periodic cell in every direction.
 pub const PERIOD: f64 = std::f64::consts::TAU;
@@ -33,15 +43,22 @@ pub trait Flow<const D: usize>: Send + Sync + Clone {
     /// The velocity and its gradient at `(x, t)`.
     fn velocity_gradient(&self, x: &[f64; D], t: f64) -> ([f64; D], Gradient<D>);
 
-    /// Velocities of many points at once; `out[k] = u(xs[k], ts[k])`.
-    ///
-    /// The RK4 integrator calls this once per stage for a whole batch of
-    /// agents. Flows override it where a batch is cheaper than a loop.
-    fn velocities(&self, xs: &[[f64; D]], ts: &[f64], out: &mut [[f64; D]]) {
-        assert!(xs.len() == ts.len() && xs.len() == out.len(), "batch length mismatch");
-        for ((x, &t), u) in xs.iter().zip(ts).zip(out.iter_mut()) {
-            *u = self.velocity(x, t);
-        }
+    /// Store [`Self::velocity_gradient`] at the current position and time of
+    /// every agent of `agents` in `s.u` and `s.grad`. A batch kernel may
+    /// sample whole vectors of [`crate::vecenv::LANES`] agents around the
+    /// range (the others' samples are recomputed to the same bits).
+    fn sample(&self, s: &mut Swarm<D>, agents: Range<usize>) {
+        crate::vecenv::sample_pointwise(self, s, agents);
+    }
+
+    /// Advance every agent of `s` by `substeps` RK4 steps of `s.dt`
+    /// (`dX/dt = u(X, t) + swim`), starting from the stored sample, and
+    /// sample the flow at the end. Flows override it with batch kernels that
+    /// give the same bits as [`crate::vecenv::advance_pointwise`], the
+    /// default.
+    fn advance(&self, s: &mut Swarm<D>, substeps: usize) {
+        let n = s.n;
+        crate::vecenv::advance_pointwise(self, s, substeps, 0..n);
     }
 }
 
@@ -104,14 +121,48 @@ pub(crate) mod testing {
         }
     }
 
-    pub fn check_batch_matches_pointwise<const D: usize, F: Flow<D>>(flow: &F) {
-        let xs = sample_points::<D>(257);
-        let ts: Vec<f64> = (0..xs.len()).map(|k| 0.01 * k as f64).collect();
-        let mut out = vec![[0.0; D]; xs.len()];
-        flow.velocities(&xs, &ts, &mut out);
-        for k in 0..xs.len() {
-            // Bit-identical: the batch path may run wider SIMD, never other arithmetic.
-            assert_eq!(out[k], flow.velocity(&xs[k], ts[k]), "batch and pointwise velocity differ at {:?}", xs[k]);
+    /// The flow's batch kernels against the pointwise reference, bit for bit,
+    /// on `n` agents (a partial vector at the end when `n % LANES != 0`) with
+    /// scattered positions, times and swimming velocities.
+    pub fn check_batch_matches_pointwise<const D: usize, F: Flow<D>>(flow: &F, dt: f64, max_t: f64) {
+        use crate::vecenv::{advance_pointwise, sample_pointwise, LANES};
+        for n in [1, LANES - 1, 3 * LANES + 5] {
+            let xs = sample_points::<D>(n);
+            let mut s = Swarm::<D>::new(n, dt);
+            for (k, x) in xs.iter().enumerate() {
+                for d in 0..D {
+                    s.x[d][k] = x[d];
+                    s.swim[d][k] = 0.3 * (k as f64 + d as f64).sin();
+                }
+                s.start_t[k] = max_t * (k as f64 * 0.618).fract();
+                s.substeps_done[k] = k as u64 % 3;
+            }
+            let mut reference = s.clone();
+            let all = 0..s.padded_len();
+            flow.sample(&mut s, all.clone());
+            sample_pointwise(flow, &mut reference, all.clone());
+            assert_same(&s, &reference, n, "sample");
+            for substeps in [1, 3] {
+                flow.advance(&mut s, substeps);
+                advance_pointwise(flow, &mut reference, substeps, all.clone());
+                assert_same(&s, &reference, n, "advance");
+            }
+        }
+    }
+
+    fn assert_same<const D: usize>(a: &Swarm<D>, b: &Swarm<D>, n: usize, what: &str) {
+        for k in 0..n {
+            assert_eq!(a.position(k), b.position(k), "{what}: positions of agent {k} of {n}");
+            assert_eq!(a.time(k), b.time(k), "{what}: time of agent {k} of {n}");
+            for d in 0..D {
+                assert_eq!(a.u[d][k].to_bits(), b.u[d][k].to_bits(), "{what}: u[{d}] of agent {k} of {n}");
+            }
+            let (ga, gb) = (a.gradient(k), b.gradient(k));
+            for i in 0..D {
+                for j in 0..D {
+                    assert_eq!(ga[i][j].to_bits(), gb[i][j].to_bits(), "{what}: A[{i}][{j}] of agent {k} of {n}");
+                }
+            }
         }
     }
 }

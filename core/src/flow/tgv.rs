@@ -2,8 +2,11 @@
 //! `u_x = −U cos x sin z`, `u_z = U sin x cos z`, stream function
 //! `ψ = U cos x cos z` (`u_x = ∂ψ/∂z`, `u_z = −∂ψ/∂x`).
 
+use std::ops::Range;
+
 use super::{Flow, Gradient};
-use crate::fastmath::sin_cos;
+use crate::fastmath::{sin_cos, sin_cos_lanes, Lanes};
+use crate::vecenv::{Swarm, LANES};
 
 /// Taylor–Green vortices of amplitude `u0` (`U`, the maximum speed).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -41,22 +44,129 @@ impl Flow<2> for Tgv {
         (self.velocity(x, t), a)
     }
 
-    fn velocities(&self, xs: &[[f64; 2]], ts: &[f64], out: &mut [[f64; 2]]) {
-        assert!(xs.len() == ts.len() && xs.len() == out.len(), "batch length mismatch");
-        let u0 = self.u0;
-        crate::simd_dispatch!(velocities_kernel(u0, xs, out));
+    fn sample(&self, s: &mut Swarm<2>, agents: Range<usize>) {
+        sample_simd(self.u0, s, agents);
+    }
+
+    fn advance(&self, s: &mut Swarm<2>, substeps: usize) {
+        advance_simd(self.u0, s, substeps);
     }
 }
 
-/// A plain loop over the inlined branch-free kernel: LLVM vectorises it.
+/// The velocity of every lane: `Tgv::velocity`, lane by lane.
 #[inline(always)]
-fn velocities_kernel(u0: f64, xs: &[[f64; 2]], out: &mut [[f64; 2]]) {
-    for (x, u) in xs.iter().zip(out.iter_mut()) {
-        let (sx, cx) = sin_cos(x[0]);
-        let (sz, cz) = sin_cos(x[1]);
-        *u = [-u0 * cx * sz, u0 * sx * cz];
+fn velocity_lanes<const N: usize>(u0: f64, x: &[f64; N], z: &[f64; N]) -> ([f64; N], [f64; N]) {
+    let ((sx, cx), (sz, cz)) = (sin_cos_lanes(x), sin_cos_lanes(z));
+    let (mut ux, mut uz) = ([0.0; N], [0.0; N]);
+    for l in 0..N {
+        ux[l] = -u0 * cx[l] * sz[l];
+        uz[l] = u0 * sx[l] * cz[l];
+    }
+    (ux, uz)
+}
+
+#[inline(always)]
+fn load<const N: usize>(v: &[f64], first: usize) -> [f64; N] {
+    v[first..first + N].try_into().unwrap()
+}
+
+#[inline(always)]
+fn store<const N: usize>(v: &mut [f64], first: usize, x: &[f64; N]) {
+    v[first..first + N].copy_from_slice(x);
+}
+
+/// Velocity and gradient (`Tgv::velocity_gradient`) of the vectors of
+/// agents that overlap `agents`.
+#[inline(always)]
+fn sample_kernel(u0: f64, s: &mut Swarm<2>, agents: Range<usize>) {
+    if agents.is_empty() {
+        return;
+    }
+    for c in agents.start / LANES..agents.end.div_ceil(LANES) {
+        let first = c * LANES;
+        let (x, z): (Lanes, Lanes) = (load(&s.x[0], first), load(&s.x[1], first));
+        let ((sx, cx), (sz, cz)) = (sin_cos_lanes(&x), sin_cos_lanes(&z));
+        let (mut ux, mut uz) = ([0.0; LANES], [0.0; LANES]);
+        let (mut a00, mut a01, mut a10, mut a11) = ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+        for l in 0..LANES {
+            ux[l] = -u0 * cx[l] * sz[l];
+            uz[l] = u0 * sx[l] * cz[l];
+            a00[l] = u0 * sx[l] * sz[l];
+            a01[l] = -u0 * cx[l] * cz[l];
+            a10[l] = u0 * cx[l] * cz[l];
+            a11[l] = -u0 * sx[l] * sz[l];
+        }
+        store(&mut s.u[0], first, &ux);
+        store(&mut s.u[1], first, &uz);
+        for (g, a) in [(0, &a00), (1, &a01), (2, &a10), (3, &a11)] {
+            store(&mut s.grad[g / 2][g % 2], first, a);
+        }
     }
 }
+
+/// `substeps` RK4 steps of every agent, held in registers from the first
+/// substep to the last (TGV is steady, so no time is needed), in the
+/// operation order of `vecenv::advance_pointwise`. Up to four vectors of
+/// agents go together ([`crate::vecenv::for_blocks`]): four independent
+/// dependency chains (a sine polynomial is a dozen dependent operations, each
+/// RK4 stage needs the previous one) keep the vector units busy.
+#[inline(always)]
+fn advance_kernel(u0: f64, s: &mut Swarm<2>, substeps: usize) {
+    let len = s.padded_len();
+    crate::for_blocks!(len, |first, N| advance_block::<N>(u0, s, substeps, first));
+    for k in &mut s.substeps_done {
+        *k += substeps as u64;
+    }
+    sample_kernel(u0, s, 0..len);
+}
+
+#[inline(always)]
+fn advance_block<const N: usize>(u0: f64, s: &mut Swarm<2>, substeps: usize, first: usize) {
+    let h = s.dt;
+    let (mut x, mut z): ([f64; N], [f64; N]) = (load(&s.x[0], first), load(&s.x[1], first));
+    let (wx, wz): ([f64; N], [f64; N]) = (load(&s.swim[0], first), load(&s.swim[1], first));
+    let (mut ux, mut uz): ([f64; N], [f64; N]) = (load(&s.u[0], first), load(&s.u[1], first));
+    for step in 0..substeps {
+        if step > 0 {
+            (ux, uz) = velocity_lanes(u0, &x, &z);
+        }
+        let (mut ax, mut az, mut px, mut pz) = ([0.0; N], [0.0; N], [0.0; N], [0.0; N]);
+        for l in 0..N {
+            let (kx, kz) = (ux[l] + wx[l], uz[l] + wz[l]);
+            ax[l] = kx;
+            az[l] = kz;
+            px[l] = x[l] + 0.5 * h * kx;
+            pz[l] = z[l] + 0.5 * h * kz;
+        }
+        let (vx, vz) = velocity_lanes(u0, &px, &pz);
+        for l in 0..N {
+            let (kx, kz) = (vx[l] + wx[l], vz[l] + wz[l]);
+            ax[l] += 2.0 * kx;
+            az[l] += 2.0 * kz;
+            px[l] = x[l] + 0.5 * h * kx;
+            pz[l] = z[l] + 0.5 * h * kz;
+        }
+        let (vx, vz) = velocity_lanes(u0, &px, &pz);
+        for l in 0..N {
+            let (kx, kz) = (vx[l] + wx[l], vz[l] + wz[l]);
+            ax[l] += 2.0 * kx;
+            az[l] += 2.0 * kz;
+            px[l] = x[l] + h * kx;
+            pz[l] = z[l] + h * kz;
+        }
+        let (vx, vz) = velocity_lanes(u0, &px, &pz);
+        for l in 0..N {
+            let (kx, kz) = (vx[l] + wx[l], vz[l] + wz[l]);
+            x[l] += h / 6.0 * (ax[l] + kx);
+            z[l] += h / 6.0 * (az[l] + kz);
+        }
+    }
+    store(&mut s.x[0], first, &x);
+    store(&mut s.x[1], first, &z);
+}
+
+crate::simd_fn! { fn sample_simd(u0: f64, s: &mut Swarm<2>, agents: Range<usize>) = sample_kernel; }
+crate::simd_fn! { fn advance_simd(u0: f64, s: &mut Swarm<2>, substeps: usize) = advance_kernel; }
 
 #[cfg(test)]
 mod tests {
@@ -70,7 +180,7 @@ mod tests {
 
     #[test]
     fn batch_matches_pointwise() {
-        check_batch_matches_pointwise(&Tgv::default());
+        check_batch_matches_pointwise(&Tgv::default(), 0.01, 1.0);
     }
 
     #[test]
