@@ -72,7 +72,7 @@ pub fn sin_cos_lanes<const N: usize>(x: &[f64; N]) -> ([f64; N], [f64; N]) {
     (s, c)
 }
 
-/// Which instruction set [`simd_fn!`] runs kernels with.
+/// Which instruction set [`crate::simd_fn!`] runs kernels with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum SimdLevel {
     Baseline = 0,

@@ -3,9 +3,11 @@
 //! Between decisions an agent obeys `dX/dt = u(X, t) + v p`, integrated with
 //! classic RK4 at `dt`; positions are kept unwrapped, so the reward (the
 //! z-displacement over a decision) is the true distance travelled even across
-//! cell boundaries. All agents of a batch advance through each RK4 stage
-//! together, so a flow evaluates its velocity on a whole batch at once
-//! ([`Flow::velocities`]) and nothing is allocated while stepping.
+//! cell boundaries. The agents of a batch are a [`Swarm`] (a structure of
+//! arrays), which a flow advances with its own vector kernel
+//! ([`Flow::advance`]: eight agents per AVX-512 register, every stage of
+//! every substep in registers); [`advance_pointwise`] is the reference that
+//! every kernel reproduces bit for bit. Nothing is allocated while stepping.
 //!
 //! [`VecEnvironment`] is the object-safe face that learners and the evaluator
 //! use: flat `f64` slices of observations and actions, one row per agent.

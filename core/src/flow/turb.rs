@@ -17,6 +17,12 @@
 //! decision times (frame times), ≲ 1% on `∇u` halfway between frames. Products
 //! are summed in f64, because second derivatives cancel most of the digits.
 //!
+//! A batch of agents is interpolated eight at a time (AVX-512 gathers of
+//! the stencil, the same operations in the same order as the pointwise
+//! code); the velocity and gradient at an agent's current state are kept in
+//! its [`Swarm`], so the observation and the first RK4 stage share one
+//! stencil.
+//!
 //! The record covers `[0, (frames − 1) Δt]`; times outside are clamped to its
 //! ends. The default record has 5001 frames, so that a test episode that starts
 //! at frame 4500 and lasts 500 decisions ends at frame 5000, inside the record.
@@ -30,10 +36,13 @@ use memmap2::Mmap;
 use rand::Rng as _;
 use sha2::{Digest, Sha256};
 
+use std::ops::Range;
+
 use super::{wrap, Flow, Gradient, PERIOD};
 use crate::dataset::{self, DatasetError, Header, Probe, Writer, FIELDS, FORMAT_VERSION};
 use crate::dns::{Diagnostics, Dns, DnsConfig};
 use crate::rng;
+use crate::vecenv::{Swarm, LANES};
 
 /// Width of the interpolation stencil in each direction (6: quintic).
 pub const STENCIL: usize = 6;
@@ -612,7 +621,528 @@ impl Flow<2> for TurbFlow {
         let (axx, axz, azx) = (xz * h2, zz * h2, -xx * h2);
         (u, [[axx, axz], [azx, -axx]])
     }
+
+    fn sample(&self, s: &mut Swarm<2>, agents: Range<usize>) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::fastmath::simd_level() == crate::fastmath::SimdLevel::Avx512 {
+            // SAFETY: the CPU supports AVX-512F/DQ, checked just above.
+            return unsafe { avx512::sample(&self.kernel(), s, agents) };
+        }
+        sample_simd(&self.kernel(), s, agents);
+    }
+
+    fn advance(&self, s: &mut Swarm<2>, substeps: usize) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::fastmath::simd_level() == crate::fastmath::SimdLevel::Avx512 {
+            // SAFETY: the CPU supports AVX-512F/DQ, checked just above.
+            return unsafe { avx512::advance(&self.kernel(), s, substeps) };
+        }
+        advance_simd(&self.kernel(), s, substeps);
+    }
 }
+
+/// What the batch kernels need of a [`TurbFlow`]: its data and constants.
+struct Kernel<'a> {
+    data: &'a [f32],
+    grid: usize,
+    inv_h: f64,
+    frames: usize,
+    inv_frame_dt: f64,
+}
+
+impl TurbFlow {
+    fn kernel(&self) -> Kernel<'_> {
+        Kernel {
+            data: self.data(),
+            grid: self.grid,
+            inv_h: self.inv_h,
+            frames: self.frames,
+            inv_frame_dt: self.inv_frame_dt,
+        }
+    }
+}
+
+type L = [f64; LANES];
+
+/// `wrap` of every lane, exactly: `x.rem_euclid(2π)` is `fmod` (an exact
+/// operation) then, for a negative remainder, one rounded addition of 2π.
+/// The remainder `|x| − q·2π` is representable, so a fused multiply-add with
+/// the right integer `q` gives it exactly; `q` from `|x|·(1/2π)` may be one
+/// too large or too small, which the sign or size of the remainder reveals.
+#[inline(always)]
+fn wrap_lanes(x: &L) -> L {
+    let mut w = [0.0; LANES];
+    for l in 0..LANES {
+        let ax = x[l].abs();
+        let mut q = (ax * (1.0 / PERIOD)).trunc();
+        let mut r = (-q).mul_add(PERIOD, ax);
+        if r < 0.0 {
+            q -= 1.0;
+            r = (-q).mul_add(PERIOD, ax);
+        } else if r >= PERIOD {
+            q += 1.0;
+            r = (-q).mul_add(PERIOD, ax);
+        }
+        // fmod(x) has the sign of x (and is x itself when |x| < 2π).
+        let f = if ax < PERIOD { x[l] } else { r.copysign(x[l]) };
+        let e = if f < 0.0 { f + PERIOD } else { f };
+        w[l] = if e >= PERIOD { 0.0 } else { e };
+    }
+    w
+}
+
+/// `TurbFlow::axis` of every lane: stencil offsets (row-major positions
+/// `idx · stride`) and the Lagrange weights of derivative orders `0..D`.
+#[inline(always)]
+fn axis_lanes<const D: usize>(k: &Kernel, x: &L, stride: usize) -> ([[usize; LANES]; STENCIL], [[L; STENCIL]; D]) {
+    let w = wrap_lanes(x);
+    let n = k.grid as isize;
+    let mut idx = [[0usize; LANES]; STENCIL];
+    let mut pow = [[1.0; LANES]; STENCIL];
+    for l in 0..LANES {
+        let g = w[l] * k.inv_h;
+        let i0 = g.floor();
+        let first = i0 as isize - (STENCIL as isize / 2 - 1);
+        for m in 0..STENCIL {
+            // first + m lies in [−2, n + 3]: one correction is enough.
+            let i = first + m as isize;
+            let i = if i < 0 {
+                i + n
+            } else if i >= n {
+                i - n
+            } else {
+                i
+            };
+            idx[m][l] = i as usize * stride;
+        }
+        let s = g - i0;
+        for p in 1..STENCIL {
+            pow[p][l] = pow[p - 1][l] * s;
+        }
+    }
+    let mut wts = [[[0.0; LANES]; STENCIL]; D];
+    for d in 0..D {
+        for m in 0..STENCIL {
+            for l in 0..LANES {
+                // As `Iterator::sum`, which starts from −0.0.
+                let mut acc = -0.0;
+                for p in 0..STENCIL {
+                    acc += DERIV[d][m][p] * pow[p][l];
+                }
+                wts[d][m][l] = acc;
+            }
+        }
+    }
+    (idx, wts)
+}
+
+/// `TurbFlow::rows` of every lane.
+#[inline(always)]
+fn rows_lanes<const D: usize>(k: &Kernel, x: &L, z: &L, t: &L) -> ([[L; D]; STENCIL], [[L; STENCIL]; D]) {
+    let n = k.grid;
+    let nn = n * n;
+    let last = (k.frames - 1) as f64;
+    let (mut base, mut wa, mut wb) = ([0usize; LANES], [0.0; LANES], [0.0; LANES]);
+    for l in 0..LANES {
+        let tf = (t[l] * k.inv_frame_dt).clamp(0.0, last);
+        let f0 = (tf.floor() as usize).min(k.frames - 2);
+        let a = tf - f0 as f64;
+        base[l] = f0 * nn;
+        (wa[l], wb[l]) = (1.0 - a, a);
+    }
+    let (ix, wx) = axis_lanes::<D>(k, x, 1);
+    let (iz, wz) = axis_lanes::<D>(k, z, n);
+    let data = k.data;
+    let mut rows = [[[0.0; LANES]; D]; STENCIL];
+    for (r, row) in rows.iter_mut().enumerate() {
+        for c in 0..STENCIL {
+            for l in 0..LANES {
+                let o = base[l] + iz[r][l] + ix[c][l];
+                debug_assert!(o + nn < data.len());
+                // SAFETY: f0 ≤ frames − 2 and both stencil indices are
+                // reduced to [0, n), so o + n² < frames · n² = data.len().
+                let (p0, p1) = unsafe { (*data.get_unchecked(o) as f64, *data.get_unchecked(o + nn) as f64) };
+                let psi = wa[l] * p0 + wb[l] * p1;
+                for d in 0..D {
+                    row[d][l] += wx[d][c][l] * psi;
+                }
+            }
+        }
+    }
+    (rows, wz)
+}
+
+/// `TurbFlow::velocity` of every lane.
+#[inline(always)]
+fn velocity_lanes(k: &Kernel, x: &L, z: &L, t: &L) -> (L, L) {
+    let (rows, wz) = rows_lanes::<2>(k, x, z, t);
+    let (mut ux, mut uz) = ([0.0; LANES], [0.0; LANES]);
+    for l in 0..LANES {
+        let (mut dz, mut dx) = (0.0, 0.0);
+        for a in 0..STENCIL {
+            dz += wz[1][a][l] * rows[a][0][l];
+            dx += wz[0][a][l] * rows[a][1][l];
+        }
+        ux[l] = dz * k.inv_h;
+        uz[l] = -dx * k.inv_h;
+    }
+    (ux, uz)
+}
+
+#[inline(always)]
+fn load(v: &[f64], first: usize) -> L {
+    v[first..first + LANES].try_into().unwrap()
+}
+
+#[inline(always)]
+fn store(v: &mut [f64], first: usize, x: &L) {
+    v[first..first + LANES].copy_from_slice(x);
+}
+
+#[inline(always)]
+fn times(s: &Swarm<2>, first: usize) -> L {
+    std::array::from_fn(|l| s.time(first + l))
+}
+
+/// `TurbFlow::velocity_gradient` of the vectors of agents overlapping `agents`.
+#[inline(always)]
+fn sample_kernel(k: &Kernel, s: &mut Swarm<2>, agents: Range<usize>) {
+    if agents.is_empty() {
+        return;
+    }
+    let (h1, h2) = (k.inv_h, k.inv_h * k.inv_h);
+    for v in agents.start / LANES..agents.end.div_ceil(LANES) {
+        let first = v * LANES;
+        let (x, z, t) = (load(&s.x[0], first), load(&s.x[1], first), times(s, first));
+        let (rows, wz) = rows_lanes::<3>(k, &x, &z, &t);
+        let mut out = [[0.0; LANES]; 6];
+        for l in 0..LANES {
+            let (mut z1, mut x1, mut xz, mut xx, mut zz) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            for a in 0..STENCIL {
+                z1 += wz[1][a][l] * rows[a][0][l];
+                x1 += wz[0][a][l] * rows[a][1][l];
+                xz += wz[1][a][l] * rows[a][1][l];
+                xx += wz[0][a][l] * rows[a][2][l];
+                zz += wz[2][a][l] * rows[a][0][l];
+            }
+            let (axx, axz, azx) = (xz * h2, zz * h2, -xx * h2);
+            out[0][l] = z1 * h1;
+            out[1][l] = -x1 * h1;
+            out[2][l] = axx;
+            out[3][l] = axz;
+            out[4][l] = azx;
+            out[5][l] = -axx;
+        }
+        store(&mut s.u[0], first, &out[0]);
+        store(&mut s.u[1], first, &out[1]);
+        store(&mut s.grad[0][0], first, &out[2]);
+        store(&mut s.grad[0][1], first, &out[3]);
+        store(&mut s.grad[1][0], first, &out[4]);
+        store(&mut s.grad[1][1], first, &out[5]);
+    }
+}
+
+/// `substeps` RK4 steps of every vector of agents, in the operation order
+/// of `vecenv::advance_pointwise`, then a fresh sample. One vector at a
+/// time: the 72 reads of a stencil give the vector units independent work.
+#[inline(always)]
+fn advance_kernel(k: &Kernel, s: &mut Swarm<2>, substeps: usize) {
+    let h = s.dt;
+    let len = s.padded_len();
+    for first in (0..len).step_by(LANES) {
+        let (mut x, mut z) = (load(&s.x[0], first), load(&s.x[1], first));
+        let (wx, wz) = (load(&s.swim[0], first), load(&s.swim[1], first));
+        let (mut ux, mut uz) = (load(&s.u[0], first), load(&s.u[1], first));
+        for step in 0..substeps {
+            let mut t = times(s, first);
+            if step > 0 {
+                (ux, uz) = velocity_lanes(k, &x, &z, &t);
+            }
+            let (mut ax, mut az, mut px, mut pz) = ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+            for l in 0..LANES {
+                let (kx, kz) = (ux[l] + wx[l], uz[l] + wz[l]);
+                ax[l] = kx;
+                az[l] = kz;
+                px[l] = x[l] + 0.5 * h * kx;
+                pz[l] = z[l] + 0.5 * h * kz;
+                t[l] += 0.5 * h;
+            }
+            let (vx, vz) = velocity_lanes(k, &px, &pz, &t);
+            for l in 0..LANES {
+                let (kx, kz) = (vx[l] + wx[l], vz[l] + wz[l]);
+                ax[l] += 2.0 * kx;
+                az[l] += 2.0 * kz;
+                px[l] = x[l] + 0.5 * h * kx;
+                pz[l] = z[l] + 0.5 * h * kz;
+            }
+            let (vx, vz) = velocity_lanes(k, &px, &pz, &t);
+            for l in 0..LANES {
+                let (kx, kz) = (vx[l] + wx[l], vz[l] + wz[l]);
+                ax[l] += 2.0 * kx;
+                az[l] += 2.0 * kz;
+                px[l] = x[l] + h * kx;
+                pz[l] = z[l] + h * kz;
+                t[l] += 0.5 * h;
+            }
+            let (vx, vz) = velocity_lanes(k, &px, &pz, &t);
+            for l in 0..LANES {
+                let (kx, kz) = (vx[l] + wx[l], vz[l] + wz[l]);
+                x[l] += h / 6.0 * (ax[l] + kx);
+                z[l] += h / 6.0 * (az[l] + kz);
+            }
+            for l in 0..LANES {
+                s.substeps_done[first + l] += 1;
+            }
+        }
+        store(&mut s.x[0], first, &x);
+        store(&mut s.x[1], first, &z);
+    }
+    sample_kernel(k, s, 0..len);
+}
+
+/// The batch kernels written with AVX-512 intrinsics: the same IEEE
+/// operations in the same order as the lane loops above (which LLVM
+/// vectorises poorly here: it scalarises the stencil reads and the branchy
+/// wrap), with the 72 reads of a stencil as 8-agent gathers.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use super::{Kernel, Range, Swarm, DERIV, LANES, PERIOD, STENCIL};
+
+    type V = __m512d;
+
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    fn splat(x: f64) -> V {
+        _mm512_set1_pd(x)
+    }
+
+    /// `wrap` of every lane (see `wrap_lanes`).
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    fn wrap(x: V) -> V {
+        let p = splat(PERIOD);
+        let ax = _mm512_abs_pd(x);
+        let q =
+            _mm512_roundscale_pd::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(_mm512_mul_pd(ax, splat(1.0 / PERIOD)));
+        let r = _mm512_fnmadd_pd(q, p, ax);
+        let low = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(r, _mm512_setzero_pd());
+        let high = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(r, p);
+        let q = _mm512_mask_sub_pd(q, low, q, splat(1.0));
+        let q = _mm512_mask_add_pd(q, high, q, splat(1.0));
+        let r = _mm512_mask_blend_pd(low | high, r, _mm512_fnmadd_pd(q, p, ax));
+        // fmod(x) = x when |x| < 2π, else r with the sign of x.
+        let sign = _mm512_set1_epi64(i64::MIN);
+        let signed = _mm512_castsi512_pd(_mm512_or_si512(
+            _mm512_castpd_si512(r),
+            _mm512_and_si512(_mm512_castpd_si512(x), sign),
+        ));
+        let f = _mm512_mask_blend_pd(_mm512_cmp_pd_mask::<_CMP_LT_OQ>(ax, p), signed, x);
+        let e = _mm512_mask_add_pd(f, _mm512_cmp_pd_mask::<_CMP_LT_OQ>(f, _mm512_setzero_pd()), f, p);
+        _mm512_mask_blend_pd(_mm512_cmp_pd_mask::<_CMP_GE_OQ>(e, p), e, _mm512_setzero_pd())
+    }
+
+    /// `axis_lanes`: stencil offsets (times `stride`) and weights.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    fn axis<const D: usize>(k: &Kernel, x: V, stride: usize) -> ([__m512i; STENCIL], [[V; STENCIL]; D]) {
+        let g = _mm512_mul_pd(wrap(x), splat(k.inv_h));
+        let i0 = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(g);
+        let first = _mm512_sub_epi64(_mm512_cvttpd_epi64(i0), _mm512_set1_epi64(STENCIL as i64 / 2 - 1));
+        let (n, zero) = (_mm512_set1_epi64(k.grid as i64), _mm512_setzero_si512());
+        let stride = _mm512_set1_epi64(stride as i64);
+        let idx = std::array::from_fn(|m| {
+            let i = _mm512_add_epi64(first, _mm512_set1_epi64(m as i64));
+            let i = _mm512_mask_add_epi64(i, _mm512_cmplt_epi64_mask(i, zero), i, n);
+            let i = _mm512_mask_sub_epi64(i, _mm512_cmpge_epi64_mask(i, n), i, n);
+            _mm512_mullo_epi64(i, stride)
+        });
+        let s = _mm512_sub_pd(g, i0);
+        let mut pow = [splat(1.0); STENCIL];
+        for p in 1..STENCIL {
+            pow[p] = _mm512_mul_pd(pow[p - 1], s);
+        }
+        let w = std::array::from_fn(|d| {
+            std::array::from_fn(|m| {
+                let mut acc = splat(-0.0);
+                for p in 0..STENCIL {
+                    acc = _mm512_add_pd(acc, _mm512_mul_pd(splat(DERIV[d][m][p]), pow[p]));
+                }
+                acc
+            })
+        });
+        (idx, w)
+    }
+
+    /// `rows_lanes`.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    fn rows<const D: usize>(k: &Kernel, x: V, z: V, t: V) -> ([[V; D]; STENCIL], [[V; STENCIL]; D]) {
+        let n = k.grid;
+        let nn = n * n;
+        let last = splat((k.frames - 1) as f64);
+        let tf = _mm512_mul_pd(t, splat(k.inv_frame_dt));
+        let tf =
+            _mm512_mask_blend_pd(_mm512_cmp_pd_mask::<_CMP_LT_OQ>(tf, _mm512_setzero_pd()), tf, _mm512_setzero_pd());
+        let tf = _mm512_mask_blend_pd(_mm512_cmp_pd_mask::<_CMP_GT_OQ>(tf, last), tf, last);
+        let f0 = _mm512_cvttpd_epu64(_mm512_roundscale_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(tf));
+        let f0 = _mm512_min_epu64(f0, _mm512_set1_epi64((k.frames - 2) as i64));
+        let a = _mm512_sub_pd(tf, _mm512_cvtepu64_pd(f0));
+        let (wa, wb) = (_mm512_sub_pd(splat(1.0), a), a);
+        let base = _mm512_mullo_epi64(f0, _mm512_set1_epi64(nn as i64));
+        let (ix, wx) = axis::<D>(k, x, 1);
+        let (iz, wz) = axis::<D>(k, z, n);
+        debug_assert!(k.data.len() >= k.frames * nn);
+        let (d0, d1) = (k.data.as_ptr(), k.data[nn..].as_ptr());
+        let mut rows = [[_mm512_setzero_pd(); D]; STENCIL];
+        for (r, row) in rows.iter_mut().enumerate() {
+            let row_base = _mm512_add_epi64(base, iz[r]);
+            for c in 0..STENCIL {
+                let o = _mm512_add_epi64(row_base, ix[c]);
+                // SAFETY: f0 ≤ frames − 2 and both stencil indices lie in
+                // [0, n), so o + n² < frames · n² ≤ data.len().
+                let (p0, p1) = unsafe {
+                    (_mm512_cvtps_pd(_mm512_i64gather_ps::<4>(o, d0)), _mm512_cvtps_pd(_mm512_i64gather_ps::<4>(o, d1)))
+                };
+                let psi = _mm512_add_pd(_mm512_mul_pd(wa, p0), _mm512_mul_pd(wb, p1));
+                for d in 0..D {
+                    row[d] = _mm512_add_pd(row[d], _mm512_mul_pd(wx[d][c], psi));
+                }
+            }
+        }
+        (rows, wz)
+    }
+
+    /// `velocity_lanes`.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    fn velocity(k: &Kernel, x: V, z: V, t: V) -> (V, V) {
+        let (rows, wz) = rows::<2>(k, x, z, t);
+        let (mut dz, mut dx) = (_mm512_setzero_pd(), _mm512_setzero_pd());
+        for a in 0..STENCIL {
+            dz = _mm512_add_pd(dz, _mm512_mul_pd(wz[1][a], rows[a][0]));
+            dx = _mm512_add_pd(dx, _mm512_mul_pd(wz[0][a], rows[a][1]));
+        }
+        let h = splat(k.inv_h);
+        (_mm512_mul_pd(dz, h), _mm512_mul_pd(neg(dx), h))
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    fn neg(x: V) -> V {
+        _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(x), _mm512_set1_epi64(i64::MIN)))
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    fn load(v: &[f64], first: usize) -> V {
+        let v = &v[first..first + LANES];
+        // SAFETY: `v` holds LANES values.
+        unsafe { _mm512_loadu_pd(v.as_ptr()) }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    fn store(v: &mut [f64], first: usize, x: V) {
+        let v = &mut v[first..first + LANES];
+        // SAFETY: `v` holds LANES values.
+        unsafe { _mm512_storeu_pd(v.as_mut_ptr(), x) }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    fn times(s: &Swarm<2>, first: usize) -> V {
+        let done = &s.substeps_done[first..first + LANES];
+        // SAFETY: `done` holds LANES values.
+        let done = _mm512_cvtepu64_pd(unsafe { _mm512_loadu_si512(done.as_ptr().cast()) });
+        _mm512_add_pd(load(&s.start_t, first), _mm512_mul_pd(done, splat(s.dt)))
+    }
+
+    /// `sample_kernel`.
+    #[target_feature(enable = "avx512f,avx512dq")]
+    pub(super) fn sample(k: &Kernel, s: &mut Swarm<2>, agents: Range<usize>) {
+        if agents.is_empty() {
+            return;
+        }
+        let (h1, h2) = (splat(k.inv_h), splat(k.inv_h * k.inv_h));
+        for v in agents.start / LANES..agents.end.div_ceil(LANES) {
+            let first = v * LANES;
+            let (rows, wz) = rows::<3>(k, load(&s.x[0], first), load(&s.x[1], first), times(s, first));
+            let mut sums = [_mm512_setzero_pd(); 5];
+            for a in 0..STENCIL {
+                let terms = [
+                    _mm512_mul_pd(wz[1][a], rows[a][0]),
+                    _mm512_mul_pd(wz[0][a], rows[a][1]),
+                    _mm512_mul_pd(wz[1][a], rows[a][1]),
+                    _mm512_mul_pd(wz[0][a], rows[a][2]),
+                    _mm512_mul_pd(wz[2][a], rows[a][0]),
+                ];
+                for (sum, term) in sums.iter_mut().zip(terms) {
+                    *sum = _mm512_add_pd(*sum, term);
+                }
+            }
+            let [z1, x1, xz, xx, zz] = sums;
+            let axx = _mm512_mul_pd(xz, h2);
+            store(&mut s.u[0], first, _mm512_mul_pd(z1, h1));
+            store(&mut s.u[1], first, _mm512_mul_pd(neg(x1), h1));
+            store(&mut s.grad[0][0], first, axx);
+            store(&mut s.grad[0][1], first, _mm512_mul_pd(zz, h2));
+            store(&mut s.grad[1][0], first, _mm512_mul_pd(neg(xx), h2));
+            store(&mut s.grad[1][1], first, neg(axx));
+        }
+    }
+
+    /// `advance_kernel`.
+    #[target_feature(enable = "avx512f,avx512dq")]
+    pub(super) fn advance(k: &Kernel, s: &mut Swarm<2>, substeps: usize) {
+        let h = s.dt;
+        let (half_h, full_h, sixth_h, two) = (splat(0.5 * h), splat(h), splat(h / 6.0), splat(2.0));
+        let len = s.padded_len();
+        for first in (0..len).step_by(LANES) {
+            let (mut x, mut z) = (load(&s.x[0], first), load(&s.x[1], first));
+            let (wx, wz) = (load(&s.swim[0], first), load(&s.swim[1], first));
+            let (mut ux, mut uz) = (load(&s.u[0], first), load(&s.u[1], first));
+            for step in 0..substeps {
+                let t = times(s, first);
+                if step > 0 {
+                    (ux, uz) = velocity(k, x, z, t);
+                }
+                let (kx, kz) = (_mm512_add_pd(ux, wx), _mm512_add_pd(uz, wz));
+                let (mut ax, mut az) = (kx, kz);
+                let (px, pz) =
+                    (_mm512_add_pd(x, _mm512_mul_pd(half_h, kx)), _mm512_add_pd(z, _mm512_mul_pd(half_h, kz)));
+                let t = _mm512_add_pd(t, half_h);
+                let (vx, vz) = velocity(k, px, pz, t);
+                let (kx, kz) = (_mm512_add_pd(vx, wx), _mm512_add_pd(vz, wz));
+                ax = _mm512_add_pd(ax, _mm512_mul_pd(two, kx));
+                az = _mm512_add_pd(az, _mm512_mul_pd(two, kz));
+                let (px, pz) =
+                    (_mm512_add_pd(x, _mm512_mul_pd(half_h, kx)), _mm512_add_pd(z, _mm512_mul_pd(half_h, kz)));
+                let (vx, vz) = velocity(k, px, pz, t);
+                let (kx, kz) = (_mm512_add_pd(vx, wx), _mm512_add_pd(vz, wz));
+                ax = _mm512_add_pd(ax, _mm512_mul_pd(two, kx));
+                az = _mm512_add_pd(az, _mm512_mul_pd(two, kz));
+                let (px, pz) =
+                    (_mm512_add_pd(x, _mm512_mul_pd(full_h, kx)), _mm512_add_pd(z, _mm512_mul_pd(full_h, kz)));
+                let t = _mm512_add_pd(t, half_h);
+                let (vx, vz) = velocity(k, px, pz, t);
+                let (kx, kz) = (_mm512_add_pd(vx, wx), _mm512_add_pd(vz, wz));
+                x = _mm512_add_pd(x, _mm512_mul_pd(sixth_h, _mm512_add_pd(ax, kx)));
+                z = _mm512_add_pd(z, _mm512_mul_pd(sixth_h, _mm512_add_pd(az, kz)));
+                for d in &mut s.substeps_done[first..first + LANES] {
+                    *d += 1;
+                }
+            }
+            store(&mut s.x[0], first, x);
+            store(&mut s.x[1], first, z);
+        }
+        sample(k, s, 0..len);
+    }
+}
+
+crate::simd_fn! { fn sample_simd(k: &Kernel, s: &mut Swarm<2>, agents: Range<usize>) = sample_kernel; }
+crate::simd_fn! { fn advance_simd(k: &Kernel, s: &mut Swarm<2>, substeps: usize) = advance_kernel; }
 
 /// Energy and enstrophy of a dataset's spin-up, for the docs.
 pub fn spinup_history(flow: &TurbFlow) -> &[Diagnostics] {
@@ -637,6 +1167,47 @@ mod tests {
             probe_every: 10,
             probes_per_frame: 50,
         }
+    }
+
+    #[test]
+    fn vector_wrap_is_rem_euclid_exactly() {
+        // Near multiples of 2π (where the quotient estimate is off by one),
+        // signed zeros, tiny and large values.
+        let mut xs = vec![0.0, -0.0, 1e-300, -1e-300, PERIOD, -PERIOD, 1e6, -1e6, 3.0e12];
+        for k in -40..=40 {
+            let m = k as f64 * PERIOD;
+            for d in [-2e-15, -1e-15, -4e-16, 0.0, 4e-16, 1e-15, 2e-15, 0.5, 3.0] {
+                xs.push(m + d);
+                xs.push(f64::from_bits(m.to_bits().wrapping_add(1)));
+                xs.push(f64::from_bits(m.to_bits().wrapping_sub(1)));
+            }
+        }
+        xs.extend(crate::flow::testing::sample_points::<1>(5000).iter().map(|p| 30.0 * p[0]));
+        for c in xs.chunks(LANES) {
+            let mut v = [0.0; LANES];
+            v[..c.len()].copy_from_slice(c);
+            let w = wrap_lanes(&v);
+            for l in 0..c.len() {
+                assert_eq!(w[l].to_bits(), wrap(v[l]).to_bits(), "wrap({:e})", v[l]);
+            }
+        }
+    }
+
+    #[test]
+    fn float_sums_start_from_negative_zero() {
+        // axis_lanes reproduces `Iterator::sum` by starting from −0.0.
+        assert_eq!(std::iter::empty::<f64>().sum::<f64>().to_bits(), (-0.0f64).to_bits());
+    }
+
+    #[test]
+    fn batch_matches_pointwise() {
+        let dir = temp_dir("turb-batch");
+        let path = dir.join("s.rlfturb");
+        write_synthetic(&path, 32, 12, 3).unwrap();
+        let flow = TurbFlow::open(&path).unwrap();
+        // Times spread over (and past both ends of) the record.
+        crate::flow::testing::check_batch_matches_pointwise(&flow, 0.01, 0.12);
+        fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]
