@@ -52,8 +52,11 @@ if [ ! -d "$src" ]; then
     # (with the same ids, cargo would take one tree's build for the other's).
     sed -i 's/^version = "\(.*\)"$/version = "\1-base"/' "$src/Cargo.toml"
 fi
-build "$src" "$out/base"
-build "$root" "$out/new"
+# NO_BUILD=1 reruns the binaries of the last build.
+if [ -z "${NO_BUILD:-}" ]; then
+    build "$src" "$out/base"
+    build "$root" "$out/new"
+fi
 
 eval_tgv() {
     local tm=$out/time.txt
@@ -62,7 +65,8 @@ eval_tgv() {
 import json, sys
 d = json.load(sys.stdin)
 cpu = sum(map(float, open(sys.argv[1]).read().split()))
-print(f"  eval surf TGV 4000 episodes, 2 threads: {d[\"wall_s\"]:.3f} s wall, {cpu:.2f} s CPU (whole process), mean {d[\"mean\"]}")
+wall, mean = d["wall_s"], d["mean"]
+print(f"  eval surf TGV 4000 episodes, 2 threads: {wall:.3f} s wall, {cpu:.2f} s CPU (whole process), mean {mean}")
 ' "$tm"
 }
 
