@@ -132,7 +132,7 @@ fn main() {
             return;
         }
         let name: EnvName = args[i + 1].parse().unwrap();
-        let episodes = rlflow_core::train::default_episodes(rlflow_core::train::Algo::Ppo, name);
+        let episodes = rlflow_core::spec::default_episodes(rlflow_core::algo::Algo::Ppo, name);
         println!("{:.0} decisions/s", ppo(&environment(name), episodes, false));
         return;
     }

@@ -12,7 +12,7 @@
 use std::hint::black_box;
 
 use rand::Rng as _;
-use rlflow_core::nn::net::{write_row, Workspace};
+use rlflow_core::nn::net::write_row;
 use rlflow_core::nn::{clip_grad_norm, Adam, Adam32, Isa, LastLayerInit, Mlp, Net, Workspace as RefWorkspace};
 use rlflow_core::rng;
 

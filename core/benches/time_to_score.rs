@@ -15,8 +15,10 @@
 
 use std::time::Instant;
 
+use rlflow_core::algo::Algo;
 use rlflow_core::env::{EnvConfig, EnvName, Environment};
-use rlflow_core::train::{train, Algo, TrainOptions, TrainSpec, VecSink};
+use rlflow_core::spec::Variant;
+use rlflow_core::train::{train, TrainOptions, TrainSpec, VecSink};
 
 /// The score to reach (the paper's PPO TGV is 1.62 ± 0.01; surfing 1.46).
 const TARGET: f64 = 1.55;
@@ -42,7 +44,17 @@ struct Run {
 }
 
 fn run(env: &Environment, seed: u64, budget: u64, eval_episodes: usize) -> Run {
-    let spec = TrainSpec { algo: Algo::Ppo, env: EnvName::Tgv, seed, episodes: Some(budget), overrides: vec![] };
+    let spec = TrainSpec {
+        algo: Algo::Ppo,
+        env: EnvName::Tgv,
+        seed,
+        episodes: Some(budget),
+        overrides: vec![],
+        variant: Variant::Paper,
+        best: None,
+    }
+    .resolve()
+    .expect("the PPO TGV preset resolves");
     let opts = TrainOptions { eval_episodes, ..TrainOptions::default() };
     let (wall, cpu) = (Instant::now(), process_cpu());
     let out = train(&spec, env, None, &opts, &mut VecSink::default()).expect("a PPO TGV run");

@@ -3,7 +3,7 @@
 //! needs (no checkpoints), for `learn_bench`.
 
 use rlflow_core::algo::a2c::A2cConfig;
-use rlflow_core::algo::ppo::{ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
+use rlflow_core::algo::{ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
 use rlflow_core::dist::Directions;
 use rlflow_core::env::Environment;
 use rlflow_core::nn::{clip_grad_norm, Adam, LastLayerInit, Mlp, Workspace};

@@ -7,7 +7,8 @@
 use rand::Rng as _;
 
 use rlflow_core::algo::gae::{gae, Segment};
-use rlflow_core::algo::ppo::{Head, PpoConfig, Timing, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
+use rlflow_core::algo::ppo::{Head, PpoConfig, Timing};
+use rlflow_core::algo::{ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
 use rlflow_core::dist::Directions;
 use rlflow_core::env::Environment;
 use rlflow_core::nn::{clip_grad_norm, Adam, LastLayerInit, Mlp, Workspace};

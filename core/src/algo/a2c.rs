@@ -13,17 +13,15 @@
 //! is the textbook algorithm. The networks are the `f32` [`Net`]s, held in
 //! checkpoints in their exact `f64` form.
 
-use crate::algo::{parse, SetError};
+use crate::agent::Agent;
+use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
 use crate::dist::Directions;
 use crate::env::{EnvName, Environment};
-use crate::model::Agent;
 use crate::nn::net::{write_row, Workspace};
 use crate::nn::{Adam, Adam32, Buf, LastLayerInit, Mlp, Net};
 use crate::normalise::{sample_observations, Normaliser};
 use crate::rng::{self, Rng};
 use crate::vecenv::{AutoReset, StepOutput, VecEnvState, VecEnvironment};
-
-use super::ppo::{ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
 
 /// A2C hyperparameters.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
