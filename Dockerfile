@@ -8,7 +8,7 @@
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
 COPY . .
-RUN cargo build --release -p rlflow-server -p rlflow-worker -p rlflow-cli --bins
+RUN cargo build --release -p rlflow-node -p rlflow-worker -p rlflow-cli --bins
 
 FROM debian:bookworm-slim
 RUN useradd --create-home --uid 10001 rlflow && mkdir -p /data && chown rlflow /data

@@ -2,7 +2,8 @@
 //! what is allowed, so clap can print it on one line.
 
 use rlflow_core::env::{EnvName, Split};
-use rlflow_core::spec::{BestRule, Variant};
+use rlflow_core::protocol::Protocol;
+use rlflow_core::spec::{BestRule, SpecError, Variant};
 
 pub fn env_name(s: &str) -> Result<EnvName, String> {
     s.parse().map_err(|e: rlflow_core::env::EnvError| e.to_string())
@@ -13,11 +14,15 @@ pub fn split(s: &str) -> Result<Split, String> {
 }
 
 pub fn variant(s: &str) -> Result<Variant, String> {
-    s.parse()
+    s.parse().map_err(|e: SpecError| e.to_string())
 }
 
 pub fn best_rule(s: &str) -> Result<BestRule, String> {
-    s.parse()
+    s.parse().map_err(|e: SpecError| e.to_string())
+}
+
+pub fn protocol(s: &str) -> Result<Protocol, String> {
+    s.parse().map_err(|e: SpecError| e.to_string())
 }
 
 pub fn positive_usize(s: &str) -> Result<usize, String> {

@@ -3,8 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use rlflow_core::env::{EnvConfig, EnvName, Environment, Split};
-use rlflow_core::flow::turb;
+use rlflow_core::env::{EnvConfig, EnvName, Environment, IfMissing, Split};
 
 /// What every command that simulates needs to know about its environment.
 #[derive(Debug, Clone, clap::Args)]
@@ -18,8 +17,8 @@ pub struct EnvArgs {
     /// Override an environment parameter (v, dt, decision_interval, decisions, observable).
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = crate::args::key_value)]
     pub set: Vec<(String, String)>,
-    /// Where the TURB dataset lives (default: the per-user data directory);
-    /// generated there on first use.
+    /// Where the TURB dataset lives (default: RLFLOW_DATA_DIR, else the
+    /// per-user data directory); generated there on first use.
     #[arg(long)]
     pub data_dir: Option<PathBuf>,
 }
@@ -38,22 +37,13 @@ pub fn env_config(name: EnvName, args: &EnvArgs, default_split: Split) -> Result
     Ok(cfg)
 }
 
-/// The environment for `cfg`, loading any data its flow needs from the
-/// default data directory.
-#[allow(dead_code)] // for commands without a --data-dir flag
-pub fn build(cfg: EnvConfig) -> Result<Environment> {
-    build_in(cfg, None)
-}
-
-/// The environment for `cfg`; TURB's dataset comes from `data_dir` (default:
-/// the per-user data directory) and is generated there if missing.
+/// The environment for `cfg`; TURB's record comes from `data_dir` (default:
+/// `RLFLOW_DATA_DIR`, else the per-user data directory) and is generated there
+/// if missing. The core's one constructor, as in the worker and the server.
 pub fn build_in(cfg: EnvConfig, data_dir: Option<&Path>) -> Result<Environment> {
     let name = cfg.name;
-    if name == EnvName::Turb {
-        let dir = crate::flow_cmd::data_dir(data_dir);
-        let cfg_ds = turb::TurbDatasetConfig::default();
-        let flow = turb::ensure_dataset_with(&dir, &cfg_ds, &mut |line| eprintln!("{line}"))?;
-        return Environment::turb(cfg, flow).with_context(|| format!("cannot build {name}"));
-    }
-    Environment::analytic(cfg).with_context(|| format!("cannot build {name}"))
+    let dir = rlflow_core::paths::data_dir(data_dir);
+    let mut progress = crate::progress::Progress::new("generating the TURB record", "steps", 0);
+    let env = Environment::open(cfg, &dir, IfMissing::Generate, &mut progress.turb());
+    env.with_context(|| format!("cannot build {name}"))
 }

@@ -36,7 +36,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         return crate::train_cmd::eval_model(path, &a);
     }
     let name: BaselineName = a.policy.parse()?;
-    // Baselines are judged on unseen flow, like the learners (SPEC §5).
+    // Baselines are judged on unseen flow, like the learners (docs/science.md §5).
     let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
     let tau = a.tau.unwrap_or(a.env.tau_star());
     let policy = baseline(name, tau, cfg.observable, cfg.dim())?;

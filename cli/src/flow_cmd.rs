@@ -29,7 +29,8 @@ pub struct FlowOpts {
     /// The flow: turb (the only recorded flow).
     #[arg(value_parser = flow_name)]
     pub flow: String,
-    /// Data directory (default: the per-user data directory, e.g. ~/.local/share/rlflow).
+    /// Data directory (default: RLFLOW_DATA_DIR, else the per-user data
+    /// directory, e.g. ~/.local/share/rlflow).
     #[arg(long)]
     pub data_dir: Option<PathBuf>,
     /// Print one JSON document instead of text.
@@ -44,6 +45,32 @@ pub struct GenerateArgs {
     /// Regenerate even if a dataset is already there (replacing a damaged one).
     #[arg(long)]
     pub force: bool,
+    /// full (the paper's flow: 256² solver, minutes) or small (a 32² toy
+    /// record in a second, under the same name: for tests and `reproduce
+    /// --smoke`, never for results).
+    #[arg(long, value_enum, default_value = "full")]
+    pub size: RecordSize,
+}
+
+/// Which TURB record to make.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RecordSize {
+    Full,
+    Small,
+}
+
+impl RecordSize {
+    pub fn config(self) -> TurbDatasetConfig {
+        let mut cfg = TurbDatasetConfig::default();
+        if self == RecordSize::Small {
+            // The same frames, times and layout on a 32² grid; hyperviscosity
+            // raised to keep the coarse grid stable, a short spin-up.
+            cfg.dns.n = 32;
+            cfg.dns.hyperviscosity = 1e-7;
+            cfg.spinup_time = 1.0;
+        }
+        cfg
+    }
 }
 
 fn flow_name(s: &str) -> Result<String, String> {
@@ -53,9 +80,9 @@ fn flow_name(s: &str) -> Result<String, String> {
     }
 }
 
-/// The data directory: the flag's, else the per-user default.
+/// The data directory: the flag's, else `RLFLOW_DATA_DIR`, else the per-user default.
 pub fn data_dir(flag: Option<&Path>) -> PathBuf {
-    flag.map(Path::to_path_buf).unwrap_or_else(turb::default_data_dir)
+    rlflow_core::paths::data_dir(flag)
 }
 
 pub fn run(a: FlowArgs) -> Result<()> {
@@ -75,14 +102,17 @@ fn generate(a: GenerateArgs) -> Result<()> {
         let flow = TurbFlow::open(&path)?;
         (flow.sha256().to_string(), false)
     } else {
-        let cfg = TurbDatasetConfig::default();
+        let cfg = a.size.config();
         eprintln!(
             "generating the TURB dataset ({} frames, {}² solver grid) into {}",
             cfg.frames,
             cfg.dns.n,
             path.display()
         );
-        let report = turb::generate(&path, &cfg, &mut |line| eprintln!("{line}"))?;
+        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let mut progress = crate::progress::Progress::new("generating the TURB record", "steps", 0);
+        let report = turb::generate(&path, &cfg, &mut progress.turb())?;
+        progress.finish();
         (report.sha256, true)
     };
     let flow = TurbFlow::open(&path)?;

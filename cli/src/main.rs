@@ -1,17 +1,18 @@
 //! `rlflow-cli`: everything a person or a script does with rlflow.
 //!
 //! Each subcommand lives in its own module; this file only parses arguments
-//! and turns errors into the one-line messages that CONTRACT.md promises.
+//! and turns errors into the one-line messages that docs/contract.md promises.
 
 mod args;
 mod envs;
 mod eval_cmd;
 mod flow_cmd;
 mod plot;
+mod progress;
 mod service;
 mod train_cmd;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 /// Train and judge reinforcement-learning agents that navigate in flows.
 #[derive(Debug, Parser)]
@@ -49,13 +50,18 @@ enum Command {
     Cancel(service::CancelArgs),
     /// Table 3 from a server: markdown, csv, latex or JSON.
     Table(service::TableArgs),
-    /// The whole Table-3 grid on an embedded server with in-process workers.
+    /// The whole Table-3 grid of a protocol, on an embedded server with
+    /// in-process workers (or on a running one with --server).
     Reproduce(service::ReproduceArgs),
 }
 
 fn main() {
-    let cli = match Cli::try_parse() {
-        Ok(cli) => cli,
+    let parsed = Cli::command().try_get_matches().and_then(|m| {
+        let given = m.value_source("server") == Some(clap::parser::ValueSource::CommandLine);
+        Cli::from_arg_matches(&m).map(|cli| (cli, given))
+    });
+    let (cli, server_given) = match parsed {
+        Ok(parsed) => parsed,
         Err(e) => {
             use clap::error::ErrorKind;
             if matches!(
@@ -72,7 +78,7 @@ fn main() {
             std::process::exit(2);
         }
     };
-    let conn = service::Conn { server: cli.server.clone(), token: cli.token.clone() };
+    let conn = service::Conn { server: cli.server.clone(), token: cli.token.clone(), server_given };
     let result = match cli.command {
         Command::Eval(a) => eval_cmd::eval(a),
         Command::SweepTau(a) => eval_cmd::sweep_tau(a),
@@ -84,7 +90,7 @@ fn main() {
         Command::Watch(a) => service::watch(a, &conn),
         Command::Cancel(a) => service::cancel(a, &conn),
         Command::Table(a) => service::table(a, &conn),
-        Command::Reproduce(a) => service::reproduce(a),
+        Command::Reproduce(a) => service::reproduce(a, &conn),
     };
     if let Err(e) = result {
         // `{:#}` joins anyhow's context chain on one line.

@@ -163,7 +163,7 @@ pub fn eval_model(path: &str, a: &crate::eval_cmd::EvalArgs) -> Result<()> {
     if model.env.name != a.env {
         anyhow::bail!("model {path:?} was trained on {}, not {}", model.env.name, a.env);
     }
-    // Judged on unseen flow, like the baselines (SPEC §5); the model fixes
+    // Judged on unseen flow, like the baselines (docs/science.md §5); the model fixes
     // what the agent observes.
     let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
     if cfg.observable != model.env.observable {

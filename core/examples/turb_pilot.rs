@@ -41,7 +41,8 @@ fn main() {
         }
     }
     let started = std::time::Instant::now();
-    let flow = ensure_dataset_with(&dir, &cfg, &mut |s| eprintln!("{s}")).expect("dataset");
+    let flow =
+        ensure_dataset_with(&dir, &cfg, &mut |p| p.line.into_iter().for_each(|l| eprintln!("{l}"))).expect("dataset");
     let wall = started.elapsed().as_secs_f64();
     let s = flow.stats();
     println!("{}", serde_json::to_string(&s).unwrap());
@@ -57,7 +58,7 @@ fn main() {
     if last_start < 0.0 {
         return;
     }
-    // The SPEC's splits are 10-unit windows; how much one window's surfing
+    // The splits of docs/science.md §6 are 10-unit windows; how much one window's surfing
     // score depends on which stretch of the record it is tells whether the
     // record is stationary enough for its test split to stand for the flow.
     let per_frame = &flow.header().frame_u_rms;

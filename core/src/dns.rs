@@ -44,10 +44,10 @@ use crate::rng::{self, Rng};
 /// Complex double, the solver's scalar.
 pub type C64 = Complex<f64>;
 
-/// Parameters of the simulation. The defaults are the TURB flow of SPEC §6.
+/// Parameters of the simulation. The defaults are the TURB flow of docs/science.md §6.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DnsConfig {
-    /// Collocation points per direction. Default 256 (SPEC §6).
+    /// Collocation points per direction. Default 256 (docs/science.md §6).
     pub n: usize,
     /// Hyperviscosity coefficient `ν` of `−ν (−∇²)^p ω`.
     pub hyperviscosity: f64,

@@ -1,4 +1,4 @@
-//! Environments: a flow plus the agent's parameters (the presets of SPEC §2).
+//! Environments: a flow plus the agent's parameters (the presets of docs/science.md §2).
 //!
 //! An [`EnvConfig`] is plain data (speed, time step, decision interval, episode
 //! length, observable, start times); every field can be overridden by name
@@ -29,6 +29,7 @@ pub enum EnvError {
 }
 
 /// The three environments of the paper.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "UPPERCASE")]
 pub enum EnvName {
@@ -241,7 +242,7 @@ pub struct EnvConfig {
     pub name: EnvName,
     /// Swimming speed `v`.
     pub speed: f64,
-    /// RK4 time step. Default 0.01 in every env (SPEC §2).
+    /// RK4 time step. Default 0.01 in every env (docs/science.md §2).
     pub dt: f64,
     /// Time between two decisions: a positive multiple of `dt`.
     pub decision_interval: f64,
@@ -256,11 +257,11 @@ pub struct EnvConfig {
 /// Keys accepted by [`EnvConfig::set`].
 pub const ENV_KEYS: &str = "v, dt, decision_interval, decisions, observable, split";
 
-/// Frames of the TURB record (SPEC §6): 5000 frames at Δt = 0.01.
+/// Frames of the TURB record (docs/science.md §6): 5000 frames at Δt = 0.01.
 pub const TURB_FRAME_DT: f64 = 0.01;
 
 impl EnvConfig {
-    /// The paper's preset for `name` (SPEC §2).
+    /// The paper's preset for `name` (docs/science.md §2).
     pub fn preset(name: EnvName) -> Self {
         match name {
             EnvName::Tgv => EnvConfig {
@@ -300,7 +301,7 @@ impl EnvConfig {
         }
     }
 
-    /// Choose the train or test part of an unsteady record (SPEC §6: frames
+    /// Choose the train or test part of an unsteady record (docs/science.md §6: frames
     /// [0, 3500] start training episodes, [4000, 4500] test episodes).
     pub fn set_split(&mut self, split: Split) {
         self.split = split;
@@ -484,7 +485,7 @@ impl Environment {
         config: EnvConfig,
         data_dir: &Path,
         if_missing: IfMissing,
-        progress: &mut dyn FnMut(&str),
+        progress: &mut dyn FnMut(&crate::flow::turb::GenProgress),
     ) -> Result<Self, EnvError> {
         if config.name != EnvName::Turb {
             return Self::analytic(config);

@@ -16,7 +16,7 @@ use crate::vecenv::{AutoReset, StepOutput};
 /// How to evaluate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EvalConfig {
-    /// Number of episodes. Default 4000, as in SPEC §3's reference scores.
+    /// Number of episodes. Default 4000, as in docs/science.md §3's reference scores.
     pub episodes: usize,
     pub seed: u64,
     /// Episodes simulated together in one batch. Default 64.

@@ -1,4 +1,4 @@
-//! Feature normalisation and tercile bins from sampled observations (SPEC §4).
+//! Feature normalisation and tercile bins from sampled observations (docs/science.md §4).
 //!
 //! Before learning, many observations are drawn at random starts of the
 //! environment (uniform positions in the cell and, for an unsteady flow,

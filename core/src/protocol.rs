@@ -17,9 +17,10 @@ use std::str::FromStr;
 
 use crate::algo::Algo;
 use crate::env::EnvName;
-use crate::spec::{default_episodes, quick_episodes, BestRule, TrainSpec, Variant, DEFAULT_EVAL_EPISODES};
+use crate::spec::{default_episodes, quick_episodes, BestRule, SpecError, TrainSpec, Variant, DEFAULT_EVAL_EPISODES};
 
 /// A named protocol.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Protocol {
@@ -95,13 +96,13 @@ impl fmt::Display for Protocol {
 }
 
 impl FromStr for Protocol {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = SpecError;
+    fn from_str(s: &str) -> Result<Self, SpecError> {
         match s.trim().to_ascii_lowercase().as_str() {
             "quick" => Ok(Protocol::Quick),
             "default" => Ok(Protocol::Default),
             "paper" => Ok(Protocol::Paper),
-            _ => Err(format!("unknown protocol {s:?} (expected quick, default or paper)")),
+            _ => Err(SpecError(format!("unknown protocol {s:?} (expected quick, default or paper)"))),
         }
     }
 }
@@ -206,7 +207,7 @@ mod tests {
         for p in Protocol::ALL {
             assert_eq!(p.as_str().parse::<Protocol>().unwrap(), p);
         }
-        let e = "full".parse::<Protocol>().unwrap_err();
+        let e = "full".parse::<Protocol>().unwrap_err().to_string();
         assert!(e.contains("\"full\"") && e.contains("quick, default or paper"), "{e}");
         assert_eq!(Protocol::Quick.episodes(Algo::Ppo, EnvName::Tgv), quick_episodes(Algo::Ppo, EnvName::Tgv));
         assert_eq!(Protocol::Default.seeds(), 5);

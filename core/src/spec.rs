@@ -18,6 +18,24 @@ use std::str::FromStr;
 use crate::algo::{Algo, AlgoConfig, SetError};
 use crate::env::{EnvConfig, EnvName, Split};
 
+/// Why a spec, a rule, a variant or options were refused: a message that
+/// names the bad value and what is allowed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct SpecError(pub String);
+
+impl From<String> for SpecError {
+    fn from(s: String) -> Self {
+        SpecError(s)
+    }
+}
+
+impl From<&str> for SpecError {
+    fn from(s: &str) -> Self {
+        SpecError(s.to_string())
+    }
+}
+
 /// Largest training budget a spec may ask for: 10⁹ episodes, a thousand
 /// times the paper's 10⁶.
 pub const MAX_EPISODES: u64 = 1_000_000_000;
@@ -43,6 +61,7 @@ pub const CURVE_WINDOW: usize = 1000;
 pub const TRAIN_ENV_KEYS: &[&str] = &["v", "speed", "dt", "decision_interval", "decisions", "observable"];
 
 /// Whose hyperparameters a run starts from.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Variant {
@@ -80,7 +99,7 @@ impl Variant {
         self,
         algo: Algo,
         env: EnvName,
-    ) -> Result<(&'static [(&'static str, &'static str)], Option<BestRule>), String> {
+    ) -> Result<(&'static [(&'static str, &'static str)], Option<BestRule>), SpecError> {
         match (self, algo, env) {
             (Variant::Paper, _, _) => Ok((&[], None)),
             (Variant::Authors, Algo::Ql, _) => Ok((&[("epsilon_decay", "compound"), ("lr_decay", "constant")], None)),
@@ -89,9 +108,9 @@ impl Variant {
             (Variant::Authors, Algo::Ppo, EnvName::Turb) => {
                 Ok((&[("n_envs", "1000"), ("rollout", "100"), ("gamma", "0.999")], Some(BestRule::Final)))
             }
-            (Variant::Authors, _, _) => Err(format!(
+            (Variant::Authors, _, _) => Err(SpecError(format!(
                 "no authors' variant of {algo} {env} (it exists for ql in every env, a2c TURB and ppo TURB)"
-            )),
+            ))),
         }
     }
 }
@@ -103,17 +122,18 @@ impl fmt::Display for Variant {
 }
 
 impl FromStr for Variant {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = SpecError;
+    fn from_str(s: &str) -> Result<Self, SpecError> {
         match s.trim().to_ascii_lowercase().as_str() {
             "paper" => Ok(Variant::Paper),
             "authors" => Ok(Variant::Authors),
-            _ => Err(format!("unknown variant {s:?} (expected paper or authors)")),
+            _ => Err(SpecError(format!("unknown variant {s:?} (expected paper or authors)"))),
         }
     }
 }
 
 /// Which agent of a run is "the best agent" that Table 3 evaluates.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "rule", rename_all = "snake_case")]
 pub enum BestRule {
@@ -126,7 +146,12 @@ pub enum BestRule {
     /// starts each time); the agent with the best such score is kept. This is
     /// the paper's "highest performance at any point during training" read
     /// with its own deterministic measure.
-    EvalPeak { every: u64, episodes: usize },
+    EvalPeak {
+        #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 1_000_000_000))]
+        every: u64,
+        #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 100_000))]
+        episodes: usize,
+    },
     /// The agent at the end of training (the authors' TURB PPO).
     Final,
 }
@@ -137,13 +162,17 @@ impl BestRule {
     pub const EVAL_EPISODES: usize = 500;
 
     /// Check the numbers of the rule.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), SpecError> {
         if let BestRule::EvalPeak { every, episodes } = *self {
             if !(1..=MAX_EPISODES).contains(&every) {
-                return Err(format!("invalid eval_peak period {every} (expected an integer in [1, {MAX_EPISODES}])"));
+                return Err(SpecError(format!(
+                    "invalid eval_peak period {every} (expected an integer in [1, {MAX_EPISODES}])"
+                )));
             }
             if !(1..=100_000).contains(&episodes) {
-                return Err(format!("invalid eval_peak episodes {episodes} (expected an integer in [1, 100000])"));
+                return Err(SpecError(format!(
+                    "invalid eval_peak episodes {episodes} (expected an integer in [1, 100000])"
+                )));
             }
         }
         Ok(())
@@ -161,13 +190,13 @@ impl fmt::Display for BestRule {
 }
 
 impl FromStr for BestRule {
-    type Err = String;
+    type Err = SpecError;
     /// `curve_peak`, `final`, or `eval_peak[:EVERY[:EPISODES]]`.
-    fn from_str(s: &str) -> Result<Self, String> {
+    fn from_str(s: &str) -> Result<Self, SpecError> {
         let bad = || {
-            format!(
+            SpecError(format!(
                 "unknown best-agent rule {s:?} (expected curve_peak, final or eval_peak[:EVERY[:EPISODES]], e.g. eval_peak:10000:500)"
-            )
+            ))
         };
         let t = s.trim().to_ascii_lowercase();
         let mut parts = t.split(':');
@@ -223,14 +252,16 @@ impl TrainSpec {
     }
 
     /// Resolve the spec into typed configs, checking everything.
-    pub fn resolve(&self) -> Result<ResolvedSpec, String> {
+    pub fn resolve(&self) -> Result<ResolvedSpec, SpecError> {
         if self.seed > MAX_SEED {
-            return Err(format!("invalid seed {} (expected an integer in [0, {MAX_SEED}])", self.seed));
+            return Err(SpecError(format!("invalid seed {} (expected an integer in [0, {MAX_SEED}])", self.seed)));
         }
         let budget = match self.episodes {
             None => default_episodes(self.algo, self.env),
             Some(n) if (1..=MAX_EPISODES).contains(&n) => n,
-            Some(n) => return Err(format!("invalid episodes {n} (expected an integer in [1, {MAX_EPISODES}])")),
+            Some(n) => {
+                return Err(SpecError(format!("invalid episodes {n} (expected an integer in [1, {MAX_EPISODES}])")))
+            }
         };
         let mut env = EnvConfig::preset(self.env);
         env.set_split(Split::Train);
@@ -249,17 +280,17 @@ impl TrainSpec {
             match algo.set(key, value) {
                 Ok(()) => {}
                 Err(SetError::UnknownKey(k)) => {
-                    return Err(format!(
+                    return Err(SpecError(format!(
                         "unknown key {k:?} for {} (expected one of: {}; or an env key: {})",
                         self.algo,
                         algo.keys().join(", "),
                         TRAIN_ENV_KEYS.join(", ")
-                    ))
+                    )))
                 }
-                Err(e) => return Err(e.to_string()),
+                Err(e) => return Err(SpecError(e.to_string())),
             }
         }
-        algo.validate()?;
+        algo.validate().map_err(SpecError)?;
         env.validate().map_err(|e| e.to_string())?;
         let best = self.best.or(variant_best).unwrap_or_default();
         best.validate()?;
@@ -283,6 +314,7 @@ pub struct ResolvedSpec {
 }
 
 /// How a run reports and evaluates, independent of the science.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrainOptions {
     /// Emit a curve point every this many finished episodes. Default [`DEFAULT_CURVE_EVERY`].
@@ -312,17 +344,17 @@ impl Default for TrainOptions {
 
 impl TrainOptions {
     /// Check every count against its limit.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), SpecError> {
         for (name, v) in [("curve_every", self.curve_every), ("checkpoint_every", self.checkpoint_every)] {
             if !(1..=MAX_EPISODES).contains(&v) {
-                return Err(format!("invalid {name} {v} (expected an integer in [1, {MAX_EPISODES}])"));
+                return Err(SpecError(format!("invalid {name} {v} (expected an integer in [1, {MAX_EPISODES}])")));
             }
         }
         if self.eval_episodes > MAX_EVAL_EPISODES {
-            return Err(format!(
+            return Err(SpecError(format!(
                 "invalid eval_episodes {} (expected an integer in [0, {MAX_EVAL_EPISODES}])",
                 self.eval_episodes
-            ));
+            )));
         }
         Ok(())
     }
@@ -369,7 +401,7 @@ mod tests {
     #[test]
     fn bad_specs_are_refused_with_what_is_allowed() {
         let check = |s: TrainSpec, want: &[&str]| {
-            let e = s.resolve().unwrap_err();
+            let e = s.resolve().unwrap_err().to_string();
             for w in want {
                 assert!(e.contains(w), "{e:?} should mention {w:?}");
             }
@@ -426,7 +458,7 @@ mod tests {
         }
         assert_eq!("eval".parse::<BestRule>().unwrap(), BestRule::EvalPeak { every: 10_000, episodes: 500 });
         for bad in ["best", "eval_peak:0", "eval_peak:10:0", "eval_peak:x", "final:3", "eval_peak:1:2:3"] {
-            let e = bad.parse::<BestRule>().unwrap_err();
+            let e = bad.parse::<BestRule>().unwrap_err().to_string();
             assert!(e.contains("expected"), "{bad}: {e}");
         }
         let json = serde_json::to_string(&BestRule::EvalPeak { every: 5, episodes: 6 }).unwrap();
@@ -443,10 +475,12 @@ mod tests {
     #[test]
     fn options_are_bounded() {
         TrainOptions::default().validate().unwrap();
-        let e = TrainOptions { curve_every: 0, ..TrainOptions::default() }.validate().unwrap_err();
+        let e = TrainOptions { curve_every: 0, ..TrainOptions::default() }.validate().unwrap_err().to_string();
         assert!(e.contains("curve_every 0") && e.contains("expected"), "{e}");
-        let e =
-            TrainOptions { eval_episodes: MAX_EVAL_EPISODES + 1, ..TrainOptions::default() }.validate().unwrap_err();
+        let e = TrainOptions { eval_episodes: MAX_EVAL_EPISODES + 1, ..TrainOptions::default() }
+            .validate()
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("eval_episodes"), "{e}");
     }
 }

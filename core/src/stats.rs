@@ -83,6 +83,7 @@ pub fn normalize(x: f64, naive: Option<f64>, surf: Option<f64>) -> Option<f64> {
 
 /// How the scores of one cell spread over its seeds (the paper's §4.1 reads
 /// robustness from this): least, median, greatest and interquartile mean.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Spread {
     pub min: f64,

@@ -214,7 +214,7 @@ where
             spec.spec.env, env.config.name
         )));
     }
-    opts.validate().map_err(TrainError::Config)?;
+    opts.validate().map_err(|e| TrainError::Config(e.to_string()))?;
     let budget = spec.budget;
     let seed = spec.spec.seed;
     let train_env = Environment { config: spec.env.clone(), flow: env.flow.clone() };

@@ -1,4 +1,4 @@
-//! The reference scores of SPEC §3, measured by an independent implementation
+//! The reference scores of docs/science.md §3, measured by an independent implementation
 //! (4000 episodes, deterministic policies): ours must fall inside their CIs.
 
 use rlflow_core::env::{EnvConfig, EnvName, Environment};

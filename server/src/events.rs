@@ -32,8 +32,8 @@ use axum::extract::State;
 use axum::response::sse::{Event, KeepAlive, KeepAliveStream, Sse};
 use tokio_stream::wrappers::ReceiverStream;
 
-use crate::queue::Change;
 use crate::rest::AppState;
+use rlflow_api::Change;
 
 /// The shortest time between two events to one client.
 pub const MIN_GAP: Duration = Duration::from_millis(250);
@@ -49,6 +49,16 @@ fn event(name: &str, c: Change) -> Event {
 }
 
 /// The handler of `GET /api/v1/events`.
+/// Server-sent events: one whenever the queue changed (experiment submitted
+/// or cancelled, job state, progress, curve points, result, baseline), at
+/// most one per 250 ms per client. On connecting, `event: hello` with the
+/// current change; then `event: change` after writes, coalesced (the data
+/// is the latest change; `seq` counts every write since the server
+/// started). A `: keep-alive` comment every 15 s while quiet. Events carry
+/// no state: clients refetch what they show. The stream ends when the
+/// server shuts down.
+#[utoipa::path(get, path = "/api/v1/events", tag = "events",
+    responses((status = 200, description = "an endless event stream; the data of each event", content_type = "text/event-stream", body = Change)))]
 pub async fn events(State(st): State<AppState>) -> Sse<KeepAliveStream<ReceiverStream<Result<Event, Infallible>>>> {
     let mut changes = st.queue.subscribe();
     let stop = st.shutdown.clone();

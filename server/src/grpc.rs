@@ -8,9 +8,11 @@ use rlflow_proto as pb;
 use tonic::{Request, Response, Status};
 use tracing::Instrument;
 
+use rlflow_api::{Overrides, SubmitRequest};
+use rlflow_core::spec::{SpecError, TrainOptions};
+
 use crate::auth::Token;
-use crate::queue::{self, CurvePoint, JobOptions, JobResult, Lease, Queue};
-use crate::spec::{self, Submission};
+use crate::queue::{self, CurvePoint, JobResult, Lease, Queue};
 
 /// Longest long-poll a worker may ask for.
 const MAX_LEASE_WAIT: Duration = Duration::from_secs(30);
@@ -22,7 +24,8 @@ pub const MAX_MESSAGE_BYTES: usize = 256 << 20;
 #[derive(Debug, Clone)]
 pub struct GrpcState {
     pub queue: Queue,
-    pub defaults: JobOptions,
+    /// Reporting options of experiments that do not set them.
+    pub defaults: TrainOptions,
 }
 
 impl From<queue::Error> for Status {
@@ -33,6 +36,10 @@ impl From<queue::Error> for Status {
             queue::Error::NotFound(_) => Status::not_found(e.to_string()),
             queue::Error::Db(e) => {
                 // Database details stay in the log.
+                tracing::error!(error = %e, "database error");
+                Status::internal("internal error")
+            }
+            e @ queue::Error::Corrupt(_) => {
                 tracing::error!(error = %e, "database error");
                 Status::internal("internal error")
             }
@@ -76,21 +83,12 @@ impl pb::queue_server::Queue for QueueService {
                     job: Some(pb::Job {
                         lease: Some(pb::Lease { job_id: job.lease.job_id, lease_token: job.lease.lease_token }),
                         experiment_id: job.experiment_id,
-                        spec: Some(pb::TrainSpec {
-                            algo: job.algo,
-                            env: job.env,
-                            seed: job.seed,
-                            episodes: job.episodes,
-                            overrides: job
-                                .overrides
-                                .into_iter()
-                                .map(|(key, value)| pb::Override { key, value })
-                                .collect(),
-                        }),
+                        spec_json: serde_json::to_string(&job.spec).expect("a train spec serialises"),
                         options: Some(pb::TrainOptions {
                             curve_every: job.options.curve_every,
                             checkpoint_every: job.options.checkpoint_every,
-                            eval_episodes: job.options.eval_episodes,
+                            eval_episodes: job.options.eval_episodes as u64,
+                            compare_rules: job.options.compare_rules,
                         }),
                         checkpoint: job
                             .checkpoint
@@ -188,18 +186,22 @@ impl pb::queue_server::Queue for QueueService {
 #[derive(Debug, Clone)]
 pub struct ExperimentsService(pub GrpcState);
 
-fn experiment_pb(e: queue::ExperimentStatus) -> pb::Experiment {
+fn experiment_pb(e: rlflow_api::ExperimentView) -> pb::Experiment {
     pb::Experiment {
         experiment_id: e.experiment_id,
-        algo: e.algo,
-        env: e.env,
+        algo: e.algo.to_string(),
+        env: e.env.to_string(),
+        variant: e.variant.to_string(),
+        best: e.best.to_string(),
+        episodes: e.episodes,
+        seeds: e.seeds,
         jobs: e
             .jobs
             .into_iter()
             .map(|j| pb::JobStatus {
                 id: j.id,
                 seed: j.seed,
-                state: j.state,
+                state: j.state.to_string(),
                 episodes_done: j.episodes_done,
                 episodes_total: j.episodes_total,
                 attempts: j.attempts,
@@ -215,20 +217,28 @@ fn experiment_pb(e: queue::ExperimentStatus) -> pb::Experiment {
 impl pb::experiments_server::Experiments for ExperimentsService {
     async fn submit(&self, req: Request<pb::SubmitRequest>) -> Result<Response<pb::SubmitResponse>, Status> {
         let r = req.into_inner();
+        let bad = |e: String| Status::invalid_argument(e);
         let to_i64 = |n: u64| i64::try_from(n).unwrap_or(i64::MAX);
-        let s = Submission {
-            algo: r.algo,
-            env: r.env,
-            seeds: r.seeds as i64,
+        // The edge: names parse here, once, as in the REST API.
+        let s = SubmitRequest {
             episodes: r.episodes.map(to_i64),
-            overrides: r.overrides.into_iter().map(|o| (o.key, o.value)).collect(),
+            overrides: Some(Overrides::List(r.overrides.iter().map(|o| format!("{}={}", o.key, o.value)).collect())),
+            variant: r.variant.as_deref().map(str::parse).transpose().map_err(|e: SpecError| bad(e.to_string()))?,
+            best: r.best.as_deref().map(str::parse).transpose().map_err(|e: SpecError| bad(e.to_string()))?,
             curve_every: r.options.map(|o| to_i64(o.curve_every)),
             checkpoint_every: r.options.map(|o| to_i64(o.checkpoint_every)),
             eval_episodes: r.options.map(|o| to_i64(o.eval_episodes)),
+            compare_rules: r.options.map(|o| o.compare_rules),
+            ..SubmitRequest::new(
+                r.algo.parse().map_err(|e: rlflow_core::algo::UnknownAlgo| bad(e.to_string()))?,
+                r.env.parse().map_err(|e: rlflow_core::env::EnvError| bad(e.to_string()))?,
+                0,
+            )
         };
-        let e = spec::validate(&s, &self.0.defaults).map_err(|e| Status::invalid_argument(e.0))?;
-        let (experiment_id, job_ids) = self.0.queue.submit(&e).await?;
-        tracing::info!(experiment.id = experiment_id, algo = %e.algo, env = %e.env, seeds = e.seeds, "submitted");
+        let s = SubmitRequest { seeds: r.seeds as i64, ..s };
+        let sub = s.validate(&self.0.defaults).map_err(|e| Status::invalid_argument(e.0))?;
+        let (experiment_id, job_ids) = self.0.queue.submit(&sub).await?;
+        tracing::info!(experiment.id = experiment_id, algo = %sub.spec.algo, env = %sub.spec.env, seeds = sub.spec.seeds, "submitted");
         Ok(Response::new(pb::SubmitResponse { experiment_id, job_ids }))
     }
 

@@ -4,12 +4,14 @@
 //! binds one TCP listener and serves both the REST API ([`rest::app`]) and the
 //! gRPC services ([`grpc`]) through one axum router (HTTP/1.1 and HTTP/2 on the
 //! same port: gRPC requests are routed by their `/rlflow.v1.*` paths). A
-//! reaper task returns expired leases to the queue, and `workers` in-process
-//! workers (the worker library, over loopback gRPC) train jobs.
+//! reaper task returns expired leases to the queue.
 //!
-//! Architecture invariant: the server never trains. It stores, validates,
+//! Architecture invariants: the server never trains. It stores, validates,
 //! hands out and summarises; the only science it runs is the evaluation of
-//! the analytic baselines for Table 3.
+//! the analytic baselines for Table 3. It does not know the worker library:
+//! in-process workers are started beside it by the composition root
+//! (`rlflow-node`, which the `rlflow-server` binary and `rlflow-cli
+//! reproduce` use), over loopback gRPC like any other worker.
 
 pub mod auth;
 pub mod dataset;
@@ -19,7 +21,6 @@ pub mod grpc;
 pub mod openapi;
 pub mod queue;
 pub mod rest;
-pub mod spec;
 pub mod table;
 
 use std::net::SocketAddr;
@@ -33,8 +34,17 @@ use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
 use tonic::server::NamedService;
 
+use rlflow_core::spec::{TrainOptions, DEFAULT_EVAL_EPISODES};
+
 use crate::auth::{Token, TokenSource};
-use crate::queue::{JobOptions, Queue};
+use crate::queue::Queue;
+
+/// Default lease: a job not renewed within this goes back to the queue.
+pub const DEFAULT_LEASE_TTL: Duration = Duration::from_secs(30);
+/// Default leases per job before it fails.
+pub const DEFAULT_MAX_ATTEMPTS: u32 = 3;
+/// Default address: loopback only (a container passes `--listen 0.0.0.0:7878`).
+pub const DEFAULT_LISTEN: &str = "127.0.0.1:7878";
 
 /// Everything the server can be told.
 #[derive(Debug, Clone)]
@@ -43,15 +53,13 @@ pub struct ServerConfig {
     pub data_dir: PathBuf,
     /// The database file (default: `data_dir/rlflow.sqlite`).
     pub db_file: Option<PathBuf>,
-    /// In-process workers (job slots); 0 for none.
-    pub workers: usize,
     /// The token; `None` reads or creates `data_dir/token`.
     pub token: Option<String>,
     /// A lease not renewed within this goes back to the queue.
     pub lease_ttl: Duration,
     pub max_attempts: u32,
     /// Reporting options of experiments that do not set them.
-    pub defaults: JobOptions,
+    pub defaults: TrainOptions,
     /// Episodes for each baseline of Table 3.
     pub baseline_episodes: u64,
 }
@@ -62,12 +70,11 @@ impl ServerConfig {
             listen,
             data_dir,
             db_file: None,
-            workers: 0,
             token: None,
-            lease_ttl: Duration::from_secs(30),
-            max_attempts: 3,
-            defaults: JobOptions { curve_every: 100, checkpoint_every: 5000, eval_episodes: 4000 },
-            baseline_episodes: 4000,
+            lease_ttl: DEFAULT_LEASE_TTL,
+            max_attempts: DEFAULT_MAX_ATTEMPTS,
+            defaults: TrainOptions::default(),
+            baseline_episodes: DEFAULT_EVAL_EPISODES as u64,
         }
     }
 }
@@ -79,10 +86,9 @@ pub struct RunningServer {
     pub token: String,
     pub token_source: TokenSource,
     pub queue: Queue,
+    pub data_dir: PathBuf,
     stop_server: CancellationToken,
-    stop_workers: CancellationToken,
     server: JoinHandle<std::io::Result<()>>,
-    workers: Option<JoinHandle<anyhow::Result<()>>>,
 }
 
 impl RunningServer {
@@ -91,13 +97,8 @@ impl RunningServer {
         format!("http://{}", self.addr)
     }
 
-    /// Stop: in-process workers first (they give their jobs back), then the
-    /// listener, letting requests in flight finish.
+    /// Stop the listener, letting requests in flight finish.
     pub async fn shutdown(self) -> anyhow::Result<()> {
-        self.stop_workers.cancel();
-        if let Some(w) = self.workers {
-            w.await??;
-        }
         self.stop_server.cancel();
         self.server.await??;
         Ok(())
@@ -138,17 +139,16 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
         .with_context(|| format!("cannot create a token in {}", cfg.data_dir.display()))?;
     let token = Arc::new(token);
     let stop_server = CancellationToken::new();
-    let stop_workers = CancellationToken::new();
 
     let state = rest::AppState {
         queue: queue.clone(),
         token: token.clone(),
-        defaults: cfg.defaults,
+        defaults: cfg.defaults.clone(),
         tables: table::Tables::new(cfg.baseline_episodes, cfg.data_dir.clone()),
         data_dir: cfg.data_dir.clone(),
         shutdown: stop_server.clone(),
     };
-    let grpc_state = grpc::GrpcState { queue: queue.clone(), defaults: cfg.defaults };
+    let grpc_state = grpc::GrpcState { queue: queue.clone(), defaults: cfg.defaults.clone() };
     let queue_svc = tonic::service::interceptor::InterceptedService::new(
         pb::queue_server::QueueServer::new(grpc::QueueService(grpc_state.clone()))
             .max_decoding_message_size(grpc::MAX_MESSAGE_BYTES),
@@ -190,24 +190,14 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
     };
     tracing::info!(%addr, db = %db_path.display(), "listening (REST and gRPC)");
 
-    let workers = (cfg.workers > 0).then(|| {
-        let wcfg = rlflow_worker::WorkerConfig {
-            data_dir: Some(cfg.data_dir.clone()),
-            ..rlflow_worker::WorkerConfig::new(format!("http://{addr}"), token.secret().to_string(), cfg.workers)
-        };
-        tracing::info!(slots = cfg.workers, "starting in-process workers");
-        tokio::spawn(rlflow_worker::run(wcfg, stop_workers.clone()))
-    });
-
     Ok(RunningServer {
         addr,
         token: token.secret().to_string(),
         token_source,
         queue,
+        data_dir: cfg.data_dir,
         stop_server,
-        stop_workers,
         server,
-        workers,
     })
 }
 

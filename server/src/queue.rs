@@ -17,8 +17,13 @@
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
+use rlflow_api::{
+    Change, ChangeKind, ExperimentSpec, ExperimentState, ExperimentView, JobCurve, JobState, JobView, Submission,
+};
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
+use rlflow_core::spec::{BestRule, TrainOptions, Variant};
+use rlflow_core::train::TrainSpec;
 use sqlx::{Row, SqlitePool};
 use tokio::sync::{watch, Notify};
 
@@ -37,6 +42,9 @@ pub enum Error {
     Cancelled(i64),
     #[error("{0} not found")]
     NotFound(String),
+    /// A stored row that does not read back (a damaged or foreign database).
+    #[error("corrupt row: {0}")]
+    Corrupt(String),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
@@ -44,27 +52,6 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 /// Milliseconds since the Unix epoch.
 pub fn now_ms() -> i64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0)
-}
-
-/// How a job's run reports, fixed per experiment.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct JobOptions {
-    pub curve_every: u64,
-    pub checkpoint_every: u64,
-    pub eval_episodes: u64,
-}
-
-/// A validated submission.
-#[derive(Debug, Clone, PartialEq)]
-pub struct NewExperiment {
-    pub algo: Algo,
-    pub env: EnvName,
-    pub seeds: u32,
-    pub episodes: Option<u64>,
-    /// The budget `episodes` resolves to.
-    pub episodes_total: u64,
-    pub overrides: Vec<(String, String)>,
-    pub options: JobOptions,
 }
 
 /// The credentials of a worker's write.
@@ -79,12 +66,9 @@ pub struct Lease {
 pub struct LeasedJob {
     pub lease: Lease,
     pub experiment_id: i64,
-    pub algo: String,
-    pub env: String,
-    pub seed: u64,
-    pub episodes: Option<u64>,
-    pub overrides: Vec<(String, String)>,
-    pub options: JobOptions,
+    /// The run: the experiment's spec for this job's seed.
+    pub spec: TrainSpec,
+    pub options: TrainOptions,
     pub attempt: u32,
     /// `(episodes_done, bytes)` of the last checkpoint a previous attempt stored.
     pub checkpoint: Option<(u64, Vec<u8>)>,
@@ -109,50 +93,8 @@ pub struct JobResult {
     pub model: Vec<u8>,
 }
 
-/// A job as clients see it.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct JobStatus {
-    pub id: i64,
-    pub experiment_id: i64,
-    pub seed: u64,
-    pub state: String,
-    pub episodes_done: u64,
-    pub episodes_total: u64,
-    pub attempts: u32,
-    pub max_attempts: u32,
-    pub error: Option<String>,
-    pub eval_mean: Option<f64>,
-    pub eval_ci95: Option<f64>,
-    pub best_episode: Option<u64>,
-    /// The worker (slot) holding a running job.
-    pub worker: Option<String>,
-}
-
-/// An experiment as clients see it.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct ExperimentStatus {
-    pub experiment_id: i64,
-    pub algo: String,
-    pub env: String,
-    pub seeds: u32,
-    pub episodes: u64,
-    pub overrides: Vec<(String, String)>,
-    pub options: JobOptions,
-    /// `running` while any job is queued or running, else `done`.
-    pub state: String,
-    pub created_at: i64,
-    pub jobs: Vec<JobStatus>,
-}
-
-/// A job's learning curve.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct JobCurve {
-    pub job_id: i64,
-    pub seed: u64,
-    pub points: Vec<CurvePoint>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+/// A curve point as a worker reports it.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CurvePoint {
     pub episode: u64,
     pub score: f64,
@@ -166,6 +108,9 @@ pub struct RunScore {
     pub seed: u64,
     pub eval_mean: f64,
     pub eval_ci95: f64,
+    /// The experiment's budget per seed and best-agent rule.
+    pub episodes: u64,
+    pub best: BestRule,
 }
 
 /// A cached baseline score.
@@ -174,35 +119,6 @@ pub struct BaselineScore {
     pub mean: f64,
     pub ci95: f64,
     pub tau: Option<f64>,
-}
-
-/// What kind of write a [`Change`] announces.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ChangeKind {
-    /// The server (re)started: nothing written yet.
-    Start,
-    /// An experiment and its jobs were submitted.
-    Submitted,
-    /// Unfinished jobs of an experiment were cancelled.
-    Cancelled,
-    /// A job changed state: leased, requeued, failed, given back.
-    Job,
-    /// A running job reported progress (heartbeat).
-    Progress,
-    /// New curve points were stored.
-    Curve,
-    /// A job succeeded and its result was stored.
-    Result,
-    /// A Table-3 baseline was evaluated and cached.
-    Baseline,
-}
-
-/// The last write the queue committed: `seq` counts writes since start.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-pub struct Change {
-    pub seq: u64,
-    pub kind: ChangeKind,
 }
 
 /// The queue over a database.
@@ -254,26 +170,35 @@ impl Queue {
         let _ = tokio::time::timeout(timeout, self.available.notified()).await;
     }
 
-    /// Store an experiment and its jobs (seeds `0..seeds`), all queued.
-    pub async fn submit(&self, e: &NewExperiment) -> Result<(i64, Vec<i64>)> {
+    /// Store a checked experiment and its jobs (seeds `0..seeds`), all queued.
+    ///
+    /// The spec is stored whole, as one JSON document that every later read
+    /// checks again; `algo`, `env`, `variant` and `best` are also columns, for
+    /// Table 3's queries.
+    pub async fn submit(&self, sub: &Submission) -> Result<(i64, Vec<i64>)> {
         let now = now_ms();
+        let e = &sub.spec;
         let overrides = serde_json::to_string(&e.overrides).expect("pairs of strings serialise");
         let mut tx = self.w().begin().await?;
         let experiment_id: i64 = sqlx::query_scalar(
             "INSERT INTO experiments (algo, env, seeds, episodes, episodes_total, overrides,
-                                      curve_every, checkpoint_every, eval_episodes, created_at)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+                                      curve_every, checkpoint_every, eval_episodes, created_at,
+                                      spec, variant, best)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
         )
         .bind(e.algo.as_str())
         .bind(e.env.as_str())
         .bind(e.seeds as i64)
         .bind(e.episodes.map(|n| n as i64))
-        .bind(e.episodes_total as i64)
+        .bind(sub.budget as i64)
         .bind(overrides)
         .bind(e.options.curve_every as i64)
         .bind(e.options.checkpoint_every as i64)
         .bind(e.options.eval_episodes as i64)
         .bind(now)
+        .bind(e.to_json())
+        .bind(e.variant.as_str())
+        .bind(sub.best.to_string())
         .fetch_one(&mut *tx)
         .await?;
         let mut job_ids = Vec::with_capacity(e.seeds as usize);
@@ -322,7 +247,19 @@ impl Queue {
     }
 
     /// Claim the oldest queued job for `worker_id`.
+    ///
+    /// A job whose experiment's stored spec does not read back is failed
+    /// with the reason (it could never run) and the next one is claimed.
     pub async fn lease(&self, worker_id: &str) -> Result<Option<LeasedJob>> {
+        loop {
+            match self.lease_one(worker_id).await {
+                Err(Error::Corrupt(why)) => tracing::error!(error = %why, "a job with an unreadable spec failed"),
+                other => return other,
+            }
+        }
+    }
+
+    async fn lease_one(&self, worker_id: &str) -> Result<Option<LeasedJob>> {
         let now = now_ms();
         self.requeue_expired(now).await?;
         let expires = now + self.lease_ttl.as_millis() as i64;
@@ -344,13 +281,28 @@ impl Queue {
         };
         let job_id: i64 = row.get("id");
         let experiment_id: i64 = row.get("experiment_id");
-        let e = sqlx::query(
-            "SELECT algo, env, episodes, overrides, curve_every, checkpoint_every, eval_episodes
-             FROM experiments WHERE id = ?",
-        )
-        .bind(experiment_id)
-        .fetch_one(&mut *tx)
-        .await?;
+        let spec: Option<String> = sqlx::query_scalar("SELECT spec FROM experiments WHERE id = ?")
+            .bind(experiment_id)
+            .fetch_one(&mut *tx)
+            .await?;
+        let sub = match stored_spec(experiment_id, spec.as_deref()) {
+            Ok(sub) => sub,
+            Err(e) => {
+                sqlx::query(
+                    "UPDATE jobs SET state = 'failed', error = ?, finished_at = ?, worker_id = NULL,
+                                     lease_expires_at = NULL
+                     WHERE id = ?",
+                )
+                .bind(e.to_string())
+                .bind(now)
+                .bind(job_id)
+                .execute(&mut *tx)
+                .await?;
+                tx.commit().await?;
+                self.changed(ChangeKind::Job);
+                return Err(e);
+            }
+        };
         let checkpoint = sqlx::query("SELECT episodes_done, bytes FROM checkpoints WHERE job_id = ?")
             .bind(job_id)
             .fetch_optional(&mut *tx)
@@ -358,16 +310,11 @@ impl Queue {
             .map(|c| (c.get::<i64, _>("episodes_done") as u64, c.get::<Vec<u8>, _>("bytes")));
         tx.commit().await?;
         self.changed(ChangeKind::Job);
-        let overrides: Vec<(String, String)> = serde_json::from_str(e.get::<&str, _>("overrides")).unwrap_or_default();
         Ok(Some(LeasedJob {
             lease: Lease { job_id, lease_token: row.get("lease_token") },
             experiment_id,
-            algo: e.get("algo"),
-            env: e.get("env"),
-            seed: row.get::<i64, _>("seed") as u64,
-            episodes: e.get::<Option<i64>, _>("episodes").map(|n| n as u64),
-            overrides,
-            options: options_of(&e),
+            spec: sub.spec.train_spec(row.get::<i64, _>("seed") as u64),
+            options: sub.spec.options,
             attempt: row.get::<i64, _>("attempts") as u32,
             checkpoint,
         }))
@@ -582,7 +529,7 @@ impl Queue {
 
     // ---- reads -------------------------------------------------------------
 
-    async fn jobs_of(&self, experiment_id: i64, episodes_total: u64) -> Result<Vec<JobStatus>> {
+    async fn jobs_of(&self, experiment_id: i64, episodes_total: u64) -> Result<Vec<JobView>> {
         let rows = sqlx::query(
             "SELECT j.id, j.experiment_id, j.seed, j.state, j.episodes_done, j.attempts, j.max_attempts, j.error,
                     r.eval_mean, r.eval_ci95, r.best_episode, j.worker_id
@@ -592,47 +539,51 @@ impl Queue {
         .bind(experiment_id)
         .fetch_all(self.r())
         .await?;
-        Ok(rows
-            .iter()
-            .map(|j| JobStatus {
-                id: j.get("id"),
-                experiment_id: j.get("experiment_id"),
-                seed: j.get::<i64, _>("seed") as u64,
-                state: j.get("state"),
-                episodes_done: (j.get::<i64, _>("episodes_done") as u64).min(episodes_total),
-                episodes_total,
-                attempts: j.get::<i64, _>("attempts") as u32,
-                max_attempts: j.get::<i64, _>("max_attempts") as u32,
-                error: j.get("error"),
-                eval_mean: j.get("eval_mean"),
-                eval_ci95: j.get("eval_ci95"),
-                best_episode: j.get::<Option<i64>, _>("best_episode").map(|n| n as u64),
-                worker: j.get("worker_id"),
+        rows.iter()
+            .map(|j| {
+                let id: i64 = j.get("id");
+                Ok(JobView {
+                    id,
+                    experiment_id: j.get("experiment_id"),
+                    seed: j.get::<i64, _>("seed") as u64,
+                    state: job_state(id, j.get("state"))?,
+                    episodes_done: (j.get::<i64, _>("episodes_done") as u64).min(episodes_total),
+                    episodes_total,
+                    attempts: j.get::<i64, _>("attempts") as u32,
+                    max_attempts: j.get::<i64, _>("max_attempts") as u32,
+                    error: j.get("error"),
+                    eval_mean: j.get("eval_mean"),
+                    eval_ci95: j.get("eval_ci95"),
+                    best_episode: j.get::<Option<i64>, _>("best_episode").map(|n| n as u64),
+                    worker: j.get("worker_id"),
+                })
             })
-            .collect())
+            .collect()
     }
 
-    async fn experiment_of(&self, e: &sqlx::sqlite::SqliteRow) -> Result<ExperimentStatus> {
+    async fn experiment_of(&self, e: &sqlx::sqlite::SqliteRow) -> Result<ExperimentView> {
         let id: i64 = e.get("id");
-        let episodes_total = e.get::<i64, _>("episodes_total") as u64;
-        let jobs = self.jobs_of(id, episodes_total).await?;
-        let busy = jobs.iter().any(|j| j.state == "queued" || j.state == "running");
-        Ok(ExperimentStatus {
+        let sub = stored_spec(id, e.get("spec"))?;
+        let jobs = self.jobs_of(id, sub.budget).await?;
+        let busy = jobs.iter().any(|j| !j.state.is_finished());
+        Ok(ExperimentView {
             experiment_id: id,
-            algo: e.get("algo"),
-            env: e.get("env"),
-            seeds: e.get::<i64, _>("seeds") as u32,
-            episodes: episodes_total,
-            overrides: serde_json::from_str(e.get::<&str, _>("overrides")).unwrap_or_default(),
-            options: options_of(e),
-            state: if busy { "running" } else { "done" }.into(),
+            algo: sub.spec.algo,
+            env: sub.spec.env,
+            seeds: sub.spec.seeds,
+            episodes: sub.budget,
+            overrides: sub.spec.overrides,
+            variant: sub.spec.variant,
+            best: sub.best,
+            options: sub.spec.options,
+            state: if busy { ExperimentState::Running } else { ExperimentState::Done },
             created_at: e.get("created_at"),
             jobs,
         })
     }
 
-    pub async fn experiment(&self, experiment_id: i64) -> Result<ExperimentStatus> {
-        let e = sqlx::query("SELECT * FROM experiments WHERE id = ?")
+    pub async fn experiment(&self, experiment_id: i64) -> Result<ExperimentView> {
+        let e = sqlx::query("SELECT id, spec, created_at FROM experiments WHERE id = ?")
             .bind(experiment_id)
             .fetch_optional(self.r())
             .await?
@@ -640,8 +591,8 @@ impl Queue {
         self.experiment_of(&e).await
     }
 
-    pub async fn experiments(&self) -> Result<Vec<ExperimentStatus>> {
-        let rows = sqlx::query("SELECT * FROM experiments ORDER BY id").fetch_all(self.r()).await?;
+    pub async fn experiments(&self) -> Result<Vec<ExperimentView>> {
+        let rows = sqlx::query("SELECT id, spec, created_at FROM experiments ORDER BY id").fetch_all(self.r()).await?;
         let mut out = Vec::with_capacity(rows.len());
         for e in &rows {
             out.push(self.experiment_of(e).await?);
@@ -649,7 +600,7 @@ impl Queue {
         Ok(out)
     }
 
-    pub async fn job(&self, job_id: i64) -> Result<JobStatus> {
+    pub async fn job(&self, job_id: i64) -> Result<JobView> {
         let experiment_id: Option<(i64, i64)> = sqlx::query_as(
             "SELECT e.id, e.episodes_total FROM jobs j JOIN experiments e ON e.id = j.experiment_id WHERE j.id = ?",
         )
@@ -676,7 +627,7 @@ impl Queue {
                 seed: j.seed,
                 points: points
                     .into_iter()
-                    .map(|(e, s)| CurvePoint { episode: e as u64, score: s.unwrap_or(f64::NAN) })
+                    .map(|(e, s)| rlflow_api::CurvePoint { episode: e as u64, score: s.filter(|x| x.is_finite()) })
                     .collect(),
             });
         }
@@ -702,30 +653,38 @@ impl Queue {
         Ok(row.map(|(n, b)| (n as u64, b)))
     }
 
-    /// Succeeded runs of `(env, algo)` from the latest experiment that has any.
-    pub async fn latest_scores(&self, env: EnvName, algo: Algo) -> Result<Vec<RunScore>> {
-        let rows: Vec<(i64, i64, i64, f64, Option<f64>)> = sqlx::query_as(
-            "SELECT j.experiment_id, j.id, j.seed, r.eval_mean, r.eval_ci95
-             FROM jobs j JOIN results r ON r.job_id = j.id
+    /// Succeeded runs of `(env, algo)` from the latest experiment of
+    /// `variant` that has any (a table never mixes variants).
+    pub async fn latest_scores(&self, env: EnvName, algo: Algo, variant: Variant) -> Result<Vec<RunScore>> {
+        let rows: Vec<(i64, i64, i64, f64, Option<f64>, i64, String)> = sqlx::query_as(
+            "SELECT j.experiment_id, j.id, j.seed, r.eval_mean, r.eval_ci95, e.episodes_total, e.best
+             FROM jobs j JOIN results r ON r.job_id = j.id JOIN experiments e ON e.id = j.experiment_id
              WHERE j.state = 'succeeded' AND r.eval_mean IS NOT NULL AND j.experiment_id = (
-                 SELECT MAX(j2.experiment_id) FROM jobs j2 JOIN experiments e ON e.id = j2.experiment_id
-                 WHERE j2.state = 'succeeded' AND e.env = ? AND e.algo = ?)
+                 SELECT MAX(j2.experiment_id) FROM jobs j2 JOIN experiments e2 ON e2.id = j2.experiment_id
+                 WHERE j2.state = 'succeeded' AND e2.env = ? AND e2.algo = ? AND e2.variant = ?)
              ORDER BY j.seed",
         )
         .bind(env.as_str())
         .bind(algo.as_str())
+        .bind(variant.as_str())
         .fetch_all(self.r())
         .await?;
-        Ok(rows
-            .into_iter()
-            .map(|(experiment_id, job_id, seed, eval_mean, eval_ci95)| RunScore {
-                experiment_id,
-                job_id,
-                seed: seed as u64,
-                eval_mean,
-                eval_ci95: eval_ci95.unwrap_or(f64::NAN),
+        rows.into_iter()
+            .map(|(experiment_id, job_id, seed, eval_mean, eval_ci95, episodes, best)| {
+                let best = best
+                    .parse()
+                    .map_err(|e| Error::Corrupt(format!("best-agent rule of experiment {experiment_id}: {e}")))?;
+                Ok(RunScore {
+                    experiment_id,
+                    job_id,
+                    seed: seed as u64,
+                    eval_mean,
+                    eval_ci95: eval_ci95.unwrap_or(f64::NAN),
+                    episodes: episodes as u64,
+                    best,
+                })
             })
-            .collect())
+            .collect()
     }
 
     pub async fn baseline(
@@ -777,12 +736,15 @@ fn finite(x: f64) -> Option<f64> {
     x.is_finite().then_some(x)
 }
 
-fn options_of(e: &sqlx::sqlite::SqliteRow) -> JobOptions {
-    JobOptions {
-        curve_every: e.get::<i64, _>("curve_every") as u64,
-        checkpoint_every: e.get::<i64, _>("checkpoint_every") as u64,
-        eval_episodes: e.get::<i64, _>("eval_episodes") as u64,
-    }
+/// The checked spec of a stored experiment.
+fn stored_spec(experiment_id: i64, json: Option<&str>) -> Result<Submission> {
+    let json = json.ok_or_else(|| Error::Corrupt(format!("experiment {experiment_id} has no spec")))?;
+    ExperimentSpec::from_json(json).map_err(|e| Error::Corrupt(format!("experiment {experiment_id}: {e}")))
+}
+
+/// A stored job state; anything else is a corrupt row.
+fn job_state(job_id: i64, state: &str) -> Result<JobState> {
+    state.parse().map_err(|e| Error::Corrupt(format!("job {job_id}: {e}")))
 }
 
 #[cfg(test)]

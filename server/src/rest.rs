@@ -1,26 +1,31 @@
-//! The REST API of CONTRACT.md (JSON under `/api/v1`) and the dashboard.
+//! The REST API (JSON under `/api/v1`, see docs/contract.md) and the dashboard.
 //!
 //! [`app`] builds the router from an [`AppState`], so tests drive it with
-//! `oneshot` and no port. Errors become responses in one place
-//! ([`ApiError`]): bad input answers 400/422 with `{"error": message}`,
-//! and database details never leave the log.
+//! `oneshot` and no port. Every handler takes and returns the types of the
+//! `rlflow-api` crate, and carries a `#[utoipa::path]` that documents its
+//! statuses: the OpenAPI document ([`crate::openapi`]) is generated from
+//! them. Errors become responses in one place ([`ApiError`]): bad input
+//! answers 400/422 with `{"error": message}`, and database details never
+//! leave the log.
 
 use std::path::PathBuf;
 use std::sync::Arc;
 
 use axum::body::Body;
-use axum::extract::rejection::JsonRejection;
-use axum::extract::{DefaultBodyLimit, FromRequest, FromRequestParts, Path, Request, State};
+use axum::extract::rejection::{JsonRejection, QueryRejection};
+use axum::extract::{DefaultBodyLimit, FromRequest, FromRequestParts, Path, Query, Request, State};
 use axum::http::{header, request::Parts, StatusCode};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
-use serde::Deserialize;
-use serde_json::{json, Value};
+use rlflow_api::{
+    CancelResponse, Curves, ErrorBody, ExperimentList, ExperimentView, Health, JobView, SubmitRequest, SubmitResponse,
+    Table, TableQuery,
+};
+use rlflow_core::spec::TrainOptions;
 
 use crate::auth::Token;
-use crate::queue::{self, JobOptions, Queue};
-use crate::spec::{self, Submission};
+use crate::queue::{self, Queue};
 use crate::table::Tables;
 
 /// Largest JSON body accepted.
@@ -31,7 +36,8 @@ pub const MAX_BODY_BYTES: usize = 64 * 1024;
 pub struct AppState {
     pub queue: Queue,
     pub token: Arc<Token>,
-    pub defaults: JobOptions,
+    /// Reporting options of experiments that do not set them.
+    pub defaults: TrainOptions,
     pub tables: Tables,
     pub data_dir: PathBuf,
     /// Cancelled when the server shuts down: ends the event streams.
@@ -68,7 +74,7 @@ impl From<queue::Error> for ApiError {
 
 impl From<JsonRejection> for ApiError {
     fn from(r: JsonRejection) -> Self {
-        // CONTRACT.md: a malformed or invalid body answers 400 or 422, so an
+        // docs/contract.md: a malformed or invalid body answers 400 or 422, so an
         // oversize body is a 400 that says why, rather than a bare 413.
         match r.status() {
             StatusCode::PAYLOAD_TOO_LARGE => ApiError::Rejected {
@@ -96,13 +102,17 @@ impl IntoResponse for ApiError {
                 tracing::error!(error = %e, "database error");
                 "internal error".to_string()
             }
+            ApiError::Queue(e @ queue::Error::Corrupt(_)) => {
+                tracing::error!(error = %e, "database error");
+                "internal error".to_string()
+            }
             ApiError::Internal(e) => {
                 tracing::error!(error = %e, "internal error");
                 "internal error".to_string()
             }
             e => e.to_string(),
         };
-        let mut resp = (status, Json(json!({ "error": message }))).into_response();
+        let mut resp = (status, Json(ErrorBody { error: message })).into_response();
         if status == StatusCode::UNAUTHORIZED {
             resp.headers_mut().insert(header::WWW_AUTHENTICATE, header::HeaderValue::from_static("Bearer"));
         }
@@ -187,15 +197,23 @@ async fn not_found(req: Request) -> ApiError {
     ApiError::NotFound(format!("path {}", req.uri().path()))
 }
 
-async fn dashboard() -> Html<&'static str> {
+/// The dashboard: one self-contained page over this API.
+#[utoipa::path(get, path = "/", tag = "dashboard",
+    responses((status = 200, description = "the dashboard page", content_type = "text/html", body = String)))]
+pub async fn dashboard() -> Html<&'static str> {
     Html(include_str!("../assets/dashboard.html"))
 }
 
-async fn health() -> Json<Value> {
-    Json(json!({ "status": "ok" }))
+/// Liveness.
+#[utoipa::path(get, path = "/api/v1/health", responses((status = 200, description = "the server is up", body = Health)))]
+pub async fn health() -> Json<Health> {
+    Json(Health { status: "ok".into() })
 }
 
-async fn openapi() -> Json<Value> {
+/// This document.
+#[utoipa::path(get, path = "/api/v1/openapi.json",
+    responses((status = 200, description = "the OpenAPI 3.1 document of this API", body = Object)))]
+pub async fn openapi() -> Json<serde_json::Value> {
     Json(crate::openapi::document())
 }
 
@@ -203,103 +221,97 @@ fn parse_id(what: &str, raw: &str) -> Result<i64, ApiError> {
     raw.parse().map_err(|_| ApiError::BadRequest(format!("{what} id {raw:?} is not an integer")))
 }
 
-/// Overrides in a body: `{"v": 0.5, "dt": "0.01"}` (applied in key order) or
-/// `["v=0.5", "dt=0.01"]` (applied in list order).
-#[derive(Debug, Deserialize)]
-#[serde(untagged)]
-enum OverridesBody {
-    List(Vec<String>),
-    Map(serde_json::Map<String, Value>),
-}
-
-impl OverridesBody {
-    fn pairs(self) -> Result<Vec<(String, String)>, ApiError> {
-        match self {
-            OverridesBody::List(items) => items
-                .into_iter()
-                .map(|s| match s.split_once('=') {
-                    Some((k, v)) => Ok((k.trim().to_string(), v.trim().to_string())),
-                    None => Err(ApiError::Invalid(format!("override {s:?} is not KEY=VALUE"))),
-                })
-                .collect(),
-            OverridesBody::Map(m) => m
-                .into_iter()
-                .map(|(k, v)| match v {
-                    Value::String(s) => Ok((k, s)),
-                    Value::Number(n) => Ok((k, n.to_string())),
-                    Value::Bool(b) => Ok((k, b.to_string())),
-                    other => Err(ApiError::Invalid(format!("override {k:?} has a non-scalar value {other}"))),
-                })
-                .collect(),
-        }
-    }
-}
-
-/// `POST /api/v1/experiments`.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct SubmitBody {
-    algo: String,
-    env: String,
-    seeds: i64,
-    episodes: Option<i64>,
-    overrides: Option<OverridesBody>,
-    curve_every: Option<i64>,
-    checkpoint_every: Option<i64>,
-    eval_episodes: Option<i64>,
-}
-
-async fn experiments_create(
+/// Submit an experiment: one queued job per seed.
+#[utoipa::path(post, path = "/api/v1/experiments", tag = "experiments", security(("bearer" = [])),
+    request_body = SubmitRequest,
+    responses(
+        (status = 201, description = "submitted", body = SubmitResponse),
+        (status = 400, description = "not JSON, or the body is too large", body = ErrorBody),
+        (status = 401, description = "no or wrong token", body = ErrorBody),
+        (status = 415, description = "not application/json", body = ErrorBody),
+        (status = 422, description = "an invalid submission (the message names the bad value)", body = ErrorBody),
+    ))]
+pub async fn experiments_create(
     _: Authorized,
     State(st): State<AppState>,
-    ApiJson(body): ApiJson<SubmitBody>,
-) -> Result<(StatusCode, Json<Value>), ApiError> {
-    let s = Submission {
-        algo: body.algo,
-        env: body.env,
-        seeds: body.seeds,
-        episodes: body.episodes,
-        overrides: body.overrides.map(OverridesBody::pairs).transpose()?.unwrap_or_default(),
-        curve_every: body.curve_every,
-        checkpoint_every: body.checkpoint_every,
-        eval_episodes: body.eval_episodes,
-    };
-    let e = spec::validate(&s, &st.defaults).map_err(|e| ApiError::Invalid(e.0))?;
-    let (experiment_id, jobs) = st.queue.submit(&e).await?;
-    tracing::info!(experiment.id = experiment_id, algo = %e.algo, env = %e.env, seeds = e.seeds, "submitted");
-    Ok((StatusCode::CREATED, Json(json!({ "experiment_id": experiment_id, "jobs": jobs }))))
+    ApiJson(body): ApiJson<SubmitRequest>,
+) -> Result<(StatusCode, Json<SubmitResponse>), ApiError> {
+    let sub = body.validate(&st.defaults).map_err(|e| ApiError::Invalid(e.0))?;
+    let (experiment_id, jobs) = st.queue.submit(&sub).await?;
+    tracing::info!(
+        experiment.id = experiment_id, algo = %sub.spec.algo, env = %sub.spec.env, seeds = sub.spec.seeds,
+        variant = %sub.spec.variant, best = %sub.best, "submitted"
+    );
+    Ok((StatusCode::CREATED, Json(SubmitResponse { experiment_id, jobs })))
 }
 
-async fn experiments_list(State(st): State<AppState>) -> Result<Json<Value>, ApiError> {
-    let all = st.queue.experiments().await?;
-    Ok(Json(json!({ "experiments": all })))
+/// Every experiment with its jobs, oldest first.
+#[utoipa::path(get, path = "/api/v1/experiments", tag = "experiments",
+    responses((status = 200, description = "the experiments", body = ExperimentList)))]
+pub async fn experiments_list(State(st): State<AppState>) -> Result<Json<ExperimentList>, ApiError> {
+    Ok(Json(ExperimentList { experiments: st.queue.experiments().await? }))
 }
 
-async fn experiments_get(State(st): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
-    let e = st.queue.experiment(parse_id("experiment", &id)?).await?;
-    Ok(Json(serde_json::to_value(e).map_err(|e| ApiError::Internal(e.to_string()))?))
+/// One experiment with its jobs.
+#[utoipa::path(get, path = "/api/v1/experiments/{id}", tag = "experiments",
+    params(("id" = i64, Path, description = "experiment id")),
+    responses(
+        (status = 200, description = "the experiment", body = ExperimentView),
+        (status = 400, description = "the id is not an integer", body = ErrorBody),
+        (status = 404, description = "no such experiment", body = ErrorBody),
+    ))]
+pub async fn experiments_get(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<ExperimentView>, ApiError> {
+    Ok(Json(st.queue.experiment(parse_id("experiment", &id)?).await?))
 }
 
-async fn experiments_curves(State(st): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
+/// Every job's learning curve: `episode` strictly increasing, `score` the
+/// moving average of Z/(vT) over the last 1000 episodes.
+#[utoipa::path(get, path = "/api/v1/experiments/{id}/curves", tag = "experiments",
+    params(("id" = i64, Path, description = "experiment id")),
+    responses(
+        (status = 200, description = "the curves", body = Curves),
+        (status = 400, description = "the id is not an integer", body = ErrorBody),
+        (status = 404, description = "no such experiment", body = ErrorBody),
+    ))]
+pub async fn experiments_curves(State(st): State<AppState>, Path(id): Path<String>) -> Result<Json<Curves>, ApiError> {
     let id = parse_id("experiment", &id)?;
     let jobs = st.queue.curves(id).await?;
-    Ok(Json(json!({ "experiment_id": id, "jobs": jobs })))
+    Ok(Json(Curves { experiment_id: id, jobs }))
 }
 
-async fn experiments_cancel(
+/// Cancel the unfinished jobs; running workers stop at their next heartbeat.
+#[utoipa::path(post, path = "/api/v1/experiments/{id}/cancel", tag = "experiments", security(("bearer" = [])),
+    params(("id" = i64, Path, description = "experiment id")),
+    responses(
+        (status = 200, description = "cancelled", body = CancelResponse),
+        (status = 400, description = "the id is not an integer", body = ErrorBody),
+        (status = 401, description = "no or wrong token", body = ErrorBody),
+        (status = 404, description = "no such experiment", body = ErrorBody),
+    ))]
+pub async fn experiments_cancel(
     _: Authorized,
     State(st): State<AppState>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<CancelResponse>, ApiError> {
     let id = parse_id("experiment", &id)?;
     let n = st.queue.cancel_experiment(id).await?;
     tracing::info!(experiment.id = id, jobs = n, "cancelled");
-    Ok(Json(json!({ "experiment_id": id, "cancelled_jobs": n })))
+    Ok(Json(CancelResponse { experiment_id: id, cancelled_jobs: n }))
 }
 
-async fn jobs_get(State(st): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
-    let j = st.queue.job(parse_id("job", &id)?).await?;
-    Ok(Json(serde_json::to_value(j).map_err(|e| ApiError::Internal(e.to_string()))?))
+/// One job.
+#[utoipa::path(get, path = "/api/v1/jobs/{id}", tag = "jobs",
+    params(("id" = i64, Path, description = "job id")),
+    responses(
+        (status = 200, description = "the job", body = JobView),
+        (status = 400, description = "the id is not an integer", body = ErrorBody),
+        (status = 404, description = "no such job", body = ErrorBody),
+    ))]
+pub async fn jobs_get(State(st): State<AppState>, Path(id): Path<String>) -> Result<Json<JobView>, ApiError> {
+    Ok(Json(st.queue.job(parse_id("job", &id)?).await?))
 }
 
 fn octets(bytes: Vec<u8>, filename: String) -> Response {
@@ -313,13 +325,30 @@ fn octets(bytes: Vec<u8>, filename: String) -> Response {
         .into_response()
 }
 
-async fn jobs_model(State(st): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+/// The best agent of a succeeded job, as a saved-model file.
+#[utoipa::path(get, path = "/api/v1/jobs/{id}/model", tag = "jobs",
+    params(("id" = i64, Path, description = "job id")),
+    responses(
+        (status = 200, description = "the saved model", content_type = "application/octet-stream", body = Vec<u8>),
+        (status = 400, description = "the id is not an integer", body = ErrorBody),
+        (status = 404, description = "no such job, or no model yet", body = ErrorBody),
+    ))]
+pub async fn jobs_model(State(st): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     let id = parse_id("job", &id)?;
     let bytes = st.queue.model(id).await?;
     Ok(octets(bytes, format!("job-{id}.model")))
 }
 
-async fn jobs_checkpoint(State(st): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+/// The job's last checkpoint (header `x-episodes-done`).
+#[utoipa::path(get, path = "/api/v1/jobs/{id}/checkpoint", tag = "jobs",
+    params(("id" = i64, Path, description = "job id")),
+    responses(
+        (status = 200, description = "the checkpoint", content_type = "application/octet-stream", body = Vec<u8>,
+         headers(("x-episodes-done" = u64, description = "training episodes the checkpoint holds"))),
+        (status = 400, description = "the id is not an integer", body = ErrorBody),
+        (status = 404, description = "no such job, or no checkpoint yet", body = ErrorBody),
+    ))]
+pub async fn jobs_checkpoint(State(st): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     let id = parse_id("job", &id)?;
     let (episodes, bytes) =
         st.queue.checkpoint(id).await?.ok_or_else(|| ApiError::NotFound(format!("checkpoint of job {id}")))?;
@@ -328,13 +357,31 @@ async fn jobs_checkpoint(State(st): State<AppState>, Path(id): Path<String>) -> 
     Ok(r)
 }
 
-async fn table_get(State(st): State<AppState>) -> Result<Json<Value>, ApiError> {
-    let t = st.tables.table(&st.queue).await.map_err(ApiError::from)?;
-    Ok(Json(serde_json::to_value(t).map_err(|e| ApiError::Internal(e.to_string()))?))
+/// Table 3: per env, the best agent of each algorithm (from the latest
+/// experiment of the variant) with its robustness over seeds, and the
+/// analytic baselines (evaluated by the server on the test split, cached).
+#[utoipa::path(get, path = "/api/v1/table", tag = "table", params(TableQuery),
+    responses(
+        (status = 200, description = "Table 3", body = Table),
+        (status = 400, description = "an unknown variant", body = ErrorBody),
+    ))]
+pub async fn table_get(
+    State(st): State<AppState>,
+    query: Result<Query<TableQuery>, QueryRejection>,
+) -> Result<Json<Table>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    let t = st.tables.table(&st.queue, q.variant.unwrap_or_default()).await.map_err(ApiError::from)?;
+    Ok(Json(t))
 }
 
 /// The TURB dataset file, for remote workers (they check its sha256).
-async fn dataset_turb(State(st): State<AppState>) -> Result<Response, ApiError> {
+#[utoipa::path(get, path = "/api/v1/datasets/turb", tag = "datasets",
+    responses(
+        (status = 200, description = "the TURB record", content_type = "application/octet-stream", body = Vec<u8>,
+         headers(("x-sha256" = String, description = "the record's sha256"))),
+        (status = 404, description = "no TURB record on this server", body = ErrorBody),
+    ))]
+pub async fn dataset_turb(State(st): State<AppState>) -> Result<Response, ApiError> {
     let dir = st.data_dir.clone();
     let found = tokio::task::spawn_blocking(move || crate::dataset::turb_file(&dir))
         .await

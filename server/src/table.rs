@@ -5,6 +5,11 @@
 //! - `mean`, `ci95`: the best seed's deterministic evaluation (the paper's number).
 //! - `iqm`, `iqm_ci95`: the interquartile mean of the per-seed scores with a
 //!   95% stratified-bootstrap interval (rliable; Agarwal et al. 2021).
+//! - `spread`: min / median / max / IQM of the per-seed scores (the
+//!   robustness the paper reads in its §4.1).
+//! - `variant`, `best_rule`, `episodes`: which runs made a learned cell. A
+//!   table is built from one variant's experiments only: the paper's by
+//!   default, the authors' with `?variant=authors`; it never mixes them.
 //! - `normalized`: `(score − naive) / (surf − naive)`, so naive = 0 and surfing = 1.
 //! - `aggregate`: per algorithm, the IQM of the normalised per-seed scores of
 //!   all environments, bootstrapped within each environment (the strata).
@@ -15,100 +20,33 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use rlflow_api::{Aggregate, Cell, Row, Table};
 use rlflow_core::algo::Algo;
-use rlflow_core::env::{EnvName, Split};
+use rlflow_core::env::{EnvConfig, EnvName, Environment, IfMissing, Split};
 use rlflow_core::eval::{evaluate, EvalConfig};
 use rlflow_core::policy::{baseline, BaselineName};
-use rlflow_core::stats::{iqm, normalize, stratified_bootstrap_iqm};
-use serde::Serialize;
-
-use rlflow_worker::envs::IfMissing;
+use rlflow_core::spec::Variant;
+use rlflow_core::stats::{iqm, normalize, spread, stratified_bootstrap_iqm};
 
 use crate::queue::{self, BaselineScore, Queue};
 
 /// Bootstrap resamples for the IQM intervals.
 pub const BOOTSTRAP_RESAMPLES: usize = 2000;
 
-/// The columns of Table 3, in order.
-pub const COLUMNS: [&str; 6] = ["ppo", "a2c", "ql", "surf", "surf-discrete", "naive"];
-
-/// One cell. Missing results have `mean: null` and `seeds: 0`.
-#[derive(Debug, Clone, PartialEq, Serialize, Default)]
-pub struct Cell {
-    pub mean: Option<f64>,
-    pub ci95: Option<f64>,
-    /// Succeeded seeds behind a learned cell; `null` for a baseline.
-    pub seeds: Option<usize>,
-    pub normalized: Option<f64>,
-    /// Learned cells: the seed and job of the best agent.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub best_seed: Option<u64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub job_id: Option<i64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub experiment_id: Option<i64>,
-    /// Learned cells: the robustness across seeds.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub iqm: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub iqm_ci95: Option<[f64; 2]>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub scores: Option<Vec<f64>>,
-    /// Baselines: the surfing parameter used (τ*).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub tau: Option<f64>,
-    /// Why a cell is empty.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub note: Option<String>,
-}
-
-/// One environment's row: `env` and a cell per column.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Row {
-    pub env: String,
-    pub ppo: Cell,
-    pub a2c: Cell,
-    pub ql: Cell,
-    pub surf: Cell,
-    #[serde(rename = "surf-discrete")]
-    pub surf_discrete: Cell,
-    pub naive: Cell,
-}
-
-impl Row {
-    pub fn cell(&self, column: &str) -> &Cell {
-        match column {
-            "ppo" => &self.ppo,
-            "a2c" => &self.a2c,
-            "ql" => &self.ql,
-            "surf" => &self.surf,
-            "surf-discrete" => &self.surf_discrete,
-            "naive" => &self.naive,
-            _ => panic!("no column {column}"),
-        }
-    }
-}
-
-/// IQM of normalised scores over every environment, per algorithm.
-#[derive(Debug, Clone, PartialEq, Serialize, Default)]
-pub struct Aggregate {
-    pub iqm_normalized: Option<f64>,
-    pub ci95: Option<[f64; 2]>,
-    pub runs: usize,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Table {
-    pub rows: Vec<Row>,
-    pub aggregate: std::collections::BTreeMap<String, Aggregate>,
-    pub baseline_episodes: u64,
-    pub bootstrap_resamples: usize,
-}
-
 /// A learned cell from the succeeded runs of one experiment.
-pub fn learned_cell(runs: &[queue::RunScore], naive: Option<f64>, surf: Option<f64>, seed: u64) -> Cell {
+pub fn learned_cell(
+    runs: &[queue::RunScore],
+    variant: Variant,
+    naive: Option<f64>,
+    surf: Option<f64>,
+    seed: u64,
+) -> Cell {
     let Some(best) = runs.iter().max_by(|a, b| a.eval_mean.total_cmp(&b.eval_mean)) else {
-        return Cell { seeds: Some(0), note: Some("no succeeded run".into()), ..Cell::default() };
+        return Cell {
+            seeds: Some(0),
+            note: Some(format!("no succeeded run of the {variant} variant")),
+            ..Cell::default()
+        };
     };
     let scores: Vec<f64> = runs.iter().map(|r| r.eval_mean).collect();
     Cell {
@@ -119,8 +57,12 @@ pub fn learned_cell(runs: &[queue::RunScore], naive: Option<f64>, surf: Option<f
         best_seed: Some(best.seed),
         job_id: Some(best.job_id),
         experiment_id: Some(best.experiment_id),
+        variant: Some(variant),
+        best_rule: Some(best.best),
+        episodes: Some(best.episodes),
         iqm: Some(iqm(&scores)),
         iqm_ci95: stratified_bootstrap_iqm(std::slice::from_ref(&scores), BOOTSTRAP_RESAMPLES, seed),
+        spread: spread(&scores),
         scores: Some(scores),
         ..Cell::default()
     }
@@ -161,7 +103,11 @@ impl Tables {
         let episodes = self.baseline_episodes as usize;
         let data_dir = self.data_dir.clone();
         let computed = tokio::task::spawn_blocking(move || -> Result<BaselineScore, String> {
-            let environment = rlflow_worker::envs::environment(env, Split::Test, Some(&data_dir), IfMissing::Fail)?;
+            let mut config = EnvConfig::preset(env);
+            config.set_split(Split::Test);
+            // The server never generates the record: Table 3 must answer quickly.
+            let environment =
+                Environment::open(config, &data_dir, IfMissing::Fail, &mut |_| {}).map_err(|e| e.to_string())?;
             let tau = env.tau_star();
             let policy = baseline(name, tau, environment.config.observable, environment.config.dim())
                 .map_err(|e| e.to_string())?;
@@ -184,7 +130,8 @@ impl Tables {
         }
     }
 
-    pub async fn table(&self, queue: &Queue) -> Result<Table, queue::Error> {
+    /// Table 3 of `variant`'s experiments (the baselines are the same for every variant).
+    pub async fn table(&self, queue: &Queue, variant: Variant) -> Result<Table, queue::Error> {
         let mut rows = Vec::new();
         let mut strata: std::collections::BTreeMap<Algo, Vec<Vec<f64>>> = Default::default();
         for env in EnvName::ALL {
@@ -202,14 +149,14 @@ impl Tables {
             };
             let mut learned = Vec::new();
             for algo in [Algo::Ppo, Algo::A2c, Algo::Ql] {
-                let runs = queue.latest_scores(env, algo).await?;
+                let runs = queue.latest_scores(env, algo, variant).await?;
                 let normalized: Vec<f64> = runs.iter().filter_map(|r| normalize(r.eval_mean, n, s)).collect();
                 strata.entry(algo).or_default().push(normalized);
-                learned.push(learned_cell(&runs, n, s, env as u64 * 10 + algo as u64));
+                learned.push(learned_cell(&runs, variant, n, s, env as u64 * 10 + algo as u64));
             }
             let mut learned = learned.into_iter();
             rows.push(Row {
-                env: env.to_string(),
+                env,
                 ppo: learned.next().unwrap(),
                 a2c: learned.next().unwrap(),
                 ql: learned.next().unwrap(),
@@ -235,6 +182,7 @@ impl Tables {
             })
             .collect();
         Ok(Table {
+            variant,
             rows,
             aggregate,
             baseline_episodes: self.baseline_episodes,
@@ -255,11 +203,25 @@ mod tests {
             seed,
             eval_mean: m,
             eval_ci95: 0.01,
+            episodes: 500,
+            best: rlflow_core::spec::BestRule::Final,
         };
-        let c = learned_cell(&[run(0, 1.2), run(1, 1.6), run(2, 1.4)], Some(1.0), Some(1.5), 0);
-        assert_eq!((c.mean, c.seeds, c.best_seed, c.job_id), (Some(1.6), Some(3), Some(1), Some(11)));
-        assert!((c.iqm.unwrap() - 1.4).abs() < 1e-12);
+        let runs = [run(0, 1.2), run(1, 1.6), run(2, 1.4), run(3, 1.3)];
+        let c = learned_cell(&runs, Variant::Authors, Some(1.0), Some(1.5), 0);
+        assert_eq!((c.mean, c.seeds, c.best_seed, c.job_id), (Some(1.6), Some(4), Some(1), Some(11)));
+        assert!((c.iqm.unwrap() - 1.35).abs() < 1e-12);
         assert!((c.normalized.unwrap() - 1.2).abs() < 1e-12);
-        assert_eq!(learned_cell(&[], None, None, 0).seeds, Some(0));
+        assert_eq!(
+            (c.variant, c.best_rule, c.episodes),
+            (Some(Variant::Authors), Some(rlflow_core::spec::BestRule::Final), Some(500))
+        );
+        let sp = c.spread.unwrap();
+        assert_eq!((sp.min, sp.max, sp.n), (1.2, 1.6, 4));
+        assert!((sp.median - 1.35).abs() < 1e-12);
+        let ci = c.iqm_ci95.unwrap();
+        assert!(ci[0] <= c.iqm.unwrap() && c.iqm.unwrap() <= ci[1], "{ci:?}");
+        let empty = learned_cell(&[], Variant::Paper, None, None, 0);
+        assert_eq!(empty.seeds, Some(0));
+        assert!(empty.note.unwrap().contains("paper"));
     }
 }

@@ -1,6 +1,6 @@
-//! Helpers for the end-to-end tests: build and start the real `rlflow-server`
-//! and `rlflow-worker` binaries as separate processes on loopback, each
-//! server with its own SQLite file in a temporary directory.
+//! Helpers for the end-to-end tests: build and start the real `rlflow-server`,
+//! `rlflow-worker` and `rlflow-cli` binaries as separate processes on
+//! loopback, each server with its own SQLite file in a temporary directory.
 //!
 //! The binaries are built once per test run by the same cargo, with the
 //! test profile (optimised, like the tests) into the same target directory,
@@ -22,7 +22,7 @@ fn target_dir() -> PathBuf {
     exe.ancestors().nth(3).expect("test binary lives in target/<profile>/deps").to_path_buf()
 }
 
-/// Paths of the two binaries, built on first use.
+/// Paths of the server and worker binaries, built on first use (with the CLI).
 pub fn binaries() -> &'static (PathBuf, PathBuf) {
     static BINS: OnceLock<(PathBuf, PathBuf)> = OnceLock::new();
     BINS.get_or_init(|| {
@@ -30,14 +30,25 @@ pub fn binaries() -> &'static (PathBuf, PathBuf) {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.toml");
         let status = Command::new(cargo)
-            .args(["build", "--profile", "test", "-p", "rlflow-server", "-p", "rlflow-worker", "--bins"])
+            .args([
+                "build",
+                "--profile",
+                "test",
+                "-p",
+                "rlflow-node",
+                "-p",
+                "rlflow-worker",
+                "-p",
+                "rlflow-cli",
+                "--bins",
+            ])
             .arg("--manifest-path")
             .arg(&manifest)
             .arg("--target-dir")
             .arg(&target)
             .status()
             .expect("cannot run cargo to build the binaries");
-        assert!(status.success(), "building rlflow-server and rlflow-worker failed");
+        assert!(status.success(), "building rlflow-server, rlflow-worker and rlflow-cli failed");
         // The test profile writes to the `debug` directory.
         let dir = target.join("debug");
         (dir.join("rlflow-server"), dir.join("rlflow-worker"))
@@ -83,17 +94,26 @@ impl Drop for Proc {
     }
 }
 
+/// The `rlflow-cli` binary, built with the others.
+pub fn cli() -> PathBuf {
+    binaries().0.with_file_name("rlflow-cli")
+}
+
 /// Start `rlflow-server` on `listen` (port 0: any) with `data_dir`; returns
 /// the process and its URL, read from its first line on stdout.
 pub fn start_server(data_dir: &Path, listen: &str, token: &str, extra: &[&str]) -> (Proc, String) {
     let (server, _) = binaries();
-    let log = data_dir.join(format!("server-{}.log", Instant::now().elapsed().as_nanos() ^ rand_suffix()));
     std::fs::create_dir_all(data_dir).unwrap();
-    let mut child = Command::new(server)
-        .args(["--listen", listen, "--workers", "0", "--data-dir"])
-        .arg(data_dir)
-        .args(extra)
-        .env("RLFLOW_TOKEN", token)
+    let mut cmd = Command::new(server);
+    cmd.args(["--listen", listen, "--workers", "0", "--data-dir"]).arg(data_dir).args(extra).env("RLFLOW_TOKEN", token);
+    spawn_server(cmd, data_dir)
+}
+
+/// Start a prepared `rlflow-server` command, its log in `log_dir`; returns
+/// the process and its URL, read from its first line on stdout.
+pub fn spawn_server(mut cmd: Command, log_dir: &Path) -> (Proc, String) {
+    let log = log_dir.join(format!("server-{}.log", Instant::now().elapsed().as_nanos() ^ rand_suffix()));
+    let mut child = cmd
         .env("RUST_LOG", "info,sqlx=warn")
         .stdout(Stdio::piped())
         .stderr(std::fs::File::create(&log).unwrap())

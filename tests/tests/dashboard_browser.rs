@@ -18,6 +18,9 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use rlflow_api::{SubmitRequest, SubmitResponse};
+use rlflow_core::algo::Algo;
+use rlflow_core::env::EnvName;
 use rlflow_e2e::{start_server, start_worker};
 use serde_json::{json, Value};
 
@@ -295,13 +298,8 @@ async fn dashboard_shows_curves_and_table_in_headless_chromium() {
     let http = reqwest::Client::new();
 
     // A finished experiment: Q-learning in TGV, two seeds.
-    let created = submit(
-        &http,
-        &base,
-        json!({"algo": "ql", "env": "TGV", "seeds": 2, "episodes": 400, "curve_every": 20, "eval_episodes": 200}),
-    )
-    .await;
-    let id = created["experiment_id"].as_i64().expect("an experiment id");
+    let created = submit(&http, &base, ql_tgv(2, 400, 200)).await;
+    let id = created.experiment_id;
     let started = Instant::now();
     let experiment = loop {
         let e: Value = http.get(format!("{base}/api/v1/experiments/{id}")).send().await.unwrap().json().await.unwrap();
@@ -412,10 +410,18 @@ async fn dashboard_shows_curves_and_table_in_headless_chromium() {
     server.terminate(Duration::from_secs(10));
 }
 
-/// A page kept open follows a running job through server-sent events alone,
-/// and fits a phone's width.
-/// Submit an experiment with the token; its JSON answer.
-async fn submit(http: &reqwest::Client, base: &str, body: Value) -> Value {
+/// The fixtures: Q-learning in TGV, a curve point every 20 episodes.
+fn ql_tgv(seeds: u32, episodes: i64, eval_episodes: i64) -> SubmitRequest {
+    SubmitRequest {
+        episodes: Some(episodes),
+        curve_every: Some(20),
+        eval_episodes: Some(eval_episodes),
+        ..SubmitRequest::new(Algo::Ql, EnvName::Tgv, seeds)
+    }
+}
+
+/// Submit an experiment with the token; the server's answer.
+async fn submit(http: &reqwest::Client, base: &str, body: SubmitRequest) -> SubmitResponse {
     http.post(format!("{base}/api/v1/experiments"))
         .bearer_auth(TOKEN)
         .json(&body)
@@ -429,16 +435,13 @@ async fn submit(http: &reqwest::Client, base: &str, body: Value) -> Value {
         .unwrap()
 }
 
+/// A page kept open follows a running job through server-sent events alone,
+/// and fits a phone's width.
 async fn live_updates_and_phone_width(b: &mut Browser, http: &reqwest::Client, base: &str) {
     // A long Q-learning run that streams points; it is cancelled below.
-    let created = submit(
-        http,
-        base,
-        json!({"algo": "ql", "env": "TGV", "seeds": 1, "episodes": 1_000_000, "curve_every": 20, "eval_episodes": 10}),
-    )
-    .await;
-    let id = created["experiment_id"].as_i64().unwrap();
-    let job = created["jobs"][0].as_i64().unwrap();
+    let created = submit(http, base, ql_tgv(1, 1_000_000, 10)).await;
+    let id = created.experiment_id;
+    let job = created.jobs[0];
     let points_now = || async {
         let c: Value =
             http.get(format!("{base}/api/v1/experiments/{id}/curves")).send().await.ok()?.json().await.ok()?;

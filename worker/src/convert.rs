@@ -5,8 +5,6 @@
 //! `impl From<core::X> for pb::X` here; the local [`IntoWire`] trait plays
 //! that part instead.
 
-use rlflow_core::algo::UnknownAlgo;
-use rlflow_core::env::{EnvError, EnvName};
 use rlflow_core::train::{Checkpoint, CurvePoint, TrainOptions, TrainOutcome, TrainSpec};
 use rlflow_proto as pb;
 
@@ -56,66 +54,64 @@ impl IntoWire for TrainOutcome {
     }
 }
 
-/// A wire spec that names an unknown env or algorithm.
+/// A leased job whose spec or options cannot be read.
 #[derive(Debug, thiserror::Error)]
 pub enum SpecError {
-    #[error(transparent)]
-    Algo(#[from] UnknownAlgo),
-    #[error(transparent)]
-    Env(#[from] EnvError),
-    #[error("the job has no spec")]
+    #[error("the job's spec does not read back: {0}")]
+    Spec(#[from] serde_json::Error),
+    #[error("the job has no options")]
     Missing,
 }
 
-/// The core spec of a leased job.
-pub fn train_spec(s: &pb::TrainSpec) -> Result<TrainSpec, SpecError> {
-    Ok(TrainSpec {
-        overrides: s.overrides.iter().map(|o| (o.key.clone(), o.value.clone())).collect(),
-        ..TrainSpec::new(s.algo.parse()?, s.env.parse::<EnvName>()?, s.seed, s.episodes)
-    })
+/// The core spec of a leased job: the JSON document the server checked at
+/// submission, read with the core's own types.
+pub fn train_spec(job: &pb::Job) -> Result<TrainSpec, SpecError> {
+    Ok(serde_json::from_str(&job.spec_json)?)
 }
 
-/// The core options of a leased job (zeros fall back to the defaults).
-pub fn train_options(o: Option<&pb::TrainOptions>) -> TrainOptions {
-    let d = TrainOptions::default();
-    match o {
-        None => d,
-        Some(o) => TrainOptions {
-            curve_every: if o.curve_every > 0 { o.curve_every } else { d.curve_every },
-            checkpoint_every: if o.checkpoint_every > 0 { o.checkpoint_every } else { d.checkpoint_every },
-            eval_episodes: if o.eval_episodes > 0 { o.eval_episodes as usize } else { d.eval_episodes },
-            ..d
-        },
-    }
+/// The core options of a leased job (checked by the core when it trains).
+pub fn train_options(o: Option<&pb::TrainOptions>) -> Result<TrainOptions, SpecError> {
+    let o = o.ok_or(SpecError::Missing)?;
+    Ok(TrainOptions {
+        curve_every: o.curve_every,
+        checkpoint_every: o.checkpoint_every,
+        eval_episodes: o.eval_episodes as usize,
+        compare_rules: o.compare_rules,
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use rlflow_core::algo::Algo;
+    use rlflow_core::env::EnvName;
+    use rlflow_core::spec::{BestRule, Variant};
 
     #[test]
-    fn specs_round_trip_and_bad_names_are_named() {
-        let wire = pb::TrainSpec {
-            algo: "PPO".into(),
-            env: "tgv".into(),
-            seed: 3,
-            episodes: Some(500),
-            overrides: vec![pb::Override { key: "v".into(), value: "0.5".into() }],
+    fn specs_cross_as_the_cores_document_and_bad_ones_are_named() {
+        let spec = TrainSpec {
+            overrides: vec![("v".into(), "0.5".into())],
+            variant: Variant::Authors,
+            best: Some(BestRule::EvalPeak { every: 10, episodes: 5 }),
+            ..TrainSpec::new(Algo::Ql, EnvName::Abc, 3, Some(500))
         };
-        let s = train_spec(&wire).unwrap();
-        assert_eq!((s.algo, s.env, s.seed, s.episodes), (Algo::Ppo, EnvName::Tgv, 3, Some(500)));
-        assert_eq!(s.overrides, vec![("v".to_string(), "0.5".to_string())]);
-        let bad = pb::TrainSpec { algo: "dqn".into(), ..wire };
-        assert!(train_spec(&bad).unwrap_err().to_string().contains("dqn"));
+        let job = pb::Job { spec_json: serde_json::to_string(&spec).unwrap(), ..Default::default() };
+        assert_eq!(train_spec(&job).unwrap(), spec);
+        let bad = pb::Job { spec_json: r#"{"algo":"dqn"}"#.into(), ..Default::default() };
+        let e = train_spec(&bad).unwrap_err().to_string();
+        assert!(e.contains("does not read back") && e.contains("dqn"), "{e}");
     }
 
     #[test]
-    fn zero_options_mean_defaults() {
-        let o = train_options(Some(&pb::TrainOptions { curve_every: 10, checkpoint_every: 0, eval_episodes: 50 }));
-        assert_eq!(
-            (o.curve_every, o.checkpoint_every, o.eval_episodes),
-            (10, TrainOptions::default().checkpoint_every, 50)
-        );
+    fn options_cross_as_they_are() {
+        let o = train_options(Some(&pb::TrainOptions {
+            curve_every: 10,
+            checkpoint_every: 7,
+            eval_episodes: 50,
+            compare_rules: true,
+        }))
+        .unwrap();
+        assert_eq!((o.curve_every, o.checkpoint_every, o.eval_episodes, o.compare_rules), (10, 7, 50, true));
+        assert!(train_options(None).is_err());
     }
 }

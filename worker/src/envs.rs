@@ -1,76 +1,40 @@
-//! The environment a job trains (or a baseline is evaluated) in: the
-//! preset of its name, on the requested split, with its flow loaded.
+//! The environment a job trains in, built by the core's one constructor
+//! (`Environment::open`), and the TURB record it needs.
 //!
-//! TURB needs its dataset. In-process workers share the server's data
-//! directory and open (or generate) it there; a remote worker downloads the
-//! server's file once, checks its sha256 against the one the server
-//! announces, and keeps it in its own data directory. One mapping of the
-//! file serves every job of the process.
+//! In-process workers share the server's data directory and open (or
+//! generate) the record there; a remote worker downloads the server's file
+//! once, checks its sha256 against the one the server announces, and keeps it
+//! in its own data directory.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use rlflow_core::dataset;
-use rlflow_core::env::{EnvConfig, EnvName, Environment, Split};
-use rlflow_core::flow::turb::{self, TurbFlow};
+use rlflow_core::env::{EnvConfig, EnvError, EnvName, Environment, IfMissing};
+use rlflow_core::flow::turb;
 use tokio::io::AsyncWriteExt;
 
 /// Where a worker gets the TURB dataset when its data directory lacks it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DatasetSource {
-    /// Generate it in the data directory (in-process workers, the CLI).
+    /// Generate it in the data directory (in-process workers).
     Generate,
     /// Download it from the server (remote workers).
     Server,
 }
 
-/// What to do when the TURB dataset is not in the data directory.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum IfMissing {
-    /// Generate it (minutes of simulation).
-    Generate,
-    /// Say so (the server's Table 3, which must answer quickly).
-    Fail,
-}
+/// One TURB generation at a time per process: slots that start TURB jobs
+/// together on a fresh data directory wait for the first one's record.
+static OPENING_TURB: Mutex<()> = Mutex::new(());
 
-/// The process's TURB flow, opened once.
-static TURB: Mutex<Option<TurbFlow>> = Mutex::new(None);
-
-/// The TURB flow of `data_dir`.
-pub fn turb_flow(data_dir: &Path, if_missing: IfMissing) -> Result<TurbFlow, String> {
-    let mut cached = TURB.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(f) = cached.as_ref().filter(|f| f.path().starts_with(data_dir)) {
-        return Ok(f.clone());
-    }
-    let path = turb::dataset_path(data_dir);
-    if if_missing == IfMissing::Fail && !path.exists() {
-        return Err(format!("no TURB dataset at {} (run `rlflow-cli flow generate turb`)", path.display()));
-    }
-    let f =
-        turb::ensure_dataset_with(data_dir, &turb::TurbDatasetConfig::default(), &mut |line| tracing::info!("{line}"))
-            .map_err(|e| e.to_string())?;
-    *cached = Some(f.clone());
-    Ok(f)
-}
-
-/// The preset environment `name` on `split`. TURB reads (or generates) its
-/// dataset in `data_dir` (default: the core's default data directory).
-pub fn environment(
-    name: EnvName,
-    split: Split,
-    data_dir: Option<&Path>,
-    if_missing: IfMissing,
-) -> Result<Environment, String> {
-    let mut config = EnvConfig::preset(name);
-    config.set_split(split);
-    match name {
-        EnvName::Turb => {
-            let dir = data_dir.map(Path::to_path_buf).unwrap_or_else(turb::default_data_dir);
-            let flow = turb_flow(&dir, if_missing)?;
-            Environment::turb(config, flow).map_err(|e| e.to_string())
+/// The environment of `config`, its flow loaded from `data_dir`.
+pub fn environment(config: EnvConfig, data_dir: &Path) -> Result<Environment, EnvError> {
+    let _one = (config.name == EnvName::Turb).then(|| OPENING_TURB.lock().unwrap_or_else(|e| e.into_inner()));
+    Environment::open(config, data_dir, IfMissing::Generate, &mut |p| {
+        if let Some(line) = p.line {
+            tracing::info!("{line}");
         }
-        _ => Environment::analytic(config).map_err(|e| e.to_string()),
-    }
+    })
 }
 
 /// Download the server's TURB dataset into `data_dir` unless it is there,
@@ -134,12 +98,14 @@ pub async fn download_turb(server: &str, token: &str, data_dir: &Path) -> Result
 }
 
 /// The environment for a job, fetching what its flow needs first.
-pub(crate) async fn prepare(ctx: &crate::Ctx, name: EnvName, split: Split) -> Result<Environment, String> {
-    let data_dir = ctx.cfg.data_dir.clone().unwrap_or_else(turb::default_data_dir);
+pub(crate) async fn prepare(ctx: &crate::Ctx, config: EnvConfig) -> Result<Environment, String> {
+    let data_dir = rlflow_core::paths::data_dir(ctx.cfg.data_dir.as_deref());
+    let name = config.name;
     if name == EnvName::Turb && ctx.cfg.dataset == DatasetSource::Server {
         download_turb(&ctx.cfg.server, &ctx.cfg.token, &data_dir).await?;
     }
-    tokio::task::spawn_blocking(move || environment(name, split, Some(&data_dir), IfMissing::Generate))
+    tokio::task::spawn_blocking(move || environment(config, &data_dir))
         .await
         .map_err(|e| format!("building the {name} environment panicked: {e}"))?
+        .map_err(|e| e.to_string())
 }

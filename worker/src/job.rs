@@ -17,7 +17,6 @@ use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use rlflow_core::env::Split;
 use rlflow_core::train::{self, Checkpoint, CurvePoint, TrainError, TrainSink};
 use rlflow_proto as pb;
 use tokio::sync::mpsc;
@@ -290,22 +289,23 @@ pub async fn run(ctx: Arc<Ctx>, mut client: Client, job: pb::Job) {
 }
 
 async fn run_inner(ctx: Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb::Job) {
-    let spec = match job.spec.as_ref().ok_or(convert::SpecError::Missing).and_then(convert::train_spec) {
-        Ok(s) => s,
-        Err(e) => return report(&ctx, client, lease, failure(e.to_string(), false)).await,
-    };
+    let (spec, opts) =
+        match convert::train_spec(&job).and_then(|s| Ok((s, convert::train_options(job.options.as_ref())?))) {
+            Ok(s) => s,
+            Err(e) => return report(&ctx, client, lease, failure(e.to_string(), false)).await,
+        };
     let spec = match spec.resolve() {
         Ok(s) => s,
         Err(e) => return report(&ctx, client, lease, failure(format!("bad spec: {e}"), false)).await,
     };
-    let env = match crate::envs::prepare(&ctx, spec.spec.env, Split::Train).await {
+    let env = match crate::envs::prepare(&ctx, spec.env.clone()).await {
         Ok(env) => env,
         Err(e) => return report(&ctx, client, lease, failure(e, false)).await,
     };
-    let opts = convert::train_options(job.options.as_ref());
     let resume = job.checkpoint.clone().map(|c| CoreCheckpoint::from(c).0);
     tracing::info!(
-        algo = %spec.spec.algo, env = %spec.spec.env, seed = spec.spec.seed, attempt = job.attempt,
+        algo = %spec.spec.algo, env = %spec.spec.env, seed = spec.spec.seed, variant = %spec.spec.variant,
+        best = %spec.best, attempt = job.attempt,
         resume_from = resume.as_ref().map(|c| c.episodes_done), "training"
     );
     let control = Arc::new(Control::default());

@@ -6,8 +6,10 @@
 //! restarted server is picked up by itself. On shutdown, running jobs stop at
 //! their next curve point, flush what they produced and are given back.
 //!
-//! Architecture invariant: this is the only crate that joins the core to the
-//! network: conversions between core and wire types live here ([`convert`]).
+//! Architecture invariant: this is the only crate that trains for the
+//! network; it knows the server only through the gRPC API (and the TURB
+//! download), never its library. Conversions between core and wire types
+//! live here ([`convert`]).
 
 pub mod convert;
 pub mod envs;
@@ -34,7 +36,8 @@ pub struct WorkerConfig {
     pub token: String,
     /// Jobs trained at once.
     pub slots: usize,
-    /// Where datasets live (the server's data dir for in-process workers).
+    /// Where datasets live (the server's data dir for in-process workers;
+    /// `None`: the core's rule, `RLFLOW_DATA_DIR` else the per-user one).
     pub data_dir: Option<PathBuf>,
     /// Names this worker in the server's records.
     pub worker_id: String,

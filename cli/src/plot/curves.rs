@@ -2,7 +2,7 @@
 //! columns algorithms): one line per seed, their mean and a ±1 standard
 //! deviation band across seeds, and the naive level.
 //!
-//! Input is the curves document of CONTRACT.md
+//! Input is the curves document of docs/contract.md
 //! (`{"jobs":[{"job_id","seed","points":[{"episode","score"}]}]}`), either
 //! fetched from a server for each experiment id (env and algorithm from the
 //! experiment itself) or read from files (`--from`, env and algorithm from
@@ -97,12 +97,12 @@ pub fn run(a: CurvesArgs, server: &str) -> Result<()> {
         cells.entry((env, algo)).or_default().jobs.extend(doc.jobs);
     }
     if !a.experiments.is_empty() {
-        let client = Client::new(&Conn { server: server.to_string(), token: None });
+        let client = Client::new(&Conn { server: server.to_string(), token: None, server_given: true });
         let fetched = crate::service::block_on(async {
             let mut out = Vec::new();
             for id in &a.experiments {
-                let exp = client.get(&format!("/api/v1/experiments/{id}")).await?;
-                let curves = client.get(&format!("/api/v1/experiments/{id}/curves")).await?;
+                let exp: serde_json::Value = client.get(&format!("/api/v1/experiments/{id}")).await?;
+                let curves: serde_json::Value = client.get(&format!("/api/v1/experiments/{id}/curves")).await?;
                 out.push((id.clone(), exp, curves));
             }
             Ok(out)

@@ -1,7 +1,10 @@
-//! A small REST client: JSON in and out, server errors as one-line messages.
+//! A small REST client over the `rlflow-api` types: the same structs the
+//! server's handlers take and return, so a body cannot drift from the
+//! server's. Server errors become one-line messages.
 
 use anyhow::{anyhow, bail, Context, Result};
-use serde_json::Value;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
 
 use super::Conn;
 
@@ -25,22 +28,24 @@ impl Client {
         format!("{}{path}", self.base)
     }
 
-    async fn answer(&self, r: reqwest::Response, what: &str) -> Result<Value> {
+    async fn answer<T: DeserializeOwned>(&self, r: reqwest::Response, what: &str) -> Result<T> {
         let status = r.status();
-        let body: Value = r.json().await.unwrap_or(Value::Null);
+        let bytes = r.bytes().await.with_context(|| format!("{what}: cannot read the answer"))?;
         if status.is_success() {
-            return Ok(body);
+            return serde_json::from_slice(&bytes).with_context(|| format!("{what}: unexpected answer"));
         }
-        let msg = body["error"].as_str().map(str::to_string).unwrap_or_else(|| status.to_string());
+        let msg = serde_json::from_slice::<rlflow_api::ErrorBody>(&bytes)
+            .map(|e| e.error)
+            .unwrap_or_else(|_| status.to_string());
         bail!("{what}: {msg} ({})", status.as_u16())
     }
 
-    pub async fn get(&self, path: &str) -> Result<Value> {
+    pub async fn get<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
         let r = self.http.get(self.url(path)).send().await.with_context(|| format!("cannot reach {}", self.base))?;
         self.answer(r, &format!("GET {path}")).await
     }
 
-    pub async fn post(&self, path: &str, body: &Value) -> Result<Value> {
+    pub async fn post<B: Serialize, T: DeserializeOwned>(&self, path: &str, body: &B) -> Result<T> {
         let token =
             self.token.as_deref().ok_or_else(|| anyhow!("this needs a token: pass --token or set RLFLOW_TOKEN"))?;
         let r = self

@@ -5,11 +5,14 @@ use std::time::Duration;
 
 use anyhow::Result;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use rlflow_api::{CancelResponse, ExperimentList, ExperimentView, Overrides, SubmitRequest, SubmitResponse};
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
-use serde_json::{json, Value};
+use rlflow_core::protocol::Protocol;
+use rlflow_core::spec::{BestRule, Variant};
 
 use super::client::Client;
+use super::plan::Plan;
 use super::{block_on, Conn};
 
 /// `ql`, `a2c` or `ppo`, in any case.
@@ -25,12 +28,22 @@ pub struct SubmitArgs {
     /// TGV, ABC or TURB.
     #[arg(value_parser = crate::args::env_name)]
     pub env: EnvName,
-    /// Number of seeds (one job each).
+    /// Number of seeds, one job each (default: the protocol's; needed without one).
     #[arg(long, value_parser = crate::args::positive_usize)]
-    pub seeds: usize,
-    /// Training episodes per seed (default: the preset's budget).
+    pub seeds: Option<usize>,
+    /// Training episodes per seed (default: the protocol's, else the preset's budget).
     #[arg(long, value_parser = crate::args::positive_usize)]
     pub episodes: Option<usize>,
+    /// Take the seeds, budget, best-agent rule and evaluation of this
+    /// protocol's cell: quick, default or paper (10 seeds × 10⁶ episodes).
+    #[arg(long, value_parser = crate::args::protocol)]
+    pub protocol: Option<Protocol>,
+    /// Start from the paper's hyperparameters or the authors' released code's.
+    #[arg(long, value_parser = crate::args::variant)]
+    pub variant: Option<Variant>,
+    /// Which agent is each run's result: curve_peak, final or eval_peak[:EVERY[:EPISODES]].
+    #[arg(long, value_parser = crate::args::best_rule)]
+    pub best: Option<BestRule>,
     /// Override an environment parameter or a hyperparameter.
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = crate::args::key_value)]
     pub set: Vec<(String, String)>,
@@ -43,38 +56,57 @@ pub struct SubmitArgs {
     /// Episodes to evaluate the best agent.
     #[arg(long, value_parser = crate::args::positive_usize)]
     pub eval_episodes: Option<usize>,
+    /// Also evaluate the agents the other best-agent rules would keep.
+    #[arg(long)]
+    pub compare_rules: bool,
+    /// Print the planned jobs and their projected CPU-hours; submit nothing.
+    #[arg(long)]
+    pub dry_run: bool,
     #[arg(long)]
     pub json: bool,
 }
 
 /// The request body of a submission.
-pub fn submit_body(a: &SubmitArgs) -> Value {
-    let mut body = json!({
-        "algo": a.algo.as_str(), "env": a.env.as_str(), "seeds": a.seeds,
-        "overrides": a.set.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>(),
-    });
-    for (key, v) in [
-        ("episodes", a.episodes),
-        ("curve_every", a.curve_every),
-        ("checkpoint_every", a.checkpoint_every),
-        ("eval_episodes", a.eval_episodes),
-    ] {
-        if let Some(v) = v {
-            body[key] = json!(v);
-        }
-    }
-    body
+pub fn submit_request(a: &SubmitArgs) -> Result<SubmitRequest> {
+    let cell = a.protocol.map(|p| p.cell(a.algo, a.env, a.variant.unwrap_or_default()));
+    let seeds = match (a.seeds, cell) {
+        (Some(n), _) => n,
+        (None, Some(c)) => c.seeds as usize,
+        (None, None) => anyhow::bail!("--seeds is needed without --protocol (quick, default or paper)"),
+    };
+    let int = |n: usize| i64::try_from(n).unwrap_or(i64::MAX);
+    let mut r = SubmitRequest::new(a.algo, a.env, 0);
+    r.seeds = int(seeds);
+    r.episodes = a.episodes.map(int).or(cell.map(|c| c.episodes as i64));
+    r.variant = a.variant;
+    // The protocol's rule is the paper's; the authors' variant keeps its own.
+    r.best = a.best.or(cell.filter(|_| a.variant != Some(Variant::Authors)).map(|c| c.best));
+    r.overrides = (!a.set.is_empty()).then(|| Overrides::from_pairs(&a.set));
+    r.curve_every = a.curve_every.map(int);
+    r.checkpoint_every = a.checkpoint_every.map(int);
+    r.eval_episodes = a.eval_episodes.map(int).or(a.protocol.map(|p| p.eval_episodes() as i64));
+    r.compare_rules = a.compare_rules.then_some(true);
+    Ok(r)
 }
 
 pub fn submit(a: SubmitArgs, conn: &Conn) -> Result<()> {
+    let request = submit_request(&a)?;
+    if a.dry_run {
+        let plan = Plan::new(a.protocol, &[request])?;
+        return plan.print(a.json);
+    }
     block_on(async {
-        let r = Client::new(conn).post("/api/v1/experiments", &submit_body(&a)).await?;
+        let r: SubmitResponse = Client::new(conn).post("/api/v1/experiments", &request).await?;
         if a.json {
-            println!("{r}");
+            println!("{}", serde_json::to_string(&r)?);
         } else {
             println!(
-                "experiment {} submitted: {} {} × {} seeds (jobs {})",
-                r["experiment_id"], a.algo, a.env, a.seeds, r["jobs"]
+                "experiment {} submitted: {} {} × {} seeds (jobs {:?})",
+                r.experiment_id,
+                a.algo,
+                a.env,
+                r.jobs.len(),
+                r.jobs
             );
         }
         Ok(())
@@ -89,30 +121,21 @@ pub struct StatusArgs {
     pub json: bool,
 }
 
-fn print_experiment(e: &Value) {
+fn print_experiment(e: &ExperimentView) {
     println!(
-        "experiment {}: {} {} ({} episodes per seed) — {}",
-        e["experiment_id"],
-        e["algo"].as_str().unwrap_or("?"),
-        e["env"].as_str().unwrap_or("?"),
-        e["episodes"],
-        e["state"].as_str().unwrap_or("?")
+        "experiment {}: {} {} ({} episodes per seed, {} variant, best agent by {}) — {}",
+        e.experiment_id, e.algo, e.env, e.episodes, e.variant, e.best, e.state
     );
-    for j in e["jobs"].as_array().into_iter().flatten() {
-        let eval = match (j["eval_mean"].as_f64(), j["eval_ci95"].as_f64()) {
+    for j in &e.jobs {
+        let eval = match (j.eval_mean, j.eval_ci95) {
             (Some(m), Some(c)) => format!("  Z/(vT) = {m:.3} ± {c:.3}"),
             (Some(m), None) => format!("  Z/(vT) = {m:.3}"),
             _ => String::new(),
         };
-        let err = j["error"].as_str().map(|e| format!("  ({e})")).unwrap_or_default();
+        let err = j.error.as_deref().map(|e| format!("  ({e})")).unwrap_or_default();
         println!(
             "  job {:>4} seed {:>2}  {:<9} {:>9}/{:<9} attempts {}{eval}{err}",
-            j["id"],
-            j["seed"],
-            j["state"].as_str().unwrap_or("?"),
-            j["episodes_done"],
-            j["episodes_total"],
-            j["attempts"]
+            j.id, j.seed, j.state, j.episodes_done, j.episodes_total, j.attempts
         );
     }
 }
@@ -120,19 +143,25 @@ fn print_experiment(e: &Value) {
 pub fn status(a: StatusArgs, conn: &Conn) -> Result<()> {
     block_on(async {
         let c = Client::new(conn);
-        let docs: Vec<Value> = match a.experiment_id {
-            Some(id) => vec![c.get(&format!("/api/v1/experiments/{id}")).await?],
-            None => c.get("/api/v1/experiments").await?["experiments"].as_array().cloned().unwrap_or_default(),
-        };
-        if a.json {
-            match a.experiment_id {
-                Some(_) => println!("{}", docs[0]),
-                None => println!("{}", Value::Array(docs)),
+        match a.experiment_id {
+            Some(id) => {
+                let e: ExperimentView = c.get(&format!("/api/v1/experiments/{id}")).await?;
+                if a.json {
+                    println!("{}", serde_json::to_string(&e)?);
+                } else {
+                    print_experiment(&e);
+                }
             }
-        } else if docs.is_empty() {
-            println!("no experiments");
-        } else {
-            docs.iter().for_each(print_experiment);
+            None => {
+                let list: ExperimentList = c.get("/api/v1/experiments").await?;
+                if a.json {
+                    println!("{}", serde_json::to_string(&list.experiments)?);
+                } else if list.experiments.is_empty() {
+                    println!("no experiments");
+                } else {
+                    list.experiments.iter().for_each(print_experiment);
+                }
+            }
         }
         Ok(())
     })
@@ -146,45 +175,33 @@ pub struct WatchArgs {
     pub every: f64,
 }
 
-fn finished(state: &str) -> bool {
-    matches!(state, "succeeded" | "failed" | "cancelled")
-}
-
 /// Live progress bars, one per job, until every job has finished.
-pub async fn watch_experiment(c: &Client, id: i64, every: Duration) -> Result<Value> {
+pub async fn watch_experiment(c: &Client, id: i64, every: Duration) -> Result<ExperimentView> {
     let multi = MultiProgress::new();
     let style = ProgressStyle::with_template("{prefix:>18} [{bar:40}] {pos:>8}/{len:<8} {msg}")
         .expect("valid template")
         .progress_chars("=> ");
     let mut bars: BTreeMap<i64, ProgressBar> = BTreeMap::new();
     loop {
-        let e = c.get(&format!("/api/v1/experiments/{id}")).await?;
-        let jobs = e["jobs"].as_array().cloned().unwrap_or_default();
-        for j in &jobs {
-            let job_id = j["id"].as_i64().unwrap_or(0);
-            let bar = bars.entry(job_id).or_insert_with(|| {
-                let b = multi.add(ProgressBar::new(j["episodes_total"].as_u64().unwrap_or(0)));
+        let e: ExperimentView = c.get(&format!("/api/v1/experiments/{id}")).await?;
+        for j in &e.jobs {
+            let bar = bars.entry(j.id).or_insert_with(|| {
+                let b = multi.add(ProgressBar::new(j.episodes_total));
                 b.set_style(style.clone());
-                b.set_prefix(format!(
-                    "{} {} seed {}",
-                    e["algo"].as_str().unwrap_or(""),
-                    e["env"].as_str().unwrap_or(""),
-                    j["seed"]
-                ));
+                b.set_prefix(format!("{} {} seed {}", e.algo, e.env, j.seed));
                 b
             });
-            bar.set_position(j["episodes_done"].as_u64().unwrap_or(0));
-            let state = j["state"].as_str().unwrap_or("?");
-            let msg = match j["eval_mean"].as_f64() {
-                Some(m) => format!("{state}  Z/(vT) = {m:.3}"),
-                None => format!("{state} (attempt {})", j["attempts"]),
+            bar.set_position(j.episodes_done);
+            let msg = match j.eval_mean {
+                Some(m) => format!("{}  Z/(vT) = {m:.3}", j.state),
+                None => format!("{} (attempt {})", j.state, j.attempts),
             };
             bar.set_message(msg);
-            if finished(state) && !bar.is_finished() {
+            if j.state.is_finished() && !bar.is_finished() {
                 bar.finish();
             }
         }
-        if !jobs.is_empty() && jobs.iter().all(|j| finished(j["state"].as_str().unwrap_or(""))) {
+        if !e.jobs.is_empty() && e.jobs.iter().all(|j| j.state.is_finished()) {
             return Ok(e);
         }
         tokio::time::sleep(every).await;
@@ -195,7 +212,7 @@ pub fn watch(a: WatchArgs, conn: &Conn) -> Result<()> {
     block_on(async {
         let every = Duration::from_secs_f64(a.every.max(0.1));
         let e = watch_experiment(&Client::new(conn), a.experiment_id, every).await?;
-        let failed = e["jobs"].as_array().into_iter().flatten().filter(|j| j["state"] == "failed").count();
+        let failed = e.jobs.iter().filter(|j| j.state == rlflow_api::JobState::Failed).count();
         if failed > 0 {
             anyhow::bail!("{failed} job(s) of experiment {} failed", a.experiment_id);
         }
@@ -212,11 +229,13 @@ pub struct CancelArgs {
 
 pub fn cancel(a: CancelArgs, conn: &Conn) -> Result<()> {
     block_on(async {
-        let r = Client::new(conn).post(&format!("/api/v1/experiments/{}/cancel", a.experiment_id), &json!({})).await?;
+        let r: CancelResponse = Client::new(conn)
+            .post(&format!("/api/v1/experiments/{}/cancel", a.experiment_id), &serde_json::json!({}))
+            .await?;
         if a.json {
-            println!("{r}");
+            println!("{}", serde_json::to_string(&r)?);
         } else {
-            println!("experiment {}: {} job(s) cancelled", a.experiment_id, r["cancelled_jobs"]);
+            println!("experiment {}: {} job(s) cancelled", a.experiment_id, r.cancelled_jobs);
         }
         Ok(())
     })

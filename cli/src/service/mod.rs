@@ -3,7 +3,9 @@
 
 pub mod client;
 pub mod commands;
+pub mod plan;
 pub mod reproduce;
+pub mod smoke;
 pub mod table;
 
 pub use commands::{cancel, status, submit, watch, CancelArgs, StatusArgs, SubmitArgs, WatchArgs};
@@ -15,6 +17,9 @@ pub use table::{table, TableArgs};
 pub struct Conn {
     pub server: String,
     pub token: Option<String>,
+    /// Whether `--server` was given on the command line (`reproduce` then
+    /// submits there instead of starting an embedded server).
+    pub server_given: bool,
 }
 
 /// Run an async command on a runtime of its own (the rest of the CLI is sync).

@@ -1,36 +1,59 @@
-//! `reproduce [--quick]`: the whole Table-3 grid on an embedded server with
-//! in-process workers and an SQLite file, then the table.
+//! `reproduce`: the whole Table-3 grid of a protocol (`quick`, `default`,
+//! `paper`), on an embedded server with in-process workers and an SQLite
+//! file, or submitted to a running server (`--server URL`) so that a worker
+//! pool anywhere runs it; then the table.
 //!
-//! The server and the workers are the same libraries as `rlflow-server` and
-//! `rlflow-worker`, in this process. Rerunning after an interruption picks
-//! the grid up where it was: the experiments are in the database, and jobs
-//! that were running go back to the queue when their leases expire.
+//! The embedded server and its workers are the same libraries as
+//! `rlflow-server` and `rlflow-worker`, in this process (`rlflow-node`
+//! wires them). Both paths talk to the server through the same REST client.
+//! Rerunning after an interruption picks the grid up where it was: the
+//! experiments are in the database, and jobs that were running go back to
+//! the queue when their leases expire.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use rlflow_core::algo::Algo;
-use rlflow_core::env::EnvName;
-use rlflow_core::flow::turb;
-use rlflow_core::spec as train;
-use rlflow_server::spec::{self, Submission};
+use rlflow_api::{ExperimentList, ExperimentView, JobState, SubmitRequest, SubmitResponse, Table};
+use rlflow_core::env::{EnvConfig, EnvName, Environment, IfMissing};
+use rlflow_core::protocol::Protocol;
+use rlflow_core::spec::{BestRule, Variant};
 use rlflow_server::ServerConfig;
 
 use super::client::Client;
-use super::commands::watch_experiment;
+use super::plan::{self, Plan};
 use super::table::{render, Format};
 use super::{block_on, Conn};
+use crate::progress::Progress;
 
 #[derive(Debug, clap::Args)]
 pub struct ReproduceArgs {
-    /// Short budgets and 3 seeds: the whole grid in under half an hour on 2 cores.
-    #[arg(long)]
+    /// The protocol: quick (3 seeds, short budgets), default (5 seeds at
+    /// the default budgets) or paper (10 seeds × 10⁶ episodes, the best
+    /// agent by periodic deterministic evaluation).
+    #[arg(long, value_parser = crate::args::protocol)]
+    pub protocol: Option<Protocol>,
+    /// Same as --protocol quick.
+    #[arg(long, conflicts_with = "protocol")]
     pub quick: bool,
-    /// Where the database and the TURB dataset live (default: the core's data directory).
+    /// Whose hyperparameters: paper (Table 3) or authors (the cells where
+    /// the authors' released code differs: ql everywhere, a2c and ppo in TURB).
+    #[arg(long, default_value = "paper", value_parser = crate::args::variant)]
+    pub variant: Variant,
+    /// Replace the protocol's best-agent rule.
+    #[arg(long, value_parser = crate::args::best_rule)]
+    pub best: Option<BestRule>,
+    /// Print the planned jobs and their projected CPU-hours; run nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// With --server: submit, print the experiment ids and return.
+    #[arg(long)]
+    pub no_wait: bool,
+    /// Where the database and the TURB dataset live (default: RLFLOW_DATA_DIR,
+    /// else the per-user data directory).
     #[arg(long)]
     pub data_dir: Option<PathBuf>,
-    /// Seeds per (env, algorithm) (default: 3 with --quick, else 10).
+    /// Seeds per (env, algorithm) (default: the protocol's).
     #[arg(long, value_parser = crate::args::positive_usize)]
     pub seeds: Option<usize>,
     /// In-process job slots (default: the number of cores).
@@ -38,92 +61,151 @@ pub struct ReproduceArgs {
     pub workers: Option<usize>,
     #[arg(long, value_enum, default_value = "markdown")]
     pub format: Format,
-    /// Print the table as JSON.
+    /// Print one JSON document (the plan with --dry-run, else the table).
     #[arg(long)]
     pub json: bool,
+    /// The whole pipeline on tiny budgets in a temporary directory, in
+    /// about a minute; fails if any part fails (for CI).
+    #[arg(long, conflicts_with_all = ["protocol", "quick", "dry_run", "no_wait"])]
+    pub smoke: bool,
 }
 
-pub fn reproduce(a: ReproduceArgs) -> Result<()> {
-    block_on(run(a))
-}
-
-async fn run(a: ReproduceArgs) -> Result<()> {
-    let started = Instant::now();
-    let data_dir = a.data_dir.clone().unwrap_or_else(turb::default_data_dir);
-    std::fs::create_dir_all(&data_dir).with_context(|| format!("cannot create {}", data_dir.display()))?;
-    let seeds = a.seeds.unwrap_or(if a.quick { 3 } else { 10 });
-    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-
-    // The TURB dataset first: generating it takes minutes, and every TURB job needs it.
-    if !turb::dataset_path(&data_dir).exists() {
-        eprintln!("generating the TURB dataset in {} (once; several minutes)…", data_dir.display());
+pub fn reproduce(a: ReproduceArgs, conn: &Conn) -> Result<()> {
+    if a.smoke {
+        let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        return block_on(super::smoke::smoke(a.workers.unwrap_or(cores), a.json, a.format));
     }
-    let dir = data_dir.clone();
-    tokio::task::spawn_blocking(move || rlflow_worker::envs::turb_flow(&dir, rlflow_worker::envs::IfMissing::Generate))
-        .await?
-        .map_err(anyhow::Error::msg)
-        .context("TURB dataset")?;
-
-    let mut cfg = ServerConfig::new("127.0.0.1:0".parse()?, data_dir.clone());
-    cfg.db_file = Some(data_dir.join(if a.quick { "reproduce-quick.sqlite" } else { "reproduce.sqlite" }));
-    cfg.workers = a.workers.unwrap_or(cores);
-    cfg.defaults.eval_episodes = if a.quick { 2000 } else { 4000 };
-    let server = rlflow_server::start(cfg).await?;
-    eprintln!("embedded server on {} with {} in-process job slots", server.url(), a.workers.unwrap_or(cores));
-
-    let result = tokio::select! {
-        r = grid(&server, &a, seeds) => r,
-        _ = rlflow_server::shutdown_signal() => Err(anyhow::anyhow!("interrupted; run the same command again to go on")),
-    };
-    server.shutdown().await?;
-    let t = result?;
-    if a.json {
-        println!("{t}");
-    } else {
-        print!("{}", render(&t, a.format));
-        eprintln!(
-            "reproduce{} took {:.1} min",
-            if a.quick { " --quick" } else { "" },
-            started.elapsed().as_secs_f64() / 60.0
-        );
+    let protocol = a.protocol.unwrap_or(if a.quick { Protocol::Quick } else { Protocol::Default });
+    let seeds = a.seeds.map(|n| u32::try_from(n).unwrap_or(u32::MAX));
+    let requests = plan::grid(protocol, a.variant, seeds, a.best);
+    if a.dry_run {
+        return Plan::new(Some(protocol), &requests)?.print(a.json);
     }
-    Ok(())
-}
-
-/// Submit the grid (unless this database already has it), wait, and fetch the table.
-async fn grid(server: &rlflow_server::RunningServer, a: &ReproduceArgs, seeds: usize) -> Result<serde_json::Value> {
-    let q = &server.queue;
-    let mut ids: Vec<i64> = q.experiments().await?.iter().map(|e| e.experiment_id).collect();
-    if ids.is_empty() {
-        let defaults = rlflow_server::queue::JobOptions {
-            curve_every: 100,
-            checkpoint_every: 5000,
-            eval_episodes: if a.quick { 2000 } else { 4000 },
+    // Refuse a bad grid here rather than half-way through submitting it.
+    Plan::new(Some(protocol), &requests)?;
+    block_on(async {
+        let started = Instant::now();
+        let table = if conn.server_given {
+            remote(&a, conn, &requests).await?
+        } else {
+            Some(embedded(&a, protocol, &requests).await?)
         };
-        for env in EnvName::ALL {
-            for algo in [Algo::Ppo, Algo::A2c, Algo::Ql] {
-                let episodes =
-                    if a.quick { train::quick_episodes(algo, env) } else { train::default_episodes(algo, env) };
-                let s = Submission {
-                    algo: algo.to_string(),
-                    env: env.to_string(),
-                    seeds: seeds as i64,
-                    episodes: Some(episodes as i64),
-                    ..Default::default()
-                };
-                let e = spec::validate(&s, &defaults).map_err(|e| anyhow::anyhow!("{e}"))?;
-                let (id, _) = q.submit(&e).await?;
-                ids.push(id);
+        if let Some(t) = table {
+            if a.json {
+                println!("{}", serde_json::to_string(&t)?);
+            } else {
+                print!("{}", render(&t, a.format));
+                eprintln!("reproduce --protocol {protocol} took {:.1} min", started.elapsed().as_secs_f64() / 60.0);
             }
         }
-        eprintln!("submitted {} experiments × {seeds} seeds", ids.len());
-    } else {
-        eprintln!("going on with the {} experiments already in the database", ids.len());
+        Ok(())
+    })
+}
+
+/// Submit every request; the experiment ids.
+async fn submit_all(client: &Client, requests: &[SubmitRequest]) -> Result<Vec<i64>> {
+    let mut ids = Vec::with_capacity(requests.len());
+    for r in requests {
+        let s: SubmitResponse = client.post("/api/v1/experiments", r).await?;
+        eprintln!("experiment {}: {} {} × {} seeds", s.experiment_id, r.algo, r.env, s.jobs.len());
+        ids.push(s.experiment_id);
     }
-    let client = Client::new(&Conn { server: server.url(), token: Some(server.token.clone()) });
-    for id in ids {
-        watch_experiment(&client, id, Duration::from_secs(1)).await?;
+    Ok(ids)
+}
+
+/// Wait for every experiment, showing the grid's progress (episodes done
+/// over all jobs), then fetch the table of `variant`.
+async fn wait_and_table(client: &Client, ids: &[i64], variant: Variant) -> Result<Table> {
+    let mut progress = Progress::new("reproduce", "episodes", 0);
+    loop {
+        let mut experiments = Vec::with_capacity(ids.len());
+        for &id in ids {
+            let e: ExperimentView = client.get(&format!("/api/v1/experiments/{id}")).await?;
+            experiments.push(e);
+        }
+        let jobs = experiments.iter().flat_map(|e| &e.jobs);
+        let (done, total) = jobs.clone().fold((0, 0), |(d, t), j| (d + j.episodes_done, t + j.episodes_total));
+        progress.set_total(total);
+        progress.set(done);
+        if jobs.clone().all(|j| j.state.is_finished()) {
+            progress.finish();
+            let failed: Vec<String> = jobs
+                .filter(|j| j.state != JobState::Succeeded)
+                .map(|j| format!("job {} ({}): {}", j.id, j.state, j.error.as_deref().unwrap_or("no error recorded")))
+                .collect();
+            if !failed.is_empty() {
+                eprintln!("{} job(s) did not succeed:\n  {}", failed.len(), failed.join("\n  "));
+            }
+            break;
+        }
+        tokio::time::sleep(Duration::from_secs(1)).await;
     }
     eprintln!("computing the baselines…");
-    client.get("/api/v1/table").await
+    client.get(&format!("/api/v1/table?variant={variant}")).await
+}
+
+/// The grid on a running server; `None` with --no-wait.
+async fn remote(a: &ReproduceArgs, conn: &Conn, requests: &[SubmitRequest]) -> Result<Option<Table>> {
+    let client = Client::new(conn);
+    let ids = submit_all(&client, requests).await.with_context(|| format!("submitting to {}", conn.server))?;
+    eprintln!("submitted {} experiments to {}", ids.len(), conn.server);
+    if a.no_wait {
+        if a.json {
+            println!("{}", serde_json::json!({ "server": conn.server, "experiment_ids": ids }));
+        } else {
+            println!("{}", ids.iter().map(i64::to_string).collect::<Vec<_>>().join(" "));
+        }
+        return Ok(None);
+    }
+    Ok(Some(wait_and_table(&client, &ids, a.variant).await?))
+}
+
+/// The grid on an embedded server with in-process workers.
+async fn embedded(a: &ReproduceArgs, protocol: Protocol, requests: &[SubmitRequest]) -> Result<Table> {
+    let data_dir = rlflow_core::paths::data_dir(a.data_dir.as_deref());
+    std::fs::create_dir_all(&data_dir).with_context(|| format!("cannot create {}", data_dir.display()))?;
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let workers = a.workers.unwrap_or(cores);
+
+    // The TURB record first: generating it takes minutes, and every TURB job needs it.
+    if requests.iter().any(|r| r.env == EnvName::Turb) {
+        let dir = data_dir.clone();
+        tokio::task::spawn_blocking(move || {
+            let mut progress = Progress::new("generating the TURB record", "steps", 0);
+            let opened =
+                Environment::open(EnvConfig::preset(EnvName::Turb), &dir, IfMissing::Generate, &mut progress.turb());
+            opened
+        })
+        .await?
+        .context("TURB record")?;
+    }
+
+    let mut cfg = ServerConfig::new("127.0.0.1:0".parse()?, data_dir.clone());
+    let variant = match a.variant {
+        Variant::Paper => String::new(),
+        v => format!("-{v}"),
+    };
+    cfg.db_file = Some(data_dir.join(format!("reproduce-{protocol}{variant}.sqlite")));
+    let node = rlflow_node::start(cfg, workers).await?;
+    eprintln!("embedded server on {} with {workers} in-process job slots", node.url());
+    let client = Client::new(&Conn { server: node.url(), token: Some(node.server.token.clone()), server_given: true });
+
+    let run = async {
+        let existing: ExperimentList = client.get("/api/v1/experiments").await?;
+        let ids: Vec<i64> = if existing.experiments.is_empty() {
+            let ids = submit_all(&client, requests).await?;
+            eprintln!("submitted {} experiments", ids.len());
+            ids
+        } else {
+            eprintln!("going on with the {} experiments already in the database", existing.experiments.len());
+            existing.experiments.iter().map(|e| e.experiment_id).collect()
+        };
+        wait_and_table(&client, &ids, a.variant).await
+    };
+    let result = tokio::select! {
+        r = run => r,
+        _ = rlflow_server::shutdown_signal() => Err(anyhow::anyhow!("interrupted; run the same command again to go on")),
+    };
+    node.shutdown().await?;
+    result
 }

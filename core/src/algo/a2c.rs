@@ -40,7 +40,7 @@ pub struct A2cConfig {
     pub adam_eps: f64,
     /// Range ±a of the actor's last layer at init (κ ≈ 0 at the start). Default: 0.005.
     pub actor_last_init: f64,
-    /// Observations sampled for the feature scaler. Default: 10⁶ (SPEC §4).
+    /// Observations sampled for the feature scaler. Default: 10⁶ (docs/science.md §4).
     pub norm_samples: usize,
 }
 

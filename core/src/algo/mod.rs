@@ -29,6 +29,7 @@ pub const CRITIC_HIDDEN: [usize; 2] = [100, 100];
 pub const CRITIC_LAST_INIT: f64 = 0.005;
 
 /// The three learners of the paper.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Algo {

@@ -71,10 +71,10 @@ pub struct PpoConfig {
     /// small, so the first policy is nearly uniform (κ ≈ 0). Default: 0.005.
     pub actor_last_init: f64,
     /// Initial concentration κ of the direction head (≈ 0: a nearly
-    /// uniform first policy, SPEC §4: its mean resultant length is 0.05). Default: 0.1.
+    /// uniform first policy, docs/science.md §4: its mean resultant length is 0.05). Default: 0.1.
     pub kappa_init: f64,
     /// Observations sampled for the feature scaler. Default: 10⁶ (the
-    /// authors' TGV number, SPEC §4).
+    /// authors' TGV number, docs/science.md §4).
     pub norm_samples: usize,
     /// Learning rate of the global log-concentration `s` (annealed with the
     /// others). Default: 1e-3 in TGV and TURB, 2e-4 in ABC, whose short

@@ -1,4 +1,4 @@
-//! Tabular Q-learning (Watkins) over tercile-binned observations (SPEC §4).
+//! Tabular Q-learning (Watkins) over tercile-binned observations (docs/science.md §4).
 //!
 //! Each observation component falls in one of 3 bins cut at the terciles of
 //! sampled observations, giving `3^d` states; the actions are the axis
@@ -32,11 +32,11 @@ pub struct QlConfig {
     pub lr_decay: Decay,
     /// Discount factor γ. Default: 0.95 in TGV and ABC, 0.99 in TURB (paper, Table A2).
     pub gamma: f64,
-    /// Initial value of every Q entry. Default: 20.0 (the authors' optimistic start, SPEC §4).
+    /// Initial value of every Q entry. Default: 20.0 (the authors' optimistic start, docs/science.md §4).
     pub q_init: f64,
     /// Agents simulated together. Default: 1 (textbook Q-learning; not in the paper).
     pub n_envs: usize,
-    /// Observations sampled for the terciles. Default: 10⁶ (the authors' TGV number, SPEC §4).
+    /// Observations sampled for the terciles. Default: 10⁶ (the authors' TGV number, docs/science.md §4).
     pub norm_samples: usize,
 }
 

@@ -3,6 +3,7 @@
 use std::time::Duration;
 
 use super::*;
+use rlflow_api::SubmitRequest;
 
 async fn queue(max_attempts: u32) -> (tempfile::TempDir, Queue) {
     let dir = tempfile::tempdir().unwrap();
@@ -10,16 +11,16 @@ async fn queue(max_attempts: u32) -> (tempfile::TempDir, Queue) {
     (dir, Queue::new(db, Duration::from_secs(60), max_attempts))
 }
 
-fn experiment(seeds: u32) -> NewExperiment {
-    NewExperiment {
-        algo: Algo::Ppo,
-        env: EnvName::Tgv,
-        seeds,
+fn experiment(seeds: u32) -> Submission {
+    let r = SubmitRequest {
         episodes: Some(1000),
-        episodes_total: 1000,
-        overrides: vec![("v".into(), "0.3".into())],
-        options: JobOptions { curve_every: 100, checkpoint_every: 500, eval_episodes: 10 },
-    }
+        overrides: Some(rlflow_api::Overrides::List(vec!["v=0.3".into()])),
+        curve_every: Some(100),
+        checkpoint_every: Some(500),
+        eval_episodes: Some(10),
+        ..SubmitRequest::new(Algo::Ppo, EnvName::Tgv, seeds)
+    };
+    r.validate(&TrainOptions::default()).unwrap()
 }
 
 fn points(episodes: impl IntoIterator<Item = u64>) -> Vec<CurvePoint> {
@@ -37,11 +38,11 @@ async fn an_experiment_expands_into_one_queued_job_per_seed() {
     let (id, jobs) = q.submit(&experiment(3)).await.unwrap();
     assert_eq!(jobs.len(), 3);
     let e = q.experiment(id).await.unwrap();
-    assert_eq!((e.algo.as_str(), e.env.as_str(), e.state.as_str(), e.episodes), ("ppo", "TGV", "running", 1000));
+    assert_eq!((e.algo.as_str(), e.env.as_str(), e.state, e.episodes), ("ppo", "TGV", ExperimentState::Running, 1000));
     assert_eq!(e.overrides, vec![("v".to_string(), "0.3".to_string())]);
     let seeds: Vec<u64> = e.jobs.iter().map(|j| j.seed).collect();
     assert_eq!(seeds, [0, 1, 2]);
-    assert!(e.jobs.iter().all(|j| j.state == "queued" && j.attempts == 0 && j.episodes_total == 1000));
+    assert!(e.jobs.iter().all(|j| j.state == JobState::Queued && j.attempts == 0 && j.episodes_total == 1000));
     assert_eq!(q.experiments().await.unwrap().len(), 1);
 }
 
@@ -52,11 +53,12 @@ async fn leases_take_the_oldest_job_once_and_bump_attempt_and_token() {
     let a = q.lease("w1").await.unwrap().unwrap();
     let b = q.lease("w2").await.unwrap().unwrap();
     assert_eq!((a.lease.job_id, b.lease.job_id), (jobs[0], jobs[1]));
-    assert_eq!((a.attempt, a.lease.lease_token, a.seed, a.checkpoint.clone()), (1, 1, 0, None));
-    assert_eq!(a.overrides, vec![("v".to_string(), "0.3".to_string())]);
+    assert_eq!((a.attempt, a.lease.lease_token, a.spec.seed, a.checkpoint.clone()), (1, 1, 0, None));
+    assert_eq!(b.spec.seed, 1);
+    assert_eq!(a.spec.overrides, vec![("v".to_string(), "0.3".to_string())]);
     assert_eq!(a.options.checkpoint_every, 500);
     assert!(q.lease("w3").await.unwrap().is_none(), "nothing left to lease");
-    assert_eq!(q.job(jobs[0]).await.unwrap().state, "running");
+    assert_eq!(q.job(jobs[0]).await.unwrap().state, JobState::Running);
 }
 
 #[tokio::test]
@@ -67,7 +69,7 @@ async fn an_expired_lease_requeues_counts_the_attempt_and_fences_the_old_holder(
     q.record_points(first.lease, &points([100, 200])).await.unwrap();
     q.record_checkpoint(first.lease, 200, b"state@200").await.unwrap();
     assert_eq!(expire_all(&q).await, 1);
-    assert_eq!(q.job(first.lease.job_id).await.unwrap().state, "queued");
+    assert_eq!(q.job(first.lease.job_id).await.unwrap().state, JobState::Queued);
 
     let second = q.lease("w2").await.unwrap().unwrap();
     assert_eq!((second.attempt, second.lease.lease_token), (2, 2));
@@ -89,7 +91,7 @@ async fn an_expired_lease_requeues_counts_the_attempt_and_fences_the_old_holder(
     assert_eq!(q.heartbeat(second.lease, 300).await.unwrap(), Heartbeat::Alive);
     q.succeed(second.lease, &result()).await.unwrap();
     let j = q.job(second.lease.job_id).await.unwrap();
-    assert_eq!((j.state.as_str(), j.attempts, j.eval_mean), ("succeeded", 2, Some(1.5)));
+    assert_eq!((j.state, j.attempts, j.eval_mean), (JobState::Succeeded, 2, Some(1.5)));
 }
 
 #[tokio::test]
@@ -102,9 +104,9 @@ async fn a_job_fails_when_its_last_attempt_expires() {
     }
     let e = &q.experiments().await.unwrap()[0];
     let j = &e.jobs[0];
-    assert_eq!((j.state.as_str(), j.attempts), ("failed", 2));
+    assert_eq!((j.state, j.attempts), (JobState::Failed, 2));
     assert!(j.error.as_deref().unwrap().contains("lease expired"), "{:?}", j.error);
-    assert_eq!(e.state, "done");
+    assert_eq!(e.state, ExperimentState::Done);
     assert!(q.lease("w").await.unwrap().is_none());
 }
 
@@ -143,7 +145,7 @@ async fn cancellation_reaches_the_holder_and_stops_its_writes() {
     assert!(matches!(q.record_points(l, &points([100])).await, Err(Error::Cancelled(_))));
     assert!(matches!(q.succeed(l, &result()).await, Err(Error::Cancelled(_))));
     let e = q.experiment(id).await.unwrap();
-    assert!(e.jobs.iter().all(|j| j.state == "cancelled"));
+    assert!(e.jobs.iter().all(|j| j.state == JobState::Cancelled));
     assert!(q.lease("w").await.unwrap().is_none());
     assert!(matches!(q.cancel_experiment(999).await, Err(Error::NotFound(_))));
 }
@@ -155,16 +157,16 @@ async fn giving_back_does_not_count_an_attempt_and_failures_retry_only_when_retr
     let l = q.lease("w").await.unwrap().unwrap().lease;
     q.give_back(l).await.unwrap();
     let j = q.job(jobs[0]).await.unwrap();
-    assert_eq!((j.state.as_str(), j.attempts), ("queued", 0));
+    assert_eq!((j.state, j.attempts), (JobState::Queued, 0));
 
     let l = q.lease("w").await.unwrap().unwrap().lease;
     q.fail(l, "worker crashed", true).await.unwrap();
-    assert_eq!(q.job(jobs[0]).await.unwrap().state, "queued");
+    assert_eq!(q.job(jobs[0]).await.unwrap().state, JobState::Queued);
     let l = q.lease("w").await.unwrap().unwrap().lease;
     assert_eq!(l.job_id, jobs[0]);
     q.fail(l, "bad spec: unknown key", false).await.unwrap();
     let j = q.job(jobs[0]).await.unwrap();
-    assert_eq!((j.state.as_str(), j.error.as_deref()), ("failed", Some("bad spec: unknown key")));
+    assert_eq!((j.state, j.error.as_deref()), (JobState::Failed, Some("bad spec: unknown key")));
 }
 
 #[tokio::test]
@@ -179,11 +181,11 @@ async fn results_models_and_table_scores_come_from_the_latest_experiment() {
         q.succeed(l, &JobResult { eval_mean: m, eval_ci95: f64::NAN, ..result() }).await.unwrap();
         assert_eq!(q.model(l.job_id).await.unwrap(), b"model");
     }
-    let scores = q.latest_scores(EnvName::Tgv, Algo::Ppo).await.unwrap();
+    let scores = q.latest_scores(EnvName::Tgv, Algo::Ppo, Variant::Paper).await.unwrap();
     assert!(scores.iter().all(|s| s.experiment_id == new && s.experiment_id != old));
     assert_eq!(scores.iter().map(|s| s.eval_mean).collect::<Vec<_>>(), [1.4, 1.6]);
     assert!(scores[0].eval_ci95.is_nan(), "a NaN CI survives the round trip as NaN");
-    assert!(q.latest_scores(EnvName::Abc, Algo::Ppo).await.unwrap().is_empty());
+    assert!(q.latest_scores(EnvName::Abc, Algo::Ppo, Variant::Paper).await.unwrap().is_empty());
     assert!(matches!(q.model(12345).await, Err(Error::NotFound(_))));
 }
 
@@ -210,7 +212,7 @@ async fn the_database_survives_a_reopen() {
     };
     let q = Queue::new(Db::open(&path).await.unwrap(), Duration::from_secs(60), 3);
     let e = q.experiment(id).await.unwrap();
-    assert_eq!((e.jobs[0].state.as_str(), e.jobs[0].episodes_done), ("running", 100));
+    assert_eq!((e.jobs[0].state, e.jobs[0].episodes_done), (JobState::Running, 100));
     let mode: String = sqlx::query_scalar("PRAGMA journal_mode").fetch_one(&q.db.read).await.unwrap();
     let fks: i64 = sqlx::query_scalar("PRAGMA foreign_keys").fetch_one(&q.db.read).await.unwrap();
     assert_eq!((mode.as_str(), fks), ("wal", 1));
@@ -260,4 +262,44 @@ async fn every_visible_write_announces_a_change_and_refused_or_empty_ones_do_not
     q.submit(&experiment(1)).await.unwrap();
     q.lease("w2").await.unwrap().unwrap();
     assert_eq!(next(), Some(Change { seq: 9, kind: ChangeKind::Job }));
+}
+
+#[tokio::test]
+async fn variants_and_rules_are_stored_and_tables_never_mix_variants() {
+    let (_d, q) = queue(3).await;
+    let authors = SubmitRequest {
+        variant: Some(Variant::Authors),
+        episodes: Some(100),
+        ..SubmitRequest::new(Algo::Ql, EnvName::Tgv, 1)
+    }
+    .validate(&TrainOptions::default())
+    .unwrap();
+    let (id, _) = q.submit(&authors).await.unwrap();
+    let e = q.experiment(id).await.unwrap();
+    assert_eq!((e.variant, e.best), (Variant::Authors, BestRule::CurvePeak));
+    let leased = q.lease("w").await.unwrap().unwrap();
+    assert_eq!((leased.spec.variant, leased.spec.algo, leased.spec.seed), (Variant::Authors, Algo::Ql, 0));
+    q.succeed(leased.lease, &result()).await.unwrap();
+    assert!(q.latest_scores(EnvName::Tgv, Algo::Ql, Variant::Paper).await.unwrap().is_empty(), "no paper run");
+    let runs = q.latest_scores(EnvName::Tgv, Algo::Ql, Variant::Authors).await.unwrap();
+    assert_eq!((runs.len(), runs[0].best, runs[0].episodes), (1, BestRule::CurvePeak, 100));
+}
+
+#[tokio::test]
+async fn a_stored_spec_that_does_not_read_back_is_an_error() {
+    let (_d, q) = queue(3).await;
+    let (id, jobs) = q.submit(&experiment(1)).await.unwrap();
+    let (_, next) = q.submit(&experiment(1)).await.unwrap();
+    sqlx::query("UPDATE experiments SET spec = '{\"algo\":\"dqn\"}' WHERE id = ?")
+        .bind(id)
+        .execute(q.w())
+        .await
+        .unwrap();
+    assert!(matches!(q.experiment(id).await, Err(Error::Corrupt(_))));
+    // Its job fails with the reason, and the queue goes on with the next one.
+    let leased = q.lease("w").await.unwrap().unwrap();
+    assert_eq!(leased.lease.job_id, next[0]);
+    let j = q.job(jobs[0]).await.unwrap();
+    assert_eq!(j.state, JobState::Failed);
+    assert!(j.error.unwrap().contains("does not read back"));
 }

@@ -9,6 +9,7 @@ use tower::ServiceExt;
 
 use super::*;
 use crate::db::Db;
+use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
 
 const TOKEN: &str = "test-token";
@@ -19,7 +20,7 @@ async fn state() -> (tempfile::TempDir, AppState) {
     let st = AppState {
         queue: Queue::new(db, Duration::from_secs(60), 3),
         token: Arc::new(Token::new(TOKEN)),
-        defaults: JobOptions { curve_every: 100, checkpoint_every: 5000, eval_episodes: 100 },
+        defaults: TrainOptions { eval_episodes: 100, ..TrainOptions::default() },
         tables: Tables::new(64, dir.path().to_path_buf()),
         data_dir: dir.path().to_path_buf(),
         shutdown: tokio_util::sync::CancellationToken::new(),
@@ -140,6 +141,7 @@ async fn submit_status_curves_and_cancel() {
     assert_eq!(s, StatusCode::OK);
     assert_eq!((e["algo"].as_str(), e["env"].as_str(), e["episodes"].as_u64()), (Some("ppo"), Some("TGV"), Some(500)));
     assert_eq!(e["options"]["checkpoint_every"], 100);
+    assert_eq!((e["variant"].as_str(), e["best"]["rule"].as_str()), (Some("paper"), Some("curve_peak")));
     for j in e["jobs"].as_array().unwrap() {
         assert_eq!(
             (j["state"].as_str(), j["episodes_done"].as_u64(), j["attempts"].as_u64()),
@@ -174,22 +176,8 @@ async fn submit_status_curves_and_cancel() {
 async fn the_table_has_every_env_and_column_with_baselines_computed_by_the_server() {
     let (_d, st) = state().await;
     // One finished PPO run on TGV.
-    st.queue
-        .submit(
-            &spec::validate(
-                &Submission {
-                    algo: "ppo".into(),
-                    env: "TGV".into(),
-                    seeds: 1,
-                    episodes: Some(100),
-                    ..Default::default()
-                },
-                &st.defaults,
-            )
-            .unwrap(),
-        )
-        .await
-        .unwrap();
+    let request = SubmitRequest { episodes: Some(100), ..SubmitRequest::new(Algo::Ppo, EnvName::Tgv, 1) };
+    st.queue.submit(&request.validate(&st.defaults).unwrap()).await.unwrap();
     let l = st.queue.lease("w").await.unwrap().unwrap().lease;
     let r = queue::JobResult {
         episodes: 100,
@@ -206,7 +194,7 @@ async fn the_table_has_every_env_and_column_with_baselines_computed_by_the_serve
     let rows = t["rows"].as_array().unwrap();
     assert_eq!(rows.iter().map(|r| r["env"].as_str().unwrap()).collect::<Vec<_>>(), ["TGV", "ABC", "TURB"]);
     for r in rows {
-        for c in crate::table::COLUMNS {
+        for c in rlflow_api::COLUMNS {
             let cell = &r[c];
             assert!(
                 cell.get("mean").is_some() && cell.get("ci95").is_some() && cell.get("seeds").is_some(),
@@ -226,6 +214,20 @@ async fn the_table_has_every_env_and_column_with_baselines_computed_by_the_serve
     assert!(st.queue.baseline(EnvName::Tgv, "surf", 64, 0).await.unwrap().is_some());
     let (_, again) = send(&st, "GET", "/api/v1/table", None, None).await;
     assert_eq!(again["rows"][0]["surf"], tgv["surf"]);
+    assert_eq!((t["variant"].as_str(), tgv["ppo"]["variant"].as_str()), (Some("paper"), Some("paper")));
+    assert_eq!(
+        (tgv["ppo"]["best_rule"]["rule"].as_str(), tgv["ppo"]["episodes"].as_u64()),
+        (Some("curve_peak"), Some(100))
+    );
+    assert_eq!((tgv["ppo"]["spread"]["min"].as_f64(), tgv["ppo"]["spread"]["n"].as_u64()), (Some(1.6), Some(1)));
+    // The authors' table has the same baselines and none of the paper's runs.
+    let (s, authors) = send(&st, "GET", "/api/v1/table?variant=authors", None, None).await;
+    assert_eq!(s, StatusCode::OK, "{authors}");
+    assert_eq!(authors["variant"], "authors");
+    assert_eq!((authors["rows"][0]["ppo"]["seeds"].as_u64(), &authors["rows"][0]["surf"]), (Some(0), &tgv["surf"]));
+    let (s, v) = send(&st, "GET", "/api/v1/table?variant=mine", None, None).await;
+    assert_eq!(s, StatusCode::BAD_REQUEST, "{v}");
+    assert!(v["error"].as_str().unwrap().contains(r#"unknown variant "mine""#), "{v}");
     let (s, m) = send(&st, "GET", &format!("/api/v1/jobs/{}/model", l.job_id), None, None).await;
     assert_eq!(s, StatusCode::OK);
     let _ = m;
@@ -325,4 +327,47 @@ async fn the_event_stream_ends_when_the_server_shuts_down() {
     assert_eq!(events.next(Duration::from_secs(5)).await.unwrap().0, "hello");
     st.shutdown.cancel();
     assert_eq!(events.next(Duration::from_secs(5)).await, None, "the stream ended");
+}
+
+#[tokio::test]
+async fn variant_and_best_travel_from_the_body_to_the_stored_spec_and_back() {
+    let (_d, st) = state().await;
+    let body = r#"{"algo":"ppo","env":"TURB","seeds":1,"episodes":200,"variant":"authors",
+                   "best":{"rule":"eval_peak","every":50,"episodes":20},"curve_every":805649.0}"#;
+    let (s, v) = submit(&st, body).await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let (_, e) = send(&st, "GET", &format!("/api/v1/experiments/{}", v["experiment_id"]), None, None).await;
+    assert_eq!(e["variant"], "authors");
+    assert_eq!(e["best"], json!({"rule": "eval_peak", "every": 50, "episodes": 20}));
+    assert_eq!(e["options"]["curve_every"], 805649);
+    let leased = st.queue.lease("w").await.unwrap().unwrap();
+    let r = leased.spec.resolve().unwrap();
+    let rlflow_core::algo::AlgoConfig::Ppo(p) = &r.algo else { panic!("{:?}", r.algo) };
+    assert_eq!((p.n_envs, r.best), (1000, rlflow_core::spec::BestRule::EvalPeak { every: 50, episodes: 20 }));
+    // Without a rule, the authors' TURB PPO keeps its final agent.
+    let (s, v) = submit(&st, r#"{"algo":"ppo","env":"TURB","seeds":1,"variant":"authors"}"#).await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let (_, e) = send(&st, "GET", &format!("/api/v1/experiments/{}", v["experiment_id"]), None, None).await;
+    assert_eq!(e["best"], json!({"rule": "final"}));
+    check_refused(
+        &st,
+        r#"{"algo":"ppo","env":"TGV","seeds":1,"variant":"authors"}"#,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "no authors' variant of ppo TGV",
+    )
+    .await;
+    check_refused(
+        &st,
+        r#"{"algo":"ppo","env":"TGV","seeds":1,"best":{"rule":"eval_peak","every":0,"episodes":5}}"#,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "eval_peak period 0",
+    )
+    .await;
+    check_refused(
+        &st,
+        r#"{"algo":"ppo","env":"TGV","seeds":1,"curve_every":1.5}"#,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "1.5 is not an integer",
+    )
+    .await;
 }

@@ -18,9 +18,10 @@ struct Args {
     /// The server's bearer token.
     #[arg(long, env = "RLFLOW_TOKEN", hide_env_values = true)]
     token: String,
-    /// Where to keep datasets downloaded from the server (TURB).
-    #[arg(long, env = "RLFLOW_DATA_DIR", default_value = "data")]
-    data_dir: PathBuf,
+    /// Where to keep datasets downloaded from the server (TURB) (default:
+    /// RLFLOW_DATA_DIR, else the per-user data directory).
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
 }
 
 #[tokio::main]
@@ -34,7 +35,7 @@ async fn main() -> anyhow::Result<()> {
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let slots = a.slots.map_or(cores, |n| n as usize);
     let mut cfg = rlflow_worker::WorkerConfig::new(a.server, a.token, slots);
-    cfg.data_dir = Some(a.data_dir);
+    cfg.data_dir = Some(rlflow_core::paths::data_dir(a.data_dir.as_deref()));
     cfg.dataset = rlflow_worker::envs::DatasetSource::Server;
     let shutdown = CancellationToken::new();
     let mut worker = tokio::spawn(rlflow_worker::run(cfg, shutdown.clone()));

@@ -2,13 +2,15 @@
 //! second, with 8 concurrent fake workers driving the gRPC API directly
 //! against a real server (SQLite file in a temporary directory, loopback).
 //!
-//! `cargo run --profile test -p rlflow-server --example queue_bench -- [JOBS] [POINTS_PER_WORKER]`
+//! `cargo run --profile test -p rlflow-node --example queue_bench -- [JOBS] [POINTS_PER_WORKER]`
 
 use std::time::Instant;
 
+use rlflow_api::SubmitRequest;
+use rlflow_core::algo::Algo;
+use rlflow_core::env::EnvName;
+use rlflow_core::spec::TrainOptions;
 use rlflow_proto as pb;
-use rlflow_server::queue::JobOptions;
-use rlflow_server::spec::{self, Submission};
 use rlflow_server::ServerConfig;
 
 const WORKERS: usize = 8;
@@ -23,19 +25,11 @@ async fn main() -> anyhow::Result<()> {
     cfg.token = Some("bench".into());
     let server = rlflow_server::start(cfg).await?;
     let url = server.url();
-    let defaults = JobOptions { curve_every: 1, checkpoint_every: 1000, eval_episodes: 1 };
+    let defaults = TrainOptions { curve_every: 1, checkpoint_every: 1000, eval_episodes: 1, compare_rules: false };
     let submit = |seeds: usize| {
-        spec::validate(
-            &Submission {
-                algo: "ppo".into(),
-                env: "TGV".into(),
-                seeds: seeds as i64,
-                episodes: Some(1_000_000),
-                ..Default::default()
-            },
-            &defaults,
-        )
-        .unwrap()
+        SubmitRequest { episodes: Some(1_000_000), ..SubmitRequest::new(Algo::Ppo, EnvName::Tgv, seeds as u32) }
+            .validate(&defaults)
+            .unwrap()
     };
 
     // Phase 1: lease + report as fast as 8 workers can.

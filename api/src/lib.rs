@@ -1,0 +1,234 @@
+//! rlflow-api: the REST contract as types.
+//!
+//! Every request and response body of `/api/v1` and the job spec the server
+//! stores are the types of this crate, used on both sides of the wire: the
+//! server's handlers take and return them, the CLI's client sends and reads
+//! them, the end-to-end tests build their fixtures from them, and the
+//! OpenAPI document (`GET /api/v1/openapi.json`) is generated from their
+//! `ToSchema` derives, so it cannot drift from the code.
+//!
+//! Names (`algo`, `env`, `variant`, `best`) are the core's own types: a
+//! request is parsed into them once, at the edge ([`SubmitRequest::validate`]),
+//! and nothing after it parses a string again.
+
+pub mod de;
+mod submit;
+mod table;
+
+use rlflow_core::algo::Algo;
+use rlflow_core::env::EnvName;
+use rlflow_core::spec::{BestRule, TrainOptions, Variant};
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+
+pub use submit::{ExperimentSpec, Invalid, OverrideValue, Overrides, Submission, SubmitRequest, MAX_OVERRIDES};
+pub use table::{Aggregate, Cell, Row, Table, COLUMNS};
+
+/// `GET /api/v1/health`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Health {
+    /// Always `ok`.
+    pub status: String,
+}
+
+/// Every error answer: a one-line message that names the bad value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ErrorBody {
+    pub error: String,
+}
+
+/// `POST /api/v1/experiments`: the experiment and its jobs (one per seed).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SubmitResponse {
+    pub experiment_id: i64,
+    /// Job ids, seed 0 first.
+    pub jobs: Vec<i64>,
+}
+
+/// Where a job is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum JobState {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+}
+
+impl JobState {
+    pub const ALL: [JobState; 5] =
+        [JobState::Queued, JobState::Running, JobState::Succeeded, JobState::Failed, JobState::Cancelled];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobState::Queued => "queued",
+            JobState::Running => "running",
+            JobState::Succeeded => "succeeded",
+            JobState::Failed => "failed",
+            JobState::Cancelled => "cancelled",
+        }
+    }
+
+    /// Whether the job has ended (it will not run again by itself).
+    pub fn is_finished(self) -> bool {
+        matches!(self, JobState::Succeeded | JobState::Failed | JobState::Cancelled)
+    }
+}
+
+impl std::fmt::Display for JobState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for JobState {
+    type Err = Invalid;
+    fn from_str(s: &str) -> Result<Self, Invalid> {
+        JobState::ALL.into_iter().find(|j| j.as_str() == s).ok_or_else(|| {
+            Invalid(format!("unknown job state {s:?} (expected queued, running, succeeded, failed or cancelled)"))
+        })
+    }
+}
+
+/// An experiment is `running` while any job is queued or running, else `done`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ExperimentState {
+    Running,
+    Done,
+}
+
+impl std::fmt::Display for ExperimentState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ExperimentState::Running => "running",
+            ExperimentState::Done => "done",
+        })
+    }
+}
+
+/// One job (one seed of an experiment), as clients see it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobView {
+    pub id: i64,
+    pub experiment_id: i64,
+    pub seed: u64,
+    pub state: JobState,
+    pub episodes_done: u64,
+    pub episodes_total: u64,
+    /// Leases so far (a give-back at shutdown does not count).
+    pub attempts: u32,
+    pub max_attempts: u32,
+    pub error: Option<String>,
+    /// The best agent's deterministic score, Z/(vT) (TURB: on the test split).
+    pub eval_mean: Option<f64>,
+    pub eval_ci95: Option<f64>,
+    /// Training episodes done when the best agent was taken.
+    pub best_episode: Option<u64>,
+    /// The worker slot holding a running job.
+    pub worker: Option<String>,
+}
+
+/// One experiment with its jobs (`GET /api/v1/experiments/{id}`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ExperimentView {
+    pub experiment_id: i64,
+    pub algo: Algo,
+    pub env: EnvName,
+    pub seeds: u32,
+    /// Training episodes per seed (the resolved budget).
+    pub episodes: u64,
+    /// `[KEY, VALUE]` overrides, in the order they apply.
+    #[schema(value_type = Vec<Vec<String>>)]
+    pub overrides: Vec<(String, String)>,
+    /// Whose hyperparameters the runs start from.
+    pub variant: Variant,
+    /// The rule that picks each run's best agent (resolved: the variant's when the submission named none).
+    pub best: BestRule,
+    pub options: TrainOptions,
+    pub state: ExperimentState,
+    /// Unix milliseconds.
+    pub created_at: i64,
+    pub jobs: Vec<JobView>,
+}
+
+/// `GET /api/v1/experiments`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ExperimentList {
+    /// Oldest first.
+    pub experiments: Vec<ExperimentView>,
+}
+
+/// A point of a learning curve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct CurvePoint {
+    /// Training episodes finished (strictly increasing along a curve).
+    pub episode: u64,
+    /// Moving average of Z/(vT) over the last 1000 episodes; `null` if not finite.
+    pub score: Option<f64>,
+}
+
+/// One job's learning curve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobCurve {
+    pub job_id: i64,
+    pub seed: u64,
+    pub points: Vec<CurvePoint>,
+}
+
+/// `GET /api/v1/experiments/{id}/curves`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Curves {
+    pub experiment_id: i64,
+    pub jobs: Vec<JobCurve>,
+}
+
+/// `POST /api/v1/experiments/{id}/cancel`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct CancelResponse {
+    pub experiment_id: i64,
+    /// Jobs that were queued or running and are now cancelled.
+    pub cancelled_jobs: u64,
+}
+
+/// `GET /api/v1/table?variant=…`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct TableQuery {
+    /// Whose hyperparameters the learned cells come from: `paper` (default:
+    /// the paper's Table 3) or `authors` (the authors' released code's).
+    #[serde(default, deserialize_with = "de::opt_any_case")]
+    #[param(value_type = Option<Variant>)]
+    pub variant: Option<Variant>,
+}
+
+/// What kind of write a [`Change`] announces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ChangeKind {
+    /// The server (re)started: nothing written yet.
+    Start,
+    /// An experiment and its jobs were submitted.
+    Submitted,
+    /// Unfinished jobs of an experiment were cancelled.
+    Cancelled,
+    /// A job changed state: leased, requeued, failed, given back.
+    Job,
+    /// A running job reported progress (heartbeat).
+    Progress,
+    /// New curve points were stored.
+    Curve,
+    /// A job succeeded and its result was stored.
+    Result,
+    /// A Table-3 baseline was evaluated and cached.
+    Baseline,
+}
+
+/// The data of each server-sent event: the last write the queue committed
+/// (`seq` counts writes since the server started).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct Change {
+    pub seq: u64,
+    pub kind: ChangeKind,
+}

@@ -1,0 +1,341 @@
+//! A submission: the request body, its one validation, and the experiment
+//! spec the server stores and hands to workers.
+
+use std::collections::BTreeMap;
+
+use rlflow_core::algo::Algo;
+use rlflow_core::env::EnvName;
+use rlflow_core::spec::{self as core_spec, BestRule, TrainOptions, TrainSpec, Variant};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::de;
+
+/// At most this many overrides in one submission.
+pub const MAX_OVERRIDES: usize = 64;
+
+/// Why a submission (or a stored spec) was refused: a message for the client.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct Invalid(pub String);
+
+/// A scalar override value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum OverrideValue {
+    String(String),
+    #[schema(value_type = f64)]
+    Number(serde_json::Number),
+    Bool(bool),
+}
+
+impl std::fmt::Display for OverrideValue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            OverrideValue::String(s) => f.write_str(s),
+            OverrideValue::Number(n) => write!(f, "{n}"),
+            OverrideValue::Bool(b) => write!(f, "{b}"),
+        }
+    }
+}
+
+/// Overrides of the environment and the algorithm's hyperparameters: a list
+/// of `"KEY=VALUE"` (applied in order) or an object (applied in key order).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum Overrides {
+    List(Vec<String>),
+    Map(BTreeMap<String, OverrideValue>),
+}
+
+impl Overrides {
+    /// `(key, value)` pairs in the order they apply.
+    pub fn pairs(&self) -> Result<Vec<(String, String)>, Invalid> {
+        match self {
+            Overrides::List(items) => items
+                .iter()
+                .map(|s| match s.split_once('=') {
+                    Some((k, v)) => Ok((k.trim().to_string(), v.trim().to_string())),
+                    None => Err(Invalid(format!("override {s:?} is not KEY=VALUE"))),
+                })
+                .collect(),
+            Overrides::Map(m) => Ok(m.iter().map(|(k, v)| (k.clone(), v.to_string())).collect()),
+        }
+    }
+
+    /// The list form of `pairs`.
+    pub fn from_pairs(pairs: &[(String, String)]) -> Self {
+        Overrides::List(pairs.iter().map(|(k, v)| format!("{k}={v}")).collect())
+    }
+}
+
+/// `POST /api/v1/experiments`: an experiment of `seeds` runs (seeds `0..seeds`)
+/// of one (algorithm, environment) with one budget and one set of overrides.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SubmitRequest {
+    /// `ql`, `a2c` or `ppo` (any case).
+    #[serde(deserialize_with = "de::any_case")]
+    pub algo: Algo,
+    /// `TGV`, `ABC` or `TURB` (any case).
+    #[serde(deserialize_with = "de::any_case")]
+    pub env: EnvName,
+    /// Number of seeds, one job each.
+    #[serde(deserialize_with = "de::int")]
+    #[schema(minimum = 1, maximum = 100)]
+    pub seeds: i64,
+    /// Training budget per seed; default: the preset's.
+    #[serde(default, deserialize_with = "de::opt_int", skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 1_000_000_000)]
+    pub episodes: Option<i64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub overrides: Option<Overrides>,
+    /// Whose hyperparameters to start from: `paper` (default) or `authors`
+    /// (defined for ql in every env, a2c TURB and ppo TURB).
+    #[serde(default, deserialize_with = "de::opt_any_case", skip_serializing_if = "Option::is_none")]
+    pub variant: Option<Variant>,
+    /// Which agent of each run is its result; default: the variant's
+    /// (the paper's: `curve_peak`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best: Option<BestRule>,
+    /// Episodes between curve points; default: the server's.
+    #[serde(default, deserialize_with = "de::opt_int", skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 1_000_000_000)]
+    pub curve_every: Option<i64>,
+    /// Episodes between checkpoints; default: the server's.
+    #[serde(default, deserialize_with = "de::opt_int", skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 1_000_000_000)]
+    pub checkpoint_every: Option<i64>,
+    /// Episodes of the final evaluation of each best agent; default: the server's.
+    #[serde(default, deserialize_with = "de::opt_int", skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 10_000_000)]
+    pub eval_episodes: Option<i64>,
+    /// Also evaluate the agent every other best-agent rule would keep.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub compare_rules: Option<bool>,
+}
+
+impl SubmitRequest {
+    /// A request of `seeds` runs of the paper's preset, everything else default.
+    pub fn new(algo: Algo, env: EnvName, seeds: u32) -> Self {
+        Self {
+            algo,
+            env,
+            seeds: seeds as i64,
+            episodes: None,
+            overrides: None,
+            variant: None,
+            best: None,
+            curve_every: None,
+            checkpoint_every: None,
+            eval_episodes: None,
+            compare_rules: None,
+        }
+    }
+
+    /// Check everything, once: counts against the core's limits, the
+    /// overrides, variant and rule by resolving the spec in the core.
+    /// `defaults` fills the reporting options the request leaves out.
+    pub fn validate(&self, defaults: &TrainOptions) -> Result<Submission, Invalid> {
+        let seeds = in_range("seeds", self.seeds, 1, core_spec::MAX_SEEDS as i64)? as u32;
+        let max_episodes = core_spec::MAX_EPISODES as i64;
+        let episodes = self.episodes.map(|n| in_range("episodes", n, 1, max_episodes)).transpose()?;
+        let overrides = match &self.overrides {
+            None => Vec::new(),
+            Some(o) => o.pairs()?,
+        };
+        if overrides.len() > MAX_OVERRIDES {
+            return Err(Invalid(format!("{} overrides is too many (at most {MAX_OVERRIDES})", overrides.len())));
+        }
+        if let Some((k, _)) = overrides.iter().find(|(k, _)| k.trim().is_empty()) {
+            return Err(Invalid(format!("override key {k:?} is empty")));
+        }
+        let option = |name: &str, given: Option<i64>, hi: i64, default: u64| match given {
+            Some(n) => in_range(name, n, 1, hi),
+            None => Ok(default),
+        };
+        let options = TrainOptions {
+            curve_every: option("curve_every", self.curve_every, max_episodes, defaults.curve_every)?,
+            checkpoint_every: option(
+                "checkpoint_every",
+                self.checkpoint_every,
+                max_episodes,
+                defaults.checkpoint_every,
+            )?,
+            eval_episodes: option(
+                "eval_episodes",
+                self.eval_episodes,
+                core_spec::MAX_EVAL_EPISODES as i64,
+                defaults.eval_episodes as u64,
+            )? as usize,
+            compare_rules: self.compare_rules.unwrap_or(defaults.compare_rules),
+        };
+        let spec = ExperimentSpec {
+            algo: self.algo,
+            env: self.env,
+            seeds,
+            episodes,
+            overrides,
+            variant: self.variant.unwrap_or_default(),
+            best: self.best,
+            options,
+        };
+        spec.check()
+    }
+}
+
+fn in_range(name: &str, value: i64, lo: i64, hi: i64) -> Result<u64, Invalid> {
+    if (lo..=hi).contains(&value) {
+        Ok(value as u64)
+    } else {
+        Err(Invalid(format!("{name} = {value} is not allowed (expected {lo} to {hi})")))
+    }
+}
+
+/// What the server stores for an experiment and hands to its workers: the
+/// core spec of every seed (seeds `0..seeds`) and the reporting options.
+/// It is written once, after [`ExperimentSpec::check`], as JSON in the
+/// experiment's row; a row whose spec does not read back is an error.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentSpec {
+    pub algo: Algo,
+    pub env: EnvName,
+    pub seeds: u32,
+    /// Budget per seed as submitted (`None`: the preset's).
+    pub episodes: Option<u64>,
+    pub overrides: Vec<(String, String)>,
+    #[serde(default)]
+    pub variant: Variant,
+    /// The rule as submitted (`None`: the variant's).
+    #[serde(default)]
+    pub best: Option<BestRule>,
+    pub options: TrainOptions,
+}
+
+/// A checked experiment: its spec, the budget and the best-agent rule it resolves to.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Submission {
+    pub spec: ExperimentSpec,
+    pub budget: u64,
+    pub best: BestRule,
+}
+
+impl ExperimentSpec {
+    /// The core spec of one seed.
+    pub fn train_spec(&self, seed: u64) -> TrainSpec {
+        TrainSpec {
+            overrides: self.overrides.clone(),
+            variant: self.variant,
+            best: self.best,
+            ..TrainSpec::new(self.algo, self.env, seed, self.episodes)
+        }
+    }
+
+    /// Resolve the spec in the core (every seed shares one resolution but
+    /// its seed) and check the options.
+    pub fn check(self) -> Result<Submission, Invalid> {
+        if !(1..=core_spec::MAX_SEEDS).contains(&self.seeds) {
+            return Err(Invalid(format!(
+                "seeds = {} is not allowed (expected 1 to {})",
+                self.seeds,
+                core_spec::MAX_SEEDS
+            )));
+        }
+        let resolved = self.train_spec(0).resolve().map_err(|e| Invalid(e.to_string()))?;
+        self.options.validate().map_err(|e| Invalid(e.to_string()))?;
+        Ok(Submission { budget: resolved.budget, best: resolved.best, spec: self })
+    }
+
+    /// The stored form.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("an experiment spec serialises")
+    }
+
+    /// Read a stored spec back, checking it again.
+    pub fn from_json(json: &str) -> Result<Submission, Invalid> {
+        let spec: ExperimentSpec = serde_json::from_str(json)
+            .map_err(|e| Invalid(format!("stored experiment spec does not read back: {e}")))?;
+        spec.check()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ok() -> SubmitRequest {
+        SubmitRequest { episodes: Some(1000), ..SubmitRequest::new(Algo::Ppo, EnvName::Tgv, 2) }
+    }
+
+    fn check(change: impl FnOnce(&mut SubmitRequest), expect: &str) {
+        let mut s = ok();
+        change(&mut s);
+        let e = s.validate(&TrainOptions::default()).unwrap_err().0;
+        assert!(e.contains(expect), "{e:?} should contain {expect:?}");
+    }
+
+    #[test]
+    fn a_good_submission_resolves_budget_rule_and_defaults() {
+        let s = ok().validate(&TrainOptions::default()).unwrap();
+        assert_eq!((s.spec.algo, s.spec.env, s.spec.seeds, s.budget), (Algo::Ppo, EnvName::Tgv, 2, 1000));
+        assert_eq!((s.spec.options.clone(), s.best), (TrainOptions::default(), BestRule::CurvePeak));
+        let mut r = ok();
+        r.episodes = None;
+        let s = r.validate(&TrainOptions::default()).unwrap();
+        assert_eq!(s.budget, core_spec::default_episodes(Algo::Ppo, EnvName::Tgv));
+        // The authors' TURB PPO keeps its final agent unless told otherwise.
+        let r = SubmitRequest { variant: Some(Variant::Authors), ..SubmitRequest::new(Algo::Ppo, EnvName::Turb, 1) };
+        let s = r.validate(&TrainOptions::default()).unwrap();
+        assert_eq!((s.spec.variant, s.best), (Variant::Authors, BestRule::Final));
+        assert_eq!(s.spec.train_spec(3).seed, 3);
+    }
+
+    #[test]
+    fn bad_submissions_are_named() {
+        check(|s| s.seeds = 0, "seeds = 0 is not allowed");
+        check(|s| s.seeds = 1_000_000, "seeds = 1000000 is not allowed");
+        check(|s| s.episodes = Some(0), "episodes = 0");
+        check(|s| s.checkpoint_every = Some(-3), "checkpoint_every = -3");
+        check(|s| s.overrides = Some(Overrides::List(vec!["speeed=1".into()])), "speeed");
+        check(|s| s.overrides = Some(Overrides::List(vec![" =1".into()])), "empty");
+        check(|s| s.overrides = Some(Overrides::List(vec!["gamma".into()])), "KEY=VALUE");
+        check(|s| s.variant = Some(Variant::Authors), "no authors' variant of ppo TGV");
+        check(|s| s.best = Some(BestRule::EvalPeak { every: 0, episodes: 5 }), "eval_peak period 0");
+    }
+
+    #[test]
+    fn bodies_parse_names_in_any_case_and_refuse_unknown_fields() {
+        let r: SubmitRequest = serde_json::from_str(
+            r#"{"algo":"PPO","env":"tgv","seeds":2.0,"overrides":{"v":0.5,"observable":"pair"},"variant":"Paper",
+                "best":{"rule":"eval_peak","every":100,"episodes":50}}"#,
+        )
+        .unwrap();
+        assert_eq!((r.algo, r.env, r.seeds, r.variant), (Algo::Ppo, EnvName::Tgv, 2, Some(Variant::Paper)));
+        assert_eq!(
+            r.overrides.unwrap().pairs().unwrap(),
+            vec![("observable".to_string(), "pair".to_string()), ("v".to_string(), "0.5".to_string())]
+        );
+        for (body, expect) in [
+            (r#"{"algo":"dqn","env":"TGV","seeds":1}"#, r#"unknown algorithm "dqn""#),
+            (r#"{"algo":"ppo","env":"TGW","seeds":1}"#, r#"unknown env "TGW""#),
+            (r#"{"algo":"ppo","env":"TGV","seeds":1,"colour":"red"}"#, "colour"),
+            (r#"{"algo":"ppo","env":"TGV","seeds":1,"variant":"mine"}"#, r#"unknown variant "mine""#),
+        ] {
+            let e = serde_json::from_str::<SubmitRequest>(body).unwrap_err().to_string();
+            assert!(e.contains(expect), "{body}: {e}");
+        }
+    }
+
+    #[test]
+    fn stored_specs_read_back_or_say_why() {
+        let s = ok().validate(&TrainOptions::default()).unwrap();
+        let back = ExperimentSpec::from_json(&s.spec.to_json()).unwrap();
+        assert_eq!(back, s);
+        let e = ExperimentSpec::from_json(r#"{"algo":"ppo"}"#).unwrap_err();
+        assert!(e.0.contains("does not read back"), "{e}");
+        let mut bad = s.spec.clone();
+        bad.overrides = vec![("gamma".into(), "7".into())];
+        assert!(ExperimentSpec::from_json(&bad.to_json()).unwrap_err().0.contains("gamma"));
+    }
+}

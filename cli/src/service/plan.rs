@@ -1,0 +1,148 @@
+//! What a `submit` or `reproduce` would run, without running it
+//! (`--dry-run`): every job with its budget and rule, and the projected
+//! CPU-hours from the learners' measured throughput (`core::protocol`).
+
+use anyhow::{Context, Result};
+use rlflow_api::SubmitRequest;
+use rlflow_core::algo::Algo;
+use rlflow_core::env::EnvName;
+use rlflow_core::protocol::{cpu_hours, Protocol};
+use rlflow_core::spec::{BestRule, TrainOptions, Variant};
+use serde::Serialize;
+
+/// One planned run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlannedJob {
+    pub env: EnvName,
+    pub algo: Algo,
+    pub seed: u64,
+    pub episodes: u64,
+    pub variant: Variant,
+    pub best: BestRule,
+}
+
+/// One planned experiment (a cell: its seeds share everything else).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlannedExperiment {
+    pub env: EnvName,
+    pub algo: Algo,
+    pub variant: Variant,
+    pub seeds: u32,
+    pub episodes: u64,
+    pub best: BestRule,
+    pub eval_episodes: usize,
+    /// Projected CPU-hours of all its seeds.
+    pub cpu_hours: f64,
+}
+
+/// The whole plan (`--dry-run --json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Plan {
+    pub protocol: Option<Protocol>,
+    pub experiments: Vec<PlannedExperiment>,
+    pub jobs: Vec<PlannedJob>,
+    /// Projected CPU-hours of every job: training, periodic evaluations, final evaluation.
+    pub cpu_hours: f64,
+}
+
+impl Plan {
+    /// Check `requests` as the server would (with its default options) and
+    /// list their jobs.
+    pub fn new(protocol: Option<Protocol>, requests: &[SubmitRequest]) -> Result<Plan> {
+        let mut plan = Plan { protocol, experiments: Vec::new(), jobs: Vec::new(), cpu_hours: 0.0 };
+        for r in requests {
+            let sub = r.validate(&TrainOptions::default()).with_context(|| format!("{} {}", r.algo, r.env))?;
+            let spec = &sub.spec;
+            let eval_episodes = spec.options.eval_episodes;
+            let mut hours = 0.0;
+            for seed in 0..spec.seeds as u64 {
+                hours += cpu_hours(&spec.train_spec(seed), eval_episodes);
+                plan.jobs.push(PlannedJob {
+                    env: spec.env,
+                    algo: spec.algo,
+                    seed,
+                    episodes: sub.budget,
+                    variant: spec.variant,
+                    best: sub.best,
+                });
+            }
+            plan.cpu_hours += hours;
+            plan.experiments.push(PlannedExperiment {
+                env: spec.env,
+                algo: spec.algo,
+                variant: spec.variant,
+                seeds: spec.seeds,
+                episodes: sub.budget,
+                best: sub.best,
+                eval_episodes,
+                cpu_hours: hours,
+            });
+        }
+        Ok(plan)
+    }
+
+    /// Print it: one JSON document, or a line per experiment.
+    pub fn print(&self, json: bool) -> Result<()> {
+        if json {
+            println!("{}", serde_json::to_string(self)?);
+            return Ok(());
+        }
+        for e in &self.experiments {
+            println!(
+                "{} {} ({} variant): {} seeds × {} episodes, best agent by {}, evaluated on {} episodes — {:.2} CPU-hours",
+                e.algo, e.env, e.variant, e.seeds, e.episodes, e.best, e.eval_episodes, e.cpu_hours
+            );
+        }
+        println!("{} jobs, {:.1} CPU-hours projected (nothing submitted)", self.jobs.len(), self.cpu_hours);
+        Ok(())
+    }
+}
+
+/// The submissions of `protocol`'s grid of `variant` (the authors' variant
+/// exists for some cells only); `seeds` replaces the protocol's count.
+pub fn grid(protocol: Protocol, variant: Variant, seeds: Option<u32>, best: Option<BestRule>) -> Vec<SubmitRequest> {
+    protocol
+        .grid()
+        .into_iter()
+        .filter(|c| variant.overrides(c.algo, c.env).is_ok())
+        .map(|c| {
+            let mut r = SubmitRequest::new(c.algo, c.env, seeds.unwrap_or(c.seeds));
+            r.episodes = Some(c.episodes as i64);
+            r.variant = Some(variant);
+            // The protocol's rule is the paper's; the authors' variant keeps its own.
+            r.best = best.or((variant == Variant::Paper).then_some(c.best));
+            r.eval_episodes = Some(protocol.eval_episodes() as i64);
+            r
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_paper_protocol_plans_ninety_jobs_of_a_million_episodes() {
+        let plan = Plan::new(Some(Protocol::Paper), &grid(Protocol::Paper, Variant::Paper, None, None)).unwrap();
+        assert_eq!(plan.jobs.len(), 90);
+        assert!(plan.jobs.iter().all(|j| j.episodes == 1_000_000 && matches!(j.best, BestRule::EvalPeak { .. })));
+        assert_eq!(plan.experiments.len(), 9);
+        let sum: f64 = plan.experiments.iter().map(|e| e.cpu_hours).sum();
+        assert!(plan.cpu_hours > 100.0 && (plan.cpu_hours - sum).abs() < 1e-9, "{}", plan.cpu_hours);
+        let doc = serde_json::to_value(&plan).unwrap();
+        let job = &doc["jobs"][0];
+        for key in ["env", "algo", "seed", "episodes", "variant", "best"] {
+            assert!(!job[key].is_null(), "{key} in {job}");
+        }
+    }
+
+    #[test]
+    fn the_authors_grid_has_only_their_cells_and_their_rules() {
+        let reqs = grid(Protocol::Quick, Variant::Authors, Some(2), None);
+        let cells: Vec<(Algo, EnvName)> = reqs.iter().map(|r| (r.algo, r.env)).collect();
+        assert_eq!(cells.len(), 5, "{cells:?}");
+        let plan = Plan::new(Some(Protocol::Quick), &reqs).unwrap();
+        let ppo_turb = plan.experiments.iter().find(|e| (e.algo, e.env) == (Algo::Ppo, EnvName::Turb)).unwrap();
+        assert_eq!((ppo_turb.best, ppo_turb.seeds), (BestRule::Final, 2));
+    }
+}

@@ -1,0 +1,65 @@
+//! rlflow-node: the composition root.
+//!
+//! The one place that joins the server library to the worker library:
+//! [`start`] starts a server and, beside it, `workers` in-process job slots
+//! (the worker library pointed at the server over loopback gRPC, sharing its
+//! data directory). The `rlflow-server` binary and `rlflow-cli reproduce`
+//! both start through it; [`Node::shutdown`] stops the workers first (they
+//! give their jobs back), then the listener.
+
+use rlflow_server::{RunningServer, ServerConfig};
+use rlflow_worker::WorkerConfig;
+use tokio::task::JoinHandle;
+use tokio_util::sync::CancellationToken;
+
+/// A running server with its in-process workers.
+#[derive(Debug)]
+pub struct Node {
+    pub server: RunningServer,
+    workers: Option<Workers>,
+}
+
+#[derive(Debug)]
+struct Workers {
+    stop: CancellationToken,
+    task: JoinHandle<anyhow::Result<()>>,
+}
+
+/// Start a server from `cfg` and `workers` in-process job slots (0 for none).
+pub async fn start(cfg: ServerConfig, workers: usize) -> anyhow::Result<Node> {
+    let server = rlflow_server::start(cfg).await?;
+    let workers = (workers > 0).then(|| {
+        let stop = CancellationToken::new();
+        let wcfg = WorkerConfig {
+            data_dir: Some(server.data_dir.clone()),
+            ..WorkerConfig::new(server.url(), server.token.clone(), workers)
+        };
+        tracing::info!(slots = workers, "starting in-process workers");
+        Workers { stop: stop.clone(), task: tokio::spawn(rlflow_worker::run(wcfg, stop)) }
+    });
+    Ok(Node { server, workers })
+}
+
+impl Node {
+    /// The URL workers and clients use.
+    pub fn url(&self) -> String {
+        self.server.url()
+    }
+
+    /// Stop: in-process workers first (they give their jobs back), then the
+    /// listener, letting requests in flight finish.
+    pub async fn shutdown(self) -> anyhow::Result<()> {
+        if let Some(w) = self.workers {
+            w.stop.cancel();
+            w.task.await??;
+        }
+        self.server.shutdown().await
+    }
+
+    /// Run until `signal` resolves, then shut down.
+    pub async fn serve_until(self, signal: impl std::future::Future<Output = ()>) -> anyhow::Result<()> {
+        signal.await;
+        tracing::info!("shutting down");
+        self.shutdown().await
+    }
+}

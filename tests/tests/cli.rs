@@ -1,0 +1,179 @@
+//! End-to-end through `rlflow-cli`: one data directory for every binary, the
+//! progress of a TURB generation when stderr is not a terminal, the smoke
+//! run, and the paper protocol's plan.
+
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+use rlflow_e2e::{cli, spawn_server};
+use serde_json::Value;
+
+const TOKEN: &str = "cli-test-token";
+
+/// A command that sees `home` as its user's home: the platform's per-user
+/// data directory is then `home/share/rlflow`, and no `RLFLOW_DATA_DIR`.
+fn in_home(program: &Path, home: &Path) -> Command {
+    let mut c = Command::new(program);
+    c.env("HOME", home).env("XDG_DATA_HOME", home.join("share")).env_remove("RLFLOW_DATA_DIR");
+    c
+}
+
+fn run(mut c: Command) -> Output {
+    let out = c.output().expect("cannot run rlflow-cli");
+    assert!(
+        out.status.success(),
+        "{c:?} failed ({}):\n{}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn json(out: &Output) -> Value {
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("not one JSON document ({e}): {:?}", out.stdout))
+}
+
+/// `rlflow-cli flow generate turb` and then `rlflow-server` with no
+/// data-directory flag use one record: the one in the per-user data
+/// directory. The generation (of the small record) shows its progress as
+/// lines, since stderr is not a terminal.
+#[tokio::test]
+async fn flow_generate_then_a_server_without_flags_share_one_record() {
+    let home = tempfile::tempdir().unwrap();
+    let mut c = in_home(&cli(), home.path());
+    c.args(["flow", "generate", "turb", "--size", "small", "--json"]);
+    let out = run(c);
+    let doc = json(&out);
+    let expected = home.path().join("share/rlflow");
+    let path = doc["path"].as_str().unwrap();
+    assert!(Path::new(path).starts_with(&expected), "{path} is not under {}", expected.display());
+    assert_eq!(doc["generated"], true);
+
+    // The non-terminal progress: a first line at 0% and a last at 100%.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("generating the TURB record: ")).collect();
+    assert!(lines.len() >= 2, "no progress lines in:\n{stderr}");
+    assert!(lines[0].contains(": 0% (0/"), "{}", lines[0]);
+    assert!(lines.last().unwrap().contains(": 100% ("), "{stderr}");
+
+    // The server, told nothing about data, serves that very record.
+    let mut s = in_home(&rlflow_e2e::binaries().0, home.path());
+    s.args(["--listen", "127.0.0.1:0", "--workers", "0"]).env("RLFLOW_TOKEN", TOKEN);
+    let (_server, url) = spawn_server(s, home.path());
+    let r = reqwest::get(format!("{url}/api/v1/datasets/turb")).await.unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert_eq!(r.headers()["x-sha256"].to_str().unwrap(), doc["sha256"].as_str().unwrap());
+    assert!(expected.join("rlflow.sqlite").exists(), "the server's database is in the same directory");
+
+    // RLFLOW_DATA_DIR comes before the per-user directory.
+    let other = home.path().join("other");
+    let mut c = in_home(&cli(), home.path());
+    c.args(["flow", "stats", "turb"]).env("RLFLOW_DATA_DIR", &other);
+    let out = c.output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&other.display().to_string()), "{err}");
+}
+
+/// `reproduce --smoke` runs the whole pipeline, every part ok, in time.
+#[test]
+fn the_smoke_run_passes_every_part() {
+    let home = tempfile::tempdir().unwrap();
+    let started = Instant::now();
+    let mut c = in_home(&cli(), home.path());
+    c.args(["reproduce", "--smoke", "--json"]);
+    let doc = json(&run(c));
+    let took = started.elapsed();
+    assert_eq!(doc["ok"], true, "{doc}");
+    let parts: Vec<&str> = doc["parts"].as_array().unwrap().iter().map(|p| p["part"].as_str().unwrap()).collect();
+    assert_eq!(parts, ["turb", "server", "submit", "train", "curves", "table", "shutdown"]);
+    assert!(doc["parts"].as_array().unwrap().iter().all(|p| p["ok"] == true), "{doc}");
+    assert_eq!(doc["table"]["rows"].as_array().unwrap().len(), 3);
+    // The budget of the users' CI is 90 s on 2 cores; a loaded test machine gets slack.
+    assert!(took < Duration::from_secs(300), "reproduce --smoke took {took:?}");
+    eprintln!("reproduce --smoke took {took:?} (its own count: {} s)", doc["wall_s"]);
+}
+
+/// The paper protocol's plan: 90 jobs of 10⁶ episodes, with their cost.
+#[test]
+fn the_paper_protocol_plans_ninety_jobs() {
+    let home = tempfile::tempdir().unwrap();
+    let mut c = in_home(&cli(), home.path());
+    c.args(["reproduce", "--protocol", "paper", "--dry-run", "--json"]);
+    let doc = json(&run(c));
+    let jobs = doc["jobs"].as_array().unwrap();
+    assert_eq!(jobs.len(), 90);
+    for j in jobs {
+        assert_eq!(j["episodes"], 1_000_000, "{j}");
+        for key in ["env", "algo", "seed", "variant", "best"] {
+            assert!(!j[key].is_null(), "{key} missing in {j}");
+        }
+    }
+    assert!(doc["cpu_hours"].as_f64().unwrap() > 100.0, "{}", doc["cpu_hours"]);
+    // And one cell of it through `submit`, without a server.
+    let mut c = in_home(&cli(), home.path());
+    c.args(["submit", "ppo", "TURB", "--protocol", "paper", "--dry-run", "--json"]);
+    let doc = json(&run(c));
+    assert_eq!(doc["jobs"].as_array().unwrap().len(), 10);
+    assert_eq!(doc["experiments"][0]["best"]["rule"], "eval_peak");
+    // A bad protocol is named.
+    let mut c = in_home(&cli(), home.path());
+    c.args(["reproduce", "--protocol", "full", "--dry-run"]);
+    let out = c.output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains(r#"unknown protocol "full""#));
+}
+
+/// `reproduce --protocol P --server URL` submits the grid to a running
+/// server (its workers run it) and, with --no-wait, prints the ids; `status`
+/// shows each experiment's variant and best-agent rule.
+#[tokio::test]
+async fn reproduce_submits_a_protocol_to_a_running_server() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_server, url) = rlflow_e2e::start_server(dir.path(), "127.0.0.1:0", TOKEN, &[]);
+    let mut c = in_home(&cli(), dir.path());
+    c.args([
+        "--server",
+        &url,
+        "--token",
+        TOKEN,
+        "reproduce",
+        "--protocol",
+        "paper",
+        "--seeds",
+        "1",
+        "--no-wait",
+        "--json",
+    ]);
+    let doc = json(&run(c));
+    let ids = doc["experiment_ids"].as_array().unwrap();
+    assert_eq!(ids.len(), 9, "{doc}");
+    let mut c = in_home(&cli(), dir.path());
+    c.args(["--server", &url, "status", &ids[0].to_string(), "--json"]);
+    let e = json(&run(c));
+    assert_eq!((e["variant"].as_str(), e["best"]["rule"].as_str()), (Some("paper"), Some("eval_peak")), "{e}");
+    assert_eq!((e["episodes"].as_u64(), e["jobs"].as_array().unwrap().len()), (Some(1_000_000), 1));
+    // The authors' variant of one cell, through `submit`.
+    let mut c = in_home(&cli(), dir.path());
+    c.args([
+        "--server",
+        &url,
+        "--token",
+        TOKEN,
+        "submit",
+        "ppo",
+        "TURB",
+        "--seeds",
+        "1",
+        "--variant",
+        "authors",
+        "--json",
+    ]);
+    let s = json(&run(c));
+    let mut c = in_home(&cli(), dir.path());
+    c.args(["--server", &url, "status", &s["experiment_id"].to_string(), "--json"]);
+    let e = json(&run(c));
+    assert_eq!((e["variant"].as_str(), e["best"]["rule"].as_str()), (Some("authors"), Some("final")), "{e}");
+}
