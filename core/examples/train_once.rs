@@ -18,8 +18,10 @@ fn main() {
     let overrides =
         args.iter().skip(2).filter_map(|a| a.split_once('=').map(|(k, v)| (k.to_string(), v.to_string()))).collect();
     let dir = paths::data_dir(data_dir.as_deref().map(std::path::Path::new));
-    let env =
-        Environment::open(EnvConfig::preset(name), &dir, IfMissing::Generate, &mut |line| eprintln!("{line}")).unwrap();
+    let env = Environment::open(EnvConfig::preset(name), &dir, IfMissing::Generate, &mut |p| {
+        p.line.into_iter().for_each(|l| eprintln!("{l}"))
+    })
+    .unwrap();
     let spec = TrainSpec { overrides, ..TrainSpec::new(algo, name, 0, episodes) }.resolve().unwrap();
     let started = Instant::now();
     let mut sink = VecSink::default();
