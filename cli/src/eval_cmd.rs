@@ -6,6 +6,7 @@ use anyhow::Result;
 use rlflow_core::env::{EnvName, Split};
 use rlflow_core::eval::{evaluate, EvalConfig};
 use rlflow_core::policy::{baseline, BaselineName, Surfing};
+use rlflow_core::spec::DEFAULT_EVAL_EPISODES;
 use serde_json::json;
 
 use crate::envs::{self, EnvArgs};
@@ -20,7 +21,7 @@ pub struct EvalArgs {
     /// Surfing parameter τ (default: the env's τ*).
     #[arg(long, allow_negative_numbers = true, value_parser = crate::args::non_negative_f64)]
     pub tau: Option<f64>,
-    #[arg(long, default_value = "4000", allow_negative_numbers = true, value_parser = crate::args::positive_usize)]
+    #[arg(long, default_value_t = DEFAULT_EVAL_EPISODES, allow_negative_numbers = true, value_parser = crate::args::positive_usize)]
     pub episodes: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

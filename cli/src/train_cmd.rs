@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use rlflow_core::algo::Algo;
 use rlflow_core::env::{EnvConfig, EnvName};
-use rlflow_core::spec::{BestRule, Variant, MAX_EPISODES};
+use rlflow_core::spec::{BestRule, Variant, DEFAULT_CURVE_EVERY, DEFAULT_EVAL_EPISODES, MAX_EPISODES};
 use rlflow_core::train::{train, Checkpoint, CurvePoint, TrainOptions, TrainSink, TrainSpec};
 use serde_json::json;
 
@@ -46,10 +46,10 @@ pub struct TrainArgs {
     #[arg(long, value_name = "MODEL.json")]
     pub out: Option<PathBuf>,
     /// Episodes for the final deterministic evaluation of the best agent.
-    #[arg(long, default_value = "4000", value_parser = crate::args::positive_usize)]
+    #[arg(long, default_value_t = DEFAULT_EVAL_EPISODES, value_parser = crate::args::positive_usize)]
     pub eval_episodes: usize,
     /// Emit a learning-curve point every this many episodes.
-    #[arg(long, default_value = "100", value_parser = crate::args::positive_usize)]
+    #[arg(long, default_value_t = DEFAULT_CURVE_EVERY as usize, value_parser = crate::args::positive_usize)]
     pub curve_every: usize,
     /// Also evaluate the agents the other best-agent rules would keep (the
     /// curve peak, the final agent; the eval peak with --best eval_peak) and

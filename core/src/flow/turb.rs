@@ -177,7 +177,7 @@ pub fn generate(
                 started.elapsed().as_secs_f64()
             );
             progress(&GenProgress { done: n_spin + k + 1, total, line: Some(&line) });
-        } else if (n_spin + k + 1) % report_every == 0 || k + 1 == cfg.frames {
+        } else if (n_spin + k + 1).is_multiple_of(report_every) || k + 1 == cfg.frames {
             progress(&GenProgress { done: n_spin + k + 1, total, line: None });
         }
     }
