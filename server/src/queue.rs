@@ -656,7 +656,9 @@ impl Queue {
     /// Succeeded runs of `(env, algo)` from the latest experiment of
     /// `variant` that has any (a table never mixes variants).
     pub async fn latest_scores(&self, env: EnvName, algo: Algo, variant: Variant) -> Result<Vec<RunScore>> {
-        let rows: Vec<(i64, i64, i64, f64, Option<f64>, i64, String)> = sqlx::query_as(
+        // (experiment, job, seed, eval mean, eval CI, budget, best-agent rule)
+        type Row = (i64, i64, i64, f64, Option<f64>, i64, String);
+        let rows: Vec<Row> = sqlx::query_as(
             "SELECT j.experiment_id, j.id, j.seed, r.eval_mean, r.eval_ci95, e.episodes_total, e.best
              FROM jobs j JOIN results r ON r.job_id = j.id JOIN experiments e ON e.id = j.experiment_id
              WHERE j.state = 'succeeded' AND r.eval_mean IS NOT NULL AND j.experiment_id = (
