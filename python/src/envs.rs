@@ -119,8 +119,10 @@ fn open_env(py: Python<'_>, cfg: EnvConfig, dir: &Path, progress: Option<&Bound<
     let owned = dir.to_path_buf();
     std::thread::spawn(move || {
         let line_tx = tx.clone();
-        let r = Environment::open(cfg, &owned, IfMissing::Generate, &mut |line| {
-            let _ = line_tx.send(Progress::Line(line.to_string()));
+        let r = Environment::open(cfg, &owned, IfMissing::Generate, &mut |p| {
+            if let Some(line) = p.line {
+                let _ = line_tx.send(Progress::Line(line.to_string()));
+            }
         });
         let _ = tx.send(Progress::Done(r));
     });
