@@ -140,17 +140,23 @@ impl Cell {
 
 /// Decisions per CPU-second of one learner on its preset, training
 /// (rollout and updates, one thread), and of the deterministic evaluator,
-/// as measured on the project machine by `cargo bench -p rlflow-core --bench
-/// learn_bench` (BENCHMARKS.md, "Learning", records the run these come from).
+/// measured on the project machine on 2026-12-15 (BENCHMARKS.md, "Learners
+/// on f32 networks", records the runs): PPO and A2C TGV by `cargo bench -p
+/// rlflow-core --bench learn_bench`; A2C ABC/TURB and QL by timed
+/// `rlflow-cli train` runs less their start-up. QL and A2C move one agent,
+/// so TGV's 100 flow substeps per decision cannot be spread over vector
+/// lanes: there the environment, not the learner, sets the pace.
 pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
     match (algo, env) {
-        (Some(Algo::Ppo), EnvName::Tgv) => 57_000.0,
-        (Some(Algo::Ppo), EnvName::Abc) => 32_000.0,
-        (Some(Algo::Ppo), EnvName::Turb) => 32_000.0,
-        (Some(Algo::A2c), _) => 13_000.0,
-        (Some(Algo::Ql), EnvName::Tgv) => 200_000.0,
-        (Some(Algo::Ql), EnvName::Abc) => 500_000.0,
-        (Some(Algo::Ql), EnvName::Turb) => 250_000.0,
+        (Some(Algo::Ppo), EnvName::Tgv) => 162_000.0,
+        (Some(Algo::Ppo), EnvName::Abc) => 112_000.0,
+        (Some(Algo::Ppo), EnvName::Turb) => 188_000.0,
+        (Some(Algo::A2c), EnvName::Tgv) => 34_000.0,
+        (Some(Algo::A2c), EnvName::Abc) => 71_000.0,
+        (Some(Algo::A2c), EnvName::Turb) => 50_000.0,
+        (Some(Algo::Ql), EnvName::Tgv) => 66_000.0,
+        (Some(Algo::Ql), EnvName::Abc) => 476_000.0,
+        (Some(Algo::Ql), EnvName::Turb) => 405_000.0,
         // The evaluator: the deterministic policy and the flow, no learning.
         (None, EnvName::Tgv) => 220_000.0,
         (None, EnvName::Abc) => 1_000_000.0,

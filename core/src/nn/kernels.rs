@@ -413,7 +413,7 @@ pub(crate) const MOMENT_FLOOR: f32 = 1e-30;
 /// with moments below [`MOMENT_FLOOR`] set to zero.
 #[inline(always)]
 pub(crate) fn adam<V: V16>(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: &AdamStep) {
-    assert!(p.len() == g.len() && p.len() == m.len() && p.len() == v.len() && p.len() % 16 == 0);
+    assert!(p.len() == g.len() && p.len() == m.len() && p.len() == v.len() && p.len().is_multiple_of(16));
     let (s, b1, ob1, b2, ob2) = (
         V::splat(c.grad_scale),
         V::splat(c.beta1),
