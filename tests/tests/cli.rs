@@ -111,7 +111,11 @@ fn the_paper_protocol_plans_ninety_jobs() {
             assert!(!j[key].is_null(), "{key} missing in {j}");
         }
     }
-    assert!(doc["cpu_hours"].as_f64().unwrap() > 100.0, "{}", doc["cpu_hours"]);
+    // The plan's cost is the sum of its cells' and no smaller than an hour
+    // (its figure follows the measured throughput, so no tighter bound here).
+    let total = doc["cpu_hours"].as_f64().unwrap();
+    let cells: f64 = doc["experiments"].as_array().unwrap().iter().map(|e| e["cpu_hours"].as_f64().unwrap()).sum();
+    assert!(total > 1.0 && (total - cells).abs() < 1e-9 * total, "{total} vs cells {cells}");
     // And one cell of it through `submit`, without a server.
     let mut c = in_home(&cli(), home.path());
     c.args(["submit", "ppo", "TURB", "--protocol", "paper", "--dry-run", "--json"]);
