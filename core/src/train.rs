@@ -4,8 +4,11 @@
 //! [`ResolvedSpec`] ([`crate::spec`]), hands [`train`] it, the environment's
 //! flow and a [`TrainSink`], and gets back a [`TrainOutcome`]. Training pushes its learning curve and its
 //! checkpoints into the sink as it goes (ripgrep's `Sink` pattern): the sink
-//! returns `Ok(false)` to stop the run (cancellation), and a run resumed from
-//! any checkpoint it emitted continues bit-identically.
+//! returns `Ok(false)` to stop the run (cancellation), or says so through
+//! [`TrainSink::stop_requested`], which the loop asks after every decision,
+//! so a run stops within one decision (and at most one learner update)
+//! whatever its episode length or curve period. A run resumed from any
+//! checkpoint it emitted continues bit-identically.
 
 use std::collections::VecDeque;
 use std::fmt;
@@ -40,6 +43,12 @@ pub trait TrainSink {
     type Error;
     fn curve_point(&mut self, point: CurvePoint) -> Result<bool, Self::Error>;
     fn checkpoint(&mut self, checkpoint: Checkpoint) -> Result<bool, Self::Error>;
+    /// Asked after every decision of the learner: `true` stops the run there
+    /// (cancellation, shutdown), without waiting for the next curve point.
+    /// It must be cheap (an atomic load). Default: never.
+    fn stop_requested(&self) -> bool {
+        false
+    }
 }
 
 /// A sink that keeps everything in memory (tests, the CLI).
@@ -261,6 +270,10 @@ where
     let mut finished = Vec::new();
     let mut stopped = false;
     while tracker.episodes_done < budget && !stopped {
+        if sink.stop_requested() {
+            stopped = true;
+            break;
+        }
         finished.clear();
         learner.step(&mut finished);
         for &s in &finished {
@@ -529,6 +542,37 @@ mod tests {
         }
         let e = run(&small(Algo::Ql), None, &mut Fails).unwrap_err();
         assert_eq!(e.to_string(), "sink failed: network down");
+    }
+
+    #[test]
+    fn a_stop_request_stops_the_run_inside_an_episode() {
+        // Episodes of 10⁵ decisions and a curve point only at the end of the
+        // budget: no episode ends and no point is due, yet the run stops.
+        struct AskAfter(std::cell::Cell<u32>);
+        impl TrainSink for AskAfter {
+            type Error = String;
+            fn curve_point(&mut self, _: CurvePoint) -> Result<bool, String> {
+                Err("no point is due".into())
+            }
+            fn checkpoint(&mut self, _: Checkpoint) -> Result<bool, String> {
+                Err("no checkpoint is due".into())
+            }
+            fn stop_requested(&self) -> bool {
+                let n = self.0.get();
+                self.0.set(n.saturating_sub(1));
+                n == 0
+            }
+        }
+        for algo in Algo::ALL {
+            let s = TrainSpec { episodes: Some(1000), ..small(algo) };
+            let s = TrainSpec { overrides: [s.overrides, vec![("decisions".into(), "100000".into())]].concat(), ..s };
+            let opts = TrainOptions { curve_every: 1000, checkpoint_every: 1000, ..opts() };
+            let asks = AskAfter(std::cell::Cell::new(25));
+            let mut sink = asks;
+            let out = train(&s.resolve().unwrap(), &tgv(), None, &opts, &mut sink).unwrap();
+            assert!(out.stopped && out.episodes == 0 && out.eval_episodes == 0, "{algo}: {out:?}");
+            assert_eq!(sink.0.get(), 0, "{algo}: asked after each of the 25 decisions");
+        }
     }
 
     #[test]

@@ -5,6 +5,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use rlflow_proto as pb;
+use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status};
 use tracing::Instrument;
 
@@ -26,6 +27,8 @@ pub struct GrpcState {
     pub queue: Queue,
     /// Reporting options of experiments that do not set them.
     pub defaults: TrainOptions,
+    /// Cancelled when the server shuts down: held calls answer at once.
+    pub closing: CancellationToken,
 }
 
 impl From<queue::Error> for Status {
@@ -34,6 +37,7 @@ impl From<queue::Error> for Status {
             queue::Error::LeaseLost { .. } => Status::failed_precondition(e.to_string()),
             queue::Error::Cancelled(_) => Status::aborted(e.to_string()),
             queue::Error::NotFound(_) => Status::not_found(e.to_string()),
+            queue::Error::Invalid(_) => Status::invalid_argument(e.to_string()),
             queue::Error::Db(e) => {
                 // Database details stay in the log.
                 tracing::error!(error = %e, "database error");
@@ -111,11 +115,32 @@ impl pb::queue_server::Queue for QueueService {
         let req = req.into_inner();
         let lease = lease_of(req.lease)?;
         let q = &self.0.queue;
-        let cancel = match q.heartbeat(lease, req.episodes_done).await? {
-            queue::Heartbeat::Alive => false,
-            queue::Heartbeat::Cancelled => true,
+        let answer = |cancel| {
+            Ok(Response::new(pb::HeartbeatResponse { cancel, lease_ttl_ms: q.lease_ttl().as_millis() as u64 }))
         };
-        Ok(Response::new(pb::HeartbeatResponse { cancel, lease_ttl_ms: q.lease_ttl().as_millis() as u64 }))
+        // Subscribed before the lease is checked, so no cancel falls between.
+        let mut cancels = q.subscribe_cancels();
+        if q.heartbeat(lease, req.episodes_done).await? == queue::Heartbeat::Cancelled {
+            return answer(true);
+        }
+        // Held at most half a TTL, so the lease renewed above cannot expire
+        // before the worker's next heartbeat.
+        let hold = Duration::from_millis(req.wait_ms as u64).min(q.lease_ttl() / 2);
+        let deadline = tokio::time::Instant::now() + hold;
+        loop {
+            tokio::select! {
+                _ = tokio::time::sleep_until(deadline) => return answer(false),
+                _ = self.0.closing.cancelled() => return answer(false),
+                changed = cancels.changed() => {
+                    if changed.is_err() {
+                        return answer(false);
+                    }
+                    if q.is_cancelled(lease).await? {
+                        return answer(true);
+                    }
+                }
+            }
+        }
     }
 
     async fn record(
@@ -225,10 +250,14 @@ impl pb::experiments_server::Experiments for ExperimentsService {
             overrides: Some(Overrides::List(r.overrides.iter().map(|o| format!("{}={}", o.key, o.value)).collect())),
             variant: r.variant.as_deref().map(str::parse).transpose().map_err(|e: SpecError| bad(e.to_string()))?,
             best: r.best.as_deref().map(str::parse).transpose().map_err(|e: SpecError| bad(e.to_string()))?,
-            curve_every: r.options.map(|o| to_i64(o.curve_every)),
-            checkpoint_every: r.options.map(|o| to_i64(o.checkpoint_every)),
-            eval_episodes: r.options.map(|o| to_i64(o.eval_episodes)),
-            compare_rules: r.options.map(|o| o.compare_rules),
+            // proto3 sends an unset number as 0: in `options`, 0 is unset.
+            curve_every: r.curve_every.or(r.options.map(|o| o.curve_every).filter(|&n| n > 0)).map(to_i64),
+            checkpoint_every: r
+                .checkpoint_every
+                .or(r.options.map(|o| o.checkpoint_every).filter(|&n| n > 0))
+                .map(to_i64),
+            eval_episodes: r.eval_episodes.or(r.options.map(|o| o.eval_episodes).filter(|&n| n > 0)).map(to_i64),
+            compare_rules: r.compare_rules.or(r.options.map(|o| o.compare_rules).filter(|&b| b)),
             ..SubmitRequest::new(
                 r.algo.parse().map_err(|e: rlflow_core::algo::UnknownAlgo| bad(e.to_string()))?,
                 r.env.parse().map_err(|e: rlflow_core::env::EnvError| bad(e.to_string()))?,

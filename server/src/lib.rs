@@ -135,8 +135,7 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
     let db_path = cfg.db_file.clone().unwrap_or_else(|| cfg.data_dir.join("rlflow.sqlite"));
     let db = db::Db::open(&db_path).await.with_context(|| format!("cannot open database {}", db_path.display()))?;
     let queue = Queue::new(db, cfg.lease_ttl, cfg.max_attempts);
-    let (token, token_source) = Token::load_or_create(cfg.token.clone(), &cfg.data_dir)
-        .with_context(|| format!("cannot create a token in {}", cfg.data_dir.display()))?;
+    let (token, token_source) = Token::load_or_create(cfg.token.clone(), &cfg.data_dir)?;
     let token = Arc::new(token);
     let stop_server = CancellationToken::new();
 
@@ -148,7 +147,8 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
         data_dir: cfg.data_dir.clone(),
         shutdown: stop_server.clone(),
     };
-    let grpc_state = grpc::GrpcState { queue: queue.clone(), defaults: cfg.defaults.clone() };
+    let grpc_state =
+        grpc::GrpcState { queue: queue.clone(), defaults: cfg.defaults.clone(), closing: stop_server.clone() };
     let queue_svc = tonic::service::interceptor::InterceptedService::new(
         pb::queue_server::QueueServer::new(grpc::QueueService(grpc_state.clone()))
             .max_decoding_message_size(grpc::MAX_MESSAGE_BYTES),

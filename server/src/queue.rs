@@ -42,6 +42,10 @@ pub enum Error {
     Cancelled(i64),
     #[error("{0} not found")]
     NotFound(String),
+    /// A write that no run can make (a curve point outside the budget, or
+    /// going back): refused, with what is allowed.
+    #[error("{0}")]
+    Invalid(String),
     /// A stored row that does not read back (a damaged or foreign database).
     #[error("corrupt row: {0}")]
     Corrupt(String),
@@ -131,13 +135,36 @@ pub struct Queue {
     available: Arc<Notify>,
     /// The last committed change; subscribers see the latest one only.
     changes: Arc<watch::Sender<Change>>,
+    /// Bumped by every cancellation: held heartbeats wake on it.
+    cancels: Arc<watch::Sender<u64>>,
 }
 
 impl Queue {
     pub fn new(db: Db, lease_ttl: Duration, max_attempts: u32) -> Self {
         assert!(max_attempts >= 1, "max_attempts must be ≥ 1");
         let (changes, _) = watch::channel(Change { seq: 0, kind: ChangeKind::Start });
-        Self { db, lease_ttl, max_attempts, available: Arc::new(Notify::new()), changes: Arc::new(changes) }
+        Self {
+            db,
+            lease_ttl,
+            max_attempts,
+            available: Arc::new(Notify::new()),
+            changes: Arc::new(changes),
+            cancels: Arc::new(watch::channel(0).0),
+        }
+    }
+
+    /// Follow cancellations (a counter; the receiver starts at the current value).
+    pub fn subscribe_cancels(&self) -> watch::Receiver<u64> {
+        self.cancels.subscribe()
+    }
+
+    /// Whether the job of `lease` was cancelled while this lease held it.
+    pub async fn is_cancelled(&self, lease: Lease) -> Result<bool> {
+        let state: Option<(String, i64)> = sqlx::query_as("SELECT state, lease_token FROM jobs WHERE id = ?")
+            .bind(lease.job_id)
+            .fetch_optional(self.r())
+            .await?;
+        Ok(matches!(state, Some((s, token)) if s == "cancelled" && token == lease.lease_token))
     }
 
     /// Follow the queue's changes (the receiver starts at the current one).
@@ -267,7 +294,10 @@ impl Queue {
         let row = sqlx::query(
             "UPDATE jobs
              SET state = 'running', attempts = attempts + 1, lease_token = lease_token + 1,
-                 lease_expires_at = ?, worker_id = ?, started_at = COALESCE(started_at, ?)
+                 lease_expires_at = ?, worker_id = ?, started_at = COALESCE(started_at, ?),
+                 -- The new attempt starts from the checkpoint: its progress, not
+                 -- the furthest any earlier attempt got.
+                 episodes_done = COALESCE((SELECT c.episodes_done FROM checkpoints c WHERE c.job_id = jobs.id), 0)
              WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1)
              RETURNING id, experiment_id, seed, attempts, lease_token",
         )
@@ -373,12 +403,55 @@ impl Queue {
     }
 
     /// Store curve points (idempotent per episode). Returns how many were new.
+    ///
+    /// A job's curve only goes forward within its budget: a point must lie in
+    /// `[1, budget]` and come after every point already stored, unless it is
+    /// one of them sent again (a worker resending what was not confirmed, or
+    /// a resumed attempt replaying what the last one had stored), which is
+    /// accepted and changes nothing. Anything else refuses the whole batch.
     pub async fn record_points(&self, lease: Lease, points: &[CurvePoint]) -> Result<u64> {
         let mut tx = self.w().begin().await?;
         self.check_lease(&mut tx, lease).await?;
+        let (budget, stored_last): (i64, Option<i64>) = sqlx::query_as(
+            "SELECT e.episodes_total, (SELECT MAX(episode) FROM curve_points WHERE job_id = j.id)
+             FROM jobs j JOIN experiments e ON e.id = j.experiment_id WHERE j.id = ?",
+        )
+        .bind(lease.job_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        let budget = budget as u64;
+        let mut newest = stored_last.unwrap_or(0) as u64;
         let mut new = 0;
         let mut last = 0;
         for p in points {
+            if !(1..=budget).contains(&p.episode) {
+                return Err(Error::Invalid(format!(
+                    "curve point at episode {} of job {} is outside its budget (expected an episode in [1, {budget}])",
+                    p.episode, lease.job_id
+                )));
+            }
+            if !p.score.is_finite() {
+                return Err(Error::Invalid(format!(
+                    "curve point at episode {} of job {} has score {} (expected a finite number)",
+                    p.episode, lease.job_id, p.score
+                )));
+            }
+            if p.episode <= newest {
+                let stored: Option<i64> =
+                    sqlx::query_scalar("SELECT 1 FROM curve_points WHERE job_id = ? AND episode = ?")
+                        .bind(lease.job_id)
+                        .bind(p.episode as i64)
+                        .fetch_optional(&mut *tx)
+                        .await?;
+                if stored.is_none() {
+                    return Err(Error::Invalid(format!(
+                        "curve point at episode {} of job {} comes after episode {newest} (a curve's episodes increase)",
+                        p.episode, lease.job_id
+                    )));
+                }
+                continue;
+            }
+            newest = p.episode;
             new += sqlx::query(
                 "INSERT INTO curve_points (job_id, episode, score) VALUES (?, ?, ?)
                  ON CONFLICT (job_id, episode) DO NOTHING",
@@ -503,7 +576,7 @@ impl Queue {
     }
 
     /// Cancel every unfinished job of an experiment. Running ones learn it at
-    /// their next heartbeat or write.
+    /// once from a held heartbeat, else at their next heartbeat or write.
     pub async fn cancel_experiment(&self, experiment_id: i64) -> Result<u64> {
         let exists: Option<i64> = sqlx::query_scalar("SELECT id FROM experiments WHERE id = ?")
             .bind(experiment_id)
@@ -523,6 +596,7 @@ impl Queue {
         .rows_affected();
         if n > 0 {
             self.changed(ChangeKind::Cancelled);
+            self.cancels.send_modify(|c| *c += 1);
         }
         Ok(n)
     }

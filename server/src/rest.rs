@@ -67,6 +67,7 @@ impl From<queue::Error> for ApiError {
     fn from(e: queue::Error) -> Self {
         match e {
             queue::Error::NotFound(what) => ApiError::NotFound(what),
+            queue::Error::Invalid(why) => ApiError::Invalid(why),
             e => ApiError::Queue(e),
         }
     }

@@ -1,6 +1,11 @@
 //! Running one leased job: the core trains on a blocking thread and pushes
 //! into a [`StreamSink`]; an uploader task streams what it pushes to the
 //! server; a heartbeat task keeps the lease and hears about cancellation.
+//! The server holds each heartbeat until the job is cancelled or the period
+//! passes, so a cancel reaches the training thread within a round trip, and
+//! the training loop asks [`StreamSink::stop_requested`] after every decision:
+//! a cancel or a SIGTERM stops a run within a decision, not at its next
+//! curve point.
 //!
 //! ```text
 //!  train (blocking thread) ──sink──▶ bounded channel ──▶ uploader ──Record stream──▶ server
@@ -43,6 +48,9 @@ pub enum Stop {
     Cancelled = 1,
     LeaseLost = 2,
     Shutdown = 3,
+    /// The server refused what the run recorded (INVALID_ARGUMENT): no
+    /// retry can change that.
+    Refused = 4,
 }
 
 /// Shared by the training thread and the job's tasks.
@@ -50,6 +58,8 @@ pub enum Stop {
 pub struct Control {
     stop: AtomicU8,
     episodes_done: AtomicU64,
+    /// The server's message when it refused a record.
+    refusal: std::sync::Mutex<Option<String>>,
 }
 
 impl Control {
@@ -63,6 +73,7 @@ impl Control {
             1 => Some(Stop::Cancelled),
             2 => Some(Stop::LeaseLost),
             3 => Some(Stop::Shutdown),
+            4 => Some(Stop::Refused),
             _ => None,
         }
     }
@@ -105,12 +116,16 @@ impl TrainSink for StreamSink {
         let n = c.episodes_done;
         self.push(Event::Checkpoint(c.into_wire()), n)
     }
+    fn stop_requested(&self) -> bool {
+        self.control.stopped().is_some()
+    }
 }
 
 fn stop_of(status: &tonic::Status) -> Option<Stop> {
     match status.code() {
         Code::FailedPrecondition => Some(Stop::LeaseLost),
         Code::Aborted => Some(Stop::Cancelled),
+        Code::InvalidArgument => Some(Stop::Refused),
         _ => None,
     }
 }
@@ -190,6 +205,10 @@ async fn upload(
                     Ok(_) => break,
                     Err(s) => {
                         if let Some(why) = stop_of(&s) {
+                            if why == Stop::Refused {
+                                tracing::error!(error = %s.message(), "the server refused a record");
+                                *control.refusal.lock().unwrap_or_else(|e| e.into_inner()) = Some(s.message().into());
+                            }
                             control.stop(why);
                             return Err(why);
                         }
@@ -216,6 +235,11 @@ async fn upload(
 }
 
 /// Renew the lease every `period` until `done`; hear about cancellation.
+///
+/// Each call asks the server to hold its answer for `period` (or until the
+/// job is cancelled), so heartbeats run back to back and a cancel is heard at
+/// once. A server that answers at once (an older one, or one shutting down)
+/// is called again only after the rest of the period.
 async fn heartbeat(
     mut client: Client,
     lease: pb::Lease,
@@ -224,13 +248,17 @@ async fn heartbeat(
     done: CancellationToken,
 ) {
     loop {
-        tokio::select! {
+        let started = Instant::now();
+        let req = pb::HeartbeatRequest {
+            lease: Some(lease),
+            episodes_done: control.episodes_done.load(Ordering::SeqCst),
+            wait_ms: period.as_millis() as u32,
+        };
+        let answer = tokio::select! {
             _ = done.cancelled() => return,
-            _ = tokio::time::sleep(period) => {}
-        }
-        let req =
-            pb::HeartbeatRequest { lease: Some(lease), episodes_done: control.episodes_done.load(Ordering::SeqCst) };
-        match client.heartbeat(req).await {
+            r = client.heartbeat(req) => r,
+        };
+        match answer {
             Ok(r) if r.get_ref().cancel => {
                 tracing::info!("cancelled by the server");
                 control.stop(Stop::Cancelled);
@@ -245,6 +273,10 @@ async fn heartbeat(
                 }
                 None => tracing::warn!(error = %s.message(), code = ?s.code(), "heartbeat failed; retrying"),
             },
+        }
+        tokio::select! {
+            _ = done.cancelled() => return,
+            _ = tokio::time::sleep(period.saturating_sub(started.elapsed())) => {}
         }
     }
 }
@@ -357,6 +389,10 @@ async fn run_inner(ctx: Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb
                 pb::report_request::Outcome::GiveBack(pb::GiveBack {})
             }
             Some(Stop::Shutdown) => return tracing::warn!("abandoned at shutdown; its lease will expire"),
+            Some(Stop::Refused) => {
+                let why = control.refusal.lock().unwrap_or_else(|e| e.into_inner()).take().unwrap_or_default();
+                failure(format!("the server refused the run's records: {why}"), false)
+            }
             None => failure("training stopped without a reason".into(), true),
         },
     };

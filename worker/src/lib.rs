@@ -4,7 +4,7 @@
 //! server), trains it ([`job`]), reports, and leases again. When the server
 //! is unreachable a slot waits as [`RetryPolicy`] says and tries again, so a
 //! restarted server is picked up by itself. On shutdown, running jobs stop at
-//! their next curve point, flush what they produced and are given back.
+//! the next decision of their learner, flush what they produced and are given back.
 //!
 //! Architecture invariant: this is the only crate that trains for the
 //! network; it knows the server only through the gRPC API (and the TURB
