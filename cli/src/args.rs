@@ -33,10 +33,21 @@ pub fn positive_usize(s: &str) -> Result<usize, String> {
     }
 }
 
-pub fn non_negative_f64(s: &str) -> Result<f64, String> {
+/// Episodes of one evaluation: `[1, MAX_EVAL_EPISODES]`.
+pub fn eval_episodes(s: &str) -> Result<usize, String> {
+    let max = rlflow_core::spec::MAX_EVAL_EPISODES;
+    match s.trim().parse::<i128>() {
+        Ok(n) if n >= 1 && n <= max as i128 => Ok(n as usize),
+        _ => Err(format!("{s:?} is not allowed (expected an integer in [1, {max}])")),
+    }
+}
+
+/// A surfing horizon τ: `[0, MAX_TAU]`.
+pub fn tau(s: &str) -> Result<f64, String> {
+    let max = rlflow_core::policy::MAX_TAU;
     match s.trim().parse::<f64>() {
-        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
-        _ => Err(format!("{s:?} is not allowed (expected a finite number ≥ 0)")),
+        Ok(x) if (0.0..=max).contains(&x) => Ok(x),
+        _ => Err(format!("{s:?} is not allowed (expected a number in [0, {max}])")),
     }
 }
 
@@ -61,10 +72,7 @@ pub struct TauList(pub Vec<f64>);
 
 /// A comma-separated list of τ values.
 pub fn tau_list(s: &str) -> Result<TauList, String> {
-    let taus = s
-        .split(',')
-        .map(|t| non_negative_f64(t).map_err(|e| format!("in tau list: {e}")))
-        .collect::<Result<Vec<_>, _>>()?;
+    let taus = s.split(',').map(|t| tau(t).map_err(|e| format!("in tau list: {e}"))).collect::<Result<Vec<_>, _>>()?;
     if taus.is_empty() {
         return Err("empty tau list".into());
     }

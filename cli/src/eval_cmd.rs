@@ -19,11 +19,11 @@ pub struct EvalArgs {
     #[arg(value_parser = crate::args::env_name)]
     pub env: EnvName,
     /// Surfing parameter τ (default: the env's τ*).
-    #[arg(long, allow_negative_numbers = true, value_parser = crate::args::non_negative_f64)]
+    #[arg(long, allow_negative_numbers = true, value_parser = crate::args::tau)]
     pub tau: Option<f64>,
-    #[arg(long, default_value_t = DEFAULT_EVAL_EPISODES, allow_negative_numbers = true, value_parser = crate::args::positive_usize)]
+    #[arg(long, default_value_t = DEFAULT_EVAL_EPISODES, allow_negative_numbers = true, value_parser = crate::args::eval_episodes)]
     pub episodes: usize,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     pub seed: u64,
     #[command(flatten)]
     pub env_args: EnvArgs,
@@ -39,6 +39,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let name: BaselineName = a.policy.parse()?;
     // Baselines are judged on unseen flow, like the learners (docs/science.md §5).
     let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
+    cfg.validate_scored()?;
     let tau = a.tau.unwrap_or(a.env.tau_star());
     let policy = baseline(name, tau, cfg.observable, cfg.dim())?;
     let env = envs::build_in(cfg, a.env_args.data_dir.as_deref())?;
@@ -73,9 +74,9 @@ pub struct SweepArgs {
     /// Comma-separated τ values.
     #[arg(long, value_parser = crate::args::tau_list, default_value = "0,0.25,0.5,1,1.5,2,2.5,3,4")]
     pub taus: crate::args::TauList,
-    #[arg(long, default_value = "2000", allow_negative_numbers = true, value_parser = crate::args::positive_usize)]
+    #[arg(long, default_value = "2000", allow_negative_numbers = true, value_parser = crate::args::eval_episodes)]
     pub episodes: usize,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     pub seed: u64,
     #[command(flatten)]
     pub env_args: EnvArgs,
@@ -93,6 +94,7 @@ fn parabola_vertex(x: [f64; 3], y: [f64; 3]) -> Option<f64> {
 
 pub fn sweep_tau(a: SweepArgs) -> Result<()> {
     let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
+    cfg.validate_scored()?;
     let env = envs::build_in(cfg, a.env_args.data_dir.as_deref())?;
     let mut taus = a.taus.0.clone();
     taus.sort_by(f64::total_cmp);

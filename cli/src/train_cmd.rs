@@ -20,7 +20,7 @@ pub struct TrainArgs {
     /// TGV, ABC or TURB.
     #[arg(value_parser = crate::args::env_name)]
     pub env: EnvName,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     pub seed: u64,
     /// Training budget in episodes (default: the preset's budget for ALGO and ENV).
     #[arg(long, value_parser = crate::args::positive_usize)]
@@ -166,6 +166,7 @@ pub fn eval_model(path: &str, a: &crate::eval_cmd::EvalArgs) -> Result<()> {
     // Judged on unseen flow, like the baselines (docs/science.md §5); the model fixes
     // what the agent observes.
     let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
+    cfg.validate_scored()?;
     if cfg.observable != model.env.observable {
         anyhow::bail!("model {path:?} observes {}, not {}", model.env.observable, cfg.observable);
     }

@@ -254,6 +254,22 @@ pub struct EnvConfig {
     pub start: StartTimes,
 }
 
+/// Largest swimming speed: 400 times the paper's TGV speed; beyond it the
+/// flow no longer matters and positions lose their precision.
+pub const MAX_SPEED: f64 = 100.0;
+/// Smallest speed a scored run may have: the score `Z/(vT)` divides by `v`.
+pub const MIN_SCORED_SPEED: f64 = 1e-3;
+/// Bounds of the RK4 time step (the paper's is 0.01).
+pub const MIN_DT: f64 = 1e-6;
+pub const MAX_DT: f64 = 1.0;
+/// Longest decision interval (the paper's longest is 1, in TGV).
+pub const MAX_DECISION_INTERVAL: f64 = 100.0;
+/// Most decisions in an episode (the paper's most is 500, in TURB).
+pub const MAX_DECISIONS: usize = 1_000_000;
+/// Most RK4 steps in one episode (`decisions × substeps`; the paper's most is
+/// 4000, in TGV): bounds the time an episode takes.
+pub const MAX_EPISODE_STEPS: u64 = 10_000_000;
+
 /// Keys accepted by [`EnvConfig::set`].
 pub const ENV_KEYS: &str = "v, dt, decision_interval, decisions, observable, split";
 
@@ -336,25 +352,34 @@ impl EnvConfig {
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), EnvError> {
         let bad = |why: &str| EnvError::BadValue { key: key.into(), value: value.into(), why: why.into() };
         let number = || -> Result<f64, EnvError> {
-            let x: f64 = value.trim().parse().map_err(|_| bad("not a number"))?;
+            let x: f64 = value.trim().parse().map_err(|_| bad("not a number (expected a finite number)"))?;
             if x.is_finite() {
                 Ok(x)
             } else {
-                Err(bad("must be finite"))
+                Err(bad("expected a finite number"))
+            }
+        };
+        let multiple = |d: f64, dt: f64| {
+            let k = (d / dt).round();
+            k >= 1.0 && (d / dt - k).abs() <= 1e-9 * (d / dt)
+        };
+        let in_range = |lo: f64, hi: f64| -> Result<f64, EnvError> {
+            let x = number()?;
+            if (lo..=hi).contains(&x) {
+                Ok(x)
+            } else {
+                Err(bad(&format!("expected a number in [{lo}, {hi}]")))
             }
         };
         match key {
-            "v" | "speed" => {
-                let v = number()?;
-                if v < 0.0 {
-                    return Err(bad("must be ≥ 0"));
-                }
-                self.speed = v;
-            }
+            "v" | "speed" => self.speed = in_range(0.0, MAX_SPEED)?,
             "dt" => {
-                let dt = number()?;
-                if dt <= 0.0 {
-                    return Err(bad("must be > 0"));
+                let dt = in_range(MIN_DT, MAX_DT)?;
+                if !multiple(self.decision_interval, dt) {
+                    return Err(bad(&format!(
+                        "expected a dt in [{MIN_DT}, {MAX_DT}] that divides the decision interval {}",
+                        self.decision_interval
+                    )));
                 }
                 self.dt = dt;
             }
@@ -362,27 +387,35 @@ impl EnvConfig {
                 // Keep the episode duration T: a finer decision interval means
                 // more decisions per episode, not a shorter episode.
                 let d = number()?;
-                if d <= 0.0 {
-                    return Err(bad("must be > 0"));
+                if !(d > 0.0 && d <= MAX_DECISION_INTERVAL) {
+                    return Err(bad(&format!("expected a number in (0, {MAX_DECISION_INTERVAL}]")));
                 }
-                let k = (d / self.dt).round();
-                if k < 1.0 || (d / self.dt - k).abs() > 1e-9 * (d / self.dt) {
-                    return Err(bad(&format!("must be a positive multiple of dt = {}", self.dt)));
+                if !multiple(d, self.dt) {
+                    return Err(bad(&format!(
+                        "expected a multiple of dt = {} in (0, {MAX_DECISION_INTERVAL}]",
+                        self.dt
+                    )));
                 }
                 let t = self.episode_time();
+                if !multiple(t, d) {
+                    return Err(bad(&format!("expected a divisor of the episode duration T = {t}")));
+                }
                 let n = (t / d).round();
-                if n < 1.0 || (t / d - n).abs() > 1e-9 * (t / d) {
-                    return Err(bad(&format!("must divide the episode duration T = {t}")));
+                if n > MAX_DECISIONS as f64 {
+                    return Err(bad(&format!(
+                        "T = {t} would take {n} decisions of {d} (at most {MAX_DECISIONS} are allowed)"
+                    )));
                 }
                 self.decision_interval = d;
                 self.decisions = n as usize;
             }
             "decisions" => {
-                let n: usize = value.trim().parse().map_err(|_| bad("expected a positive integer"))?;
-                if n == 0 {
-                    return Err(bad("must be ≥ 1"));
+                let expected = format!("expected an integer in [1, {MAX_DECISIONS}]");
+                let n: u64 = value.trim().parse().map_err(|_| bad(&expected))?;
+                if !(1..=MAX_DECISIONS as u64).contains(&n) {
+                    return Err(bad(&expected));
                 }
-                self.decisions = n;
+                self.decisions = n as usize;
             }
             "observable" => {
                 let o: Observable = value.parse()?;
@@ -397,19 +430,41 @@ impl EnvConfig {
         self.validate()
     }
 
-    /// Check the whole config: finite positive steps, a decision interval that
-    /// is a whole number of time steps, an observable of the right dimension.
+    /// [`Self::validate`], and a speed the score `Z/(vT)` can divide by:
+    /// what every run that reports a score (training, evaluation) needs.
+    pub fn validate_scored(&self) -> Result<(), EnvError> {
+        self.validate()?;
+        if self.speed < MIN_SCORED_SPEED {
+            return Err(EnvError::BadValue {
+                key: "v".into(),
+                value: self.speed.to_string(),
+                why: format!("a scored run needs v in [{MIN_SCORED_SPEED}, {MAX_SPEED}] (the score is Z/(vT))"),
+            });
+        }
+        Ok(())
+    }
+
+    /// Check the whole config: every number within its limits (the constants
+    /// above), a decision interval that is a whole number of time steps, an
+    /// observable of the right dimension.
     pub fn validate(&self) -> Result<(), EnvError> {
         let bad = |key: &str, value: f64, why: &str| EnvError::BadValue {
             key: key.into(),
             value: value.to_string(),
             why: why.into(),
         };
-        if !(self.speed.is_finite() && self.speed >= 0.0) {
-            return Err(bad("v", self.speed, "must be finite and ≥ 0"));
+        if !(0.0..=MAX_SPEED).contains(&self.speed) {
+            return Err(bad("v", self.speed, &format!("expected a number in [0, {MAX_SPEED}]")));
         }
-        if !(self.dt.is_finite() && self.dt > 0.0) {
-            return Err(bad("dt", self.dt, "must be finite and > 0"));
+        if !(MIN_DT..=MAX_DT).contains(&self.dt) {
+            return Err(bad("dt", self.dt, &format!("expected a number in [{MIN_DT}, {MAX_DT}]")));
+        }
+        if !(self.decision_interval > 0.0 && self.decision_interval <= MAX_DECISION_INTERVAL) {
+            return Err(bad(
+                "decision_interval",
+                self.decision_interval,
+                &format!("expected a number in (0, {MAX_DECISION_INTERVAL}]"),
+            ));
         }
         let ratio = self.decision_interval / self.dt;
         let k = ratio.round();
@@ -417,14 +472,26 @@ impl EnvConfig {
             return Err(bad(
                 "decision_interval",
                 self.decision_interval,
-                &format!("must be a positive multiple of dt = {}", self.dt),
+                &format!("expected a multiple of dt = {} in (0, {MAX_DECISION_INTERVAL}]", self.dt),
             ));
         }
-        if k > 1e7 {
-            return Err(bad("decision_interval", self.decision_interval, "more than 10^7 substeps per decision"));
+        if !(1..=MAX_DECISIONS).contains(&self.decisions) {
+            return Err(bad(
+                "decisions",
+                self.decisions as f64,
+                &format!("expected an integer in [1, {MAX_DECISIONS}]"),
+            ));
         }
-        if self.decisions == 0 {
-            return Err(bad("decisions", 0.0, "must be ≥ 1"));
+        let steps = k * self.decisions as f64;
+        if steps > MAX_EPISODE_STEPS as f64 {
+            return Err(EnvError::BadValue {
+                key: "decisions".into(),
+                value: self.decisions.to_string(),
+                why: format!(
+                    "{} decisions of {k} RK4 steps make {steps} steps per episode (at most {MAX_EPISODE_STEPS})",
+                    self.decisions
+                ),
+            });
         }
         if !self.observable.fits(self.dim()) {
             return Err(EnvError::ObservableDim { observable: self.observable, dim: self.dim() });

@@ -32,9 +32,12 @@ pub trait Policy: Sync {
 pub enum PolicyError {
     #[error("unknown policy {0:?} (expected naive, surf, surf-discrete or model:PATH)")]
     Unknown(String),
-    #[error("invalid tau {0} (expected a finite number ≥ 0)")]
+    #[error("invalid tau {0} (expected a number in [0, {MAX_TAU}])")]
     BadTau(f64),
 }
+
+/// Largest surfing horizon τ: 25 times the largest τ* of the paper (TGV's 2).
+pub const MAX_TAU: f64 = 100.0;
 
 /// The analytic baselines by name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -90,7 +93,7 @@ pub struct Surfing {
 
 impl Surfing {
     pub fn new(tau: f64, observable: Observable, dim: usize) -> Result<Self, PolicyError> {
-        if !(tau.is_finite() && tau >= 0.0) {
+        if !(0.0..=MAX_TAU).contains(&tau) {
             return Err(PolicyError::BadTau(tau));
         }
         assert!(observable.fits(dim), "observable {observable} in {dim}D");
@@ -106,17 +109,8 @@ impl Surfing {
 /// `expm(τ G)ᵀ ẑ`: the last row of the exponential, as a vector.
 pub fn surfing_direction(tau: f64, g: &[f64], dim: usize, out: &mut [f64]) {
     match dim {
-        2 => {
-            let e = (Matrix2::from_row_slice(g) * tau).exp();
-            out[0] = e[(1, 0)];
-            out[1] = e[(1, 1)];
-        }
-        3 => {
-            let e = (Matrix3::from_row_slice(g) * tau).exp();
-            for j in 0..3 {
-                out[j] = e[(2, j)];
-            }
-        }
+        2 => last_row(&exp_direction2(Matrix2::from_row_slice(g) * tau), out),
+        3 => last_row(&exp_direction3(Matrix3::from_row_slice(g) * tau), out),
         _ => panic!("surfing in {dim}D"),
     }
     let n = out.iter().map(|c| c * c).sum::<f64>().sqrt();
@@ -124,6 +118,41 @@ pub fn surfing_direction(tau: f64, g: &[f64], dim: usize, out: &mut [f64]) {
         *c /= n;
     }
 }
+
+fn last_row<const D: usize>(e: &nalgebra::SMatrix<f64, D, D>, out: &mut [f64]) {
+    for j in 0..D {
+        out[j] = e[(D - 1, j)];
+    }
+}
+
+/// `expm(m)` up to a positive factor, which the direction does not see.
+///
+/// Where the exponential itself overflows (a large τ times a strong
+/// gradient), it is rebuilt by squaring `expm(m / 2^s)` `s` times, rescaling
+/// after each squaring, so the direction stays finite for every allowed τ.
+macro_rules! exp_direction {
+    ($name:ident, $m:ty) => {
+        fn $name(m: $m) -> $m {
+            let e = m.exp();
+            if e.iter().all(|x| x.is_finite()) {
+                return e;
+            }
+            let norm = m.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+            let s = norm.max(1.0).log2().ceil() as i32 + 1;
+            let mut e = (m / 2f64.powi(s)).exp();
+            for _ in 0..s {
+                e = e * e;
+                let scale = e.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+                if scale > 0.0 && scale.is_finite() {
+                    e /= scale;
+                }
+            }
+            e
+        }
+    };
+}
+exp_direction!(exp_direction2, Matrix2<f64>);
+exp_direction!(exp_direction3, Matrix3<f64>);
 
 /// Replace `dir` by the axis direction (±e_k) closest to it.
 pub fn snap_to_axis(dir: &mut [f64]) {
@@ -209,6 +238,21 @@ mod tests {
     }
 
     #[test]
+    fn the_direction_stays_finite_where_the_exponential_overflows() {
+        // G = λ [[0, 1], [1, 0]]: expm(τG) = [[cosh, sinh], [sinh, cosh]](τλ),
+        // whose last row points along (1, 1) once τλ is large; e^5000 overflows.
+        let mut d = [0.0; 2];
+        surfing_direction(MAX_TAU, &[0.0, 50.0, 50.0, 0.0], 2, &mut d);
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        assert!((d[0] - h).abs() < 1e-12 && (d[1] - h).abs() < 1e-12, "{d:?}");
+        // 3D, with a rotation part too: finite and of unit length.
+        let mut d = [0.0; 3];
+        surfing_direction(MAX_TAU, &[3.0, -40.0, 1.0, 40.0, -5.0, 2.0, 7.0, -2.0, 2.0], 3, &mut d);
+        let n = d.iter().map(|c| c * c).sum::<f64>().sqrt();
+        assert!(d.iter().all(|c| c.is_finite()) && (n - 1.0).abs() < 1e-12, "{d:?}");
+    }
+
+    #[test]
     fn tau_zero_is_naive() {
         let s = Surfing::new(0.0, Observable::Pair, 2).unwrap();
         let mut d = [0.0; 2];
@@ -234,5 +278,7 @@ mod tests {
         );
         assert!(Surfing::new(-0.1, Observable::Pair, 2).is_err());
         assert!(Surfing::new(f64::NAN, Observable::Pair, 2).is_err());
+        let e = Surfing::new(1e50, Observable::Pair, 2).unwrap_err().to_string();
+        assert!(e.starts_with("invalid tau 1000") && e.contains("[0, 100]"), "{e}");
     }
 }

@@ -290,11 +290,70 @@ impl TrainSpec {
             }
         }
         algo.validate().map_err(SpecError)?;
-        env.validate().map_err(|e| e.to_string())?;
+        env.validate_scored().map_err(|e| e.to_string())?;
+        check_work(&algo, &env)?;
         let best = self.best.or(variant_best).unwrap_or_default();
         best.validate()?;
         Ok(ResolvedSpec { spec: self.clone(), env, algo, budget, best })
     }
+}
+
+/// Most RK4 steps of one learner decision (`n_envs × substeps`; the paper's
+/// most is 10⁴, PPO in TGV): one decision is also how long a stop may wait.
+pub const MAX_DECISION_STEPS: u64 = 10_000_000;
+/// Most samples in one PPO update (`n_envs × rollout`; the authors' TURB PPO
+/// uses 10⁵).
+pub const MAX_PPO_BATCH: u64 = 1_000_000;
+/// Most sample passes of one PPO update (`epochs × n_envs × rollout`; the
+/// authors' TURB PPO makes 4·10⁵).
+pub const MAX_PPO_PASSES: u64 = 10_000_000;
+/// Largest learning rate of any learner (the paper's largest is 10⁻³ for the
+/// networks and 1 for Q-learning's tabular rate).
+pub const MAX_LEARNING_RATE: f64 = 1.0;
+
+/// Check what single keys cannot: the work of one decision and of one update,
+/// and the learning rates, so that a run cannot stall on one step or diverge
+/// on a rate no learner can use.
+fn check_work(algo: &AlgoConfig, env: &EnvConfig) -> Result<(), SpecError> {
+    let n_envs = match algo {
+        AlgoConfig::Ql(c) => c.n_envs,
+        AlgoConfig::A2c(c) => c.n_envs,
+        AlgoConfig::Ppo(c) => c.n_envs,
+    } as u64;
+    let steps = n_envs * env.substeps() as u64;
+    if steps > MAX_DECISION_STEPS {
+        return Err(SpecError(format!(
+            "invalid n_envs {n_envs}: {n_envs} agents × {} RK4 steps per decision make {steps} steps per decision              (at most {MAX_DECISION_STEPS})",
+            env.substeps()
+        )));
+    }
+    let rates: Vec<(&str, f64)> = match algo {
+        AlgoConfig::Ql(_) => vec![],
+        AlgoConfig::A2c(c) => vec![("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr)],
+        AlgoConfig::Ppo(c) => vec![("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr), ("kappa_lr", c.kappa_lr)],
+    };
+    for (key, rate) in rates {
+        if rate > MAX_LEARNING_RATE {
+            return Err(SpecError(format!("invalid {key} {rate} (expected a number in (0, {MAX_LEARNING_RATE}])")));
+        }
+    }
+    if let AlgoConfig::Ppo(c) = algo {
+        let batch = c.n_envs as u64 * c.rollout as u64;
+        if batch > MAX_PPO_BATCH {
+            return Err(SpecError(format!(
+                "invalid n_envs {} × rollout {} = {batch} samples per update (at most {MAX_PPO_BATCH})",
+                c.n_envs, c.rollout
+            )));
+        }
+        let passes = batch * c.epochs as u64;
+        if passes > MAX_PPO_PASSES {
+            return Err(SpecError(format!(
+                "invalid epochs {}: {} epochs × {batch} samples = {passes} sample passes per update (at most {MAX_PPO_PASSES})",
+                c.epochs, c.epochs
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// A spec resolved: what a run actually trains.

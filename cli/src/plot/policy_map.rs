@@ -26,7 +26,7 @@ pub struct PolicyMapArgs {
     #[arg(long = "policy", value_delimiter = ',', default_value = "surf,surf-discrete")]
     pub policies: Vec<String>,
     /// Surfing parameter τ (default: the env's τ*).
-    #[arg(long, allow_negative_numbers = true, value_parser = crate::args::non_negative_f64)]
+    #[arg(long, allow_negative_numbers = true, value_parser = crate::args::tau)]
     pub tau: Option<f64>,
     /// Arrows per side of the periodic cell.
     #[arg(long, default_value = "16", value_parser = crate::args::positive_usize)]

@@ -28,7 +28,7 @@ pub struct TrajectoriesArgs {
     #[arg(long = "policy", value_delimiter = ',', default_value = "naive,surf")]
     pub policies: Vec<String>,
     /// Surfing parameter τ (default: the env's τ*).
-    #[arg(long, allow_negative_numbers = true, value_parser = crate::args::non_negative_f64)]
+    #[arg(long, allow_negative_numbers = true, value_parser = crate::args::tau)]
     pub tau: Option<f64>,
     /// Number of agents, evenly spaced on the start line (3D: a square grid in the start plane).
     #[arg(long, default_value = "16", value_parser = crate::args::positive_usize)]

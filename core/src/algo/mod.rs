@@ -223,6 +223,10 @@ pub enum SetError {
 pub(crate) mod parse {
     use super::SetError;
 
+    /// Largest value of any real hyperparameter: far above every sensible
+    /// one (the paper's largest is 1), low enough that no product overflows.
+    pub const MAX_REAL: f64 = 1e6;
+
     fn bad(key: &str, value: &str, expected: &str) -> SetError {
         SetError::BadValue { key: key.into(), value: value.into(), expected: expected.into() }
     }
@@ -236,19 +240,24 @@ pub(crate) mod parse {
         }
     }
 
-    /// A number > 0 (`inf` allowed when `allow_inf`: "no limit").
+    /// A number in `(0, MAX_REAL]` (`inf` allowed when `allow_inf`: "no limit").
     pub fn positive(key: &str, value: &str, allow_inf: bool) -> Result<f64, SetError> {
-        let expected = if allow_inf { "a number > 0, or inf for no limit" } else { "a finite number > 0" };
+        let expected = if allow_inf {
+            format!("a number in (0, {MAX_REAL}], or inf for no limit")
+        } else {
+            format!("a number in (0, {MAX_REAL}]")
+        };
         match value.trim().parse::<f64>() {
-            Ok(x) if x > 0.0 && (x.is_finite() || (allow_inf && x == f64::INFINITY)) => Ok(x),
-            _ => Err(bad(key, value, expected)),
+            Ok(x) if x > 0.0 && (x <= MAX_REAL || (allow_inf && x == f64::INFINITY)) => Ok(x),
+            _ => Err(bad(key, value, &expected)),
         }
     }
 
+    /// A number in `[0, MAX_REAL]`.
     pub fn non_negative(key: &str, value: &str) -> Result<f64, SetError> {
         match value.trim().parse::<f64>() {
-            Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
-            _ => Err(bad(key, value, "a finite number ≥ 0")),
+            Ok(x) if (0.0..=MAX_REAL).contains(&x) => Ok(x),
+            _ => Err(bad(key, value, &format!("a number in [0, {MAX_REAL}]"))),
         }
     }
 
