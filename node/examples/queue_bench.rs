@@ -22,7 +22,7 @@ async fn main() -> anyhow::Result<()> {
     let points_per_worker: u64 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(50_000);
     let dir = tempfile::tempdir()?;
     let mut cfg = ServerConfig::new("127.0.0.1:0".parse()?, dir.path().to_path_buf());
-    cfg.token = Some("bench".into());
+    cfg.token = Some("queue-bench-token-0123".into());
     let server = rlflow_server::start(cfg).await?;
     let url = server.url();
     let defaults = TrainOptions { curve_every: 1, checkpoint_every: 1000, eval_episodes: 1, compare_rules: false };

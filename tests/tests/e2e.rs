@@ -6,7 +6,7 @@ use std::time::Duration;
 use rlflow_e2e::{start_server, start_worker, wait_for};
 use serde_json::{json, Value};
 
-const TOKEN: &str = "e2e-token";
+const TOKEN: &str = "e2e-token-0123456789";
 
 async fn get(http: &reqwest::Client, url: &str) -> Option<Value> {
     let r = http.get(url).send().await.ok()?;
