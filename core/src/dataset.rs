@@ -389,7 +389,19 @@ pub fn check_cheap(path: &Path) -> Result<Checked, DatasetError> {
     f.read_exact(&mut b).map_err(io_err(path))?;
     let p = Prefix::decode(path, &b)?;
     let expected = p.header_offset.saturating_add(p.header_len);
-    if p.data_offset != DATA_OFFSET || p.header_offset != p.data_offset + p.data_len || len != expected {
+    if p.data_offset != DATA_OFFSET || p.header_offset != p.data_offset.saturating_add(p.data_len) || p.header_len == 0
+    {
+        // The sizes it records are themselves wrong (a write that never
+        // finished its prefix): there is no expected size to report.
+        return Err(DatasetError::Header {
+            path: path.to_path_buf(),
+            why: format!(
+                "its prefix is damaged or was never completed (data at byte {}, {} bytes of header at byte {}, in a file of {len} bytes); delete it to regenerate",
+                p.data_offset, p.header_len, p.header_offset
+            ),
+        });
+    }
+    if len != expected {
         return Err(DatasetError::Size { path: path.to_path_buf(), found: len, expected });
     }
     let mut json = vec![0u8; p.header_len as usize];
@@ -583,6 +595,14 @@ mod tests {
             assert!(matches!(e, DatasetError::Size { .. }), "cut at {cut}: {e}");
             assert!(e.to_string().contains("truncated"), "{e}");
         }
+        // A file whose prefix was never filled in (magic, then zeros) names
+        // no size it cannot know.
+        let mut zeros = vec![0u8; 512];
+        zeros[..8].copy_from_slice(MAGIC);
+        zeros[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+        fs::write(&path, &zeros).unwrap();
+        let e = open_checked(&path).unwrap_err().to_string();
+        assert!(e.contains("never completed") && e.contains("512 bytes") && !e.contains("expected 0"), "{e}");
         fs::remove_dir_all(dir).unwrap();
     }
 
