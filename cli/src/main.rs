@@ -63,19 +63,9 @@ fn main() {
     let (cli, server_given) = match parsed {
         Ok(parsed) => parsed,
         Err(e) => {
-            use clap::error::ErrorKind;
-            if matches!(
-                e.kind(),
-                ErrorKind::DisplayHelp
-                    | ErrorKind::DisplayVersion
-                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
-            ) {
-                e.exit();
-            }
-            // One line: clap's first line names the bad value and what is allowed.
-            let text = e.render().to_string();
-            eprintln!("{}", text.lines().next().unwrap_or("error: bad arguments"));
-            std::process::exit(2);
+            // clap's whole message: the bad value or the missing argument by
+            // name, what is allowed, the usage line (exit status 2).
+            e.exit();
         }
     };
     let conn = service::Conn { server: cli.server.clone(), token: cli.token.clone(), server_given };
