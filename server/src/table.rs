@@ -126,7 +126,13 @@ impl Tables {
                 queue.store_baseline(env, &key, self.baseline_episodes, BASELINE_SEED, &b).await?;
                 Ok(Ok(b))
             }
-            Err(why) => Ok(Err(why)),
+            Err(why) => {
+                // The log keeps the whole path; a public note does not name
+                // where the server keeps its files.
+                tracing::warn!(env = %env, policy = %key, error = %why, "baseline unavailable");
+                let dir = self.data_dir.display().to_string();
+                Ok(Err(why.replace(&dir, "the server's data directory")))
+            }
         }
     }
 

@@ -210,6 +210,11 @@ async fn the_table_has_every_env_and_column_with_baselines_computed_by_the_serve
     assert_eq!(tgv["naive"]["normalized"], 0.0);
     assert_eq!(tgv["surf"]["normalized"], 1.0);
     assert!(rows[1]["surf"]["mean"].as_f64().unwrap() > 1.5, "ABC surfing beats naive");
+    // No TURB record here: the note says so without the server's own path.
+    let note = rows[2]["surf"]["note"].as_str().unwrap();
+    let dir = st.data_dir.display().to_string();
+    assert!(note.contains("no TURB record") && !note.contains(&dir), "{note}");
+    assert!(!t.to_string().contains(&dir), "the data dir leaks into {t}");
     // Cached: the second table reads the baselines from the database.
     assert!(st.queue.baseline(EnvName::Tgv, "surf", 64, 0).await.unwrap().is_some());
     let (_, again) = send(&st, "GET", "/api/v1/table", None, None).await;
