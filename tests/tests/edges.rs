@@ -1,0 +1,185 @@
+//! End-to-end: what the real binaries refuse at their edges, and how.
+//!
+//! The CLI's reproductions of bad numbers answer at once with the value and
+//! its range; clap's whole message names a missing argument and the allowed
+//! values; a server with a short token does not start; the worker protocol
+//! refuses curve points outside the budget or going back (and accepts
+//! re-sends); a gRPC Submit with only `curve_every` set takes the defaults;
+//! a new attempt shows its own progress.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use rlflow_e2e::{binaries, cli, start_server};
+use rlflow_proto as pb;
+use serde_json::{json, Value};
+
+const TOKEN: &str = "e2e-edges-token-0123";
+
+/// Run the CLI; (exit code, stderr).
+fn cli_fails(args: &[&str]) -> (i32, String) {
+    let t0 = Instant::now();
+    let out = Command::new(cli()).args(args).env("RLFLOW_SERVER", "http://127.0.0.1:9").output().unwrap();
+    assert!(t0.elapsed() < Duration::from_secs(10), "{args:?} took {:?}", t0.elapsed());
+    assert!(!out.status.success(), "{args:?} succeeded");
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+#[test]
+fn the_cli_refuses_unbounded_numbers_at_once_naming_value_and_range() {
+    for (args, want) in [
+        (&["eval", "surf", "TGV", "--tau", "1e50", "--episodes", "10"][..], &["1e50", "--tau", "[0, 100]"][..]),
+        (&["eval", "surf", "TGV", "--set", "v=1e308", "--episodes", "10"], &["1e308", "v", "[0, 100]"]),
+        (&["eval", "surf", "TGV", "--set", "decisions=9223372036854775807"], &["9223372036854775807", "[1, 1000000]"]),
+        (&["eval", "surf", "TGV", "--set", "dt=0"], &["\"0\"", "dt", "expected"]),
+        (&["eval", "surf", "TGV", "--set", "v=0"], &["v", "[0.001, 100]"]),
+        (&["eval", "surf", "TGV", "--episodes", "100000000000"], &["100000000000", "[1, 10000000]"]),
+        (&["train", "ppo", "TGV", "--set", "actor_lr=1e300"], &["actor_lr", "expected"]),
+        (&["train", "ppo", "TGV", "--set", "n_envs=100000", "--set", "rollout=100"], &["10000000 samples", "at most"]),
+    ] {
+        let (_, err) = cli_fails(args);
+        for w in want {
+            assert!(err.contains(w), "{args:?}: {err:?} should name {w:?}");
+        }
+        assert!(!err.contains("NaN"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn clap_errors_keep_their_whole_message() {
+    let (code, err) = cli_fails(&["table", "--format", "html"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("html") && err.contains("markdown") && err.contains("csv") && err.contains("latex"), "{err}");
+    let (_, err) = cli_fails(&["eval", "surf", "TGV", "--seed", "-1"]);
+    assert!(err.contains("--seed") && err.contains("-1"), "{err}");
+    let (code, err) = cli_fails(&["eval"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("<POLICY>") && err.contains("<ENV>"), "names the missing arguments: {err}");
+}
+
+#[test]
+fn a_server_with_a_short_token_does_not_start() {
+    let (server, _) = binaries();
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(server)
+        .args(["--listen", "127.0.0.1:0", "--workers", "0", "--data-dir"])
+        .arg(dir.path())
+        .env("RLFLOW_TOKEN", "x")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("1 bytes") && err.contains("at least 16"), "{err}");
+}
+
+async fn get(http: &reqwest::Client, url: &str) -> Value {
+    http.get(url).send().await.unwrap().json().await.unwrap()
+}
+
+fn points(episodes: &[u64]) -> Vec<pb::CurvePoint> {
+    episodes.iter().map(|&episode| pb::CurvePoint { episode, score: 0.5 }).collect()
+}
+
+async fn record(client: &mut rlflow_worker::Client, lease: pb::Lease, episodes: &[u64]) -> Result<u64, tonic::Status> {
+    let msg = pb::RecordRequest {
+        lease: Some(lease),
+        item: Some(pb::record_request::Item::Points(pb::CurvePoints { points: points(episodes) })),
+    };
+    client.record(tokio_stream::once(msg)).await.map(|r| r.into_inner().points)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_worker_protocol_refuses_bad_curve_points_and_accepts_re_sends() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &["--baseline-episodes", "64"]);
+    let http = reqwest::Client::new();
+    let body = json!({"algo": "ppo", "env": "TGV", "seeds": 1, "episodes": 1000, "curve_every": 100});
+    let r = http.post(format!("{url}/api/v1/experiments")).bearer_auth(TOKEN).json(&body).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 201);
+    let job = r.json::<Value>().await.unwrap()["jobs"][0].as_i64().unwrap();
+
+    let mut client = rlflow_worker::client(&url, TOKEN).unwrap();
+    let leased = client.lease(pb::LeaseRequest { worker_id: "probe".into(), wait_ms: 1000 }).await.unwrap();
+    let lease = leased.into_inner().job.unwrap().lease.unwrap();
+    assert_eq!(lease.job_id, job);
+
+    assert_eq!(record(&mut client, lease, &[100, 200]).await.unwrap(), 2);
+    // Sent again (the confirmation was lost): accepted, nothing changes.
+    assert_eq!(record(&mut client, lease, &[100, 200]).await.unwrap(), 2);
+    for (episodes, code, want) in [
+        (&[50u64][..], tonic::Code::InvalidArgument, "comes after episode 200"),
+        (&[u64::MAX], tonic::Code::InvalidArgument, "expected an episode in [1, 1000]"),
+        (&[1001], tonic::Code::InvalidArgument, "outside its budget"),
+        (&[0], tonic::Code::InvalidArgument, "[1, 1000]"),
+        (&[300, 250], tonic::Code::InvalidArgument, "episode 250"),
+    ] {
+        let s = record(&mut client, lease, episodes).await.unwrap_err();
+        assert_eq!(s.code(), code, "{episodes:?}: {s:?}");
+        assert!(s.message().contains(want), "{episodes:?}: {:?} should say {want:?}", s.message());
+    }
+    let curve = get(&http, &format!("{url}/api/v1/experiments/1/curves")).await;
+    let stored: Vec<u64> =
+        curve["jobs"][0]["points"].as_array().unwrap().iter().map(|p| p["episode"].as_u64().unwrap()).collect();
+    assert_eq!(stored, [100, 200], "a refused batch stores nothing");
+
+    // A checkpoint at 200, progress to 400, then the job is given back: the
+    // next attempt shows the checkpoint's progress, not the furthest.
+    let ck = pb::RecordRequest {
+        lease: Some(lease),
+        item: Some(pb::record_request::Item::Checkpoint(pb::Checkpoint {
+            episodes_done: 200,
+            bytes: vec![1u8].into(),
+        })),
+    };
+    client.record(tokio_stream::once(ck)).await.unwrap();
+    record(&mut client, lease, &[300, 400]).await.unwrap();
+    assert_eq!(get(&http, &format!("{url}/api/v1/jobs/{job}")).await["episodes_done"], 400);
+    let give_back =
+        pb::ReportRequest { lease: Some(lease), outcome: Some(pb::report_request::Outcome::GiveBack(pb::GiveBack {})) };
+    client.report(give_back).await.unwrap();
+    let again = client.lease(pb::LeaseRequest { worker_id: "probe".into(), wait_ms: 1000 }).await.unwrap();
+    let again = again.into_inner().job.unwrap();
+    assert_eq!(again.checkpoint.map(|c| c.episodes_done), Some(200));
+    assert_eq!(get(&http, &format!("{url}/api/v1/jobs/{job}")).await["episodes_done"], 200);
+    // The resumed attempt replays 300 and 400: re-sends, accepted.
+    let lease2 = again.lease.unwrap();
+    assert_eq!(record(&mut client, lease2, &[300, 400, 500]).await.unwrap(), 3);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_grpc_submit_with_only_curve_every_takes_the_other_defaults() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &["--baseline-episodes", "64"]);
+    let channel = tonic::transport::Endpoint::from_shared(url.clone()).unwrap().connect().await.unwrap();
+    let auth = rlflow_worker::Auth::new(TOKEN).unwrap();
+    let mut client = pb::experiments_client::ExperimentsClient::with_interceptor(channel, auth);
+    let req = pb::SubmitRequest {
+        algo: "ppo".into(),
+        env: "TGV".into(),
+        seeds: 1,
+        episodes: Some(1000),
+        options: Some(pb::TrainOptions { curve_every: 50, ..Default::default() }),
+        ..Default::default()
+    };
+    let id = client.submit(req).await.expect("accepted").into_inner().experiment_id;
+    let e = get(&reqwest::Client::new(), &format!("{url}/api/v1/experiments/{id}")).await;
+    let o = &e["options"];
+    assert_eq!((o["curve_every"].as_u64(), o["checkpoint_every"].as_u64()), (Some(50), Some(5000)), "{e}");
+    assert_eq!(o["eval_episodes"].as_u64(), Some(4000), "{e}");
+    // The fields with presence win over `options`.
+    let req = pb::SubmitRequest {
+        algo: "ppo".into(),
+        env: "TGV".into(),
+        seeds: 1,
+        options: Some(pb::TrainOptions { curve_every: 50, ..Default::default() }),
+        curve_every: Some(20),
+        eval_episodes: Some(7),
+        ..Default::default()
+    };
+    let id = client.submit(req).await.expect("accepted").into_inner().experiment_id;
+    let e = get(&reqwest::Client::new(), &format!("{url}/api/v1/experiments/{id}")).await;
+    assert_eq!(
+        (e["options"]["curve_every"].as_u64(), e["options"]["eval_episodes"].as_u64()),
+        (Some(20), Some(7)),
+        "{e}"
+    );
+}
