@@ -192,6 +192,15 @@ pub struct CancelResponse {
     pub cancelled_jobs: u64,
 }
 
+/// `POST /api/v1/jobs/{id}/retry`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RetryResponse {
+    pub job_id: i64,
+    pub experiment_id: i64,
+    /// The job's state now: `queued`.
+    pub state: JobState,
+}
+
 /// `GET /api/v1/table?variant=…`.
 #[derive(Debug, Clone, Default, PartialEq, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]

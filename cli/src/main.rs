@@ -48,6 +48,8 @@ enum Command {
     Watch(service::WatchArgs),
     /// Cancel an experiment's unfinished jobs.
     Cancel(service::CancelArgs),
+    /// Requeue a failed or cancelled job from its last checkpoint.
+    Retry(service::RetryArgs),
     /// Table 3 from a server: markdown, csv, latex or JSON.
     Table(service::TableArgs),
     /// The whole Table-3 grid of a protocol, on an embedded server with
@@ -79,6 +81,7 @@ fn main() {
         Command::Status(a) => service::status(a, &conn),
         Command::Watch(a) => service::watch(a, &conn),
         Command::Cancel(a) => service::cancel(a, &conn),
+        Command::Retry(a) => service::retry(a, &conn),
         Command::Table(a) => service::table(a, &conn),
         Command::Reproduce(a) => service::reproduce(a, &conn),
     };

@@ -1,5 +1,6 @@
 //! `rlflow-cli eval` and `sweep-tau` as a script sees them: JSON documents on
-//! stdout, and one-line errors naming the bad value for every bad argument.
+//! stdout, and errors whose first line names the bad value and what is
+//! allowed for every bad argument (clap may add its hint and usage after).
 
 use std::process::{Command, Output};
 
@@ -7,16 +8,22 @@ fn cli(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_rlflow-cli")).args(args).output().expect("run rlflow-cli")
 }
 
-/// A bad argument: non-zero exit, nothing on stdout, one line on stderr
-/// that contains every `expect` fragment.
+/// A bad argument: non-zero exit, nothing on stdout, a first line on stderr
+/// that contains every `expect` fragment; any further lines are clap's
+/// (the allowed values, a hint, the usage).
 fn check_refused(args: &[&str], expect: &[&str]) {
     let out = cli(args);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{args:?} succeeded");
     assert!(out.stdout.is_empty(), "{args:?} printed on stdout");
-    assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: not one line: {err}");
+    let first = err.lines().next().unwrap_or_default();
+    assert!(first.starts_with("error: "), "{args:?}: {err}");
     for e in expect {
-        assert!(err.contains(e), "{args:?}: {err:?} does not mention {e:?}");
+        assert!(first.contains(e), "{args:?}: {first:?} does not mention {e:?}");
+    }
+    for line in err.lines().skip(1).filter(|l| !l.trim().is_empty()) {
+        let clap = ["For more information", "Usage:", "  tip:", "  [possible values"];
+        assert!(clap.iter().any(|c| line.starts_with(c)), "{args:?}: unexpected line {line:?} in {err}");
     }
 }
 
@@ -24,11 +31,12 @@ fn check_refused(args: &[&str], expect: &[&str]) {
 fn bad_arguments_get_one_line_errors() {
     check_refused(&["eval", "surf", "TGW"], &["\"TGW\"", "TGV, ABC or TURB"]);
     check_refused(&["eval", "surff", "TGV"], &["\"surff\"", "naive, surf, surf-discrete"]);
-    check_refused(&["eval", "naive", "TGV", "--episodes", "0"], &["0", "≥ 1"]);
-    check_refused(&["eval", "naive", "TGV", "--episodes", "-3"], &["-3", "≥ 1"]);
+    check_refused(&["eval", "naive", "TGV", "--episodes", "0"], &["0", "[1, 10000000]"]);
+    check_refused(&["eval", "naive", "TGV", "--episodes", "-3"], &["-3", "[1, 10000000]"]);
     check_refused(&["eval", "naive", "TGV", "--episodes", "many"], &["many", "integer"]);
-    check_refused(&["eval", "surf", "TGV", "--tau", "-1"], &["-1", "≥ 0"]);
-    check_refused(&["eval", "surf", "TGV", "--tau", "NaN"], &["NaN", "finite"]);
+    check_refused(&["eval", "surf", "TGV", "--tau", "-1"], &["-1", "[0, 100]"]);
+    check_refused(&["eval", "surf", "TGV", "--tau", "NaN"], &["NaN", "[0, 100]"]);
+    check_refused(&["eval", "surf", "TGV", "--tau", "1e50"], &["1e50", "[0, 100]"]);
     check_refused(&["eval", "surf", "TGV", "--decision-interval", "0.015"], &["0.015", "multiple of dt"]);
     check_refused(&["eval", "surf", "TGV", "--decision-interval", "0.3"], &["0.3", "episode duration"]);
     check_refused(&["eval", "surf", "TGV", "--decision-interval", "nan"], &["nan", "finite"]);
@@ -36,7 +44,8 @@ fn bad_arguments_get_one_line_errors() {
     check_refused(&["eval", "surf", "TGV", "--set", "v=NaN"], &["NaN", "finite"]);
     check_refused(&["eval", "surf", "TGV", "--set", "observable=vorticity"], &["vorticity", "2D"]);
     check_refused(&["eval", "surf", "TGV", "--split", "validation"], &["validation", "train or test"]);
-    check_refused(&["sweep-tau", "TGV", "--taus", "1,x"], &["\"x\"", "≥ 0"]);
+    check_refused(&["sweep-tau", "TGV", "--taus", "1,x"], &["\"x\"", "[0, 100]"]);
+    check_refused(&["eval", "surf", "TGV", "--set", "decisions=9223372036854775807"], &["[1, 1000000]"]);
 }
 
 #[test]

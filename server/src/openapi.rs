@@ -25,6 +25,7 @@ use crate::{events, rest};
         rest::experiments_get,
         rest::experiments_curves,
         rest::experiments_cancel,
+        rest::jobs_retry,
         rest::jobs_get,
         rest::jobs_model,
         rest::jobs_checkpoint,

@@ -137,6 +137,11 @@ pub struct Queue {
     changes: Arc<watch::Sender<Change>>,
     /// Bumped by every cancellation: held heartbeats wake on it.
     cancels: Arc<watch::Sender<u64>>,
+    /// No lease is reaped before this (ms since the epoch): one TTL after the
+    /// queue opened, so that workers whose leases expired while the server
+    /// was down can come back and renew them. A server outage is not a
+    /// worker's failure and costs no attempt.
+    grace_until: i64,
 }
 
 impl Queue {
@@ -150,6 +155,7 @@ impl Queue {
             available: Arc::new(Notify::new()),
             changes: Arc::new(changes),
             cancels: Arc::new(watch::channel(0).0),
+            grace_until: now_ms() + lease_ttl.as_millis() as i64,
         }
     }
 
@@ -249,7 +255,14 @@ impl Queue {
 
     /// Put running jobs whose lease expired before `now` back in the queue,
     /// or fail them once they used all their attempts. Returns how many.
+    ///
+    /// Nothing is reaped within one TTL of the queue's opening: every lease
+    /// granted since then is younger than that anyway, and a lease that
+    /// expired while the server was down gets that long to be renewed.
     pub async fn requeue_expired(&self, now: i64) -> Result<u64> {
+        if now < self.grace_until {
+            return Ok(0);
+        }
         let n = sqlx::query(
             "UPDATE jobs
              SET state = CASE WHEN attempts >= max_attempts THEN 'failed' ELSE 'queued' END,
@@ -599,6 +612,34 @@ impl Queue {
             self.cancels.send_modify(|c| *c += 1);
         }
         Ok(n)
+    }
+
+    /// Put a failed or cancelled job back in the queue with its attempts
+    /// reset; it resumes from its last checkpoint. Returns its experiment.
+    pub async fn retry_job(&self, job_id: i64) -> Result<i64> {
+        let mut tx = self.w().begin().await?;
+        let row: Option<(i64, String)> = sqlx::query_as("SELECT experiment_id, state FROM jobs WHERE id = ?")
+            .bind(job_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let (experiment_id, state) = row.ok_or_else(|| Error::NotFound(format!("job {job_id}")))?;
+        if state != "failed" && state != "cancelled" {
+            return Err(Error::Invalid(format!(
+                "job {job_id} is {state}; only a failed or cancelled job can be retried"
+            )));
+        }
+        sqlx::query(
+            "UPDATE jobs SET state = 'queued', attempts = 0, error = NULL, finished_at = NULL, worker_id = NULL,
+                             lease_expires_at = NULL
+             WHERE id = ?",
+        )
+        .bind(job_id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        self.available.notify_waiters();
+        self.changed(ChangeKind::Job);
+        Ok(experiment_id)
     }
 
     // ---- reads -------------------------------------------------------------

@@ -19,8 +19,8 @@ use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use rlflow_api::{
-    CancelResponse, Curves, ErrorBody, ExperimentList, ExperimentView, Health, JobView, SubmitRequest, SubmitResponse,
-    Table, TableQuery,
+    CancelResponse, Curves, ErrorBody, ExperimentList, ExperimentView, Health, JobView, RetryResponse, SubmitRequest,
+    SubmitResponse, Table, TableQuery,
 };
 use rlflow_core::spec::TrainOptions;
 
@@ -184,6 +184,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/experiments/{id}/curves", get(experiments_curves))
         .route("/api/v1/experiments/{id}/cancel", post(experiments_cancel))
         .route("/api/v1/jobs/{id}", get(jobs_get))
+        .route("/api/v1/jobs/{id}/retry", post(jobs_retry))
         .route("/api/v1/jobs/{id}/model", get(jobs_model))
         .route("/api/v1/jobs/{id}/checkpoint", get(jobs_checkpoint))
         .route("/api/v1/table", get(table_get))
@@ -301,6 +302,28 @@ pub async fn experiments_cancel(
     let n = st.queue.cancel_experiment(id).await?;
     tracing::info!(experiment.id = id, jobs = n, "cancelled");
     Ok(Json(CancelResponse { experiment_id: id, cancelled_jobs: n }))
+}
+
+/// Requeue a failed or cancelled job, attempts reset; it resumes from its
+/// last checkpoint.
+#[utoipa::path(post, path = "/api/v1/jobs/{id}/retry", tag = "jobs", security(("bearer" = [])),
+    params(("id" = i64, Path, description = "job id")),
+    responses(
+        (status = 200, description = "queued again", body = RetryResponse),
+        (status = 400, description = "the id is not an integer", body = ErrorBody),
+        (status = 401, description = "no or wrong token", body = ErrorBody),
+        (status = 404, description = "no such job", body = ErrorBody),
+        (status = 422, description = "the job is not failed or cancelled", body = ErrorBody),
+    ))]
+pub async fn jobs_retry(
+    _: Authorized,
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<RetryResponse>, ApiError> {
+    let id = parse_id("job", &id)?;
+    let experiment_id = st.queue.retry_job(id).await?;
+    tracing::info!(job.id = id, experiment.id = experiment_id, "retried");
+    Ok(Json(RetryResponse { job_id: id, experiment_id, state: rlflow_api::JobState::Queued }))
 }
 
 /// One job.

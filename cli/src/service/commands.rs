@@ -5,7 +5,9 @@ use std::time::Duration;
 
 use anyhow::Result;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use rlflow_api::{CancelResponse, ExperimentList, ExperimentView, Overrides, SubmitRequest, SubmitResponse};
+use rlflow_api::{
+    CancelResponse, ExperimentList, ExperimentView, Overrides, RetryResponse, SubmitRequest, SubmitResponse,
+};
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
 use rlflow_core::protocol::Protocol;
@@ -236,6 +238,28 @@ pub fn cancel(a: CancelArgs, conn: &Conn) -> Result<()> {
             println!("{}", serde_json::to_string(&r)?);
         } else {
             println!("experiment {}: {} job(s) cancelled", a.experiment_id, r.cancelled_jobs);
+        }
+        Ok(())
+    })
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RetryArgs {
+    /// A failed or cancelled job (ids are in `status`).
+    pub job_id: i64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Requeue a failed or cancelled job; it resumes from its last checkpoint.
+pub fn retry(a: RetryArgs, conn: &Conn) -> Result<()> {
+    block_on(async {
+        let r: RetryResponse =
+            Client::new(conn).post(&format!("/api/v1/jobs/{}/retry", a.job_id), &serde_json::json!({})).await?;
+        if a.json {
+            println!("{}", serde_json::to_string(&r)?);
+        } else {
+            println!("job {} (experiment {}): {}", r.job_id, r.experiment_id, r.state);
         }
         Ok(())
     })

@@ -8,7 +8,7 @@ pub mod reproduce;
 pub mod smoke;
 pub mod table;
 
-pub use commands::{cancel, status, submit, watch, CancelArgs, StatusArgs, SubmitArgs, WatchArgs};
+pub use commands::{cancel, retry, status, submit, watch, CancelArgs, RetryArgs, StatusArgs, SubmitArgs, WatchArgs};
 pub use reproduce::{reproduce, ReproduceArgs};
 pub use table::{table, TableArgs};
 
