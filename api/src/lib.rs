@@ -153,11 +153,46 @@ pub struct ExperimentView {
     pub jobs: Vec<JobView>,
 }
 
-/// `GET /api/v1/experiments`.
+/// `GET /api/v1/experiments`: every experiment, oldest first (without
+/// `limit` and `cursor`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct ExperimentList {
     /// Oldest first.
     pub experiments: Vec<ExperimentView>,
+}
+
+/// Most experiments in one page of `GET /api/v1/experiments?limit=N`.
+pub const MAX_PAGE: u32 = 1000;
+
+/// `GET /api/v1/experiments?limit=N&cursor=C`: a page of the list, oldest
+/// first, starting after the experiment `cursor`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct PageQuery {
+    /// Experiments in the page, in [1, 1000]; with a cursor and no limit, 100.
+    #[param(minimum = 1, maximum = 1000)]
+    pub limit: Option<u32>,
+    /// The `next_cursor` of the previous page (the id the page starts after).
+    #[param(minimum = 0)]
+    pub cursor: Option<i64>,
+}
+
+/// What `GET /api/v1/experiments` answers: the whole list, or a page of it
+/// when `limit` or `cursor` is given.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum ExperimentListing {
+    Page(ExperimentPage),
+    All(ExperimentList),
+}
+
+/// A page of experiments.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ExperimentPage {
+    /// Oldest first.
+    pub items: Vec<ExperimentView>,
+    /// Pass as `cursor` for the next page; `null` on the last one.
+    pub next_cursor: Option<i64>,
 }
 
 /// A point of a learning curve.

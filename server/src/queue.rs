@@ -644,57 +644,92 @@ impl Queue {
 
     // ---- reads -------------------------------------------------------------
 
-    async fn jobs_of(&self, experiment_id: i64, episodes_total: u64) -> Result<Vec<JobView>> {
+    /// The jobs of experiments whose ids lie in `[first, last]`, seed order
+    /// within each, in one query; `budgets` caps each one's `episodes_done`.
+    async fn jobs_between(
+        &self,
+        first: i64,
+        last: i64,
+        budgets: &std::collections::HashMap<i64, u64>,
+    ) -> Result<std::collections::HashMap<i64, Vec<JobView>>> {
         let rows = sqlx::query(
             "SELECT j.id, j.experiment_id, j.seed, j.state, j.episodes_done, j.attempts, j.max_attempts, j.error,
                     r.eval_mean, r.eval_ci95, r.best_episode, j.worker_id
              FROM jobs j LEFT JOIN results r ON r.job_id = j.id
-             WHERE j.experiment_id = ? ORDER BY j.seed",
+             WHERE j.experiment_id BETWEEN ? AND ? ORDER BY j.experiment_id, j.seed",
         )
-        .bind(experiment_id)
+        .bind(first)
+        .bind(last)
         .fetch_all(self.r())
         .await?;
+        let mut out: std::collections::HashMap<i64, Vec<JobView>> = Default::default();
+        for j in &rows {
+            let id: i64 = j.get("id");
+            let experiment_id: i64 = j.get("experiment_id");
+            let Some(&episodes_total) = budgets.get(&experiment_id) else { continue };
+            out.entry(experiment_id).or_default().push(JobView {
+                id,
+                experiment_id,
+                seed: j.get::<i64, _>("seed") as u64,
+                state: job_state(id, j.get("state"))?,
+                episodes_done: (j.get::<i64, _>("episodes_done") as u64).min(episodes_total),
+                episodes_total,
+                attempts: j.get::<i64, _>("attempts") as u32,
+                max_attempts: j.get::<i64, _>("max_attempts") as u32,
+                error: j.get("error"),
+                eval_mean: j.get("eval_mean"),
+                eval_ci95: j.get("eval_ci95"),
+                best_episode: j.get::<Option<i64>, _>("best_episode").map(|n| n as u64),
+                worker: j.get("worker_id"),
+            });
+        }
+        Ok(out)
+    }
+
+    async fn jobs_of(&self, experiment_id: i64, episodes_total: u64) -> Result<Vec<JobView>> {
+        let budgets = [(experiment_id, episodes_total)].into_iter().collect();
+        Ok(self.jobs_between(experiment_id, experiment_id, &budgets).await?.remove(&experiment_id).unwrap_or_default())
+    }
+
+    /// Experiments from their rows and their jobs (already fetched).
+    fn views(
+        rows: &[sqlx::sqlite::SqliteRow],
+        subs: Vec<Submission>,
+        mut jobs: std::collections::HashMap<i64, Vec<JobView>>,
+    ) -> Vec<ExperimentView> {
         rows.iter()
-            .map(|j| {
-                let id: i64 = j.get("id");
-                Ok(JobView {
-                    id,
-                    experiment_id: j.get("experiment_id"),
-                    seed: j.get::<i64, _>("seed") as u64,
-                    state: job_state(id, j.get("state"))?,
-                    episodes_done: (j.get::<i64, _>("episodes_done") as u64).min(episodes_total),
-                    episodes_total,
-                    attempts: j.get::<i64, _>("attempts") as u32,
-                    max_attempts: j.get::<i64, _>("max_attempts") as u32,
-                    error: j.get("error"),
-                    eval_mean: j.get("eval_mean"),
-                    eval_ci95: j.get("eval_ci95"),
-                    best_episode: j.get::<Option<i64>, _>("best_episode").map(|n| n as u64),
-                    worker: j.get("worker_id"),
-                })
+            .zip(subs)
+            .map(|(e, sub)| {
+                let id: i64 = e.get("id");
+                let jobs = jobs.remove(&id).unwrap_or_default();
+                let busy = jobs.iter().any(|j| !j.state.is_finished());
+                ExperimentView {
+                    experiment_id: id,
+                    algo: sub.spec.algo,
+                    env: sub.spec.env,
+                    seeds: sub.spec.seeds,
+                    episodes: sub.budget,
+                    overrides: sub.spec.overrides,
+                    variant: sub.spec.variant,
+                    best: sub.best,
+                    options: sub.spec.options,
+                    state: if busy { ExperimentState::Running } else { ExperimentState::Done },
+                    created_at: e.get("created_at"),
+                    jobs,
+                }
             })
             .collect()
     }
 
-    async fn experiment_of(&self, e: &sqlx::sqlite::SqliteRow) -> Result<ExperimentView> {
-        let id: i64 = e.get("id");
-        let sub = stored_spec(id, e.get("spec"))?;
-        let jobs = self.jobs_of(id, sub.budget).await?;
-        let busy = jobs.iter().any(|j| !j.state.is_finished());
-        Ok(ExperimentView {
-            experiment_id: id,
-            algo: sub.spec.algo,
-            env: sub.spec.env,
-            seeds: sub.spec.seeds,
-            episodes: sub.budget,
-            overrides: sub.spec.overrides,
-            variant: sub.spec.variant,
-            best: sub.best,
-            options: sub.spec.options,
-            state: if busy { ExperimentState::Running } else { ExperimentState::Done },
-            created_at: e.get("created_at"),
-            jobs,
-        })
+    /// Experiments of `rows` (ascending ids) with their jobs: one more query.
+    async fn experiments_of(&self, rows: &[sqlx::sqlite::SqliteRow]) -> Result<Vec<ExperimentView>> {
+        let (Some(first), Some(last)) = (rows.first(), rows.last()) else {
+            return Ok(Vec::new());
+        };
+        let subs = rows.iter().map(|e| stored_spec(e.get("id"), e.get("spec"))).collect::<Result<Vec<_>>>()?;
+        let budgets = rows.iter().zip(&subs).map(|(e, s)| (e.get::<i64, _>("id"), s.budget)).collect();
+        let jobs = self.jobs_between(first.get("id"), last.get("id"), &budgets).await?;
+        Ok(Self::views(rows, subs, jobs))
     }
 
     pub async fn experiment(&self, experiment_id: i64) -> Result<ExperimentView> {
@@ -703,16 +738,28 @@ impl Queue {
             .fetch_optional(self.r())
             .await?
             .ok_or_else(|| Error::NotFound(format!("experiment {experiment_id}")))?;
-        self.experiment_of(&e).await
+        Ok(self.experiments_of(std::slice::from_ref(&e)).await?.remove(0))
     }
 
+    /// Every experiment, oldest first: two queries whatever their number.
     pub async fn experiments(&self) -> Result<Vec<ExperimentView>> {
         let rows = sqlx::query("SELECT id, spec, created_at FROM experiments ORDER BY id").fetch_all(self.r()).await?;
-        let mut out = Vec::with_capacity(rows.len());
-        for e in &rows {
-            out.push(self.experiment_of(e).await?);
-        }
-        Ok(out)
+        self.experiments_of(&rows).await
+    }
+
+    /// Up to `limit` experiments with ids above `after`, oldest first, and
+    /// the cursor of the next page (`None` on the last): two queries.
+    pub async fn experiments_page(&self, after: i64, limit: u32) -> Result<(Vec<ExperimentView>, Option<i64>)> {
+        let mut rows = sqlx::query("SELECT id, spec, created_at FROM experiments WHERE id > ? ORDER BY id LIMIT ?")
+            .bind(after)
+            .bind(limit as i64 + 1)
+            .fetch_all(self.r())
+            .await?;
+        let more = rows.len() > limit as usize;
+        rows.truncate(limit as usize);
+        let page = self.experiments_of(&rows).await?;
+        let next = if more { page.last().map(|e| e.experiment_id) } else { None };
+        Ok((page, next))
     }
 
     pub async fn job(&self, job_id: i64) -> Result<JobView> {

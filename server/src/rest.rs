@@ -19,8 +19,8 @@ use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use rlflow_api::{
-    CancelResponse, Curves, ErrorBody, ExperimentList, ExperimentView, Health, JobView, RetryResponse, SubmitRequest,
-    SubmitResponse, Table, TableQuery,
+    CancelResponse, Curves, ErrorBody, ExperimentList, ExperimentListing, ExperimentPage, ExperimentView, Health,
+    JobView, PageQuery, RetryResponse, SubmitRequest, SubmitResponse, Table, TableQuery, MAX_PAGE,
 };
 use rlflow_core::spec::TrainOptions;
 
@@ -247,12 +247,36 @@ pub async fn experiments_create(
     Ok((StatusCode::CREATED, Json(SubmitResponse { experiment_id, jobs })))
 }
 
-/// Every experiment with its jobs, oldest first.
-#[utoipa::path(get, path = "/api/v1/experiments", tag = "experiments",
-    responses((status = 200, description = "the experiments", body = ExperimentList)))]
-pub async fn experiments_list(State(st): State<AppState>) -> Result<Json<ExperimentList>, ApiError> {
-    Ok(Json(ExperimentList { experiments: st.queue.experiments().await? }))
+/// Every experiment with its jobs, oldest first; with `limit` or `cursor`, a
+/// page of them. Two database queries whatever the number of experiments.
+#[utoipa::path(get, path = "/api/v1/experiments", tag = "experiments", params(PageQuery),
+    responses(
+        (status = 200, description = "the experiments, or a page of them", body = ExperimentListing),
+        (status = 400, description = "a limit or cursor that is not an integer", body = ErrorBody),
+        (status = 422, description = "a limit or cursor out of range", body = ErrorBody),
+    ))]
+pub async fn experiments_list(
+    State(st): State<AppState>,
+    query: Result<Query<PageQuery>, QueryRejection>,
+) -> Result<Json<ExperimentListing>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    if q.limit.is_none() && q.cursor.is_none() {
+        return Ok(Json(ExperimentListing::All(ExperimentList { experiments: st.queue.experiments().await? })));
+    }
+    let limit = q.limit.unwrap_or(DEFAULT_PAGE);
+    if !(1..=MAX_PAGE).contains(&limit) {
+        return Err(ApiError::Invalid(format!("invalid limit {limit} (expected an integer in [1, {MAX_PAGE}])")));
+    }
+    let cursor = q.cursor.unwrap_or(0);
+    if cursor < 0 {
+        return Err(ApiError::Invalid(format!("invalid cursor {cursor} (expected a next_cursor, an integer ≥ 0)")));
+    }
+    let (items, next_cursor) = st.queue.experiments_page(cursor, limit).await?;
+    Ok(Json(ExperimentListing::Page(ExperimentPage { items, next_cursor })))
 }
+
+/// Experiments in a page asked for with a cursor and no limit.
+const DEFAULT_PAGE: u32 = 100;
 
 /// One experiment with its jobs.
 #[utoipa::path(get, path = "/api/v1/experiments/{id}", tag = "experiments",

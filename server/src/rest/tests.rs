@@ -173,6 +173,48 @@ async fn submit_status_curves_and_cancel() {
 }
 
 #[tokio::test]
+async fn the_experiment_list_pages_with_a_limit_and_a_cursor() {
+    let (_d, st) = state().await;
+    for seeds in 1..=5 {
+        let request = SubmitRequest { episodes: Some(100), ..SubmitRequest::new(Algo::Ppo, EnvName::Tgv, seeds) };
+        st.queue.submit(&request.validate(&st.defaults).unwrap()).await.unwrap();
+    }
+    let ids = |page: &Value| -> Vec<i64> {
+        page["items"].as_array().unwrap().iter().map(|e| e["experiment_id"].as_i64().unwrap()).collect()
+    };
+    let mut cursor = None::<i64>;
+    let mut seen = Vec::new();
+    for want in [vec![1, 2], vec![3, 4], vec![5]] {
+        let uri = match cursor {
+            None => "/api/v1/experiments?limit=2".to_string(),
+            Some(c) => format!("/api/v1/experiments?limit=2&cursor={c}"),
+        };
+        let (s, page) = send(&st, "GET", &uri, None, None).await;
+        assert_eq!((s, ids(&page)), (StatusCode::OK, want.clone()), "{page}");
+        // Each experiment comes with its jobs, as in the whole list.
+        let last = &page["items"].as_array().unwrap().last().unwrap();
+        assert_eq!(last["jobs"].as_array().unwrap().len() as i64, want[want.len() - 1]);
+        seen.extend(want);
+        cursor = page["next_cursor"].as_i64();
+    }
+    assert_eq!((seen, cursor), (vec![1, 2, 3, 4, 5], None));
+    let (_, whole) = send(&st, "GET", "/api/v1/experiments", None, None).await;
+    assert_eq!(whole["experiments"].as_array().unwrap().len(), 5);
+    let (_, tail) = send(&st, "GET", "/api/v1/experiments?cursor=3", None, None).await;
+    assert_eq!(ids(&tail), [4, 5]);
+    for (query, status, want) in [
+        ("limit=0", StatusCode::UNPROCESSABLE_ENTITY, "[1, 1000]"),
+        ("limit=1001", StatusCode::UNPROCESSABLE_ENTITY, "invalid limit 1001"),
+        ("cursor=-1", StatusCode::UNPROCESSABLE_ENTITY, "invalid cursor -1"),
+        ("limit=ten", StatusCode::BAD_REQUEST, "limit"),
+    ] {
+        let (s, v) = send(&st, "GET", &format!("/api/v1/experiments?{query}"), None, None).await;
+        assert_eq!(s, status, "{query}: {v}");
+        assert!(v["error"].as_str().unwrap().contains(want), "{query}: {v}");
+    }
+}
+
+#[tokio::test]
 async fn the_table_has_every_env_and_column_with_baselines_computed_by_the_server() {
     let (_d, st) = state().await;
     // One finished PPO run on TGV.
