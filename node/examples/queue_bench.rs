@@ -14,6 +14,7 @@ use rlflow_proto as pb;
 use rlflow_server::ServerConfig;
 
 const WORKERS: usize = 8;
+const TOKEN: &str = "queue-bench-token-0123";
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
@@ -22,7 +23,7 @@ async fn main() -> anyhow::Result<()> {
     let points_per_worker: u64 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(50_000);
     let dir = tempfile::tempdir()?;
     let mut cfg = ServerConfig::new("127.0.0.1:0".parse()?, dir.path().to_path_buf());
-    cfg.token = Some("queue-bench-token-0123".into());
+    cfg.token = Some(TOKEN.into());
     let server = rlflow_server::start(cfg).await?;
     let url = server.url();
     let defaults = TrainOptions { curve_every: 1, checkpoint_every: 1000, eval_episodes: 1, compare_rules: false };
@@ -39,7 +40,7 @@ async fn main() -> anyhow::Result<()> {
         server.queue.submit(&submit(n)).await?;
         left -= n;
     }
-    let clients: Vec<_> = (0..WORKERS).map(|_| rlflow_worker::client(&url, "bench").unwrap()).collect();
+    let clients: Vec<_> = (0..WORKERS).map(|_| rlflow_worker::client(&url, TOKEN).unwrap()).collect();
     let t = Instant::now();
     let tasks: Vec<_> = clients
         .iter()
