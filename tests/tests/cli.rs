@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use rlflow_e2e::{cli, spawn_server};
 use serde_json::Value;
 
-const TOKEN: &str = "cli-test-token";
+const TOKEN: &str = "cli-test-token-0123";
 
 /// A command that sees `home` as its user's home: the platform's per-user
 /// data directory is then `home/share/rlflow`, and no `RLFLOW_DATA_DIR`.
