@@ -48,6 +48,8 @@ enum Command {
     Watch(service::WatchArgs),
     /// Cancel an experiment's unfinished jobs.
     Cancel(service::CancelArgs),
+    /// Requeue a failed or cancelled job from its last checkpoint.
+    Retry(service::RetryArgs),
     /// Table 3 from a server: markdown, csv, latex or JSON.
     Table(service::TableArgs),
     /// The whole Table-3 grid of a protocol, on an embedded server with
@@ -63,19 +65,9 @@ fn main() {
     let (cli, server_given) = match parsed {
         Ok(parsed) => parsed,
         Err(e) => {
-            use clap::error::ErrorKind;
-            if matches!(
-                e.kind(),
-                ErrorKind::DisplayHelp
-                    | ErrorKind::DisplayVersion
-                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
-            ) {
-                e.exit();
-            }
-            // One line: clap's first line names the bad value and what is allowed.
-            let text = e.render().to_string();
-            eprintln!("{}", text.lines().next().unwrap_or("error: bad arguments"));
-            std::process::exit(2);
+            // clap's whole message: the bad value or the missing argument by
+            // name, what is allowed, the usage line (exit status 2).
+            e.exit();
         }
     };
     let conn = service::Conn { server: cli.server.clone(), token: cli.token.clone(), server_given };
@@ -89,6 +81,7 @@ fn main() {
         Command::Status(a) => service::status(a, &conn),
         Command::Watch(a) => service::watch(a, &conn),
         Command::Cancel(a) => service::cancel(a, &conn),
+        Command::Retry(a) => service::retry(a, &conn),
         Command::Table(a) => service::table(a, &conn),
         Command::Reproduce(a) => service::reproduce(a, &conn),
     };

@@ -42,6 +42,10 @@ pub enum Error {
     Cancelled(i64),
     #[error("{0} not found")]
     NotFound(String),
+    /// A write that no run can make (a curve point outside the budget, or
+    /// going back): refused, with what is allowed.
+    #[error("{0}")]
+    Invalid(String),
     /// A stored row that does not read back (a damaged or foreign database).
     #[error("corrupt row: {0}")]
     Corrupt(String),
@@ -131,13 +135,42 @@ pub struct Queue {
     available: Arc<Notify>,
     /// The last committed change; subscribers see the latest one only.
     changes: Arc<watch::Sender<Change>>,
+    /// Bumped by every cancellation: held heartbeats wake on it.
+    cancels: Arc<watch::Sender<u64>>,
+    /// No lease is reaped before this (ms since the epoch): one TTL after the
+    /// queue opened, so that workers whose leases expired while the server
+    /// was down can come back and renew them. A server outage is not a
+    /// worker's failure and costs no attempt.
+    grace_until: i64,
 }
 
 impl Queue {
     pub fn new(db: Db, lease_ttl: Duration, max_attempts: u32) -> Self {
         assert!(max_attempts >= 1, "max_attempts must be ≥ 1");
         let (changes, _) = watch::channel(Change { seq: 0, kind: ChangeKind::Start });
-        Self { db, lease_ttl, max_attempts, available: Arc::new(Notify::new()), changes: Arc::new(changes) }
+        Self {
+            db,
+            lease_ttl,
+            max_attempts,
+            available: Arc::new(Notify::new()),
+            changes: Arc::new(changes),
+            cancels: Arc::new(watch::channel(0).0),
+            grace_until: now_ms() + lease_ttl.as_millis() as i64,
+        }
+    }
+
+    /// Follow cancellations (a counter; the receiver starts at the current value).
+    pub fn subscribe_cancels(&self) -> watch::Receiver<u64> {
+        self.cancels.subscribe()
+    }
+
+    /// Whether the job of `lease` was cancelled while this lease held it.
+    pub async fn is_cancelled(&self, lease: Lease) -> Result<bool> {
+        let state: Option<(String, i64)> = sqlx::query_as("SELECT state, lease_token FROM jobs WHERE id = ?")
+            .bind(lease.job_id)
+            .fetch_optional(self.r())
+            .await?;
+        Ok(matches!(state, Some((s, token)) if s == "cancelled" && token == lease.lease_token))
     }
 
     /// Follow the queue's changes (the receiver starts at the current one).
@@ -222,7 +255,14 @@ impl Queue {
 
     /// Put running jobs whose lease expired before `now` back in the queue,
     /// or fail them once they used all their attempts. Returns how many.
+    ///
+    /// Nothing is reaped within one TTL of the queue's opening: every lease
+    /// granted since then is younger than that anyway, and a lease that
+    /// expired while the server was down gets that long to be renewed.
     pub async fn requeue_expired(&self, now: i64) -> Result<u64> {
+        if now < self.grace_until {
+            return Ok(0);
+        }
         let n = sqlx::query(
             "UPDATE jobs
              SET state = CASE WHEN attempts >= max_attempts THEN 'failed' ELSE 'queued' END,
@@ -267,7 +307,10 @@ impl Queue {
         let row = sqlx::query(
             "UPDATE jobs
              SET state = 'running', attempts = attempts + 1, lease_token = lease_token + 1,
-                 lease_expires_at = ?, worker_id = ?, started_at = COALESCE(started_at, ?)
+                 lease_expires_at = ?, worker_id = ?, started_at = COALESCE(started_at, ?),
+                 -- The new attempt starts from the checkpoint: its progress, not
+                 -- the furthest any earlier attempt got.
+                 episodes_done = COALESCE((SELECT c.episodes_done FROM checkpoints c WHERE c.job_id = jobs.id), 0)
              WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1)
              RETURNING id, experiment_id, seed, attempts, lease_token",
         )
@@ -373,12 +416,55 @@ impl Queue {
     }
 
     /// Store curve points (idempotent per episode). Returns how many were new.
+    ///
+    /// A job's curve only goes forward within its budget: a point must lie in
+    /// `[1, budget]` and come after every point already stored, unless it is
+    /// one of them sent again (a worker resending what was not confirmed, or
+    /// a resumed attempt replaying what the last one had stored), which is
+    /// accepted and changes nothing. Anything else refuses the whole batch.
     pub async fn record_points(&self, lease: Lease, points: &[CurvePoint]) -> Result<u64> {
         let mut tx = self.w().begin().await?;
         self.check_lease(&mut tx, lease).await?;
+        let (budget, stored_last): (i64, Option<i64>) = sqlx::query_as(
+            "SELECT e.episodes_total, (SELECT MAX(episode) FROM curve_points WHERE job_id = j.id)
+             FROM jobs j JOIN experiments e ON e.id = j.experiment_id WHERE j.id = ?",
+        )
+        .bind(lease.job_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        let budget = budget as u64;
+        let mut newest = stored_last.unwrap_or(0) as u64;
         let mut new = 0;
         let mut last = 0;
         for p in points {
+            if !(1..=budget).contains(&p.episode) {
+                return Err(Error::Invalid(format!(
+                    "curve point at episode {} of job {} is outside its budget (expected an episode in [1, {budget}])",
+                    p.episode, lease.job_id
+                )));
+            }
+            if !p.score.is_finite() {
+                return Err(Error::Invalid(format!(
+                    "curve point at episode {} of job {} has score {} (expected a finite number)",
+                    p.episode, lease.job_id, p.score
+                )));
+            }
+            if p.episode <= newest {
+                let stored: Option<i64> =
+                    sqlx::query_scalar("SELECT 1 FROM curve_points WHERE job_id = ? AND episode = ?")
+                        .bind(lease.job_id)
+                        .bind(p.episode as i64)
+                        .fetch_optional(&mut *tx)
+                        .await?;
+                if stored.is_none() {
+                    return Err(Error::Invalid(format!(
+                        "curve point at episode {} of job {} comes after episode {newest} (a curve's episodes increase)",
+                        p.episode, lease.job_id
+                    )));
+                }
+                continue;
+            }
+            newest = p.episode;
             new += sqlx::query(
                 "INSERT INTO curve_points (job_id, episode, score) VALUES (?, ?, ?)
                  ON CONFLICT (job_id, episode) DO NOTHING",
@@ -503,7 +589,7 @@ impl Queue {
     }
 
     /// Cancel every unfinished job of an experiment. Running ones learn it at
-    /// their next heartbeat or write.
+    /// once from a held heartbeat, else at their next heartbeat or write.
     pub async fn cancel_experiment(&self, experiment_id: i64) -> Result<u64> {
         let exists: Option<i64> = sqlx::query_scalar("SELECT id FROM experiments WHERE id = ?")
             .bind(experiment_id)
@@ -523,63 +609,127 @@ impl Queue {
         .rows_affected();
         if n > 0 {
             self.changed(ChangeKind::Cancelled);
+            self.cancels.send_modify(|c| *c += 1);
         }
         Ok(n)
     }
 
+    /// Put a failed or cancelled job back in the queue with its attempts
+    /// reset; it resumes from its last checkpoint. Returns its experiment.
+    pub async fn retry_job(&self, job_id: i64) -> Result<i64> {
+        let mut tx = self.w().begin().await?;
+        let row: Option<(i64, String)> = sqlx::query_as("SELECT experiment_id, state FROM jobs WHERE id = ?")
+            .bind(job_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let (experiment_id, state) = row.ok_or_else(|| Error::NotFound(format!("job {job_id}")))?;
+        if state != "failed" && state != "cancelled" {
+            return Err(Error::Invalid(format!(
+                "job {job_id} is {state}; only a failed or cancelled job can be retried"
+            )));
+        }
+        sqlx::query(
+            "UPDATE jobs SET state = 'queued', attempts = 0, error = NULL, finished_at = NULL, worker_id = NULL,
+                             lease_expires_at = NULL
+             WHERE id = ?",
+        )
+        .bind(job_id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        self.available.notify_waiters();
+        self.changed(ChangeKind::Job);
+        Ok(experiment_id)
+    }
+
     // ---- reads -------------------------------------------------------------
 
-    async fn jobs_of(&self, experiment_id: i64, episodes_total: u64) -> Result<Vec<JobView>> {
+    /// The jobs of experiments whose ids lie in `[first, last]`, seed order
+    /// within each, in one query; `budgets` caps each one's `episodes_done`.
+    async fn jobs_between(
+        &self,
+        first: i64,
+        last: i64,
+        budgets: &std::collections::HashMap<i64, u64>,
+    ) -> Result<std::collections::HashMap<i64, Vec<JobView>>> {
         let rows = sqlx::query(
             "SELECT j.id, j.experiment_id, j.seed, j.state, j.episodes_done, j.attempts, j.max_attempts, j.error,
                     r.eval_mean, r.eval_ci95, r.best_episode, j.worker_id
              FROM jobs j LEFT JOIN results r ON r.job_id = j.id
-             WHERE j.experiment_id = ? ORDER BY j.seed",
+             WHERE j.experiment_id BETWEEN ? AND ? ORDER BY j.experiment_id, j.seed",
         )
-        .bind(experiment_id)
+        .bind(first)
+        .bind(last)
         .fetch_all(self.r())
         .await?;
+        let mut out: std::collections::HashMap<i64, Vec<JobView>> = Default::default();
+        for j in &rows {
+            let id: i64 = j.get("id");
+            let experiment_id: i64 = j.get("experiment_id");
+            let Some(&episodes_total) = budgets.get(&experiment_id) else { continue };
+            out.entry(experiment_id).or_default().push(JobView {
+                id,
+                experiment_id,
+                seed: j.get::<i64, _>("seed") as u64,
+                state: job_state(id, j.get("state"))?,
+                episodes_done: (j.get::<i64, _>("episodes_done") as u64).min(episodes_total),
+                episodes_total,
+                attempts: j.get::<i64, _>("attempts") as u32,
+                max_attempts: j.get::<i64, _>("max_attempts") as u32,
+                error: j.get("error"),
+                eval_mean: j.get("eval_mean"),
+                eval_ci95: j.get("eval_ci95"),
+                best_episode: j.get::<Option<i64>, _>("best_episode").map(|n| n as u64),
+                worker: j.get("worker_id"),
+            });
+        }
+        Ok(out)
+    }
+
+    async fn jobs_of(&self, experiment_id: i64, episodes_total: u64) -> Result<Vec<JobView>> {
+        let budgets = [(experiment_id, episodes_total)].into_iter().collect();
+        Ok(self.jobs_between(experiment_id, experiment_id, &budgets).await?.remove(&experiment_id).unwrap_or_default())
+    }
+
+    /// Experiments from their rows and their jobs (already fetched).
+    fn views(
+        rows: &[sqlx::sqlite::SqliteRow],
+        subs: Vec<Submission>,
+        mut jobs: std::collections::HashMap<i64, Vec<JobView>>,
+    ) -> Vec<ExperimentView> {
         rows.iter()
-            .map(|j| {
-                let id: i64 = j.get("id");
-                Ok(JobView {
-                    id,
-                    experiment_id: j.get("experiment_id"),
-                    seed: j.get::<i64, _>("seed") as u64,
-                    state: job_state(id, j.get("state"))?,
-                    episodes_done: (j.get::<i64, _>("episodes_done") as u64).min(episodes_total),
-                    episodes_total,
-                    attempts: j.get::<i64, _>("attempts") as u32,
-                    max_attempts: j.get::<i64, _>("max_attempts") as u32,
-                    error: j.get("error"),
-                    eval_mean: j.get("eval_mean"),
-                    eval_ci95: j.get("eval_ci95"),
-                    best_episode: j.get::<Option<i64>, _>("best_episode").map(|n| n as u64),
-                    worker: j.get("worker_id"),
-                })
+            .zip(subs)
+            .map(|(e, sub)| {
+                let id: i64 = e.get("id");
+                let jobs = jobs.remove(&id).unwrap_or_default();
+                let busy = jobs.iter().any(|j| !j.state.is_finished());
+                ExperimentView {
+                    experiment_id: id,
+                    algo: sub.spec.algo,
+                    env: sub.spec.env,
+                    seeds: sub.spec.seeds,
+                    episodes: sub.budget,
+                    overrides: sub.spec.overrides,
+                    variant: sub.spec.variant,
+                    best: sub.best,
+                    options: sub.spec.options,
+                    state: if busy { ExperimentState::Running } else { ExperimentState::Done },
+                    created_at: e.get("created_at"),
+                    jobs,
+                }
             })
             .collect()
     }
 
-    async fn experiment_of(&self, e: &sqlx::sqlite::SqliteRow) -> Result<ExperimentView> {
-        let id: i64 = e.get("id");
-        let sub = stored_spec(id, e.get("spec"))?;
-        let jobs = self.jobs_of(id, sub.budget).await?;
-        let busy = jobs.iter().any(|j| !j.state.is_finished());
-        Ok(ExperimentView {
-            experiment_id: id,
-            algo: sub.spec.algo,
-            env: sub.spec.env,
-            seeds: sub.spec.seeds,
-            episodes: sub.budget,
-            overrides: sub.spec.overrides,
-            variant: sub.spec.variant,
-            best: sub.best,
-            options: sub.spec.options,
-            state: if busy { ExperimentState::Running } else { ExperimentState::Done },
-            created_at: e.get("created_at"),
-            jobs,
-        })
+    /// Experiments of `rows` (ascending ids) with their jobs: one more query.
+    async fn experiments_of(&self, rows: &[sqlx::sqlite::SqliteRow]) -> Result<Vec<ExperimentView>> {
+        let (Some(first), Some(last)) = (rows.first(), rows.last()) else {
+            return Ok(Vec::new());
+        };
+        let subs = rows.iter().map(|e| stored_spec(e.get("id"), e.get("spec"))).collect::<Result<Vec<_>>>()?;
+        let budgets = rows.iter().zip(&subs).map(|(e, s)| (e.get::<i64, _>("id"), s.budget)).collect();
+        let jobs = self.jobs_between(first.get("id"), last.get("id"), &budgets).await?;
+        Ok(Self::views(rows, subs, jobs))
     }
 
     pub async fn experiment(&self, experiment_id: i64) -> Result<ExperimentView> {
@@ -588,16 +738,28 @@ impl Queue {
             .fetch_optional(self.r())
             .await?
             .ok_or_else(|| Error::NotFound(format!("experiment {experiment_id}")))?;
-        self.experiment_of(&e).await
+        Ok(self.experiments_of(std::slice::from_ref(&e)).await?.remove(0))
     }
 
+    /// Every experiment, oldest first: two queries whatever their number.
     pub async fn experiments(&self) -> Result<Vec<ExperimentView>> {
         let rows = sqlx::query("SELECT id, spec, created_at FROM experiments ORDER BY id").fetch_all(self.r()).await?;
-        let mut out = Vec::with_capacity(rows.len());
-        for e in &rows {
-            out.push(self.experiment_of(e).await?);
-        }
-        Ok(out)
+        self.experiments_of(&rows).await
+    }
+
+    /// Up to `limit` experiments with ids above `after`, oldest first, and
+    /// the cursor of the next page (`None` on the last): two queries.
+    pub async fn experiments_page(&self, after: i64, limit: u32) -> Result<(Vec<ExperimentView>, Option<i64>)> {
+        let mut rows = sqlx::query("SELECT id, spec, created_at FROM experiments WHERE id > ? ORDER BY id LIMIT ?")
+            .bind(after)
+            .bind(limit as i64 + 1)
+            .fetch_all(self.r())
+            .await?;
+        let more = rows.len() > limit as usize;
+        rows.truncate(limit as usize);
+        let page = self.experiments_of(&rows).await?;
+        let next = if more { page.last().map(|e| e.experiment_id) } else { None };
+        Ok((page, next))
     }
 
     pub async fn job(&self, job_id: i64) -> Result<JobView> {
