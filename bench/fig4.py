@@ -74,7 +74,8 @@ def main():
     for i, env in enumerate(ENVS):
         for j, algo in enumerate(ALGOS):
             episodes, runs = chosen.get((env, algo), (0, []))
-            title = f"{algo.upper()} {env}: {len(runs)} seeds × {episodes:,} episodes" if runs else f"{algo.upper()} {env}"
+            variant = f" ({runs[0]['variant']})" if runs and runs[0].get("variant", "paper") != "paper" else ""
+            title = f"{algo.upper()} {env}{variant}: {len(runs)} seeds × {episodes:,} episodes" if runs else f"{algo.upper()} {env}"
             svg += panel(j * W, i * H, runs, title)
     svg.append("</svg>")
     open(args.out, "w").write("\n".join(svg) + "\n")
