@@ -435,7 +435,7 @@ impl Queue {
         let budget = budget as u64;
         let mut newest = stored_last.unwrap_or(0) as u64;
         let mut new = 0;
-        let mut last = 0;
+        let mut fresh = Vec::with_capacity(points.len());
         for p in points {
             if !(1..=budget).contains(&p.episode) {
                 return Err(Error::Invalid(format!(
@@ -465,18 +465,18 @@ impl Queue {
                 continue;
             }
             newest = p.episode;
-            new += sqlx::query(
-                "INSERT INTO curve_points (job_id, episode, score) VALUES (?, ?, ?)
-                 ON CONFLICT (job_id, episode) DO NOTHING",
-            )
-            .bind(lease.job_id)
-            .bind(p.episode as i64)
-            .bind(finite(p.score))
-            .execute(&mut *tx)
-            .await?
-            .rows_affected();
-            last = last.max(p.episode);
+            fresh.push(p);
         }
+        // One multi-row INSERT per chunk rather than one statement per point.
+        for chunk in fresh.chunks(INSERT_CHUNK) {
+            let mut q = sqlx::QueryBuilder::<sqlx::Sqlite>::new("INSERT INTO curve_points (job_id, episode, score) ");
+            q.push_values(chunk, |mut row, p| {
+                row.push_bind(lease.job_id).push_bind(p.episode as i64).push_bind(finite(p.score));
+            });
+            q.push(" ON CONFLICT (job_id, episode) DO NOTHING");
+            new += q.build().execute(&mut *tx).await?.rows_affected();
+        }
+        let last = fresh.last().map_or(0, |p| p.episode);
         sqlx::query("UPDATE jobs SET episodes_done = MAX(episodes_done, ?) WHERE id = ?")
             .bind(last as i64)
             .bind(lease.job_id)
@@ -894,6 +894,10 @@ impl Queue {
         Ok(())
     }
 }
+
+/// Curve points per INSERT statement (3 bound values each, well under
+/// SQLite's 32766 variables).
+const INSERT_CHUNK: usize = 512;
 
 /// SQLite stores NaN as NULL: say so explicitly.
 fn finite(x: f64) -> Option<f64> {
