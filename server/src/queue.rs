@@ -260,10 +260,20 @@ impl Queue {
     /// granted since then is younger than that anyway, and a lease that
     /// expired while the server was down gets that long to be renewed.
     pub async fn requeue_expired(&self, now: i64) -> Result<u64> {
+        let mut conn = self.w().acquire().await?;
+        let n = self.requeue_expired_in(&mut conn, now).await?;
+        self.announce_requeued(n);
+        Ok(n)
+    }
+
+    /// [`Self::requeue_expired`] on `conn` (inside a caller's transaction);
+    /// the caller announces the result with [`Self::announce_requeued`]
+    /// once it is committed.
+    async fn requeue_expired_in(&self, conn: &mut sqlx::SqliteConnection, now: i64) -> Result<u64> {
         if now < self.grace_until {
             return Ok(0);
         }
-        let n = sqlx::query(
+        Ok(sqlx::query(
             "UPDATE jobs
              SET state = CASE WHEN attempts >= max_attempts THEN 'failed' ELSE 'queued' END,
                  error = CASE WHEN attempts >= max_attempts
@@ -275,15 +285,17 @@ impl Queue {
         )
         .bind(now)
         .bind(now)
-        .execute(self.w())
+        .execute(conn)
         .await?
-        .rows_affected();
+        .rows_affected())
+    }
+
+    fn announce_requeued(&self, n: u64) {
         if n > 0 {
             tracing::warn!(jobs = n, "leases expired");
             self.available.notify_waiters();
             self.changed(ChangeKind::Job);
         }
-        Ok(n)
     }
 
     /// Claim the oldest queued job for `worker_id`.
@@ -301,9 +313,10 @@ impl Queue {
 
     async fn lease_one(&self, worker_id: &str) -> Result<Option<LeasedJob>> {
         let now = now_ms();
-        self.requeue_expired(now).await?;
         let expires = now + self.lease_ttl.as_millis() as i64;
         let mut tx = self.w().begin().await?;
+        // Expired leases first, in the same transaction (one commit per lease).
+        let requeued = self.requeue_expired_in(&mut tx, now).await?;
         let row = sqlx::query(
             "UPDATE jobs
              SET state = 'running', attempts = attempts + 1, lease_token = lease_token + 1,
@@ -320,6 +333,8 @@ impl Queue {
         .fetch_optional(&mut *tx)
         .await?;
         let Some(row) = row else {
+            tx.commit().await?;
+            self.announce_requeued(requeued);
             return Ok(None);
         };
         let job_id: i64 = row.get("id");
@@ -342,6 +357,7 @@ impl Queue {
                 .execute(&mut *tx)
                 .await?;
                 tx.commit().await?;
+                self.announce_requeued(requeued);
                 self.changed(ChangeKind::Job);
                 return Err(e);
             }
@@ -352,6 +368,7 @@ impl Queue {
             .await?
             .map(|c| (c.get::<i64, _>("episodes_done") as u64, c.get::<Vec<u8>, _>("bytes")));
         tx.commit().await?;
+        self.announce_requeued(requeued);
         self.changed(ChangeKind::Job);
         Ok(Some(LeasedJob {
             lease: Lease { job_id, lease_token: row.get("lease_token") },
