@@ -303,3 +303,36 @@ async fn a_stored_spec_that_does_not_read_back_is_an_error() {
     assert_eq!(j.state, JobState::Failed);
     assert!(j.error.unwrap().contains("does not read back"));
 }
+
+#[tokio::test]
+async fn a_lease_that_expired_while_the_server_was_down_gets_one_ttl_to_come_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("q.sqlite");
+    let (lease, other) = {
+        let q = Queue::new(Db::open(&path).await.unwrap(), Duration::from_secs(60), 1);
+        q.submit(&experiment(2)).await.unwrap();
+        let a = q.lease("a").await.unwrap().unwrap().lease;
+        let b = q.lease("b").await.unwrap().unwrap().lease;
+        // Both leases ran out while the server was away.
+        sqlx::query("UPDATE jobs SET lease_expires_at = 1").execute(q.w()).await.unwrap();
+        (a, b)
+    };
+    let q = Queue::new(Db::open(&path).await.unwrap(), Duration::from_secs(60), 1);
+    // Within the first TTL nothing is reaped, by the reaper or by a lease.
+    assert_eq!(q.requeue_expired(now_ms()).await.unwrap(), 0);
+    assert!(q.lease("c").await.unwrap().is_none());
+    // A worker that comes back renews its lease; the attempt is not spent.
+    tokio::time::sleep(Duration::from_millis(5)).await;
+    assert_eq!(q.heartbeat(lease, 10).await.unwrap(), Heartbeat::Alive);
+    // Once the grace is over, the lease nobody renewed is reaped: its one attempt is gone.
+    assert_eq!(q.requeue_expired(q.grace_until).await.unwrap(), 1);
+    let failed = q.job(other.job_id).await.unwrap();
+    assert_eq!(failed.state, JobState::Failed);
+    assert_eq!(q.job(lease.job_id).await.unwrap().state, JobState::Running);
+    // And a failed job can be retried, attempts reset.
+    q.retry_job(other.job_id).await.unwrap();
+    let again = q.job(other.job_id).await.unwrap();
+    assert_eq!((again.state, again.attempts), (JobState::Queued, 0));
+    let e = q.retry_job(lease.job_id).await.unwrap_err().to_string();
+    assert!(e.contains("running") && e.contains("failed or cancelled"), "{e}");
+}
