@@ -91,7 +91,7 @@ async fn run(dir: &Path, chaos: Option<u64>) -> Vec<(Vec<(u64, Value)>, Value, V
         let mut events = 0;
         while t0.elapsed() < CHAOS_FOR && done(http.clone(), url.clone()).await.is_none() {
             tokio::time::sleep(rng.millis(300, 1500)).await;
-            if rng.next() % 3 == 0 {
+            if rng.next().is_multiple_of(3) {
                 server.kill9();
                 let down = rng.millis(200, 3000);
                 eprintln!("chaos {events}: kill -9 the server for {down:?}");
