@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 /// The columns of Table 3, in order: the learners, then the baselines.
-pub const COLUMNS: [&str; 6] = ["ppo", "a2c", "ql", "surf", "surf-discrete", "naive"];
+pub const COLUMNS: [&str; 7] = ["ppo", "a2c", "ql", "gsurf", "surf", "surf-discrete", "naive"];
 
 /// One cell. A learned cell without results has `mean: null` and `seeds: 0`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, ToSchema)]
@@ -64,6 +64,10 @@ pub struct Row {
     pub ppo: Cell,
     pub a2c: Cell,
     pub ql: Cell,
+    /// The generalised surfer (surfing with a learnt τ*(G); not in the
+    /// paper's table). Absent from older servers' tables: empty then.
+    #[serde(default)]
+    pub gsurf: Cell,
     pub surf: Cell,
     #[serde(rename = "surf-discrete")]
     pub surf_discrete: Cell,
@@ -77,6 +81,7 @@ impl Row {
             "ppo" => &self.ppo,
             "a2c" => &self.a2c,
             "ql" => &self.ql,
+            "gsurf" => &self.gsurf,
             "surf" => &self.surf,
             "surf-discrete" => &self.surf_discrete,
             "naive" => &self.naive,

@@ -3,9 +3,9 @@
 use std::time::Instant;
 
 use anyhow::Result;
-use rlflow_core::env::{EnvName, Split};
-use rlflow_core::eval::{evaluate, EvalConfig};
-use rlflow_core::policy::{baseline, BaselineName, Surfing};
+use rlflow_core::env::{EnvName, Environment, Split};
+use rlflow_core::eval::{evaluate, mean_angle, EvalConfig};
+use rlflow_core::policy::{baseline, BaselineName, Policy, Surfing};
 use rlflow_core::spec::DEFAULT_EVAL_EPISODES;
 use serde_json::json;
 
@@ -25,11 +25,37 @@ pub struct EvalArgs {
     pub episodes: usize,
     #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     pub seed: u64,
+    /// Also the mean angle between this policy's direction and another's
+    /// (naive, surf, surf-discrete or model:PATH) over the states this one visits.
+    #[arg(long, value_name = "POLICY")]
+    pub angle_to: Option<String>,
     #[command(flatten)]
     pub env_args: EnvArgs,
     /// Print one JSON document instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The `--angle-to` measurement, as JSON fields and a line of text (none without the flag).
+pub fn angle_report(a: &EvalArgs, env: &Environment, policy: &dyn Policy) -> Result<(serde_json::Value, String)> {
+    let Some(spec) = &a.angle_to else { return Ok((json!({}), String::new())) };
+    let other = crate::plot::policies::parse(spec, &env.config, a.tau)?;
+    let r = mean_angle(
+        env,
+        policy,
+        other.policy.as_ref(),
+        &EvalConfig { episodes: a.episodes, seed: a.seed, ..EvalConfig::default() },
+    );
+    let doc = json!({ "angle_to": spec, "mean_angle_deg": r.mean, "mean_angle_ci95": r.ci95 });
+    Ok((doc, format!("\n  mean angle to {spec}: {:.2}° ± {:.2}° over the states visited", r.mean, r.ci95)))
+}
+
+/// `doc` with the fields of `extra` added.
+pub fn merged(mut doc: serde_json::Value, extra: serde_json::Value) -> serde_json::Value {
+    if let (Some(d), serde_json::Value::Object(e)) = (doc.as_object_mut(), extra) {
+        d.extend(e);
+    }
+    doc
 }
 
 pub fn eval(a: EvalArgs) -> Result<()> {
@@ -47,6 +73,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let r =
         evaluate(&env, policy.as_ref(), &EvalConfig { episodes: a.episodes, seed: a.seed, ..EvalConfig::default() });
     let wall_s = started.elapsed().as_secs_f64();
+    let (angle_doc, angle_text) = angle_report(&a, &env, policy.as_ref())?;
     let tau_field = if name == BaselineName::Naive { None } else { Some(tau) };
     if a.json {
         let doc = json!({
@@ -55,11 +82,11 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             "split": env.config.split.to_string(), "decision_interval": env.config.decision_interval,
             "wall_s": wall_s,
         });
-        println!("{doc}");
+        println!("{}", merged(doc, angle_doc));
     } else {
         let tau_text = tau_field.map(|t| format!(" τ={t}")).unwrap_or_default();
         println!(
-            "{name} {}{tau_text}: Z/(vT) = {:.3} ± {:.3}  ({} episodes, seed {}, {:.2} s)",
+            "{name} {}{tau_text}: Z/(vT) = {:.3} ± {:.3}  ({} episodes, seed {}, {:.2} s){angle_text}",
             a.env, r.mean, r.ci95, r.episodes, a.seed, wall_s
         );
     }

@@ -14,7 +14,7 @@ use crate::envs;
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
-    /// ql, a2c or ppo.
+    /// ql, a2c, ppo or gsurf (surfing with a learnt τ*(G)).
     #[arg(value_parser = algo_name)]
     pub algo: Algo,
     /// TGV, ABC or TURB.
@@ -176,6 +176,7 @@ pub fn eval_model(path: &str, a: &crate::eval_cmd::EvalArgs) -> Result<()> {
     let r =
         evaluate(&env, policy.as_ref(), &EvalConfig { episodes: a.episodes, seed: a.seed, ..EvalConfig::default() });
     let wall_s = started.elapsed().as_secs_f64();
+    let (angle_doc, angle_text) = crate::eval_cmd::angle_report(a, &env, policy.as_ref())?;
     let label = format!("model:{path}");
     if a.json {
         let doc = json!({
@@ -184,10 +185,10 @@ pub fn eval_model(path: &str, a: &crate::eval_cmd::EvalArgs) -> Result<()> {
             "split": env.config.split.to_string(), "decision_interval": env.config.decision_interval,
             "wall_s": wall_s,
         });
-        println!("{doc}");
+        println!("{}", crate::eval_cmd::merged(doc, angle_doc));
     } else {
         println!(
-            "{label} ({}) {}: Z/(vT) = {:.3} ± {:.3}  ({} episodes, seed {}, {:.2} s)",
+            "{label} ({}) {}: Z/(vT) = {:.3} ± {:.3}  ({} episodes, seed {}, {:.2} s){angle_text}",
             model.algo, a.env, r.mean, r.ci95, r.episodes, a.seed, wall_s
         );
     }

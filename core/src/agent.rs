@@ -3,15 +3,18 @@
 //!
 //! An [`Agent`] is an actor network with the scaler of its inputs (A2C,
 //! PPO: the saved policy swims along the mean direction of its
-//! distribution) or a Q-table over tercile states (QL: the greedy axis
+//! distribution), a surfing-horizon network (the generalised surfer: the
+//! saved policy surfs with `τ*(G) = e^{μ(G)}`, `μ` the mean of its
+//! `log τ`), or a Q-table over tercile states (QL: the greedy axis
 //! action). It knows nothing of the algorithm that trained it or of the file
 //! it is saved in ([`crate::model`]), so learners depend on it and not the
 //! other way round.
 
 use crate::dist::Directions;
+use crate::env::Observable;
 use crate::nn::{Mlp, Workspace};
 use crate::normalise::{tercile_state, Normaliser};
-use crate::policy::Policy;
+use crate::policy::{generalised_surfing_direction, horizon, Policy};
 
 /// A trained agent, without its environment.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -19,6 +22,10 @@ use crate::policy::Policy;
 pub enum Agent {
     /// An actor network (A2C, PPO) and the scaler of its inputs.
     Actor { normaliser: Normaliser, actor: Mlp },
+    /// A network of the surfing log-horizon `log τ*` (one output) and the
+    /// scaler of its inputs (the generalised surfer); `observable` says how
+    /// the observation holds `G`.
+    Surfer { normaliser: Normaliser, actor: Mlp, observable: Observable },
     /// A Q-table over tercile states (QL).
     Table { cuts: Vec<[f64; 2]>, q: Vec<f64>, n_actions: usize },
 }
@@ -34,6 +41,20 @@ impl Agent {
                 if actor.n_in() != od || actor.n_out() != dim {
                     return Err(format!(
                         "actor maps {} inputs to {} outputs; the environment needs {od} to {dim}",
+                        actor.n_in(),
+                        actor.n_out()
+                    ));
+                }
+            }
+            Agent::Surfer { normaliser, actor, observable } => {
+                actor.validate()?;
+                normaliser.validate(od)?;
+                if !observable.fits(dim) || observable.len(dim) != od {
+                    return Err(format!("observable {observable} does not fit {od} observations in {dim}D"));
+                }
+                if actor.n_in() != od || actor.n_out() != 1 {
+                    return Err(format!(
+                        "surfing-horizon network maps {} inputs to {} outputs; the environment needs {od} to 1",
                         actor.n_in(),
                         actor.n_out()
                     ));
@@ -59,6 +80,12 @@ impl Agent {
                 normaliser: normaliser.clone(),
                 actor: actor.clone(),
                 dist: Directions::for_dim(dim),
+            }),
+            Agent::Surfer { normaliser, actor, observable } => Box::new(SurferPolicy {
+                normaliser: normaliser.clone(),
+                actor: actor.clone(),
+                observable: *observable,
+                dim,
             }),
             Agent::Table { cuts, q, n_actions } => {
                 Box::new(TablePolicy { cuts: cuts.clone(), q: q.clone(), n_actions: *n_actions, dim })
@@ -101,6 +128,48 @@ impl Policy for ActorPolicy {
         let eta = self.actor.forward(&x, n, &mut ws);
         for (e, d) in eta.chunks_exact(act_dim).zip(dirs.chunks_exact_mut(act_dim)) {
             self.dist.mean_direction(e, d);
+        }
+    }
+}
+
+/// The generalised surfer's deterministic policy: surfing with the horizon
+/// `τ*(G) = e^{μ(G)}` of its network.
+pub struct SurferPolicy {
+    pub normaliser: Normaliser,
+    pub actor: Mlp,
+    pub observable: Observable,
+    pub dim: usize,
+}
+
+impl SurferPolicy {
+    /// `log τ*` of every observation of `obs` (row-major) into `out`.
+    pub fn log_tau(&self, obs: &[f64], out: &mut [f64]) {
+        let od = self.actor.n_in();
+        assert_eq!(obs.len(), od * out.len(), "observations of the wrong dimension for this model");
+        let mut x = obs.to_vec();
+        self.normaliser.apply(&mut x);
+        out.copy_from_slice(self.actor.forward(&x, out.len(), &mut Workspace::default()));
+    }
+
+    /// The horizon `τ*` of one observation.
+    pub fn tau(&self, obs: &[f64]) -> f64 {
+        let mut a = [0.0];
+        self.log_tau(obs, &mut a);
+        horizon(a[0])
+    }
+}
+
+impl Policy for SurferPolicy {
+    fn act(&self, obs: &[f64], dir: &mut [f64]) {
+        self.act_batch(obs, obs.len(), dir, dir.len());
+    }
+
+    fn act_batch(&self, obs: &[f64], obs_dim: usize, dirs: &mut [f64], act_dim: usize) {
+        // Buffers per call, as for ActorPolicy: a Policy is shared between threads.
+        let mut a = vec![0.0; obs.len() / obs_dim];
+        self.log_tau(obs, &mut a);
+        for ((&a, o), d) in a.iter().zip(obs.chunks_exact(obs_dim)).zip(dirs.chunks_exact_mut(act_dim)) {
+            generalised_surfing_direction(a, o, self.observable, self.dim, d);
         }
     }
 }

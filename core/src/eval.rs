@@ -1,4 +1,6 @@
-//! The evaluator: a policy's score `Z/(vT)` over many episodes, with its 95% CI.
+//! The evaluator: a policy's score `Z/(vT)` over many episodes, with its 95%
+//! CI; and how far another policy's directions are from it on the states it
+//! visits ([`mean_angle`]).
 //!
 //! Episodes run in batches on every core (rayon). Episode `k` starts from
 //! its own random stream `(seed, k)` and agents never interact, so every
@@ -47,11 +49,45 @@ pub fn evaluate(env: &Environment, policy: &dyn Policy, cfg: &EvalConfig) -> Eva
         .par_iter()
         .flat_map_iter(|&first| {
             let n = cfg.batch.min(cfg.episodes - first);
-            run_batch(env, policy, cfg.seed, first, n)
+            run_batch(env, policy, cfg.seed, first, n, |_, _| {})
         })
         .collect();
     let MeanCi { mean, ci95, .. } = mean_ci(&scores);
     EvalResult { mean, ci95, episodes: cfg.episodes, scores }
+}
+
+/// The angle (degrees) between `other`'s direction and `policy`'s, averaged
+/// over every decision of the episodes that [`evaluate`] runs `policy` on
+/// (the states it visits): `scores` holds each episode's mean angle, and
+/// `mean ± ci95` is over episodes.
+pub fn mean_angle(env: &Environment, policy: &dyn Policy, other: &dyn Policy, cfg: &EvalConfig) -> EvalResult {
+    assert!(cfg.episodes > 0 && cfg.batch > 0, "mean_angle needs episodes > 0 and batch > 0");
+    let starts: Vec<usize> = (0..cfg.episodes).step_by(cfg.batch).collect();
+    let ad = env.config.dim();
+    let per_decision = 1.0 / env.config.decisions as f64;
+    let angles: Vec<f64> = starts
+        .par_iter()
+        .flat_map_iter(|&first| {
+            let n = cfg.batch.min(cfg.episodes - first);
+            let (mut sums, mut theirs) = (vec![0.0; n], vec![0.0; n * ad]);
+            run_batch(env, policy, cfg.seed, first, n, |obs, act| {
+                other.act_batch(obs, obs.len() / n, &mut theirs, ad);
+                for ((s, a), b) in sums.iter_mut().zip(act.chunks_exact(ad)).zip(theirs.chunks_exact(ad)) {
+                    *s += angle_deg(a, b) * per_decision;
+                }
+            });
+            sums
+        })
+        .collect();
+    let MeanCi { mean, ci95, .. } = mean_ci(&angles);
+    EvalResult { mean, ci95, episodes: cfg.episodes, scores: angles }
+}
+
+/// The angle between two non-zero vectors, in degrees.
+fn angle_deg(a: &[f64], b: &[f64]) -> f64 {
+    let dot: f64 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+    let (na, nb) = (crate::dist::norm(a), crate::dist::norm(b));
+    (dot / (na * nb)).clamp(-1.0, 1.0).acos().to_degrees()
 }
 
 /// Start agent `slot` of `venv` on episode `episode` of the evaluator's
@@ -63,8 +99,16 @@ pub fn start_episode(venv: &mut dyn VecEnvironment, slot: usize, seed: u64, epis
     venv.reset_slot(slot, &mut r);
 }
 
-/// Episodes `first .. first + n`, simulated together.
-fn run_batch(env: &Environment, policy: &dyn Policy, seed: u64, first: usize, n: usize) -> Vec<f64> {
+/// Episodes `first .. first + n`, simulated together; `each` sees every
+/// decision's observations and directions (row-major, one row per episode).
+fn run_batch(
+    env: &Environment,
+    policy: &dyn Policy,
+    seed: u64,
+    first: usize,
+    n: usize,
+    mut each: impl FnMut(&[f64], &[f64]),
+) -> Vec<f64> {
     let mut venv = env.vec_env(n, AutoReset::Off, seed);
     for i in 0..n {
         start_episode(venv.as_mut(), i, seed, (first + i) as u64);
@@ -76,6 +120,7 @@ fn run_batch(env: &Environment, policy: &dyn Policy, seed: u64, first: usize, n:
     for _ in 0..env.config.decisions {
         venv.observe(&mut obs);
         policy.act_batch(&obs, od, &mut act, ad);
+        each(&obs, &act);
         venv.step(&act, &mut out);
     }
     debug_assert!(out.dones.iter().all(|&d| d));
@@ -122,6 +167,30 @@ mod tests {
             venv.step(&act, &mut out);
         }
         assert_eq!(out.scores[0], r.scores[70]);
+    }
+
+    #[test]
+    fn the_angle_to_oneself_is_zero_and_naive_to_surfing_is_measured() {
+        let env = tgv();
+        let surf = Surfing::new(2.0, env.config.observable, 2).unwrap();
+        let cfg = EvalConfig { episodes: 40, seed: 3, batch: 16 };
+        let same = mean_angle(&env, &surf, &surf, &cfg);
+        assert!(same.mean.abs() < 1e-6 && same.scores.len() == 40, "{same:?}");
+        // Against naive: the mean of the angle of each surfing direction to ẑ,
+        // on the states surfing visits, recomputed here decision by decision.
+        let r = mean_angle(&env, &surf, &Naive, &EvalConfig { episodes: 1, ..cfg });
+        let mut venv = env.vec_env(1, AutoReset::Off, 0);
+        start_episode(venv.as_mut(), 0, 3, 0);
+        let (mut obs, mut act, mut out, mut sum) = (vec![0.0; 2], vec![0.0; 2], StepOutput::default(), 0.0);
+        for _ in 0..env.config.decisions {
+            venv.observe(&mut obs);
+            surf.act(&obs, &mut act);
+            sum += act[1].clamp(-1.0, 1.0).acos().to_degrees();
+            venv.step(&act, &mut out);
+        }
+        let want = sum / env.config.decisions as f64;
+        assert!((r.scores[0] - want).abs() < 1e-9 && want > 1.0, "{} vs {want}", r.scores[0]);
+        assert!((angle_deg(&[1.0, 0.0], &[0.0, -2.0]) - 90.0).abs() < 1e-12);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! ```text
 //! {
 //!   "format": "rlflow-model", "version": 1,
-//!   "algo": "ppo" | "a2c" | "ql",
+//!   "algo": "ppo" | "a2c" | "ql" | "gsurf",
 //!   "env": { EnvConfig: name, speed, dt, decision_interval, decisions, observable, split, start },
 //!   "seed": 0, "episode": 12345,            // training seed; episodes when the snapshot was taken
 //!   "agent": {
@@ -13,6 +13,9 @@
 //!     "normaliser": { "mean": [..], "std": [..] },   // per observation component
 //!     "actor": { "sizes": [obs_dim, 40, 40, dim], "params": [..] }
 //!   }
+//!   // or, for the generalised surfer:
+//!   "agent": { "kind": "surfer", "normaliser": {..}, "observable": "pair",
+//!              "actor": { "sizes": [obs_dim, 40, 40, 1], "params": [..] } }
 //!   // or, for Q-learning:
 //!   "agent": { "kind": "table", "cuts": [[lo, hi], ..], "q": [..], "n_actions": 4 | 6 }
 //! }
@@ -22,6 +25,9 @@
 //! layer the `out × in` row-major weights, then the biases); the actor maps a
 //! normalised observation to the natural parameter `η` of its direction
 //! distribution, and the saved policy swims along the mean direction `η/|η|`.
+//! The surfer's network maps it to `μ`, the mean of its `log τ`, and the
+//! saved policy surfs with `τ* = min(e^μ, 100)` and the `G` of the
+//! unnormalised observation (`observable` says how it holds `G`).
 //! `q` is the `3^obs_dim × n_actions` row-major Q-table; the state of an
 //! observation is its tercile bins as base-3 digits, component 0 first, and
 //! action `k` is `+e_{k/2}` for even `k`, `−e_{k/2}` for odd. Floats are
@@ -80,14 +86,26 @@ impl Model {
     fn validate(&self) -> Result<(), ModelError> {
         let bad = |s: String| ModelError::Invalid(s);
         self.env.validate().map_err(|e| bad(e.to_string()))?;
-        match (&self.agent, self.algo) {
-            (Agent::Actor { .. }, Algo::Ql) => {
-                return Err(bad("a Q-learning model holds a table, not an actor".into()));
+        let kind = match self.agent {
+            Agent::Actor { .. } => "an actor",
+            Agent::Surfer { .. } => "a surfing-horizon network",
+            Agent::Table { .. } => "a table",
+        };
+        let want = match self.algo {
+            Algo::Ql => "a table",
+            Algo::Gsurf => "a surfing-horizon network",
+            Algo::A2c | Algo::Ppo => "an actor",
+        };
+        if kind != want {
+            return Err(bad(format!("a {} model holds {want}, not {kind}", self.algo)));
+        }
+        if let Agent::Surfer { observable, .. } = self.agent {
+            if observable != self.env.observable {
+                return Err(bad(format!(
+                    "the surfer reads {observable}; the environment observes {}",
+                    self.env.observable
+                )));
             }
-            (Agent::Table { .. }, algo) if algo != Algo::Ql => {
-                return Err(bad(format!("a {algo} model holds an actor, not a table")));
-            }
-            _ => {}
         }
         self.agent.validate(self.env.obs_dim(), self.env.dim()).map_err(|e| bad(format!("{e} ({})", self.env.name)))
     }
@@ -140,6 +158,45 @@ mod tests {
                 assert!((batch[i * 3 + j] - eta[j] / n).abs() < 1e-14);
             }
         }
+    }
+
+    #[test]
+    fn a_surfer_model_round_trips_and_surfs_with_its_horizon() {
+        let mut r = rng::stream(2, 2);
+        let mut actor = Mlp::new(&[2, 40, 40, 1], LastLayerInit::Uniform(0.3), &mut r);
+        *actor.params.last_mut().unwrap() = 2.0f64.ln();
+        let normaliser = Normaliser { mean: vec![0.0, 0.1], std: vec![0.5, 0.4] };
+        let env = EnvConfig::preset(EnvName::Tgv);
+        let agent = Agent::Surfer { normaliser, actor, observable: env.observable };
+        let m = Model::new(Algo::Gsurf, env.clone(), 1, 10, agent);
+        let back = Model::from_bytes(&m.to_bytes()).unwrap();
+        assert_eq!(back, m);
+        let Agent::Surfer { normaliser, actor, observable } = &m.agent else { unreachable!() };
+        let p = crate::agent::SurferPolicy {
+            normaliser: normaliser.clone(),
+            actor: actor.clone(),
+            observable: *observable,
+            dim: 2,
+        };
+        let obs = [0.3, -0.4, -0.2, 0.1];
+        let mut batch = [0.0; 4];
+        back.policy().act_batch(&obs, 2, &mut batch, 2);
+        for i in 0..2 {
+            let o = &obs[i * 2..i * 2 + 2];
+            let tau = p.tau(o);
+            assert!(tau > 0.5 && tau < 8.0, "τ = {tau}");
+            let mut want = [0.0; 2];
+            crate::policy::surfing_direction(tau, &observable.matrix(o, 2), 2, &mut want);
+            assert!((batch[2 * i] - want[0]).abs() < 1e-12 && (batch[2 * i + 1] - want[1]).abs() < 1e-12);
+        }
+        // A surfer under another algorithm's name, or reading another observable, is refused.
+        let mut w = m.clone();
+        w.algo = Algo::Ppo;
+        let e = Model::from_bytes(&w.to_bytes()).unwrap_err().to_string();
+        assert!(e.contains("ppo model holds an actor, not a surfing-horizon network"), "{e}");
+        let mut o = m.clone();
+        o.env.observable = crate::env::Observable::Gradient;
+        assert!(Model::from_bytes(&o.to_bytes()).is_err());
     }
 
     #[test]

@@ -119,6 +119,19 @@ pub fn surfing_direction(tau: f64, g: &[f64], dim: usize, out: &mut [f64]) {
     }
 }
 
+/// The horizon `τ = e^{log_tau}` of the generalised surfer, capped at
+/// [`MAX_TAU`] (so every real `log_tau` is a valid horizon; `−∞` is naive).
+pub fn horizon(log_tau: f64) -> f64 {
+    log_tau.exp().min(MAX_TAU)
+}
+
+/// The generalised surfer's direction for an (unnormalised) observation:
+/// surfing with the horizon [`horizon`]`(log_tau)` and the `G` of `obs`.
+pub fn generalised_surfing_direction(log_tau: f64, obs: &[f64], observable: Observable, dim: usize, out: &mut [f64]) {
+    let g = observable.matrix(obs, dim);
+    surfing_direction(horizon(log_tau), &g, dim, out);
+}
+
 fn last_row<const D: usize>(e: &nalgebra::SMatrix<f64, D, D>, out: &mut [f64]) {
     for j in 0..D {
         out[j] = e[(D - 1, j)];

@@ -76,7 +76,7 @@ impl Protocol {
     pub fn grid(self) -> Vec<Cell> {
         let mut cells = Vec::new();
         for env in EnvName::ALL {
-            for algo in Algo::ALL {
+            for algo in Algo::PAPER {
                 cells.push(self.cell(algo, env, Variant::Paper));
             }
         }
@@ -151,6 +151,9 @@ pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
         (Some(Algo::Ppo), EnvName::Tgv) => 162_000.0,
         (Some(Algo::Ppo), EnvName::Abc) => 112_000.0,
         (Some(Algo::Ppo), EnvName::Turb) => 188_000.0,
+        (Some(Algo::Gsurf), EnvName::Tgv) => 162_000.0,
+        (Some(Algo::Gsurf), EnvName::Abc) => 112_000.0,
+        (Some(Algo::Gsurf), EnvName::Turb) => 188_000.0,
         (Some(Algo::A2c), EnvName::Tgv) => 34_000.0,
         (Some(Algo::A2c), EnvName::Abc) => 71_000.0,
         (Some(Algo::A2c), EnvName::Turb) => 50_000.0,

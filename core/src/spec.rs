@@ -319,6 +319,7 @@ fn check_work(algo: &AlgoConfig, env: &EnvConfig) -> Result<(), SpecError> {
         AlgoConfig::Ql(c) => c.n_envs,
         AlgoConfig::A2c(c) => c.n_envs,
         AlgoConfig::Ppo(c) => c.n_envs,
+        AlgoConfig::Gsurf(c) => c.ppo.n_envs,
     } as u64;
     let steps = n_envs * env.substeps() as u64;
     if steps > MAX_DECISION_STEPS {
@@ -331,13 +332,21 @@ fn check_work(algo: &AlgoConfig, env: &EnvConfig) -> Result<(), SpecError> {
         AlgoConfig::Ql(_) => vec![],
         AlgoConfig::A2c(c) => vec![("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr)],
         AlgoConfig::Ppo(c) => vec![("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr), ("kappa_lr", c.kappa_lr)],
+        AlgoConfig::Gsurf(c) => {
+            vec![("actor_lr", c.ppo.actor_lr), ("critic_lr", c.ppo.critic_lr), ("std_lr", c.std_lr)]
+        }
     };
     for (key, rate) in rates {
         if rate > MAX_LEARNING_RATE {
             return Err(SpecError(format!("invalid {key} {rate} (expected a number in (0, {MAX_LEARNING_RATE}])")));
         }
     }
-    if let AlgoConfig::Ppo(c) = algo {
+    let ppo = match algo {
+        AlgoConfig::Ppo(c) => Some(c),
+        AlgoConfig::Gsurf(c) => Some(&c.ppo),
+        _ => None,
+    };
+    if let Some(c) = ppo {
         let batch = c.n_envs as u64 * c.rollout as u64;
         if batch > MAX_PPO_BATCH {
             return Err(SpecError(format!(

@@ -414,7 +414,7 @@ mod tests {
     /// Small, fast variants of each learner for the bookkeeping tests.
     fn small(algo: Algo) -> TrainSpec {
         match algo {
-            Algo::Ppo => spec(algo, 240, &[("n_envs", "8"), ("norm_samples", "2000")]),
+            Algo::Ppo | Algo::Gsurf => spec(algo, 240, &[("n_envs", "8"), ("norm_samples", "2000")]),
             Algo::A2c => spec(algo, 120, &[("n_envs", "4"), ("norm_samples", "2000")]),
             Algo::Ql => spec(algo, 120, &[("n_envs", "3"), ("norm_samples", "2000")]),
         }

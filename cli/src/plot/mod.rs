@@ -3,7 +3,8 @@
 //! - `plot curves`: learning curves, rows envs, columns algorithms (Fig. 4);
 //! - `plot trajectories`: naive versus another policy over the flow (Figs. 1–3);
 //! - `plot policy-map`: the swimming-direction field of policies (Figs. 1–3, top right);
-//! - `plot tau-sweep`: the surfing score as a function of τ (Fig. 5).
+//! - `plot tau-sweep`: the surfing score as a function of τ (Fig. 5);
+//! - `plot tau-map`: a generalised surfer's horizon τ*(G) over its observations (§4.3).
 //!
 //! Every figure is drawn once by a function generic over plotters'
 //! `DrawingBackend` ([`render::Figure`]) and written through the SVG and the
@@ -12,9 +13,10 @@
 
 mod curves;
 mod field;
-mod policies;
+pub(crate) mod policies;
 mod policy_map;
 mod render;
+mod tau_map;
 mod tau_sweep;
 mod trajectories;
 
@@ -37,6 +39,8 @@ pub enum FigureCommand {
     PolicyMap(policy_map::PolicyMapArgs),
     /// The surfing score as a function of τ, with 95% CIs and τ* marked (Fig. 5).
     TauSweep(tau_sweep::TauSweepArgs),
+    /// A generalised surfer's horizon τ*(G) over a plane of its observations (§4.3).
+    TauMap(tau_map::TauMapArgs),
 }
 
 pub fn plot(a: PlotArgs, server: &str) -> Result<()> {
@@ -45,5 +49,6 @@ pub fn plot(a: PlotArgs, server: &str) -> Result<()> {
         FigureCommand::Trajectories(t) => trajectories::run(t),
         FigureCommand::PolicyMap(p) => policy_map::run(p),
         FigureCommand::TauSweep(t) => tau_sweep::run(t),
+        FigureCommand::TauMap(t) => tau_map::run(t),
     }
 }

@@ -8,17 +8,18 @@ use super::client::Client;
 use super::{block_on, Conn};
 
 /// The columns of Table 3 and their headings.
-pub const COLUMNS: [(&str, &str); 6] = [
+pub const COLUMNS: [(&str, &str); 7] = [
     ("ppo", "PPO"),
     ("a2c", "A2C"),
     ("ql", "QL"),
+    ("gsurf", "Gen. surfing"),
     ("surf", "Surfing"),
     ("surf-discrete", "Discrete surfing"),
     ("naive", "Naive"),
 ];
 
 /// The learned columns.
-const LEARNED: &[(&str, &str)] = &[("ppo", "PPO"), ("a2c", "A2C"), ("ql", "QL")];
+const LEARNED: &[(&str, &str)] = &[("ppo", "PPO"), ("a2c", "A2C"), ("ql", "QL"), ("gsurf", "Gen. surfing")];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {

@@ -1,4 +1,5 @@
-//! The learners of the paper, their names and their typed, overridable configs.
+//! The learners of the paper (and the generalised surfer of its §4.3), their
+//! names and their typed, overridable configs.
 //!
 //! [`Algo`] names a learner; [`AlgoConfig::preset`] holds the paper's
 //! hyperparameters (Table A2) for each (environment, algorithm);
@@ -9,10 +10,12 @@
 
 pub mod a2c;
 pub mod gae;
+pub mod gsurf;
 pub mod ppo;
 pub mod ql;
 
 pub use a2c::A2cConfig;
+pub use gsurf::GsurfConfig;
 pub use ppo::PpoConfig;
 pub use ql::QlConfig;
 
@@ -28,7 +31,7 @@ pub const CRITIC_HIDDEN: [usize; 2] = [100, 100];
 /// The critic's last layer is drawn in ±0.005 (paper, Table A1).
 pub const CRITIC_LAST_INIT: f64 = 0.005;
 
-/// The three learners of the paper.
+/// The three learners of the paper, and the generalised surfer.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -36,16 +39,22 @@ pub enum Algo {
     Ql,
     A2c,
     Ppo,
+    /// Surfing with a learnt horizon τ*(G) ([`gsurf`]).
+    Gsurf,
 }
 
 impl Algo {
-    pub const ALL: [Algo; 3] = [Algo::Ppo, Algo::A2c, Algo::Ql];
+    /// Every learner.
+    pub const ALL: [Algo; 4] = [Algo::Ppo, Algo::A2c, Algo::Ql, Algo::Gsurf];
+    /// The paper's learners: the columns of its Table 3 and the protocols' grid.
+    pub const PAPER: [Algo; 3] = [Algo::Ppo, Algo::A2c, Algo::Ql];
 
     pub fn as_str(self) -> &'static str {
         match self {
             Algo::Ql => "ql",
             Algo::A2c => "a2c",
             Algo::Ppo => "ppo",
+            Algo::Gsurf => "gsurf",
         }
     }
 }
@@ -58,7 +67,7 @@ impl fmt::Display for Algo {
 
 /// Error for an unknown algorithm name.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("unknown algorithm {0:?} (expected ql, a2c or ppo)")]
+#[error("unknown algorithm {0:?} (expected ql, a2c, ppo or gsurf)")]
 pub struct UnknownAlgo(pub String);
 
 impl FromStr for Algo {
@@ -68,6 +77,7 @@ impl FromStr for Algo {
             "ql" => Ok(Algo::Ql),
             "a2c" => Ok(Algo::A2c),
             "ppo" => Ok(Algo::Ppo),
+            "gsurf" => Ok(Algo::Gsurf),
             _ => Err(UnknownAlgo(s.to_string())),
         }
     }
@@ -138,6 +148,7 @@ pub enum AlgoConfig {
     Ql(QlConfig),
     A2c(A2cConfig),
     Ppo(PpoConfig),
+    Gsurf(GsurfConfig),
 }
 
 impl AlgoConfig {
@@ -147,6 +158,7 @@ impl AlgoConfig {
             Algo::Ql => AlgoConfig::Ql(QlConfig::preset(env)),
             Algo::A2c => AlgoConfig::A2c(A2cConfig::preset(env)),
             Algo::Ppo => AlgoConfig::Ppo(PpoConfig::preset(env)),
+            Algo::Gsurf => AlgoConfig::Gsurf(GsurfConfig::preset(env)),
         }
     }
 
@@ -155,6 +167,7 @@ impl AlgoConfig {
             AlgoConfig::Ql(_) => Algo::Ql,
             AlgoConfig::A2c(_) => Algo::A2c,
             AlgoConfig::Ppo(_) => Algo::Ppo,
+            AlgoConfig::Gsurf(_) => Algo::Gsurf,
         }
     }
 
@@ -164,6 +177,7 @@ impl AlgoConfig {
             AlgoConfig::Ql(_) => QlConfig::KEYS,
             AlgoConfig::A2c(_) => A2cConfig::KEYS,
             AlgoConfig::Ppo(_) => PpoConfig::KEYS,
+            AlgoConfig::Gsurf(_) => GsurfConfig::KEYS,
         }
     }
 
@@ -174,6 +188,7 @@ impl AlgoConfig {
             AlgoConfig::Ql(c) => Box::new(ql::QlLearner::new(c, env, seed, budget)),
             AlgoConfig::A2c(c) => Box::new(a2c::A2cLearner::new(c, env, seed)),
             AlgoConfig::Ppo(c) => Box::new(ppo::PpoLearner::new(c, env, seed, budget)),
+            AlgoConfig::Gsurf(c) => Box::new(gsurf::learner(&c, env, seed, budget)),
         }
     }
 
@@ -189,6 +204,7 @@ impl AlgoConfig {
             AlgoConfig::Ql(c) => Box::new(ql::QlLearner::restore(c, env, seed, budget, saved)?),
             AlgoConfig::A2c(c) => Box::new(a2c::A2cLearner::restore(c, env, seed, saved)?),
             AlgoConfig::Ppo(c) => Box::new(ppo::PpoLearner::restore(c, env, seed, budget, saved)?),
+            AlgoConfig::Gsurf(c) => Box::new(gsurf::restore(&c, env, seed, budget, saved)?),
         })
     }
 
@@ -196,6 +212,7 @@ impl AlgoConfig {
     pub fn validate(&self) -> Result<(), String> {
         match self {
             AlgoConfig::Ppo(c) => c.validate(),
+            AlgoConfig::Gsurf(c) => c.validate(),
             _ => Ok(()),
         }
     }
@@ -206,6 +223,7 @@ impl AlgoConfig {
             AlgoConfig::Ql(c) => c.set(key, value),
             AlgoConfig::A2c(c) => c.set(key, value),
             AlgoConfig::Ppo(c) => c.set(key, value),
+            AlgoConfig::Gsurf(c) => c.set(key, value),
         }
     }
 }

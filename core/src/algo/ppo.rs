@@ -14,7 +14,9 @@
 //! - learning rates annealed linearly to 0 over the budget.
 //!
 //! The actor outputs the natural parameter of a von Mises(–Fisher)
-//! distribution ([`crate::dist`]); the critic is a separate network with its
+//! distribution ([`crate::dist`]), or, for the generalised surfer
+//! ([`super::gsurf`]), the mean of a normal distribution of the surfing
+//! log-horizon `log τ` ([`Action`]); the critic is a separate network with its
 //! own Adam. Both networks are the `f32` [`Net`]s (the distribution, the
 //! head, GAE and the losses stay in `f64`); checkpoints hold them in the
 //! reference `f64` form, which converts both ways exactly. Nothing here
@@ -25,11 +27,12 @@ use rand::Rng as _;
 use crate::agent::Agent;
 use crate::algo::gae::{gae, Segment};
 use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
-use crate::dist::{Directions, NormTerms};
-use crate::env::{EnvName, Environment};
+use crate::dist::{gaussian, Directions, NormTerms};
+use crate::env::{EnvName, Environment, Observable};
 use crate::nn::net::{write_row, Workspace};
 use crate::nn::{Adam, Adam32, Buf, LastLayerInit, Mlp, Net};
 use crate::normalise::{sample_observations, Normaliser};
+use crate::policy::generalised_surfing_direction;
 use crate::rng::{self, Rng};
 use crate::vecenv::{AutoReset, StepOutput, VecEnvState, VecEnvironment};
 
@@ -165,6 +168,51 @@ fn head_backward(head: Head, log_scale: f64, raw: &[f64], eta: &[f64], dim: usiz
     d_s
 }
 
+/// What the actor's output parameterises, and so what an action is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Action {
+    /// A swimming direction from the von Mises(–Fisher) distribution of
+    /// `η = eˢ f(u)` (PPO).
+    Direction(Directions),
+    /// The surfing log-horizon `a = log τ ~ N(u, e^{2s})` for the actor's
+    /// 1-D output `u`; the swimmer swims along the surfing direction of
+    /// `τ = eᵃ` and the `G` it observes (the generalised surfer).
+    LogTau { observable: Observable },
+}
+
+impl Action {
+    /// The actor's outputs per observation (and numbers per stored action).
+    fn width(self, dim: usize) -> usize {
+        match self {
+            Action::Direction(_) => dim,
+            Action::LogTau { .. } => 1,
+        }
+    }
+}
+
+/// How a new learner's actor starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct ActorInit {
+    pub last: LastLayerInit,
+    /// Every bias of the last layer (for the surfer: `log τ` of the first policy).
+    pub last_bias: f64,
+    /// The global log-scale `s`.
+    pub log_scale: f64,
+}
+
+/// The clipped surrogate's factor on `∇ log π` of one sample of a
+/// minibatch of `1/inv_m` samples, and the sample's approximate-KL term.
+fn surrogate(clip: f64, adv: f64, log_ratio: f64, inv_m: f64) -> (f64, f64) {
+    let ratio = log_ratio.exp();
+    // The low-variance, always-positive estimator (r − 1) − log r.
+    let kl = (ratio - 1.0) - log_ratio;
+    // The min of the two surrogates is the clipped one exactly when the
+    // ratio has left the trust region in the advantage's direction;
+    // there its gradient is zero.
+    let clipped = (adv > 0.0 && ratio > 1.0 + clip) || (adv < 0.0 && ratio < 1.0 - clip);
+    (if clipped { 0.0 } else { -adv * ratio * inv_m }, kl)
+}
+
 impl PpoConfig {
     pub const KEYS: &'static [&'static str] = &[
         "actor_lr",
@@ -293,7 +341,11 @@ pub struct Timing {
 
 pub struct PpoLearner {
     cfg: PpoConfig,
-    dist: Directions,
+    action: Action,
+    /// [`Action::width`]: the actor's outputs per row.
+    width: usize,
+    /// The swimming dimension.
+    dim: usize,
     venv: Box<dyn VecEnvironment>,
     normaliser: Normaliser,
     actor: Net,
@@ -322,6 +374,10 @@ pub struct PpoLearner {
     ret: Vec<f64>,
     // Scratch.
     raw_obs: Vec<f64>,
+    /// The surfer's unnormalised observations of the current decision (its
+    /// `G`) and the directions it swims along.
+    surf_obs: Vec<f64>,
+    surf_dirs: Vec<f64>,
     last_val: Vec<f64>,
     term_obs: Vec<f64>,
     term_idx: Vec<usize>,
@@ -351,18 +407,37 @@ fn n_updates(cfg: &PpoConfig, episodes: u64, decisions: usize) -> u64 {
 
 impl PpoLearner {
     pub fn new(cfg: PpoConfig, env: &Environment, seed: u64, budget: u64) -> Self {
+        // The direction head's first policy is nearly uniform through κ, so
+        // its last layer can start at full Glorot scale.
+        let init = match cfg.head {
+            Head::Natural => {
+                ActorInit { last: LastLayerInit::Uniform(cfg.actor_last_init), last_bias: 0.0, log_scale: 0.0 }
+            }
+            Head::Direction => {
+                ActorInit { last: LastLayerInit::Glorot, last_bias: 0.0, log_scale: cfg.kappa_init.ln() }
+            }
+        };
+        let action = Action::Direction(Directions::for_dim(env.config.dim()));
+        Self::with_action(cfg, action, init, env, seed, budget)
+    }
+
+    /// A new learner whose actor parameterises `action`, starting as `first` says.
+    pub(crate) fn with_action(
+        cfg: PpoConfig,
+        action: Action,
+        first: ActorInit,
+        env: &Environment,
+        seed: u64,
+        budget: u64,
+    ) -> Self {
         let od = env.config.obs_dim();
-        let dim = env.config.dim();
+        let width = action.width(env.config.dim());
         let samples = sample_observations(env, cfg.norm_samples, rng::mix64(seed ^ rng::purpose::NORMALISER));
         let normaliser = Normaliser::fit(&samples, od);
         let mut init = rng::stream(seed, rng::purpose::INIT);
-        // The direction head's first policy is nearly uniform through κ, so
-        // its last layer can start at full Glorot scale.
-        let last = match cfg.head {
-            Head::Natural => LastLayerInit::Uniform(cfg.actor_last_init),
-            Head::Direction => LastLayerInit::Glorot,
-        };
-        let actor = Mlp::new(&[od, ACTOR_HIDDEN[0], ACTOR_HIDDEN[1], dim], last, &mut init);
+        let mut actor = Mlp::new(&[od, ACTOR_HIDDEN[0], ACTOR_HIDDEN[1], width], first.last, &mut init);
+        let n_params = actor.params.len();
+        actor.params[n_params - width..].fill(first.last_bias);
         let critic =
             Mlp::new(&[od, CRITIC_HIDDEN[0], CRITIC_HIDDEN[1], 1], LastLayerInit::Uniform(CRITIC_LAST_INIT), &mut init);
         let saved = Saved {
@@ -371,17 +446,14 @@ impl PpoLearner {
             critic_opt: Adam::new(critic.params.len(), cfg.adam_eps),
             actor,
             critic,
-            log_scale: match cfg.head {
-                Head::Natural => 0.0,
-                Head::Direction => cfg.kappa_init.ln(),
-            },
+            log_scale: first.log_scale,
             scale_opt: Adam::new(1, cfg.adam_eps),
             rng_policy: rng::stream(seed, rng::purpose::POLICY),
             rng_shuffle: rng::stream(seed, rng::purpose::POLICY + 1),
             update: 0,
             env: env.vec_env(cfg.n_envs, AutoReset::On, seed).state(),
         };
-        Self::assemble(cfg, env, seed, budget, saved)
+        Self::assemble(cfg, action, env, seed, budget, saved)
     }
 
     pub fn restore(
@@ -391,12 +463,25 @@ impl PpoLearner {
         budget: u64,
         saved: serde_json::Value,
     ) -> Result<Self, String> {
+        let action = Action::Direction(Directions::for_dim(env.config.dim()));
+        Self::restore_action(cfg, action, env, seed, budget, saved)
+    }
+
+    /// [`Self::restore`] of a learner of `action`.
+    pub(crate) fn restore_action(
+        cfg: PpoConfig,
+        action: Action,
+        env: &Environment,
+        seed: u64,
+        budget: u64,
+        saved: serde_json::Value,
+    ) -> Result<Self, String> {
         let s: Saved = serde_json::from_value(saved).map_err(|e| e.to_string())?;
-        let (od, dim) = (env.config.obs_dim(), env.config.dim());
+        let (od, width) = (env.config.obs_dim(), action.width(env.config.dim()));
         s.actor.validate()?;
         s.critic.validate()?;
         s.normaliser.validate(od)?;
-        if s.actor.n_in() != od || s.actor.n_out() != dim || s.critic.n_in() != od || s.critic.n_out() != 1 {
+        if s.actor.n_in() != od || s.actor.n_out() != width || s.critic.n_in() != od || s.critic.n_out() != 1 {
             return Err("networks of the wrong shape for this environment".into());
         }
         for (opt, net) in [
@@ -411,24 +496,28 @@ impl PpoLearner {
         if s.env.positions.len() != cfg.n_envs {
             return Err("checkpoint of another number of agents".into());
         }
-        Ok(Self::assemble(cfg, env, seed, budget, s))
+        Ok(Self::assemble(cfg, action, env, seed, budget, s))
     }
 
-    fn assemble(cfg: PpoConfig, env: &Environment, seed: u64, budget: u64, s: Saved) -> Self {
+    fn assemble(cfg: PpoConfig, action: Action, env: &Environment, seed: u64, budget: u64, s: Saved) -> Self {
         let mut venv = env.vec_env(cfg.n_envs, AutoReset::On, seed);
         venv.restore(&s.env);
         let (n, od, dim) = (cfg.n_envs, venv.obs_dim(), venv.act_dim());
+        let width = action.width(dim);
+        let surf = matches!(action, Action::LogTau { .. });
         let len = n * cfg.rollout;
         let mb_max = len.div_ceil(cfg.minibatches);
         let (actor, critic) = (Net::from_mlp(&s.actor), Net::from_mlp(&s.critic));
         let obs_stride = actor.in_stride();
         Self {
-            dist: Directions::for_dim(dim),
+            action,
+            width,
+            dim,
             n_updates: n_updates(&cfg, budget, env.config.decisions),
             t: 0,
             seg_obs: Buf::zeros(len * obs_stride),
             obs_stride,
-            seg_act: vec![0.0; len * dim],
+            seg_act: vec![0.0; len * width],
             seg_logp: vec![0.0; len],
             seg_val: vec![0.0; len],
             seg_rew: vec![0.0; len],
@@ -437,6 +526,8 @@ impl PpoLearner {
             adv: vec![0.0; len],
             ret: vec![0.0; len],
             raw_obs: vec![0.0; n * od],
+            surf_obs: vec![0.0; if surf { n * od } else { 0 }],
+            surf_dirs: vec![0.0; if surf { n * dim } else { 0 }],
             last_val: vec![0.0; n],
             term_obs: Vec::with_capacity(n * od),
             term_idx: Vec::with_capacity(n),
@@ -444,16 +535,16 @@ impl PpoLearner {
             ws_actor: actor.workspace(mb_max.max(n)),
             ws_critic: critic.workspace(mb_max.max(n)),
             perm: (0..len).collect(),
-            mb_act: vec![0.0; mb_max * dim],
+            mb_act: vec![0.0; mb_max * width],
             mb_logp: vec![0.0; mb_max],
             mb_adv: vec![0.0; mb_max],
             mb_ret: vec![0.0; mb_max],
-            d_eta: vec![0.0; mb_max * dim],
+            d_eta: vec![0.0; mb_max * width],
             grad_actor: actor.zeros_like(),
             grad_critic: critic.zeros_like(),
             scratch_dim: vec![0.0; dim],
-            raw: vec![0.0; mb_max.max(n) * dim],
-            eta: vec![0.0; mb_max.max(n) * dim],
+            raw: vec![0.0; mb_max.max(n) * width],
+            eta: vec![0.0; mb_max.max(n) * width],
             timing: Timing::default(),
             venv,
             normaliser: s.normaliser,
@@ -493,12 +584,24 @@ impl PpoLearner {
     }
 
     pub fn agent(&self) -> Agent {
-        Agent::Actor { normaliser: self.normaliser.clone(), actor: self.actor.to_mlp() }
+        let (normaliser, actor) = (self.normaliser.clone(), self.actor.to_mlp());
+        match self.action {
+            Action::Direction(_) => Agent::Actor { normaliser, actor },
+            Action::LogTau { observable } => Agent::Surfer { normaliser, actor, observable },
+        }
+    }
+
+    /// The global log-scale `s` (direction head: `log κ`; surfer: `log σ`).
+    pub fn log_scale(&self) -> f64 {
+        self.log_scale
     }
 
     /// Observations of every agent, normalised, into segment rows from `row`.
     fn observe_normalised(&mut self, row: usize) {
         self.venv.observe(&mut self.raw_obs);
+        if let Action::LogTau { .. } = self.action {
+            self.surf_obs.copy_from_slice(&self.raw_obs);
+        }
         self.normaliser.apply(&mut self.raw_obs);
         let (od, s) = (self.venv.obs_dim(), self.obs_stride);
         let dst = &mut self.seg_obs.as_mut_slice()[row * s..];
@@ -509,8 +612,8 @@ impl PpoLearner {
 
     /// The actor's outputs of the last forward pass (`m` rows) into `self.raw`.
     fn read_actor_outputs(&mut self, m: usize) {
-        let (dim, os) = (self.dist.dim(), self.actor.out_stride());
-        for (r, row) in self.raw[..m * dim].chunks_exact_mut(dim).zip(self.ws_actor.output().chunks_exact(os)) {
+        let (w, os) = (self.width, self.actor.out_stride());
+        for (r, row) in self.raw[..m * w].chunks_exact_mut(w).zip(self.ws_actor.output().chunks_exact(os)) {
             for (r, &y) in r.iter_mut().zip(row) {
                 *r = y as f64;
             }
@@ -530,7 +633,7 @@ impl PpoLearner {
     pub fn step(&mut self, finished: &mut Vec<f64>) {
         let n = self.cfg.n_envs;
         let od = self.venv.obs_dim();
-        let dim = self.dist.dim();
+        let w = self.width;
         let base = self.t * n;
         let clock = std::time::Instant::now();
         self.observe_normalised(base);
@@ -540,19 +643,36 @@ impl PpoLearner {
         self.ws_critic.input_mut(n).copy_from_slice(rows);
         self.actor.forward(&mut self.ws_actor);
         self.read_actor_outputs(n);
-        head_forward(self.cfg.head, self.log_scale, &self.raw[..n * dim], dim, &mut self.eta[..n * dim]);
-        let shared = shared_terms(self.cfg.head, self.dist, self.log_scale);
-        for i in 0..n {
-            let a = &mut self.seg_act[(base + i) * dim..(base + i + 1) * dim];
-            let e = &self.eta[i * dim..(i + 1) * dim];
-            self.dist.sample(e, &mut self.rng_policy, a);
-            self.seg_logp[base + i] = log_prob_and_grad(self.dist, shared, e, a, &mut self.scratch_dim);
+        match self.action {
+            Action::Direction(dist) => {
+                head_forward(self.cfg.head, self.log_scale, &self.raw[..n * w], w, &mut self.eta[..n * w]);
+                let shared = shared_terms(self.cfg.head, dist, self.log_scale);
+                for i in 0..n {
+                    let a = &mut self.seg_act[(base + i) * w..(base + i + 1) * w];
+                    let e = &self.eta[i * w..(i + 1) * w];
+                    dist.sample(e, &mut self.rng_policy, a);
+                    self.seg_logp[base + i] = log_prob_and_grad(dist, shared, e, a, &mut self.scratch_dim);
+                }
+            }
+            Action::LogTau { observable } => {
+                for i in 0..n {
+                    let (mu, s) = (self.raw[i], self.log_scale);
+                    let a = gaussian::sample(mu, s, &mut self.rng_policy);
+                    self.seg_act[base + i] = a;
+                    self.seg_logp[base + i] = gaussian::log_prob(mu, s, a);
+                    let (o, d) = (&self.surf_obs[i * od..(i + 1) * od], &mut self.surf_dirs[i * self.dim..]);
+                    generalised_surfing_direction(a, o, observable, self.dim, &mut d[..self.dim]);
+                }
+            }
         }
         Self::critic_values(&self.critic, &mut self.ws_critic, &mut self.seg_val[base..base + n]);
         let t_nets = clock.elapsed().as_secs_f64();
 
         let clock = std::time::Instant::now();
-        self.venv.step(&self.seg_act[base * dim..(base + n) * dim], &mut self.out);
+        match self.action {
+            Action::Direction(_) => self.venv.step(&self.seg_act[base * w..(base + n) * w], &mut self.out),
+            Action::LogTau { .. } => self.venv.step(&self.surf_dirs, &mut self.out),
+        }
         self.timing.env_s += clock.elapsed().as_secs_f64();
 
         let clock = std::time::Instant::now();
@@ -626,7 +746,7 @@ impl PpoLearner {
 
     fn optimise(&mut self) {
         let s = self.obs_stride;
-        let dim = self.dist.dim();
+        let w = self.width;
         let len = self.perm.len();
         let frac = self.lr_fraction();
         let (actor_lr, critic_lr) = (self.cfg.actor_lr * frac, self.cfg.critic_lr * frac);
@@ -649,7 +769,7 @@ impl PpoLearner {
                 let rows = self.ws_actor.input_mut(m);
                 for (r, &k) in self.perm[lo..hi].iter().enumerate() {
                     rows[r * s..(r + 1) * s].copy_from_slice(&seg_obs[k * s..(k + 1) * s]);
-                    self.mb_act[r * dim..(r + 1) * dim].copy_from_slice(&self.seg_act[k * dim..(k + 1) * dim]);
+                    self.mb_act[r * w..(r + 1) * w].copy_from_slice(&self.seg_act[k * w..(k + 1) * w]);
                     self.mb_logp[r] = self.seg_logp[k];
                     self.mb_adv[r] = self.adv[k];
                     self.mb_ret[r] = self.ret[k];
@@ -672,56 +792,22 @@ impl PpoLearner {
     /// One clipped-surrogate step on the first `m` minibatch rows; false when
     /// the minibatch's approximate KL exceeds the target (nothing is applied).
     fn actor_step(&mut self, m: usize, lr: f64) -> bool {
-        let dim = self.dist.dim();
+        let w = self.width;
         self.actor.forward(&mut self.ws_actor);
         self.read_actor_outputs(m);
-        head_forward(self.cfg.head, self.log_scale, &self.raw[..m * dim], dim, &mut self.eta[..m * dim]);
-        let eta = &self.eta;
-        let shared = shared_terms(self.cfg.head, self.dist, self.log_scale);
-        let (lo, hi) = (1.0 - self.cfg.clip, 1.0 + self.cfg.clip);
-        let mut kl = 0.0;
-        let inv_m = 1.0 / m as f64;
-        for r in 0..m {
-            let e = &eta[r * dim..(r + 1) * dim];
-            let a = &self.mb_act[r * dim..(r + 1) * dim];
-            let d = &mut self.d_eta[r * dim..(r + 1) * dim];
-            let log_ratio = log_prob_and_grad(self.dist, shared, e, a, d) - self.mb_logp[r];
-            let ratio = log_ratio.exp();
-            // The low-variance, always-positive estimator (r − 1) − log r.
-            kl += (ratio - 1.0) - log_ratio;
-            let adv = self.mb_adv[r];
-            // The min of the two surrogates is the clipped one exactly when the
-            // ratio has left the trust region in the advantage's direction;
-            // there its gradient is zero.
-            let clipped = (adv > 0.0 && ratio > hi) || (adv < 0.0 && ratio < lo);
-            let coef = if clipped { 0.0 } else { -adv * ratio * inv_m };
-            d.iter_mut().for_each(|x| *x *= coef);
-            if self.cfg.ent_coef > 0.0 {
-                self.dist.grad_entropy(e, &mut self.scratch_dim);
-                for (x, g) in d.iter_mut().zip(&self.scratch_dim) {
-                    *x -= self.cfg.ent_coef * g * inv_m;
-                }
-            }
-        }
-        if kl * inv_m > self.cfg.target_kl {
-            return false;
-        }
-        // d_eta holds ∂L/∂η; through the head it becomes ∂L/∂u, and ∂L/∂s.
-        let d_s = head_backward(
-            self.cfg.head,
-            self.log_scale,
-            &self.raw[..m * dim],
-            &self.eta[..m * dim],
-            dim,
-            &mut self.d_eta[..m * dim],
-        );
+        // ∂L/∂u of every row into d_eta, and ∂L/∂s; None past the target KL.
+        let d_s = match self.action {
+            Action::Direction(dist) => self.direction_gradients(dist, m),
+            Action::LogTau { .. } => self.log_tau_gradients(m),
+        };
+        let Some(d_s) = d_s else { return false };
         if self.cfg.kappa_lr > 0.0 {
             let mut s = [self.log_scale];
             self.scale_opt.step(&mut s, &[d_s], lr / self.cfg.actor_lr * self.cfg.kappa_lr);
             self.log_scale = s[0];
         }
         let os = self.actor.out_stride();
-        for (row, d) in self.ws_actor.d_out_mut().chunks_exact_mut(os).zip(self.d_eta.chunks_exact(dim)) {
+        for (row, d) in self.ws_actor.d_out_mut().chunks_exact_mut(os).zip(self.d_eta.chunks_exact(w)) {
             for (r, &d) in row.iter_mut().zip(d) {
                 *r = d as f32;
             }
@@ -729,6 +815,61 @@ impl PpoLearner {
         self.actor.backward(&mut self.ws_actor, &mut self.grad_actor);
         self.actor_opt.step(&mut self.actor, &self.grad_actor, lr, self.cfg.max_grad_norm);
         true
+    }
+
+    /// The surrogate's gradients for direction actions, from the actor's
+    /// outputs in `self.raw`: `∂L/∂u` into `d_eta`, and `∂L/∂s` returned
+    /// (`None` when the minibatch's approximate KL exceeds the target).
+    fn direction_gradients(&mut self, dist: Directions, m: usize) -> Option<f64> {
+        let dim = self.width;
+        head_forward(self.cfg.head, self.log_scale, &self.raw[..m * dim], dim, &mut self.eta[..m * dim]);
+        let eta = &self.eta;
+        let shared = shared_terms(self.cfg.head, dist, self.log_scale);
+        let mut kl = 0.0;
+        let inv_m = 1.0 / m as f64;
+        for r in 0..m {
+            let e = &eta[r * dim..(r + 1) * dim];
+            let a = &self.mb_act[r * dim..(r + 1) * dim];
+            let d = &mut self.d_eta[r * dim..(r + 1) * dim];
+            let log_ratio = log_prob_and_grad(dist, shared, e, a, d) - self.mb_logp[r];
+            let (coef, kl_r) = surrogate(self.cfg.clip, self.mb_adv[r], log_ratio, inv_m);
+            kl += kl_r;
+            d.iter_mut().for_each(|x| *x *= coef);
+            if self.cfg.ent_coef > 0.0 {
+                dist.grad_entropy(e, &mut self.scratch_dim);
+                for (x, g) in d.iter_mut().zip(&self.scratch_dim) {
+                    *x -= self.cfg.ent_coef * g * inv_m;
+                }
+            }
+        }
+        if kl * inv_m > self.cfg.target_kl {
+            return None;
+        }
+        // d_eta holds ∂L/∂η; through the head it becomes ∂L/∂u, and ∂L/∂s.
+        Some(head_backward(
+            self.cfg.head,
+            self.log_scale,
+            &self.raw[..m * dim],
+            &self.eta[..m * dim],
+            dim,
+            &mut self.d_eta[..m * dim],
+        ))
+    }
+
+    /// [`Self::direction_gradients`] for the surfer's `log τ ~ N(u, e^{2s})`:
+    /// the mean is the actor's output itself and `s` enters the density
+    /// directly (the entropy `s + const` adds `−ent_coef` to `∂L/∂s`).
+    fn log_tau_gradients(&mut self, m: usize) -> Option<f64> {
+        let (mut kl, mut d_s) = (0.0, 0.0);
+        let inv_m = 1.0 / m as f64;
+        for r in 0..m {
+            let (lp, d_mu, d_log_std) = gaussian::log_prob_and_grad(self.raw[r], self.log_scale, self.mb_act[r]);
+            let (coef, kl_r) = surrogate(self.cfg.clip, self.mb_adv[r], lp - self.mb_logp[r], inv_m);
+            kl += kl_r;
+            self.d_eta[r] = coef * d_mu;
+            d_s += coef * d_log_std - self.cfg.ent_coef * inv_m;
+        }
+        (kl * inv_m <= self.cfg.target_kl).then_some(d_s)
     }
 
     /// One step of the critic on `½ mean (V − R)²`.
@@ -779,6 +920,56 @@ mod tests {
                 assert!((fd - d_s).abs() < 1e-6, "{head:?} {dim}D ds: {d_s} vs {fd}");
             }
         }
+    }
+
+    #[test]
+    fn log_tau_surrogate_gradients_match_finite_differences() {
+        // L(u, s) = −mean min(r A, clip(r) A) − c H(s), with r = π(a | u, s) / π_old(a).
+        let env = Environment::analytic(crate::env::EnvConfig::preset(EnvName::Tgv)).unwrap();
+        let cfg = PpoConfig { norm_samples: 1000, n_envs: 4, ent_coef: 0.05, ..PpoConfig::preset(EnvName::Tgv) };
+        let (clip, ent_coef) = (cfg.clip, cfg.ent_coef);
+        let first = ActorInit { last: LastLayerInit::Glorot, last_bias: 0.0, log_scale: -0.3 };
+        let action = Action::LogTau { observable: env.config.observable };
+        let mut l = PpoLearner::with_action(cfg, action, first, &env, 0, 100);
+        let s = l.log_scale;
+        let u = [0.3, -0.2, 0.9, 0.1, -1.0, 0.5];
+        let a = [0.35, -0.6, 0.7, 0.12, 0.0, 0.48];
+        let adv = [1.0, -0.5, 0.8, -1.2, 0.3, -0.7];
+        // The old policy's means, off by amounts that put some ratios outside the clip.
+        let shift = [0.01, -0.02, 0.2, 0.005, -0.15, 0.03];
+        let m = u.len();
+        for r in 0..m {
+            l.raw[r] = u[r];
+            l.mb_act[r] = a[r];
+            l.mb_adv[r] = adv[r];
+            l.mb_logp[r] = gaussian::log_prob(u[r] + shift[r], s, a[r]);
+        }
+        let old_logp = l.mb_logp[..m].to_vec();
+        let loss = |u: &[f64], s: f64| {
+            let mut total = 0.0;
+            for r in 0..m {
+                let ratio = (gaussian::log_prob(u[r], s, a[r]) - old_logp[r]).exp();
+                total -= (ratio * adv[r]).min(ratio.clamp(1.0 - clip, 1.0 + clip) * adv[r]);
+            }
+            total / m as f64 - ent_coef * gaussian::entropy(s)
+        };
+        let ratios: Vec<f64> = (0..m).map(|r| (gaussian::log_prob(u[r], s, a[r]) - l.mb_logp[r]).exp()).collect();
+        assert!(ratios.iter().all(|r| (r - 1.0 - clip).abs() > 1e-3 && (r - 1.0 + clip).abs() > 1e-3), "{ratios:?}");
+        assert!(ratios.iter().any(|r| (r - 1.0).abs() > clip) && ratios.iter().any(|r| (r - 1.0).abs() < clip));
+        let d_s = l.log_tau_gradients(m).unwrap();
+        let h = 1e-6;
+        for r in 0..m {
+            let (mut p, mut q) = (u.to_vec(), u.to_vec());
+            p[r] += h;
+            q[r] -= h;
+            let fd = (loss(&p, s) - loss(&q, s)) / (2.0 * h);
+            assert!((fd - l.d_eta[r]).abs() < 1e-7, "du[{r}]: {} vs {fd}", l.d_eta[r]);
+        }
+        let fd = (loss(&u, s + h) - loss(&u, s - h)) / (2.0 * h);
+        assert!((fd - d_s).abs() < 1e-7, "ds: {d_s} vs {fd}");
+        // Past the target KL nothing is returned.
+        l.cfg.target_kl = 1e-9;
+        assert_eq!(l.log_tau_gradients(m), None);
     }
 
     #[test]

@@ -1,13 +1,15 @@
-//! Direction distributions for the actor: von Mises on the circle (2D) and
-//! von Mises–Fisher on the sphere S² (3D).
+//! Action distributions for the actor: directions by von Mises on the circle
+//! (2D) and von Mises–Fisher on the sphere S² (3D), and the 1-D normal
+//! ([`gaussian`]) of the generalised surfer's log-horizon.
 //!
-//! Both are parameterised by their natural parameter `η ∈ ℝᵈ`, the actor's
-//! raw output: density `p(x) ∝ exp(η·x)` on the unit sphere, so the
+//! The direction distributions are parameterised by their natural parameter
+//! `η ∈ ℝᵈ`, the actor's raw output: density `p(x) ∝ exp(η·x)` on the unit sphere, so the
 //! concentration is `κ = |η|` and the mean direction `μ = η/|η|`. This choice
 //! keeps the score `∂ log p / ∂η = x − E[x]` bounded and non-zero at `κ = 0`,
 //! so a policy that starts uniform (`η ≈ 0`, from a small last layer) learns
 //! from its first update, and no separate κ head or softplus is needed.
 
+pub mod gaussian;
 pub mod vmf;
 pub mod von_mises;
 

@@ -95,8 +95,7 @@ fn sample_angle(kappa: f64, rng: &mut Rng) -> f64 {
     if kappa > 1e6 {
         // The envelope's acceptance collapses; a wrapped normal is exact to
         // O(1/κ) there, far below anything the policy can tell apart.
-        let n: f64 = rand_distr_normal(rng);
-        return n / kappa.sqrt();
+        return super::gaussian::standard_normal(rng) / kappa.sqrt();
     }
     let s = if kappa < 1e-5 {
         // Second-order Taylor expansion of the envelope parameter.
@@ -117,13 +116,6 @@ fn sample_angle(kappa: f64, rng: &mut Rng) -> f64 {
             return if rng.random::<f64>() < 0.5 { -theta } else { theta };
         }
     }
-}
-
-/// A standard normal draw (Box–Muller), for the extreme-κ limit only.
-fn rand_distr_normal(rng: &mut Rng) -> f64 {
-    let u1 = 1.0 - rng.random::<f64>();
-    let u2: f64 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
 }
 
 /// A unit vector `(x, z)` from the von Mises distribution with natural parameter `eta`.
