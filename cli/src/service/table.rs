@@ -231,7 +231,8 @@ mod tests {
                 env: EnvName::Tgv,
                 ppo: learned,
                 a2c: empty.clone(),
-                ql: empty,
+                ql: empty.clone(),
+                gsurf: empty,
                 surf: base(1.48, Some(1.0)),
                 surf_discrete: base(1.47, None),
                 naive: base(1.0, Some(0.0)),
@@ -246,8 +247,11 @@ mod tests {
     #[test]
     fn markdown_has_every_column_and_the_robustness() {
         let md = render(&doc(), Format::Markdown);
-        assert!(md.starts_with("| env | PPO | A2C | QL | Surfing | Discrete surfing | Naive |\n"), "{md}");
-        assert!(md.contains("| TGV | 1.62 ± 0.01 | — | — | 1.48 ± 0.01 | 1.47 ± 0.01 | 1.00 ± 0.01 |"), "{md}");
+        assert!(
+            md.starts_with("| env | PPO | A2C | QL | Gen. surfing | Surfing | Discrete surfing | Naive |\n"),
+            "{md}"
+        );
+        assert!(md.contains("| TGV | 1.62 ± 0.01 | — | — | — | 1.48 ± 0.01 | 1.47 ± 0.01 | 1.00 ± 0.01 |"), "{md}");
         assert!(
             md.contains("| TGV | PPO | eval_peak:100:50 | 1000 | 3 | 1.40 / 1.50 / 1.62 | 1.50 [1.40, 1.60] | 1.30 |"),
             "{md}"
@@ -259,7 +263,7 @@ mod tests {
     #[test]
     fn csv_and_latex_have_one_line_per_cell_or_row_and_the_robustness() {
         let csv = render(&doc(), Format::Csv);
-        assert_eq!(csv.lines().count(), 1 + 6);
+        assert_eq!(csv.lines().count(), 1 + COLUMNS.len());
         assert!(
             csv.contains("TGV,ppo,1.623,0.011,3,paper,eval_peak:100:50,1000,1.4,1.5,1.623,1.5,1.4,1.6,1.3"),
             "{csv}"
