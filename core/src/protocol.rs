@@ -151,9 +151,13 @@ pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
         (Some(Algo::Ppo), EnvName::Tgv) => 162_000.0,
         (Some(Algo::Ppo), EnvName::Abc) => 112_000.0,
         (Some(Algo::Ppo), EnvName::Turb) => 188_000.0,
-        (Some(Algo::Gsurf), EnvName::Tgv) => 162_000.0,
-        (Some(Algo::Gsurf), EnvName::Abc) => 112_000.0,
-        (Some(Algo::Gsurf), EnvName::Turb) => 188_000.0,
+        // PPO's rates times the ratio of timed `rlflow-cli train ppo|gsurf
+        // ENV --eval-episodes 1` runs less their start-up (user CPU, the two
+        // side by side; TGV 20,000, ABC 3000, TURB 1500 episodes): the
+        // surfing direction costs 7% in TGV, 9% in ABC, 3% in TURB.
+        (Some(Algo::Gsurf), EnvName::Tgv) => 151_000.0,
+        (Some(Algo::Gsurf), EnvName::Abc) => 103_000.0,
+        (Some(Algo::Gsurf), EnvName::Turb) => 182_000.0,
         (Some(Algo::A2c), EnvName::Tgv) => 34_000.0,
         (Some(Algo::A2c), EnvName::Abc) => 71_000.0,
         (Some(Algo::A2c), EnvName::Turb) => 50_000.0,
