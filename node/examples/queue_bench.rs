@@ -1,6 +1,7 @@
-//! Queue benchmark: jobs leased per second and curve points ingested per
-//! second, with 8 concurrent fake workers driving the gRPC API directly
-//! against a real server (SQLite file in a temporary directory, loopback).
+//! Queue benchmark: leases per second, jobs leased and reported per second,
+//! and curve points ingested per second, with 8 concurrent fake workers
+//! driving the gRPC API directly against a real server (SQLite file in a
+//! temporary directory, loopback).
 //!
 //! `cargo run --profile test -p rlflow-node --example queue_bench -- [JOBS] [POINTS_PER_WORKER]`
 
@@ -33,14 +34,54 @@ async fn main() -> anyhow::Result<()> {
             .unwrap()
     };
 
-    // Phase 1: lease + report as fast as 8 workers can.
-    let mut left = jobs;
-    while left > 0 {
-        let n = left.min(100);
-        server.queue.submit(&submit(n)).await?;
-        left -= n;
-    }
+    let submit_all = || async {
+        let mut ids = Vec::new();
+        let mut left = jobs;
+        while left > 0 {
+            let n = left.min(100);
+            ids.push(server.queue.submit(&submit(n)).await.unwrap().0);
+            left -= n;
+        }
+        ids
+    };
     let clients: Vec<_> = (0..WORKERS).map(|_| rlflow_worker::client(&url, TOKEN).unwrap()).collect();
+
+    // Phase 0: leases alone, as fast as 8 workers can take them; then the
+    // jobs are cancelled, so that none of them expires into phase 1.
+    let experiments = submit_all().await;
+    let t = Instant::now();
+    let tasks: Vec<_> = clients
+        .iter()
+        .cloned()
+        .enumerate()
+        .map(|(i, mut c)| {
+            tokio::spawn(async move {
+                let mut leased = 0u64;
+                while let Some(_job) = c
+                    .lease(pb::LeaseRequest { worker_id: format!("bench/{i}"), wait_ms: 0 })
+                    .await
+                    .unwrap()
+                    .into_inner()
+                    .job
+                {
+                    leased += 1;
+                }
+                leased
+            })
+        })
+        .collect();
+    let mut leased = 0;
+    for t in tasks {
+        leased += t.await?;
+    }
+    let leases_s = t.elapsed().as_secs_f64();
+    assert_eq!(leased as usize, jobs, "every job leased once");
+    for id in experiments {
+        server.queue.cancel_experiment(id).await?;
+    }
+
+    // Phase 1: lease + report as fast as 8 workers can.
+    submit_all().await;
     let t = Instant::now();
     let tasks: Vec<_> = clients
         .iter()
@@ -123,13 +164,15 @@ async fn main() -> anyhow::Result<()> {
         server.queue.curves(ingest_exp).await.map(|c| c.iter().map(|j| j.points.len() as i64).sum()).unwrap_or(-1);
 
     let doc = serde_json::json!({
-        "workers": WORKERS, "jobs": jobs, "lease_report_s": lease_s, "jobs_per_s": jobs as f64 / lease_s,
+        "workers": WORKERS, "jobs": jobs, "leases_s": leases_s, "leases_per_s": jobs as f64 / leases_s,
+        "lease_report_s": lease_s, "jobs_per_s": jobs as f64 / lease_s,
         "points": points, "points_stored": stored, "ingest_s": ingest_s, "points_per_s": points as f64 / ingest_s,
     });
     println!("{doc}");
     eprintln!(
-        "{WORKERS} fake workers: {:.0} jobs leased+reported per second ({jobs} jobs in {lease_s:.2} s); \
+        "{WORKERS} fake workers: {:.0} leases per second; {:.0} jobs leased+reported per second ({jobs} jobs in {lease_s:.2} s); \
          {:.0} curve points ingested per second ({points} points in {ingest_s:.2} s)",
+        jobs as f64 / leases_s,
         jobs as f64 / lease_s,
         points as f64 / ingest_s
     );

@@ -5,6 +5,11 @@
 //! deferred transaction tries to upgrade), every write goes through a pool of
 //! exactly one connection; reads use a separate pool and, thanks to WAL, never
 //! wait for the writer.
+//!
+//! Each statement is a round trip to the connection's own thread (sqlx runs
+//! SQLite there), and those hand-offs, not SQLite, are most of what a queue
+//! operation costs (BENCHMARKS.md, "Service"): the hot paths are written as
+//! few statements as they can be.
 
 use std::path::Path;
 use std::str::FromStr;
@@ -34,9 +39,16 @@ impl Db {
             .synchronous(SqliteSynchronous::Normal)
             .busy_timeout(Duration::from_secs(10))
             .foreign_keys(true);
-        let write = SqlitePoolOptions::new().max_connections(1).connect_with(options.clone()).await?;
+        // No ping before each acquire: a connection to a local file cannot go
+        // stale, and the ping is a round trip to the connection's thread that
+        // costs as much as the statement it precedes.
+        let write = SqlitePoolOptions::new()
+            .max_connections(1)
+            .test_before_acquire(false)
+            .connect_with(options.clone())
+            .await?;
         MIGRATOR.run(&write).await?;
-        let read = SqlitePoolOptions::new().max_connections(4).connect_with(options).await?;
+        let read = SqlitePoolOptions::new().max_connections(4).test_before_acquire(false).connect_with(options).await?;
         Ok(Self { write, read })
     }
 }

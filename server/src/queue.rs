@@ -14,7 +14,9 @@
 //! events of `GET /api/v1/events` follow it, so whoever writes (REST, gRPC,
 //! the reaper, the Table-3 baselines) is heard without knowing about events.
 
-use std::sync::Arc;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicI64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use rlflow_api::{
@@ -142,7 +144,19 @@ pub struct Queue {
     /// was down can come back and renew them. A server outage is not a
     /// worker's failure and costs no attempt.
     grace_until: i64,
+    /// No running job's lease expires before this (ms since the epoch): the
+    /// earliest expiry seen by the last scan, lowered by every lease granted
+    /// since. Heartbeats only push expiries later, so it never overstates;
+    /// a lease looks for expired jobs only once it is due. It changes only
+    /// while the writer connection is held (`i64::MIN`: scan first).
+    no_expiry_before: Arc<AtomicI64>,
+    /// Experiments' checked specs, which never change once stored: a lease
+    /// reads and checks a spec once per experiment rather than once per job.
+    specs: Arc<Mutex<HashMap<i64, Arc<Submission>>>>,
 }
+
+/// Specs kept in [`Queue`]'s cache before it starts again from empty.
+const SPEC_CACHE: usize = 4096;
 
 impl Queue {
     pub fn new(db: Db, lease_ttl: Duration, max_attempts: u32) -> Self {
@@ -156,6 +170,8 @@ impl Queue {
             changes: Arc::new(changes),
             cancels: Arc::new(watch::channel(0).0),
             grace_until: now_ms() + lease_ttl.as_millis() as i64,
+            no_expiry_before: Arc::new(AtomicI64::new(i64::MIN)),
+            specs: Arc::new(Mutex::new(HashMap::new())),
         }
     }
 
@@ -273,7 +289,7 @@ impl Queue {
         if now < self.grace_until {
             return Ok(0);
         }
-        Ok(sqlx::query(
+        let n = sqlx::query(
             "UPDATE jobs
              SET state = CASE WHEN attempts >= max_attempts THEN 'failed' ELSE 'queued' END,
                  error = CASE WHEN attempts >= max_attempts
@@ -285,9 +301,15 @@ impl Queue {
         )
         .bind(now)
         .bind(now)
-        .execute(conn)
+        .execute(&mut *conn)
         .await?
-        .rows_affected())
+        .rows_affected();
+        let earliest: Option<i64> =
+            sqlx::query_scalar("SELECT MIN(lease_expires_at) FROM jobs WHERE state = 'running'")
+                .fetch_one(&mut *conn)
+                .await?;
+        self.no_expiry_before.store(earliest.unwrap_or(i64::MAX), Ordering::SeqCst);
+        Ok(n)
     }
 
     fn announce_requeued(&self, n: u64) {
@@ -314,9 +336,18 @@ impl Queue {
     async fn lease_one(&self, worker_id: &str) -> Result<Option<LeasedJob>> {
         let now = now_ms();
         let expires = now + self.lease_ttl.as_millis() as i64;
-        let mut tx = self.w().begin().await?;
-        // Expired leases first, in the same transaction (one commit per lease).
-        let requeued = self.requeue_expired_in(&mut tx, now).await?;
+        // The writer connection, held until the claim is made: grants and the
+        // expiry watermark change only under it.
+        let mut conn = self.w().acquire().await?;
+        // Expired leases first, when one may have expired.
+        let requeued = if now >= self.no_expiry_before.load(Ordering::SeqCst) {
+            self.requeue_expired_in(&mut conn, now).await?
+        } else {
+            0
+        };
+        // The claim is one statement (so it needs no transaction) that also
+        // returns what the worker needs: the job's checkpoint and its
+        // experiment's spec.
         let row = sqlx::query(
             "UPDATE jobs
              SET state = 'running', attempts = attempts + 1, lease_token = lease_token + 1,
@@ -325,25 +356,24 @@ impl Queue {
                  -- the furthest any earlier attempt got.
                  episodes_done = COALESCE((SELECT c.episodes_done FROM checkpoints c WHERE c.job_id = jobs.id), 0)
              WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1)
-             RETURNING id, experiment_id, seed, attempts, lease_token",
+             RETURNING id, experiment_id, seed, attempts, lease_token,
+                       (SELECT c.episodes_done FROM checkpoints c WHERE c.job_id = jobs.id) AS checkpoint_episodes,
+                       (SELECT c.bytes FROM checkpoints c WHERE c.job_id = jobs.id) AS checkpoint,
+                       (SELECT e.spec FROM experiments e WHERE e.id = jobs.experiment_id) AS spec",
         )
         .bind(expires)
         .bind(worker_id)
         .bind(now)
-        .fetch_optional(&mut *tx)
+        .fetch_optional(&mut *conn)
         .await?;
+        self.announce_requeued(requeued);
         let Some(row) = row else {
-            tx.commit().await?;
-            self.announce_requeued(requeued);
             return Ok(None);
         };
+        self.no_expiry_before.fetch_min(expires, Ordering::SeqCst);
         let job_id: i64 = row.get("id");
         let experiment_id: i64 = row.get("experiment_id");
-        let spec: Option<String> = sqlx::query_scalar("SELECT spec FROM experiments WHERE id = ?")
-            .bind(experiment_id)
-            .fetch_one(&mut *tx)
-            .await?;
-        let sub = match stored_spec(experiment_id, spec.as_deref()) {
+        let sub = match self.spec_of(experiment_id, row.get("spec")) {
             Ok(sub) => sub,
             Err(e) => {
                 sqlx::query(
@@ -354,30 +384,41 @@ impl Queue {
                 .bind(e.to_string())
                 .bind(now)
                 .bind(job_id)
-                .execute(&mut *tx)
+                .execute(&mut *conn)
                 .await?;
-                tx.commit().await?;
-                self.announce_requeued(requeued);
                 self.changed(ChangeKind::Job);
                 return Err(e);
             }
         };
-        let checkpoint = sqlx::query("SELECT episodes_done, bytes FROM checkpoints WHERE job_id = ?")
-            .bind(job_id)
-            .fetch_optional(&mut *tx)
-            .await?
-            .map(|c| (c.get::<i64, _>("episodes_done") as u64, c.get::<Vec<u8>, _>("bytes")));
-        tx.commit().await?;
-        self.announce_requeued(requeued);
+        drop(conn);
         self.changed(ChangeKind::Job);
+        let checkpoint = row
+            .get::<Option<i64>, _>("checkpoint_episodes")
+            .zip(row.get::<Option<Vec<u8>>, _>("checkpoint"))
+            .map(|(episodes, bytes)| (episodes as u64, bytes));
         Ok(Some(LeasedJob {
             lease: Lease { job_id, lease_token: row.get("lease_token") },
             experiment_id,
             spec: sub.spec.train_spec(row.get::<i64, _>("seed") as u64),
-            options: sub.spec.options,
+            options: sub.spec.options.clone(),
             attempt: row.get::<i64, _>("attempts") as u32,
             checkpoint,
         }))
+    }
+
+    /// The checked spec of an experiment: from the cache, or checked once
+    /// from its stored `json`.
+    fn spec_of(&self, experiment_id: i64, json: Option<String>) -> Result<Arc<Submission>> {
+        if let Some(sub) = self.specs.lock().expect("spec cache").get(&experiment_id) {
+            return Ok(sub.clone());
+        }
+        let sub = Arc::new(stored_spec(experiment_id, json.as_deref())?);
+        let mut cache = self.specs.lock().expect("spec cache");
+        if cache.len() >= SPEC_CACHE {
+            cache.clear();
+        }
+        cache.insert(experiment_id, sub.clone());
+        Ok(sub)
     }
 
     /// Why a write under `lease` was refused: cancelled or lost.
@@ -530,11 +571,16 @@ impl Queue {
     pub async fn succeed(&self, lease: Lease, r: &JobResult) -> Result<()> {
         let now = now_ms();
         let mut tx = self.w().begin().await?;
-        self.check_lease(&mut tx, lease).await?;
-        sqlx::query(
+        // Both statements in one round trip, each under the lease's own
+        // check: both change a row or neither does.
+        let changed = sqlx::query(
             "INSERT OR REPLACE INTO results (job_id, episodes, best_episode, best_curve_score, eval_mean,
                                              eval_ci95, eval_episodes, model, created_at)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9
+             WHERE EXISTS (SELECT 1 FROM jobs WHERE id = ?1 AND lease_token = ?10 AND state = 'running');
+             UPDATE jobs SET state = 'succeeded', finished_at = ?9, episodes_done = MAX(episodes_done, ?2),
+                             lease_expires_at = NULL, error = NULL
+             WHERE id = ?1 AND lease_token = ?10 AND state = 'running';",
         )
         .bind(lease.job_id)
         .bind(r.episodes as i64)
@@ -545,18 +591,13 @@ impl Queue {
         .bind(r.eval_episodes as i64)
         .bind(&r.model)
         .bind(now)
+        .bind(lease.lease_token)
         .execute(&mut *tx)
-        .await?;
-        sqlx::query(
-            "UPDATE jobs SET state = 'succeeded', finished_at = ?, episodes_done = MAX(episodes_done, ?),
-                             lease_expires_at = NULL, error = NULL
-             WHERE id = ?",
-        )
-        .bind(now)
-        .bind(r.episodes as i64)
-        .bind(lease.job_id)
-        .execute(&mut *tx)
-        .await?;
+        .await?
+        .rows_affected();
+        if changed == 0 {
+            return Err(self.refusal(&mut tx, lease).await);
+        }
         tx.commit().await?;
         self.changed(ChangeKind::Result);
         Ok(())
@@ -729,7 +770,7 @@ impl Queue {
                     overrides: sub.spec.overrides,
                     variant: sub.spec.variant,
                     best: sub.best,
-                    options: sub.spec.options,
+                    options: sub.spec.options.clone(),
                     state: if busy { ExperimentState::Running } else { ExperimentState::Done },
                     created_at: e.get("created_at"),
                     jobs,

@@ -336,3 +336,42 @@ async fn a_lease_that_expired_while_the_server_was_down_gets_one_ttl_to_come_bac
     let e = q.retry_job(lease.job_id).await.unwrap_err().to_string();
     assert!(e.contains("running") && e.contains("failed or cancelled"), "{e}");
 }
+
+#[tokio::test]
+async fn a_lease_finds_an_expired_job_but_not_one_whose_lease_was_renewed() {
+    // Real time: leases look for expired jobs only once one may have
+    // expired (the watermark), and renewals must not be mistaken for expiry.
+    let ttl = Duration::from_millis(300);
+    let dir = tempfile::tempdir().unwrap();
+    let q = Queue::new(Db::open(&dir.path().join("q.sqlite")).await.unwrap(), ttl, 3);
+    let (_, jobs) = q.submit(&experiment(2)).await.unwrap();
+    tokio::time::sleep(ttl + Duration::from_millis(50)).await; // the grace after opening
+    let a = q.lease("a").await.unwrap().unwrap();
+    let b = q.lease("b").await.unwrap().unwrap();
+    assert_eq!((a.lease.job_id, b.lease.job_id), (jobs[0], jobs[1]));
+    // Half a TTL later `a` renews; `b` does not.
+    tokio::time::sleep(ttl / 2).await;
+    assert_eq!(q.heartbeat(a.lease, 1).await.unwrap(), Heartbeat::Alive);
+    tokio::time::sleep(ttl / 2 + Duration::from_millis(50)).await;
+    // `b`'s lease ran out: the next lease takes its job, as a second attempt.
+    let c = q.lease("c").await.unwrap().unwrap();
+    assert_eq!((c.lease.job_id, c.attempt), (jobs[1], 2));
+    assert!(matches!(q.heartbeat(b.lease, 1).await, Err(Error::LeaseLost { .. })));
+    // `a`'s renewed lease still holds: nothing else to lease.
+    assert!(q.lease("d").await.unwrap().is_none());
+    assert_eq!(q.heartbeat(a.lease, 2).await.unwrap(), Heartbeat::Alive);
+}
+
+#[tokio::test]
+async fn leases_of_one_experiment_read_its_spec_once_and_all_get_it() {
+    let (_d, q) = queue(3).await;
+    let (id, _) = q.submit(&experiment(3)).await.unwrap();
+    let first = q.lease("w").await.unwrap().unwrap();
+    // Later leases of the experiment use the checked spec of the first.
+    assert!(q.specs.lock().unwrap().contains_key(&id));
+    let rest = [q.lease("w").await.unwrap().unwrap(), q.lease("w").await.unwrap().unwrap()];
+    for (seed, j) in rest.iter().enumerate() {
+        assert_eq!(j.spec.seed, seed as u64 + 1);
+        assert_eq!((&j.spec.overrides, j.spec.algo), (&first.spec.overrides, first.spec.algo));
+    }
+}
