@@ -176,6 +176,10 @@ mod tests {
         c.set("clip", "0.2").unwrap();
         assert_eq!((c.tau_init, c.ppo.clip), (0.5, 0.2));
         assert_eq!(c.ppo().kappa_lr, c.std_lr);
+        // The config round-trips through JSON inside the tagged AlgoConfig.
+        let a = crate::algo::AlgoConfig::Gsurf(c);
+        let back: crate::algo::AlgoConfig = serde_json::from_value(serde_json::to_value(&a).unwrap()).unwrap();
+        assert_eq!(back, a);
     }
 
     #[test]
