@@ -18,10 +18,14 @@ mod table;
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
 use rlflow_core::spec::{BestRule, TrainOptions, Variant};
+use rlflow_core::sweep::{EarlyStop, Sweep};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-pub use submit::{ExperimentSpec, Invalid, OverrideValue, Overrides, Submission, SubmitRequest, MAX_OVERRIDES};
+pub use submit::{
+    ExperimentSpec, Invalid, OverrideValue, Overrides, Submission, SubmitRequest, SweepParamRequest, SweepRequest,
+    MAX_OVERRIDES,
+};
 pub use table::{Aggregate, Cell, Row, Table, COLUMNS};
 
 /// `GET /api/v1/health`.
@@ -37,11 +41,12 @@ pub struct ErrorBody {
     pub error: String,
 }
 
-/// `POST /api/v1/experiments`: the experiment and its jobs (one per seed).
+/// `POST /api/v1/experiments`: the experiment and its jobs (one per
+/// configuration and seed).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct SubmitResponse {
     pub experiment_id: i64,
-    /// Job ids, seed 0 first.
+    /// Job ids, configuration by configuration, seed 0 first within each.
     pub jobs: Vec<i64>,
 }
 
@@ -108,11 +113,15 @@ impl std::fmt::Display for ExperimentState {
     }
 }
 
-/// One job (one seed of an experiment), as clients see it.
+/// One job (one seed of one configuration of an experiment), as clients see it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct JobView {
     pub id: i64,
     pub experiment_id: i64,
+    /// The sweep configuration it runs (an index into the experiment's
+    /// `configs`; 0 without a sweep).
+    #[serde(default)]
+    pub config: u32,
     pub seed: u64,
     pub state: JobState,
     pub episodes_done: u64,
@@ -136,6 +145,7 @@ pub struct ExperimentView {
     pub experiment_id: i64,
     pub algo: Algo,
     pub env: EnvName,
+    /// Seeds per configuration.
     pub seeds: u32,
     /// Training episodes per seed (the resolved budget).
     pub episodes: u64,
@@ -150,6 +160,15 @@ pub struct ExperimentView {
     pub state: ExperimentState,
     /// Unix milliseconds.
     pub created_at: i64,
+    /// The sweep as submitted (absent: one configuration).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep: Option<Sweep>,
+    /// Each sweep configuration's `[KEY, VALUE]` overrides (applied after
+    /// `overrides`), indexed by the jobs' `config`; empty without a sweep.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(value_type = Vec<Vec<Vec<String>>>)]
+    pub configs: Vec<Vec<(String, String)>>,
+    /// Configuration by configuration, seed order within each.
     pub jobs: Vec<JobView>,
 }
 
@@ -208,6 +227,9 @@ pub struct CurvePoint {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct JobCurve {
     pub job_id: i64,
+    /// The job's sweep configuration (0 without a sweep).
+    #[serde(default)]
+    pub config: u32,
     pub seed: u64,
     pub points: Vec<CurvePoint>,
 }
@@ -275,4 +297,71 @@ pub enum ChangeKind {
 pub struct Change {
     pub seq: u64,
     pub kind: ChangeKind,
+}
+
+/// One configuration of a sweep and how its seeds did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ConfigResult {
+    /// 1 for the best configuration.
+    pub rank: u32,
+    /// Index into the experiment's `configs`.
+    pub config: u32,
+    /// The configuration's `[KEY, VALUE]` overrides.
+    #[schema(value_type = Vec<Vec<String>>)]
+    pub overrides: Vec<(String, String)>,
+    /// Whether the configuration trains exactly the variant's preset (the
+    /// paper's hyperparameters for the paper's variant).
+    pub preset: bool,
+    /// Each seed's score (its best agent's evaluation, Z/(vT)), seed order;
+    /// `null` for a seed without a result yet.
+    pub scores: Vec<Option<f64>>,
+    /// Interquartile mean of the scores over seeds.
+    pub iqm: Option<f64>,
+    /// 95% stratified-bootstrap interval of the IQM.
+    pub iqm_ci95: Option<[f64; 2]>,
+    /// The seed with the highest score, and that score.
+    pub best_seed: Option<u64>,
+    pub best_score: Option<f64>,
+    /// Training episodes its jobs have run (all seeds).
+    pub episodes_spent: u64,
+    /// Jobs that have finished (succeeded, failed or cancelled), of `jobs`.
+    pub jobs_finished: u32,
+    pub jobs: u32,
+    /// With early stopping: the configuration's score at each rung it was
+    /// judged at (the mean over seeds of their first curve point at or past
+    /// the rung), in rung order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rung_scores: Vec<Option<f64>>,
+    /// With early stopping: the episode count of the rung it was stopped at
+    /// (`null`: it was not).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stopped_at: Option<u64>,
+}
+
+/// `GET /api/v1/experiments/{id}/sweep`: the configurations ranked by the
+/// IQM of their seeds' scores; configurations without a score come after,
+/// those stopped at a later rung first, then by their last rung score, then
+/// in order. An experiment without a sweep is one configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SweepResults {
+    pub experiment_id: i64,
+    pub algo: Algo,
+    pub env: EnvName,
+    /// Seeds per configuration.
+    pub seeds: u32,
+    /// Training episodes per seed.
+    pub episodes: u64,
+    pub best: BestRule,
+    pub state: ExperimentState,
+    /// Best first.
+    pub configs: Vec<ConfigResult>,
+    /// The rank of the preset's configuration, if the sweep has it.
+    pub preset_rank: Option<u32>,
+    /// Training episodes of every job together.
+    pub episodes_spent: u64,
+    /// Resamples of each bootstrap interval.
+    pub bootstrap_resamples: usize,
+    /// The early-stopping rule the sweep ran under, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub early_stop: Option<EarlyStop>,
 }

@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
 use rlflow_core::spec::{self as core_spec, BestRule, TrainOptions, TrainSpec, Variant};
+use rlflow_core::sweep::{describe, Domain, EarlyStop, Range, Sweep, SweepParam};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -70,7 +71,8 @@ impl Overrides {
 }
 
 /// `POST /api/v1/experiments`: an experiment of `seeds` runs (seeds `0..seeds`)
-/// of one (algorithm, environment) with one budget and one set of overrides.
+/// of one (algorithm, environment) with one budget and one set of overrides;
+/// with a `sweep`, `seeds` runs of each of its configurations.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SubmitRequest {
@@ -113,6 +115,86 @@ pub struct SubmitRequest {
     /// Also evaluate the agent every other best-agent rule would keep.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub compare_rules: Option<bool>,
+    /// Run every configuration of this sweep (each applied after `overrides`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep: Option<SweepRequest>,
+}
+
+/// A hyperparameter sweep: a grid over the value lists, or (with `sample`)
+/// a random search over values and ranges, drawn from `seed`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SweepRequest {
+    /// The swept parameters, in order (the grid varies the first slowest).
+    pub params: Vec<SweepParamRequest>,
+    /// Random search: draw this many configurations; without it, the grid.
+    #[serde(default, deserialize_with = "de::opt_int", skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 256)]
+    pub sample: Option<i64>,
+    /// Seed of a random search's draws; default 0.
+    #[serde(default, deserialize_with = "de::opt_int", skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0)]
+    pub seed: Option<i64>,
+    /// Stop weak configurations at these rungs (synchronous successive halving).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub early_stop: Option<EarlyStop>,
+}
+
+/// One swept parameter: any key an override accepts, with either its
+/// values or (random search only) a range.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SweepParamRequest {
+    pub key: String,
+    /// The values: a grid axis, or a uniform choice in a random search.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub values: Option<Vec<OverrideValue>>,
+    /// A uniform (or, with `log`, log-uniform) range of a random search.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub range: Option<Range>,
+}
+
+impl SweepRequest {
+    /// The request of a parsed sweep (the CLI's `--sweep`).
+    pub fn new(params: &[SweepParam], sample: Option<u32>, seed: Option<u64>, early_stop: Option<EarlyStop>) -> Self {
+        let params = params
+            .iter()
+            .map(|p| match &p.domain {
+                Domain::Values(v) => SweepParamRequest {
+                    key: p.key.clone(),
+                    values: Some(v.iter().cloned().map(OverrideValue::String).collect()),
+                    range: None,
+                },
+                Domain::Range(r) => SweepParamRequest { key: p.key.clone(), values: None, range: Some(*r) },
+            })
+            .collect();
+        Self { params, sample: sample.map(i64::from), seed: seed.map(|s| s.min(i64::MAX as u64) as i64), early_stop }
+    }
+
+    /// The core's sweep, its counts checked.
+    fn to_core(&self) -> Result<Sweep, Invalid> {
+        let max = core_spec::MAX_SWEEP_CONFIGS as i64;
+        let sample = self.sample.map(|k| in_range("sample", k, 1, max)).transpose()?.map(|k| k as u32);
+        let seed = self.seed.map(|s| in_range("sweep seed", s, 0, core_spec::MAX_SEED as i64)).transpose()?;
+        let params = self
+            .params
+            .iter()
+            .map(|p| {
+                let domain = match (&p.values, &p.range) {
+                    (Some(v), None) => Domain::Values(v.iter().map(|x| x.to_string()).collect()),
+                    (None, Some(r)) => Domain::Range(*r),
+                    _ => {
+                        return Err(Invalid(format!(
+                            "sweep parameter {:?} needs either values or a range (not both)",
+                            p.key
+                        )))
+                    }
+                };
+                Ok(SweepParam { key: p.key.trim().to_string(), domain })
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(Sweep { params, sample, seed: seed.unwrap_or(0), early_stop: self.early_stop.clone() })
+    }
 }
 
 impl SubmitRequest {
@@ -130,6 +212,7 @@ impl SubmitRequest {
             checkpoint_every: None,
             eval_episodes: None,
             compare_rules: None,
+            sweep: None,
         }
     }
 
@@ -170,6 +253,11 @@ impl SubmitRequest {
             )? as usize,
             compare_rules: self.compare_rules.unwrap_or(defaults.compare_rules),
         };
+        let sweep = self.sweep.as_ref().map(SweepRequest::to_core).transpose()?;
+        let configs = match &sweep {
+            None => Vec::new(),
+            Some(s) => s.configurations().map_err(|e| Invalid(e.to_string()))?,
+        };
         let spec = ExperimentSpec {
             algo: self.algo,
             env: self.env,
@@ -179,6 +267,8 @@ impl SubmitRequest {
             variant: self.variant.unwrap_or_default(),
             best: self.best,
             options,
+            sweep,
+            configs,
         };
         spec.check()
     }
@@ -193,7 +283,9 @@ fn in_range(name: &str, value: i64, lo: i64, hi: i64) -> Result<u64, Invalid> {
 }
 
 /// What the server stores for an experiment and hands to its workers: the
-/// core spec of every seed (seeds `0..seeds`) and the reporting options.
+/// core spec of every (configuration, seed) (seeds `0..seeds`) and the
+/// reporting options. Without a sweep there is one configuration, the
+/// experiment's own overrides.
 /// It is written once, after [`ExperimentSpec::check`], as JSON in the
 /// experiment's row; a row whose spec does not read back is an error.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -211,6 +303,14 @@ pub struct ExperimentSpec {
     #[serde(default)]
     pub best: Option<BestRule>,
     pub options: TrainOptions,
+    /// The sweep as submitted (`None`: one configuration).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep: Option<Sweep>,
+    /// The sweep's configurations as expanded at submission (each one's
+    /// overrides, applied after `overrides`); stored so that a job's run
+    /// never depends on re-expanding the sweep.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub configs: Vec<Vec<(String, String)>>,
 }
 
 /// A checked experiment: its spec, the budget and the best-agent rule it resolves to.
@@ -222,18 +322,38 @@ pub struct Submission {
 }
 
 impl ExperimentSpec {
-    /// The core spec of one seed.
-    pub fn train_spec(&self, seed: u64) -> TrainSpec {
+    /// How many configurations the experiment runs (1 without a sweep).
+    pub fn n_configs(&self) -> usize {
+        self.configs.len().max(1)
+    }
+
+    /// The overrides of configuration `config` on top of the experiment's
+    /// (none without a sweep).
+    pub fn config(&self, config: usize) -> &[(String, String)] {
+        self.configs.get(config).map_or(&[], Vec::as_slice)
+    }
+
+    /// The core spec of one (configuration, seed).
+    pub fn train_spec(&self, config: usize, seed: u64) -> TrainSpec {
         TrainSpec {
-            overrides: self.overrides.clone(),
+            overrides: self.overrides.iter().chain(self.config(config)).cloned().collect(),
             variant: self.variant,
             best: self.best,
             ..TrainSpec::new(self.algo, self.env, seed, self.episodes)
         }
     }
 
-    /// Resolve the spec in the core (every seed shares one resolution but
-    /// its seed) and check the options.
+    /// The configuration that trains exactly the variant's preset (for the
+    /// paper's variant, the paper's hyperparameters), if one does.
+    pub fn preset_config(&self) -> Option<usize> {
+        let preset = TrainSpec { variant: self.variant, ..TrainSpec::new(self.algo, self.env, 0, self.episodes) };
+        let preset = preset.resolve().ok()?;
+        (0..self.n_configs())
+            .find(|&c| self.train_spec(c, 0).resolve().is_ok_and(|r| r.algo == preset.algo && r.env == preset.env))
+    }
+
+    /// Resolve the spec in the core (every seed of a configuration shares
+    /// one resolution but its seed) and check the options and sizes.
     pub fn check(self) -> Result<Submission, Invalid> {
         if !(1..=core_spec::MAX_SEEDS).contains(&self.seeds) {
             return Err(Invalid(format!(
@@ -242,7 +362,38 @@ impl ExperimentSpec {
                 core_spec::MAX_SEEDS
             )));
         }
-        let resolved = self.train_spec(0).resolve().map_err(|e| Invalid(e.to_string()))?;
+        if self.configs.len() > core_spec::MAX_SWEEP_CONFIGS {
+            return Err(Invalid(format!(
+                "{} configurations is too many (at most {})",
+                self.configs.len(),
+                core_spec::MAX_SWEEP_CONFIGS
+            )));
+        }
+        let jobs = self.n_configs() as u64 * self.seeds as u64;
+        if jobs > core_spec::MAX_EXPERIMENT_JOBS {
+            return Err(Invalid(format!(
+                "{} configurations × {} seeds = {jobs} jobs is too many (at most {} per experiment)",
+                self.n_configs(),
+                self.seeds,
+                core_spec::MAX_EXPERIMENT_JOBS
+            )));
+        }
+        if let Some((k, _)) = self.configs.iter().flatten().find(|(k, _)| self.overrides.iter().any(|(o, _)| o == k)) {
+            return Err(Invalid(format!("sweep key {k} is also set by an override (set it in one place)")));
+        }
+        let resolve = |c: usize| {
+            self.train_spec(c, 0).resolve().map_err(|e| match self.configs.get(c) {
+                None => Invalid(e.to_string()),
+                Some(config) => Invalid(format!("sweep configuration {c} ({}): {e}", describe(config))),
+            })
+        };
+        let resolved = resolve(0)?;
+        for c in 1..self.n_configs() {
+            resolve(c)?;
+        }
+        if let Some(es) = self.sweep.as_ref().and_then(|s| s.early_stop.as_ref()) {
+            es.check(resolved.budget).map_err(|e| Invalid(e.to_string()))?;
+        }
         self.options.validate().map_err(|e| Invalid(e.to_string()))?;
         Ok(Submission { budget: resolved.budget, best: resolved.best, spec: self })
     }
@@ -288,7 +439,7 @@ mod tests {
         let r = SubmitRequest { variant: Some(Variant::Authors), ..SubmitRequest::new(Algo::Ppo, EnvName::Turb, 1) };
         let s = r.validate(&TrainOptions::default()).unwrap();
         assert_eq!((s.spec.variant, s.best), (Variant::Authors, BestRule::Final));
-        assert_eq!(s.spec.train_spec(3).seed, 3);
+        assert_eq!(s.spec.train_spec(0, 3).seed, 3);
     }
 
     #[test]
@@ -302,6 +453,94 @@ mod tests {
         check(|s| s.overrides = Some(Overrides::List(vec!["gamma".into()])), "KEY=VALUE");
         check(|s| s.variant = Some(Variant::Authors), "no authors' variant of ppo TGV");
         check(|s| s.best = Some(BestRule::EvalPeak { every: 0, episodes: 5 }), "eval_peak period 0");
+    }
+
+    fn sweep(body: &str) -> Result<Submission, Invalid> {
+        let mut r = ok();
+        r.sweep = Some(serde_json::from_str(body).map_err(|e| Invalid(e.to_string()))?);
+        r.validate(&TrainOptions::default())
+    }
+
+    #[test]
+    fn a_sweep_expands_into_checked_configurations_over_the_base() {
+        let mut r = ok();
+        r.overrides = Some(Overrides::List(vec!["v=0.3".into()]));
+        r.sweep = Some(
+            serde_json::from_str(
+                r#"{"params":[{"key":"actor_lr","values":[1e-4,3e-4]},{"key":"clip","values":["0.1",0.2]}]}"#,
+            )
+            .unwrap(),
+        );
+        let s = r.validate(&TrainOptions::default()).unwrap();
+        assert_eq!(
+            (s.spec.n_configs(), s.spec.config(3)),
+            (4, &[("actor_lr".into(), "0.0003".into()), ("clip".into(), "0.2".into())][..])
+        );
+        let t = s.spec.train_spec(3, 2);
+        assert_eq!((t.seed, t.overrides.len(), t.overrides[0].0.as_str()), (2, 3, "v"));
+        // The paper's PPO TGV has actor_lr 1e-4 and clip 0.1: configuration 0 (but v = 0.3 is not the preset).
+        assert_eq!(s.spec.preset_config(), None);
+        r.overrides = None;
+        assert_eq!(r.validate(&TrainOptions::default()).unwrap().spec.preset_config(), Some(0));
+        let back = ExperimentSpec::from_json(&s.spec.to_json()).unwrap();
+        assert_eq!(back, s);
+        // An experiment without a sweep stores no sweep fields: its JSON is as before.
+        assert!(!ok().validate(&TrainOptions::default()).unwrap().spec.to_json().contains("sweep"));
+    }
+
+    #[test]
+    fn bad_sweeps_are_named() {
+        for (body, want) in [
+            (
+                r#"{"params":[{"key":"actor_lr","values":[10]}]}"#,
+                "sweep configuration 0 (actor_lr=10): invalid actor_lr",
+            ),
+            (r#"{"params":[{"key":"clip","values":[0.1,-1]}]}"#, "sweep configuration 1 (clip=-1)"),
+            (r#"{"params":[{"key":"clipp","values":[0.1]}]}"#, r#"unknown key "clipp""#),
+            (r#"{"params":[{"key":"gamma"}]}"#, "needs either values or a range"),
+            (r#"{"params":[{"key":"gamma","range":{"lo":0.9,"hi":0.99}}]}"#, "needs a random search"),
+            (r#"{"params":[{"key":"gamma","values":[0.9]}],"sample":0}"#, "sample = 0 is not allowed"),
+            (r#"{"params":[{"key":"gamma","values":[0.9]}],"seed":-1}"#, "sweep seed = -1"),
+            (r#"{"params":[{"key":"v","values":[0.3]}]}"#, "sweep key v is also set by an override"),
+            (r#"{"params":[{"key":"gamma","values":[0.9]}],"colour":1}"#, "colour"),
+        ] {
+            let mut r = ok();
+            if body.contains(r#""v""#) {
+                r.overrides = Some(Overrides::List(vec!["v=0.2".into()]));
+            }
+            let e = match serde_json::from_str(body) {
+                Ok(sw) => {
+                    r.sweep = Some(sw);
+                    r.validate(&TrainOptions::default()).unwrap_err().0
+                }
+                Err(e) => e.to_string(),
+            };
+            assert!(e.contains(want), "{body}: {e:?} should contain {want:?}");
+        }
+        // 100 seeds × 20 configurations is more jobs than an experiment may have.
+        let mut r = ok();
+        r.seeds = 100;
+        let values: Vec<String> = (1..=20).map(|i| format!("{}", i as f64 / 100.0)).collect();
+        r.sweep = Some(SweepRequest::new(&[format!("clip={}", values.join(",")).parse().unwrap()], None, None, None));
+        let e = r.validate(&TrainOptions::default()).unwrap_err().0;
+        assert!(e.contains("20 configurations × 100 seeds = 2000 jobs is too many (at most 1000"), "{e}");
+        let e = sweep(&format!(
+            r#"{{"params":[{{"key":"gamma","values":[{}]}},{{"key":"clip","values":[{}]}}]}}"#,
+            (0..20).map(|i| format!("0.{}", 80 + i)).collect::<Vec<_>>().join(","),
+            values.join(",")
+        ))
+        .unwrap_err()
+        .0;
+        assert!(e.contains("20 × 20 = 400 configurations is too large"), "{e}");
+    }
+
+    #[test]
+    fn a_random_search_is_drawn_from_its_seed() {
+        let body = r#"{"params":[{"key":"actor_lr","range":{"lo":1e-5,"hi":1e-3,"log":true}},{"key":"gamma","range":{"lo":0.95,"hi":0.999}}],"sample":5,"seed":3}"#;
+        let a = sweep(body).unwrap();
+        assert_eq!(a.spec.n_configs(), 5);
+        assert_eq!(a.spec.configs, sweep(body).unwrap().spec.configs);
+        assert_ne!(a.spec.configs, sweep(&body.replace(r#""seed":3"#, r#""seed":4"#)).unwrap().spec.configs);
     }
 
     #[test]

@@ -58,6 +58,11 @@ pub fn positive_f64(s: &str) -> Result<f64, String> {
     }
 }
 
+/// `KEY=V1,V2,…`, `KEY=LO..HI` or `KEY=log:LO..HI`: one swept parameter.
+pub fn sweep_param(s: &str) -> Result<rlflow_core::sweep::SweepParam, String> {
+    s.parse().map_err(|e: rlflow_core::spec::SpecError| e.to_string())
+}
+
 /// `KEY=VALUE`, validated later by whoever owns the key.
 pub fn key_value(s: &str) -> Result<(String, String), String> {
     match s.split_once('=') {

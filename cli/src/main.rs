@@ -40,7 +40,7 @@ enum Command {
     Plot(plot::PlotArgs),
     /// The TURB dataset: generate, stats, verify.
     Flow(flow_cmd::FlowArgs),
-    /// Submit an experiment (ALGO ENV × seeds) to a server.
+    /// Submit an experiment (ALGO ENV × seeds, or a --sweep of configurations × seeds) to a server.
     Submit(service::SubmitArgs),
     /// Jobs of one experiment, or of all of them.
     Status(service::StatusArgs),
@@ -50,6 +50,8 @@ enum Command {
     Cancel(service::CancelArgs),
     /// Requeue a failed or cancelled job from its last checkpoint.
     Retry(service::RetryArgs),
+    /// A sweep's configurations ranked over their seeds: markdown, csv, latex or JSON.
+    Sweep(service::SweepArgs),
     /// Table 3 from a server: markdown, csv, latex or JSON.
     Table(service::TableArgs),
     /// The whole Table-3 grid of a protocol, on an embedded server with
@@ -82,6 +84,7 @@ fn main() {
         Command::Watch(a) => service::watch(a, &conn),
         Command::Cancel(a) => service::cancel(a, &conn),
         Command::Retry(a) => service::retry(a, &conn),
+        Command::Sweep(a) => service::sweep(a, &conn),
         Command::Table(a) => service::table(a, &conn),
         Command::Reproduce(a) => service::reproduce(a, &conn),
     };

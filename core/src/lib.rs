@@ -30,6 +30,7 @@ pub mod protocol;
 pub mod rng;
 pub mod spec;
 pub mod stats;
+pub mod sweep;
 pub mod train;
 pub mod vecenv;
 

@@ -37,4 +37,6 @@ pub mod purpose {
     pub const BEST_AGENT: u64 = 7 << 40;
     /// Resampling of Table 3's bootstrap intervals.
     pub const BOOTSTRAP: u64 = 8 << 40;
+    /// The configurations of a random-search sweep (plus the configuration's index).
+    pub const SWEEP: u64 = 9 << 40;
 }

@@ -43,6 +43,12 @@ pub const MAX_EPISODES: u64 = 1_000_000_000;
 pub const MAX_SEEDS: u32 = 100;
 /// Largest seed value (seeds are stored as SQLite integers, which are signed).
 pub const MAX_SEED: u64 = i64::MAX as u64;
+/// Most configurations of one sweep (a grid's size, or a random search's sample).
+pub const MAX_SWEEP_CONFIGS: usize = 256;
+/// Most parameters one sweep varies.
+pub const MAX_SWEEP_PARAMS: usize = 16;
+/// Most jobs of one experiment (configurations × seeds).
+pub const MAX_EXPERIMENT_JOBS: u64 = 1000;
 /// Most episodes of one evaluation (the paper's Table 3 uses a few thousand).
 pub const MAX_EVAL_EPISODES: usize = 10_000_000;
 

@@ -115,13 +115,18 @@ impl pb::queue_server::Queue for QueueService {
         let req = req.into_inner();
         let lease = lease_of(req.lease)?;
         let q = &self.0.queue;
-        let answer = |cancel| {
-            Ok(Response::new(pb::HeartbeatResponse { cancel, lease_ttl_ms: q.lease_ttl().as_millis() as u64 }))
+        let answer = |h: queue::Heartbeat| {
+            Ok(Response::new(pb::HeartbeatResponse {
+                cancel: h == queue::Heartbeat::Cancelled,
+                pause: h == queue::Heartbeat::Pause,
+                lease_ttl_ms: q.lease_ttl().as_millis() as u64,
+            }))
         };
         // Subscribed before the lease is checked, so no cancel falls between.
         let mut cancels = q.subscribe_cancels();
-        if q.heartbeat(lease, req.episodes_done).await? == queue::Heartbeat::Cancelled {
-            return answer(true);
+        let h = q.heartbeat(lease, req.episodes_done).await?;
+        if h != queue::Heartbeat::Alive {
+            return answer(h);
         }
         // Held at most half a TTL, so the lease renewed above cannot expire
         // before the worker's next heartbeat.
@@ -129,14 +134,17 @@ impl pb::queue_server::Queue for QueueService {
         let deadline = tokio::time::Instant::now() + hold;
         loop {
             tokio::select! {
-                _ = tokio::time::sleep_until(deadline) => return answer(false),
-                _ = self.0.closing.cancelled() => return answer(false),
+                _ = tokio::time::sleep_until(deadline) => return answer(queue::Heartbeat::Alive),
+                _ = self.0.closing.cancelled() => return answer(queue::Heartbeat::Alive),
                 changed = cancels.changed() => {
                     if changed.is_err() {
-                        return answer(false);
+                        return answer(queue::Heartbeat::Alive);
                     }
                     if q.is_cancelled(lease).await? {
-                        return answer(true);
+                        return answer(queue::Heartbeat::Cancelled);
+                    }
+                    if q.at_rung(lease.job_id).await? {
+                        return answer(queue::Heartbeat::Pause);
                     }
                 }
             }

@@ -21,6 +21,7 @@ pub mod grpc;
 pub mod openapi;
 pub mod queue;
 pub mod rest;
+pub mod sweep;
 pub mod table;
 
 use std::net::SocketAddr;

@@ -24,6 +24,7 @@ use crate::{events, rest};
         rest::experiments_create,
         rest::experiments_get,
         rest::experiments_curves,
+        rest::experiments_sweep,
         rest::experiments_cancel,
         rest::jobs_retry,
         rest::jobs_get,

@@ -83,6 +83,9 @@ pub struct LeasedJob {
 pub enum Heartbeat {
     Alive,
     Cancelled,
+    /// The job reached its sweep's next early-stopping rung: it should be
+    /// given back until the rung is decided.
+    Pause,
 }
 
 /// What a finished run delivers.
@@ -203,7 +206,8 @@ impl Queue {
         let _ = tokio::time::timeout(timeout, self.available.notified()).await;
     }
 
-    /// Store a checked experiment and its jobs (seeds `0..seeds`), all queued.
+    /// Store a checked experiment and its jobs (seeds `0..seeds` of each
+    /// configuration, configuration by configuration), all queued.
     ///
     /// The spec is stored whole, as one JSON document that every later read
     /// checks again; `algo`, `env`, `variant` and `best` are also columns, for
@@ -234,18 +238,24 @@ impl Queue {
         .bind(sub.best.to_string())
         .fetch_one(&mut *tx)
         .await?;
-        let mut job_ids = Vec::with_capacity(e.seeds as usize);
-        for seed in 0..e.seeds {
-            let id: i64 = sqlx::query_scalar(
-                "INSERT INTO jobs (experiment_id, seed, max_attempts, created_at) VALUES (?, ?, ?, ?) RETURNING id",
-            )
-            .bind(experiment_id)
-            .bind(seed as i64)
-            .bind(self.max_attempts as i64)
-            .bind(now)
-            .fetch_one(&mut *tx)
-            .await?;
-            job_ids.push(id);
+        let mut job_ids = Vec::with_capacity(e.n_configs() * e.seeds as usize);
+        let pause_at = e.sweep.as_ref().and_then(|s| s.early_stop.as_ref()).map(|es| es.rungs[0] as i64);
+        for config in 0..e.n_configs() {
+            for seed in 0..e.seeds {
+                let id: i64 = sqlx::query_scalar(
+                    "INSERT INTO jobs (experiment_id, config, seed, max_attempts, created_at, pause_at)
+                     VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+                )
+                .bind(experiment_id)
+                .bind(config as i64)
+                .bind(seed as i64)
+                .bind(self.max_attempts as i64)
+                .bind(now)
+                .bind(pause_at)
+                .fetch_one(&mut *tx)
+                .await?;
+                job_ids.push(id);
+            }
         }
         tx.commit().await?;
         self.available.notify_waiters();
@@ -262,7 +272,21 @@ impl Queue {
     pub async fn requeue_expired(&self, now: i64) -> Result<u64> {
         let mut conn = self.w().acquire().await?;
         let n = self.requeue_expired_in(&mut conn, now).await?;
+        drop(conn);
         self.announce_requeued(n);
+        if n > 0 {
+            // A job that failed on its last attempt may be the one a rung waited for.
+            let racing: Vec<i64> = sqlx::query_scalar(
+                "SELECT DISTINCT experiment_id FROM jobs WHERE pause_at IS NOT NULL AND state IN ('queued', 'running')",
+            )
+            .fetch_all(self.r())
+            .await?;
+            for id in racing {
+                if let Err(e) = self.decide_rungs(id).await {
+                    tracing::error!(experiment.id = id, error = %e, "early-stopping decision failed");
+                }
+            }
+        }
         Ok(n)
     }
 
@@ -324,8 +348,10 @@ impl Queue {
                  -- The new attempt starts from the checkpoint: its progress, not
                  -- the furthest any earlier attempt got.
                  episodes_done = COALESCE((SELECT c.episodes_done FROM checkpoints c WHERE c.job_id = jobs.id), 0)
-             WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1)
-             RETURNING id, experiment_id, seed, attempts, lease_token",
+             WHERE id = (SELECT id FROM jobs WHERE state = 'queued' AND NOT (pause_at IS NOT NULL AND EXISTS
+                             (SELECT 1 FROM curve_points c WHERE c.job_id = jobs.id AND c.episode >= jobs.pause_at))
+                         ORDER BY id LIMIT 1)
+             RETURNING id, experiment_id, config, seed, attempts, lease_token",
         )
         .bind(expires)
         .bind(worker_id)
@@ -373,7 +399,7 @@ impl Queue {
         Ok(Some(LeasedJob {
             lease: Lease { job_id, lease_token: row.get("lease_token") },
             experiment_id,
-            spec: sub.spec.train_spec(row.get::<i64, _>("seed") as u64),
+            spec: sub.spec.train_spec(row.get::<i64, _>("config") as usize, row.get::<i64, _>("seed") as u64),
             options: sub.spec.options,
             attempt: row.get::<i64, _>("attempts") as u32,
             checkpoint,
@@ -424,12 +450,26 @@ impl Queue {
         .rows_affected();
         if n == 1 {
             self.changed(ChangeKind::Progress);
-            return Ok(Heartbeat::Alive);
+            drop(conn);
+            return Ok(if self.at_rung(lease.job_id).await? { Heartbeat::Pause } else { Heartbeat::Alive });
         }
         match self.refusal(&mut conn, lease).await {
             Error::Cancelled(_) => Ok(Heartbeat::Cancelled),
             e => Err(e),
         }
+    }
+
+    /// Whether a job has a curve point at or past its next early-stopping
+    /// rung (it must wait there for the rung's decision).
+    pub async fn at_rung(&self, job_id: i64) -> Result<bool> {
+        let at: Option<i64> = sqlx::query_scalar(
+            "SELECT 1 FROM jobs j WHERE j.id = ? AND j.pause_at IS NOT NULL
+               AND EXISTS (SELECT 1 FROM curve_points c WHERE c.job_id = j.id AND c.episode >= j.pause_at)",
+        )
+        .bind(job_id)
+        .fetch_optional(self.r())
+        .await?;
+        Ok(at.is_some())
     }
 
     /// Store curve points (idempotent per episode). Returns how many were new.
@@ -442,8 +482,8 @@ impl Queue {
     pub async fn record_points(&self, lease: Lease, points: &[CurvePoint]) -> Result<u64> {
         let mut tx = self.w().begin().await?;
         self.check_lease(&mut tx, lease).await?;
-        let (budget, stored_last): (i64, Option<i64>) = sqlx::query_as(
-            "SELECT e.episodes_total, (SELECT MAX(episode) FROM curve_points WHERE job_id = j.id)
+        let (budget, stored_last, pause_at): (i64, Option<i64>, Option<i64>) = sqlx::query_as(
+            "SELECT e.episodes_total, (SELECT MAX(episode) FROM curve_points WHERE job_id = j.id), j.pause_at
              FROM jobs j JOIN experiments e ON e.id = j.experiment_id WHERE j.id = ?",
         )
         .bind(lease.job_id)
@@ -503,6 +543,11 @@ impl Queue {
         if new > 0 {
             self.changed(ChangeKind::Curve);
         }
+        let before = stored_last.unwrap_or(0);
+        if pause_at.is_some_and(|p| before < p && p <= last as i64) {
+            // The job just reached its rung: wake its held heartbeat to pause it.
+            self.cancels.send_modify(|c| *c += 1);
+        }
         Ok(new)
     }
 
@@ -559,7 +604,7 @@ impl Queue {
         .await?;
         tx.commit().await?;
         self.changed(ChangeKind::Result);
-        Ok(())
+        self.decide_rungs_of_job(lease.job_id).await
     }
 
     /// A run failed. A retryable failure goes back to the queue while the
@@ -584,10 +629,11 @@ impl Queue {
         tx.commit().await?;
         self.available.notify_waiters();
         self.changed(ChangeKind::Job);
-        Ok(())
+        self.decide_rungs_of_job(lease.job_id).await
     }
 
-    /// A worker shutting down returns a job; the attempt does not count.
+    /// A worker shutting down (or pausing at an early-stopping rung)
+    /// returns a job; the attempt does not count.
     pub async fn give_back(&self, lease: Lease) -> Result<()> {
         let mut tx = self.w().begin().await?;
         self.check_lease(&mut tx, lease).await?;
@@ -602,7 +648,149 @@ impl Queue {
         tx.commit().await?;
         self.available.notify_waiters();
         self.changed(ChangeKind::Job);
+        self.decide_rungs_of_job(lease.job_id).await
+    }
+
+    /// [`Self::decide_rungs`] of a job's experiment.
+    async fn decide_rungs_of_job(&self, job_id: i64) -> Result<()> {
+        let experiment_id: Option<i64> = sqlx::query_scalar("SELECT experiment_id FROM jobs WHERE id = ?")
+            .bind(job_id)
+            .fetch_optional(self.r())
+            .await?;
+        if let Some(id) = experiment_id {
+            // The write that called this is committed; a decision that cannot
+            // be made now is made at the sweep's next write.
+            if let Err(e) = self.decide_rungs(id).await {
+                tracing::error!(experiment.id = id, error = %e, "early-stopping decision failed");
+            }
+        }
         Ok(())
+    }
+
+    /// Decide every early-stopping rung of a sweep that is ready (see the
+    /// core's `sweep::EarlyStop`): a rung is ready when every job of every
+    /// configuration still in the race has finished or is paused there.
+    /// Each decision is stored in `rung_decisions`; the jobs of the
+    /// configurations that go on move to the next rung (and may be leased
+    /// again), the unfinished jobs of the others are cancelled with the
+    /// reason, their curves kept.
+    pub async fn decide_rungs(&self, experiment_id: i64) -> Result<()> {
+        let sub = self.spec(experiment_id).await?;
+        let Some(es) = sub.spec.sweep.as_ref().and_then(|s| s.early_stop.clone()) else {
+            return Ok(());
+        };
+        loop {
+            let mut tx = self.w().begin().await?;
+            let decided: i64 =
+                sqlx::query_scalar("SELECT COUNT(DISTINCT rung) FROM rung_decisions WHERE experiment_id = ?")
+                    .bind(experiment_id)
+                    .fetch_one(&mut *tx)
+                    .await?;
+            let k = decided as usize;
+            let Some(&episodes) = es.rungs.get(k) else { return Ok(()) };
+            let alive: Vec<usize> = if k == 0 {
+                (0..sub.spec.n_configs()).collect()
+            } else {
+                let kept: Vec<i64> = sqlx::query_scalar(
+                    "SELECT config FROM rung_decisions WHERE experiment_id = ? AND rung = ? AND kept = 1 ORDER BY config",
+                )
+                .bind(experiment_id)
+                .bind(k as i64 - 1)
+                .fetch_all(&mut *tx)
+                .await?;
+                kept.into_iter().map(|c| c as usize).collect()
+            };
+            // (config, state, paused at the rung, first score at or past it), seed order.
+            type JobRow = (i64, String, bool, Option<f64>);
+            let jobs: Vec<JobRow> = sqlx::query_as(
+                "SELECT j.config, j.state,
+                        j.pause_at IS NOT NULL AND EXISTS
+                            (SELECT 1 FROM curve_points c WHERE c.job_id = j.id AND c.episode >= j.pause_at),
+                        (SELECT c.score FROM curve_points c WHERE c.job_id = j.id AND c.episode >= ?
+                         ORDER BY c.episode LIMIT 1)
+                 FROM jobs j WHERE j.experiment_id = ? ORDER BY j.config, j.seed",
+            )
+            .bind(episodes as i64)
+            .bind(experiment_id)
+            .fetch_all(&mut *tx)
+            .await?;
+            let racing = |c: &i64| alive.contains(&(*c as usize));
+            let ready = jobs.iter().filter(|j| racing(&j.0)).all(|(_, state, paused, _)| {
+                matches!(state.as_str(), "succeeded" | "failed" | "cancelled") || (state == "queued" && *paused)
+            });
+            if !ready {
+                return Ok(());
+            }
+            let scores: Vec<(usize, f64)> = alive
+                .iter()
+                .map(|&c| {
+                    let s: Vec<f64> = jobs
+                        .iter()
+                        .filter(|j| j.0 as usize == c)
+                        .filter_map(|j| j.3)
+                        .filter(|x| x.is_finite())
+                        .collect();
+                    let mean = if s.is_empty() { f64::NEG_INFINITY } else { s.iter().sum::<f64>() / s.len() as f64 };
+                    (c, mean)
+                })
+                .collect();
+            let survivors = es.survivors(&scores);
+            let now = now_ms();
+            let next = es.rungs.get(k + 1).map(|&r| r as i64);
+            for &(c, score) in &scores {
+                let kept = survivors.contains(&c);
+                sqlx::query(
+                    "INSERT INTO rung_decisions (experiment_id, rung, config, episodes, score, kept, decided_at)
+                     VALUES (?, ?, ?, ?, ?, ?, ?)",
+                )
+                .bind(experiment_id)
+                .bind(k as i64)
+                .bind(c as i64)
+                .bind(episodes as i64)
+                .bind(finite(score))
+                .bind(kept)
+                .bind(now)
+                .execute(&mut *tx)
+                .await?;
+                if kept {
+                    sqlx::query("UPDATE jobs SET pause_at = ? WHERE experiment_id = ? AND config = ?")
+                        .bind(next)
+                        .bind(experiment_id)
+                        .bind(c as i64)
+                        .execute(&mut *tx)
+                        .await?;
+                } else {
+                    let why = format!(
+                        "stopped early at rung {} ({episodes} episodes): mean curve score {score:.3}, not in the best {} of {}",
+                        k + 1,
+                        survivors.len(),
+                        scores.len()
+                    );
+                    sqlx::query(
+                        "UPDATE jobs SET state = 'cancelled', error = ?, finished_at = ?, lease_expires_at = NULL,
+                                         worker_id = NULL
+                         WHERE experiment_id = ? AND config = ? AND state IN ('queued', 'running')",
+                    )
+                    .bind(why)
+                    .bind(now)
+                    .bind(experiment_id)
+                    .bind(c as i64)
+                    .execute(&mut *tx)
+                    .await?;
+                    // Out of the race: a retried job runs to the end.
+                    sqlx::query("UPDATE jobs SET pause_at = NULL WHERE experiment_id = ? AND config = ?")
+                        .bind(experiment_id)
+                        .bind(c as i64)
+                        .execute(&mut *tx)
+                        .await?;
+                }
+            }
+            tx.commit().await?;
+            tracing::info!(experiment.id = experiment_id, rung = k + 1, episodes, kept = ?survivors, "early-stopping rung decided");
+            self.available.notify_waiters();
+            self.changed(ChangeKind::Cancelled);
+            self.cancels.send_modify(|c| *c += 1);
+        }
     }
 
     /// Cancel every unfinished job of an experiment. Running ones learn it at
@@ -661,8 +849,9 @@ impl Queue {
 
     // ---- reads -------------------------------------------------------------
 
-    /// The jobs of experiments whose ids lie in `[first, last]`, seed order
-    /// within each, in one query; `budgets` caps each one's `episodes_done`.
+    /// The jobs of experiments whose ids lie in `[first, last]`, in
+    /// (configuration, seed) order within each, in one query; `budgets` caps
+    /// each one's `episodes_done`.
     async fn jobs_between(
         &self,
         first: i64,
@@ -670,10 +859,10 @@ impl Queue {
         budgets: &std::collections::HashMap<i64, u64>,
     ) -> Result<std::collections::HashMap<i64, Vec<JobView>>> {
         let rows = sqlx::query(
-            "SELECT j.id, j.experiment_id, j.seed, j.state, j.episodes_done, j.attempts, j.max_attempts, j.error,
+            "SELECT j.id, j.experiment_id, j.config, j.seed, j.state, j.episodes_done, j.attempts, j.max_attempts, j.error,
                     r.eval_mean, r.eval_ci95, r.best_episode, j.worker_id
              FROM jobs j LEFT JOIN results r ON r.job_id = j.id
-             WHERE j.experiment_id BETWEEN ? AND ? ORDER BY j.experiment_id, j.seed",
+             WHERE j.experiment_id BETWEEN ? AND ? ORDER BY j.experiment_id, j.config, j.seed",
         )
         .bind(first)
         .bind(last)
@@ -687,6 +876,7 @@ impl Queue {
             out.entry(experiment_id).or_default().push(JobView {
                 id,
                 experiment_id,
+                config: j.get::<i64, _>("config") as u32,
                 seed: j.get::<i64, _>("seed") as u64,
                 state: job_state(id, j.get("state"))?,
                 episodes_done: (j.get::<i64, _>("episodes_done") as u64).min(episodes_total),
@@ -732,6 +922,8 @@ impl Queue {
                     options: sub.spec.options,
                     state: if busy { ExperimentState::Running } else { ExperimentState::Done },
                     created_at: e.get("created_at"),
+                    sweep: sub.spec.sweep,
+                    configs: sub.spec.configs,
                     jobs,
                 }
             })
@@ -756,6 +948,28 @@ impl Queue {
             .await?
             .ok_or_else(|| Error::NotFound(format!("experiment {experiment_id}")))?;
         Ok(self.experiments_of(std::slice::from_ref(&e)).await?.remove(0))
+    }
+
+    /// The checked spec an experiment was stored with.
+    pub async fn spec(&self, experiment_id: i64) -> Result<Submission> {
+        let spec: Option<Option<String>> = sqlx::query_scalar("SELECT spec FROM experiments WHERE id = ?")
+            .bind(experiment_id)
+            .fetch_optional(self.r())
+            .await?;
+        let spec = spec.ok_or_else(|| Error::NotFound(format!("experiment {experiment_id}")))?;
+        stored_spec(experiment_id, spec.as_deref())
+    }
+
+    /// The early-stopping decisions of an experiment: `(rung, config,
+    /// episodes, score, kept)`, by rung then configuration.
+    pub async fn rung_decisions(&self, experiment_id: i64) -> Result<Vec<(u32, u32, u64, Option<f64>, bool)>> {
+        let rows: Vec<(i64, i64, i64, Option<f64>, bool)> = sqlx::query_as(
+            "SELECT rung, config, episodes, score, kept FROM rung_decisions WHERE experiment_id = ? ORDER BY rung, config",
+        )
+        .bind(experiment_id)
+        .fetch_all(self.r())
+        .await?;
+        Ok(rows.into_iter().map(|(r, c, e, s, k)| (r as u32, c as u32, e as u64, s, k)).collect())
     }
 
     /// Every experiment, oldest first: two queries whatever their number.
@@ -803,6 +1017,7 @@ impl Queue {
                     .await?;
             out.push(JobCurve {
                 job_id: j.id,
+                config: j.config,
                 seed: j.seed,
                 points: points
                     .into_iter()
@@ -833,7 +1048,8 @@ impl Queue {
     }
 
     /// Succeeded runs of `(env, algo)` from the latest experiment of
-    /// `variant` that has any (a table never mixes variants).
+    /// `variant` that has any (a table never mixes variants). Sweeps are not
+    /// Table 3's: their seeds ran different configurations.
     pub async fn latest_scores(&self, env: EnvName, algo: Algo, variant: Variant) -> Result<Vec<RunScore>> {
         // (experiment, job, seed, eval mean, eval CI, budget, best-agent rule)
         type Row = (i64, i64, i64, f64, Option<f64>, i64, String);
@@ -842,7 +1058,8 @@ impl Queue {
              FROM jobs j JOIN results r ON r.job_id = j.id JOIN experiments e ON e.id = j.experiment_id
              WHERE j.state = 'succeeded' AND r.eval_mean IS NOT NULL AND j.experiment_id = (
                  SELECT MAX(j2.experiment_id) FROM jobs j2 JOIN experiments e2 ON e2.id = j2.experiment_id
-                 WHERE j2.state = 'succeeded' AND e2.env = ? AND e2.algo = ? AND e2.variant = ?)
+                 WHERE j2.state = 'succeeded' AND e2.env = ? AND e2.algo = ? AND e2.variant = ?
+                   AND json_extract(e2.spec, '$.sweep') IS NULL)
              ORDER BY j.seed",
         )
         .bind(env.as_str())

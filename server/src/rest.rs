@@ -20,7 +20,7 @@ use axum::routing::{get, post};
 use axum::{Json, Router};
 use rlflow_api::{
     CancelResponse, Curves, ErrorBody, ExperimentList, ExperimentListing, ExperimentPage, ExperimentView, Health,
-    JobView, PageQuery, RetryResponse, SubmitRequest, SubmitResponse, Table, TableQuery, MAX_PAGE,
+    JobView, PageQuery, RetryResponse, SubmitRequest, SubmitResponse, SweepResults, Table, TableQuery, MAX_PAGE,
 };
 use rlflow_core::spec::TrainOptions;
 
@@ -182,6 +182,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/experiments", get(experiments_list).post(experiments_create))
         .route("/api/v1/experiments/{id}", get(experiments_get))
         .route("/api/v1/experiments/{id}/curves", get(experiments_curves))
+        .route("/api/v1/experiments/{id}/sweep", get(experiments_sweep))
         .route("/api/v1/experiments/{id}/cancel", post(experiments_cancel))
         .route("/api/v1/jobs/{id}", get(jobs_get))
         .route("/api/v1/jobs/{id}/retry", post(jobs_retry))
@@ -306,6 +307,27 @@ pub async fn experiments_curves(State(st): State<AppState>, Path(id): Path<Strin
     let id = parse_id("experiment", &id)?;
     let jobs = st.queue.curves(id).await?;
     Ok(Json(Curves { experiment_id: id, jobs }))
+}
+
+/// The sweep's configurations ranked by the IQM over seeds of their scores,
+/// with stratified-bootstrap intervals, best seeds and episodes spent (an
+/// experiment without a sweep is one configuration).
+#[utoipa::path(get, path = "/api/v1/experiments/{id}/sweep", tag = "experiments",
+    params(("id" = i64, Path, description = "experiment id")),
+    responses(
+        (status = 200, description = "the ranked configurations", body = SweepResults),
+        (status = 400, description = "the id is not an integer", body = ErrorBody),
+        (status = 404, description = "no such experiment", body = ErrorBody),
+    ))]
+pub async fn experiments_sweep(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<SweepResults>, ApiError> {
+    let id = parse_id("experiment", &id)?;
+    let sub = st.queue.spec(id).await?;
+    let e = st.queue.experiment(id).await?;
+    let decisions = st.queue.rung_decisions(id).await?;
+    Ok(Json(crate::sweep::results(&e, &sub.spec, &decisions)))
 }
 
 /// Cancel the unfinished jobs; running workers stop at their next heartbeat.

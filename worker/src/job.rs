@@ -51,6 +51,9 @@ pub enum Stop {
     /// The server refused what the run recorded (INVALID_ARGUMENT): no
     /// retry can change that.
     Refused = 4,
+    /// The job reached an early-stopping rung: give it back until the
+    /// rung is decided.
+    Paused = 5,
 }
 
 /// Shared by the training thread and the job's tasks.
@@ -74,6 +77,7 @@ impl Control {
             2 => Some(Stop::LeaseLost),
             3 => Some(Stop::Shutdown),
             4 => Some(Stop::Refused),
+            5 => Some(Stop::Paused),
             _ => None,
         }
     }
@@ -264,6 +268,11 @@ async fn heartbeat(
                 control.stop(Stop::Cancelled);
                 return;
             }
+            Ok(r) if r.get_ref().pause => {
+                tracing::info!("paused at an early-stopping rung");
+                control.stop(Stop::Paused);
+                return;
+            }
             Ok(_) => {}
             Err(s) => match stop_of(&s) {
                 Some(why) => {
@@ -384,11 +393,14 @@ async fn run_inner(ctx: Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb
         _ => match control.stopped().or(uploaded.err()) {
             Some(Stop::Cancelled) => return tracing::info!("stopped: cancelled"),
             Some(Stop::LeaseLost) => return tracing::warn!("stopped: lease lost to another worker"),
-            Some(Stop::Shutdown) if uploaded.is_ok() => {
+            Some(Stop::Shutdown | Stop::Paused) if uploaded.is_ok() => {
                 tracing::info!("giving the job back");
                 pb::report_request::Outcome::GiveBack(pb::GiveBack {})
             }
             Some(Stop::Shutdown) => return tracing::warn!("abandoned at shutdown; its lease will expire"),
+            Some(Stop::Paused) => {
+                return tracing::warn!("paused, but its records did not all reach the server; its lease will expire")
+            }
             Some(Stop::Refused) => {
                 let why = control.refusal.lock().unwrap_or_else(|e| e.into_inner()).take().unwrap_or_default();
                 failure(format!("the server refused the run's records: {why}"), false)

@@ -7,11 +7,13 @@ use anyhow::Result;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use rlflow_api::{
     CancelResponse, ExperimentList, ExperimentView, Overrides, RetryResponse, SubmitRequest, SubmitResponse,
+    SweepRequest,
 };
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
 use rlflow_core::protocol::Protocol;
 use rlflow_core::spec::{BestRule, Variant};
+use rlflow_core::sweep::{EarlyStop, SweepParam};
 
 use super::client::Client;
 use super::plan::Plan;
@@ -49,6 +51,25 @@ pub struct SubmitArgs {
     /// Override an environment parameter or a hyperparameter.
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = crate::args::key_value)]
     pub set: Vec<(String, String)>,
+    /// Sweep a parameter (repeat for more): KEY=V1,V2,… (a grid axis), or
+    /// with --sample KEY=LO..HI (uniform) or KEY=log:LO..HI (log-uniform).
+    /// Every configuration runs --seeds seeds.
+    #[arg(long = "sweep", value_name = "KEY=VALUES", value_parser = crate::args::sweep_param)]
+    pub sweep: Vec<SweepParam>,
+    /// Random search: draw this many configurations of the --sweep parameters.
+    #[arg(long, value_parser = crate::args::positive_usize)]
+    pub sample: Option<usize>,
+    /// Seed of the random search's draws (default 0).
+    #[arg(long)]
+    pub sweep_seed: Option<u64>,
+    /// Stop weak configurations early at these episode counts (synchronous
+    /// successive halving: at each rung, keep the best 1/eta by the mean
+    /// curve score over seeds).
+    #[arg(long, value_name = "EPISODES,…", value_delimiter = ',', value_parser = crate::args::positive_usize)]
+    pub rungs: Vec<usize>,
+    /// With --rungs: keep the best ⌈n/eta⌉ configurations at each rung.
+    #[arg(long, default_value_t = 3)]
+    pub eta: u32,
     /// Episodes between curve points.
     #[arg(long, value_parser = crate::args::positive_usize)]
     pub curve_every: Option<usize>,
@@ -88,6 +109,15 @@ pub fn submit_request(a: &SubmitArgs) -> Result<SubmitRequest> {
     r.checkpoint_every = a.checkpoint_every.map(int);
     r.eval_episodes = a.eval_episodes.map(int).or(a.protocol.map(|p| p.eval_episodes() as i64));
     r.compare_rules = a.compare_rules.then_some(true);
+    if a.sweep.is_empty() && (a.sample.is_some() || a.sweep_seed.is_some() || !a.rungs.is_empty()) {
+        anyhow::bail!("--sample, --sweep-seed and --rungs need at least one --sweep KEY=VALUES");
+    }
+    if !a.sweep.is_empty() {
+        let sample = a.sample.map(|k| u32::try_from(k).unwrap_or(u32::MAX));
+        let early_stop =
+            (!a.rungs.is_empty()).then(|| EarlyStop { rungs: a.rungs.iter().map(|&n| n as u64).collect(), eta: a.eta });
+        r.sweep = Some(SweepRequest::new(&a.sweep, sample, a.sweep_seed, early_stop));
+    }
     Ok(r)
 }
 
@@ -101,7 +131,7 @@ pub fn submit(a: SubmitArgs, conn: &Conn) -> Result<()> {
         let r: SubmitResponse = Client::new(conn).post("/api/v1/experiments", &request).await?;
         if a.json {
             println!("{}", serde_json::to_string(&r)?);
-        } else {
+        } else if a.sweep.is_empty() {
             println!(
                 "experiment {} submitted: {} {} × {} seeds (jobs {:?})",
                 r.experiment_id,
@@ -109,6 +139,17 @@ pub fn submit(a: SubmitArgs, conn: &Conn) -> Result<()> {
                 a.env,
                 r.jobs.len(),
                 r.jobs
+            );
+        } else {
+            let seeds = request.seeds.max(1) as usize;
+            println!(
+                "sweep {} submitted: {} {}, {} configurations × {seeds} seeds = {} jobs (results: rlflow-cli sweep {})",
+                r.experiment_id,
+                a.algo,
+                a.env,
+                r.jobs.len() / seeds,
+                r.jobs.len(),
+                r.experiment_id
             );
         }
         Ok(())
@@ -124,8 +165,10 @@ pub struct StatusArgs {
 }
 
 fn print_experiment(e: &ExperimentView) {
+    let sweep =
+        if e.configs.is_empty() { String::new() } else { format!(", a sweep of {} configurations", e.configs.len()) };
     println!(
-        "experiment {}: {} {} ({} episodes per seed, {} variant, best agent by {}) — {}",
+        "experiment {}: {} {} ({} episodes per seed, {} variant, best agent by {}{sweep}) — {}",
         e.experiment_id, e.algo, e.env, e.episodes, e.variant, e.best, e.state
     );
     for j in &e.jobs {
@@ -135,8 +178,9 @@ fn print_experiment(e: &ExperimentView) {
             _ => String::new(),
         };
         let err = j.error.as_deref().map(|e| format!("  ({e})")).unwrap_or_default();
+        let config = if e.configs.is_empty() { String::new() } else { format!("config {:>3} ", j.config) };
         println!(
-            "  job {:>4} seed {:>2}  {:<9} {:>9}/{:<9} attempts {}{eval}{err}",
+            "  job {:>4} {config}seed {:>2}  {:<9} {:>9}/{:<9} attempts {}{eval}{err}",
             j.id, j.seed, j.state, j.episodes_done, j.episodes_total, j.attempts
         );
     }
@@ -190,7 +234,8 @@ pub async fn watch_experiment(c: &Client, id: i64, every: Duration) -> Result<Ex
             let bar = bars.entry(j.id).or_insert_with(|| {
                 let b = multi.add(ProgressBar::new(j.episodes_total));
                 b.set_style(style.clone());
-                b.set_prefix(format!("{} {} seed {}", e.algo, e.env, j.seed));
+                let config = if e.configs.is_empty() { String::new() } else { format!(" config {}", j.config) };
+                b.set_prefix(format!("{} {}{config} seed {}", e.algo, e.env, j.seed));
                 b
             });
             bar.set_position(j.episodes_done);

@@ -1,4 +1,4 @@
-//! The service commands: `submit`, `status`, `watch`, `cancel`, `table`
+//! The service commands: `submit`, `status`, `watch`, `cancel`, `sweep`, `table`
 //! (clients of a server's REST API) and `reproduce` (an embedded server).
 
 pub mod client;
@@ -6,10 +6,12 @@ pub mod commands;
 pub mod plan;
 pub mod reproduce;
 pub mod smoke;
+pub mod sweep;
 pub mod table;
 
 pub use commands::{cancel, retry, status, submit, watch, CancelArgs, RetryArgs, StatusArgs, SubmitArgs, WatchArgs};
 pub use reproduce::{reproduce, ReproduceArgs};
+pub use sweep::{sweep, SweepArgs};
 pub use table::{table, TableArgs};
 
 /// Where the server is and how to prove we may write.

@@ -15,6 +15,8 @@ use serde::Serialize;
 pub struct PlannedJob {
     pub env: EnvName,
     pub algo: Algo,
+    /// The sweep configuration (0 without a sweep).
+    pub config: usize,
     pub seed: u64,
     pub episodes: u64,
     pub variant: Variant,
@@ -27,6 +29,8 @@ pub struct PlannedExperiment {
     pub env: EnvName,
     pub algo: Algo,
     pub variant: Variant,
+    /// Sweep configurations (1 without a sweep), each run over `seeds`.
+    pub configs: usize,
     pub seeds: u32,
     pub episodes: u64,
     pub best: BestRule,
@@ -55,22 +59,26 @@ impl Plan {
             let spec = &sub.spec;
             let eval_episodes = spec.options.eval_episodes;
             let mut hours = 0.0;
-            for seed in 0..spec.seeds as u64 {
-                hours += cpu_hours(&spec.train_spec(seed), eval_episodes);
-                plan.jobs.push(PlannedJob {
-                    env: spec.env,
-                    algo: spec.algo,
-                    seed,
-                    episodes: sub.budget,
-                    variant: spec.variant,
-                    best: sub.best,
-                });
+            for config in 0..spec.n_configs() {
+                for seed in 0..spec.seeds as u64 {
+                    hours += cpu_hours(&spec.train_spec(config, seed), eval_episodes);
+                    plan.jobs.push(PlannedJob {
+                        env: spec.env,
+                        algo: spec.algo,
+                        config,
+                        seed,
+                        episodes: sub.budget,
+                        variant: spec.variant,
+                        best: sub.best,
+                    });
+                }
             }
             plan.cpu_hours += hours;
             plan.experiments.push(PlannedExperiment {
                 env: spec.env,
                 algo: spec.algo,
                 variant: spec.variant,
+                configs: spec.n_configs(),
                 seeds: spec.seeds,
                 episodes: sub.budget,
                 best: sub.best,
@@ -88,8 +96,9 @@ impl Plan {
             return Ok(());
         }
         for e in &self.experiments {
+            let configs = if e.configs > 1 { format!("{} configurations × ", e.configs) } else { String::new() };
             println!(
-                "{} {} ({} variant): {} seeds × {} episodes, best agent by {}, evaluated on {} episodes — {:.2} CPU-hours",
+                "{} {} ({} variant): {configs}{} seeds × {} episodes, best agent by {}, evaluated on {} episodes — {:.2} CPU-hours",
                 e.algo, e.env, e.variant, e.seeds, e.episodes, e.best, e.eval_episodes, e.cpu_hours
             );
         }

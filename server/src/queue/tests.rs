@@ -336,3 +336,183 @@ async fn a_lease_that_expired_while_the_server_was_down_gets_one_ttl_to_come_bac
     let e = q.retry_job(lease.job_id).await.unwrap_err().to_string();
     assert!(e.contains("running") && e.contains("failed or cancelled"), "{e}");
 }
+
+fn sweep(seeds: u32) -> Submission {
+    let r = SubmitRequest {
+        episodes: Some(1000),
+        eval_episodes: Some(10),
+        sweep: Some(rlflow_api::SweepRequest::new(
+            &["actor_lr=1e-4,1e-3".parse().unwrap(), "clip=0.1,0.2,0.3".parse().unwrap()],
+            None,
+            None,
+            None,
+        )),
+        ..SubmitRequest::new(Algo::Ppo, EnvName::Tgv, seeds)
+    };
+    r.validate(&TrainOptions::default()).unwrap()
+}
+
+#[tokio::test]
+async fn a_sweep_expands_into_one_job_per_configuration_and_seed_each_leased_with_its_overrides() {
+    let (_d, q) = queue(3).await;
+    let (id, jobs) = q.submit(&sweep(2)).await.unwrap();
+    assert_eq!(jobs.len(), 12);
+    let e = q.experiment(id).await.unwrap();
+    let order: Vec<(u32, u64)> = e.jobs.iter().map(|j| (j.config, j.seed)).collect();
+    assert_eq!(order[..3], [(0, 0), (0, 1), (1, 0)]);
+    assert_eq!((e.configs.len(), e.seeds, e.sweep.as_ref().unwrap().params.len()), (6, 2, 2));
+    let mut leased = Vec::new();
+    while let Some(l) = q.lease("w").await.unwrap() {
+        leased.push(l);
+    }
+    assert_eq!(leased.len(), 12);
+    let last = &leased[11];
+    assert_eq!((last.spec.seed, last.spec.overrides.clone()), (1, e.configs[5].clone()));
+    assert_eq!(
+        last.spec.overrides,
+        [("actor_lr".to_string(), "1e-3".to_string()), ("clip".to_string(), "0.3".to_string())]
+    );
+    // A sweep's seeds are not Table 3's.
+    for l in &leased {
+        q.succeed(l.lease, &result()).await.unwrap();
+    }
+    assert!(q.latest_scores(EnvName::Tgv, Algo::Ppo, Variant::Paper).await.unwrap().is_empty());
+    let curves = q.curves(id).await.unwrap();
+    assert_eq!((curves[11].config, curves[11].seed), (5, 1));
+
+    // Cancelling the sweep cancels every job of every configuration.
+    let (id, _) = q.submit(&sweep(1)).await.unwrap();
+    q.lease("w").await.unwrap().unwrap();
+    assert_eq!(q.cancel_experiment(id).await.unwrap(), 6);
+    assert!(q.experiment(id).await.unwrap().jobs.iter().all(|j| j.state == JobState::Cancelled));
+}
+
+#[tokio::test]
+async fn a_sweep_ranks_configurations_by_the_iqm_of_their_seeds_and_finds_the_paper_s() {
+    let (_d, q) = queue(3).await;
+    let (id, _) = q.submit(&sweep(3)).await.unwrap();
+    // Score = 1 + config/10 + seed/100, except configuration 4, which is the best.
+    while let Some(l) = q.lease("w").await.unwrap() {
+        let (config, seed) = (l.spec.overrides.clone(), l.spec.seed);
+        let c = q.experiment(id).await.unwrap().configs.iter().position(|x| *x == config).unwrap();
+        let score = if c == 4 { 2.0 } else { 1.0 + c as f64 / 10.0 } + seed as f64 / 100.0;
+        if (c, seed) == (2, 2) {
+            q.fail(l.lease, "diverged", false).await.unwrap();
+            continue;
+        }
+        q.succeed(l.lease, &JobResult { eval_mean: score, ..result() }).await.unwrap();
+    }
+    let sub = q.spec(id).await.unwrap();
+    let r = crate::sweep::results(&q.experiment(id).await.unwrap(), &sub.spec, &[]);
+    let ranked: Vec<u32> = r.configs.iter().map(|c| c.config).collect();
+    assert_eq!(ranked, [4, 5, 3, 2, 1, 0]);
+    let best = &r.configs[0];
+    assert_eq!((best.rank, best.iqm, best.best_seed, best.best_score), (1, Some(2.01), Some(2), Some(2.02)));
+    let [lo, hi] = best.iqm_ci95.unwrap();
+    assert!(lo <= 2.01 && 2.01 <= hi && lo >= 2.0 && hi <= 2.02, "{lo} {hi}");
+    let two = r.configs.iter().find(|c| c.config == 2).unwrap();
+    assert_eq!((two.scores.clone(), two.jobs_finished), (vec![Some(1.2), Some(1.21), None], 3));
+    // The paper's PPO TGV is actor_lr 1e-4, clip 0.1: configuration 0, last here.
+    assert_eq!((r.preset_rank, r.configs[5].preset), (Some(6), true));
+    assert_eq!(r.episodes_spent, 17 * 1000);
+}
+
+#[tokio::test]
+async fn a_database_of_the_previous_schema_migrates_with_its_jobs_curves_and_id_sequence() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("old.sqlite");
+    {
+        // A database of the first schema, with a job deleted; opening it applies the rest.
+        let options =
+            sqlx::sqlite::SqliteConnectOptions::new().filename(&path).create_if_missing(true).foreign_keys(true);
+        let pool = SqlitePool::connect_with(options).await.unwrap();
+        crate::db::MIGRATOR.run_to(1, &pool).await.unwrap();
+        sqlx::raw_sql(
+            "INSERT INTO experiments (algo, env, seeds, episodes_total, curve_every, checkpoint_every, eval_episodes, created_at)
+                 VALUES ('ppo', 'TGV', 3, 1000, 100, 500, 10, 0);
+             INSERT INTO jobs (experiment_id, seed, max_attempts, created_at) VALUES (1, 0, 3, 0), (1, 1, 3, 0), (1, 2, 3, 0);
+             INSERT INTO curve_points VALUES (1, 100, 0.5);
+             DELETE FROM jobs WHERE id = 3;",
+        )
+        .execute(&pool)
+        .await
+        .unwrap();
+        pool.close().await;
+    }
+    let q = Queue::new(Db::open(&path).await.unwrap(), Duration::from_secs(60), 3);
+    let e = q.experiment(1).await.unwrap();
+    let jobs: Vec<(i64, u32, u64)> = e.jobs.iter().map(|j| (j.id, j.config, j.seed)).collect();
+    assert_eq!((jobs, e.sweep, e.configs.len()), (vec![(1, 0, 0), (2, 0, 1)], None, 0));
+    assert_eq!(q.curves(1).await.unwrap()[0].points.len(), 1, "dropping the old table cascaded to nothing");
+    let (_, new) = q.submit(&experiment(1)).await.unwrap();
+    assert_eq!(new, [4], "no id of a deleted job is handed out again");
+    let fks: i64 = sqlx::query_scalar("PRAGMA foreign_keys").fetch_one(&q.db.write).await.unwrap();
+    assert_eq!(fks, 1, "foreign keys are back on after the rebuild");
+}
+
+#[tokio::test]
+async fn early_stopping_pauses_jobs_at_a_rung_then_keeps_the_best_third_and_stops_the_rest() {
+    let (_d, q) = queue(3).await;
+    let r = SubmitRequest {
+        episodes: Some(1000),
+        eval_episodes: Some(10),
+        sweep: Some(rlflow_api::SweepRequest::new(
+            &["clip=0.1,0.2,0.3".parse().unwrap()],
+            None,
+            None,
+            Some(rlflow_core::sweep::EarlyStop { rungs: vec![300], eta: 3 }),
+        )),
+        ..SubmitRequest::new(Algo::Ppo, EnvName::Tgv, 2)
+    };
+    let (id, jobs) = q.submit(&r.validate(&TrainOptions::default()).unwrap()).await.unwrap();
+    let mut leased = Vec::new();
+    while let Some(l) = q.lease("w").await.unwrap() {
+        leased.push(l);
+    }
+    assert_eq!(leased.len(), 6);
+    let config_of = |l: &LeasedJob| ((l.lease.job_id - jobs[0]) / 2) as usize;
+    // Configuration c scores c/10 on its curve, so configuration 2 is the best.
+    let curve = |c: usize, to: u64| -> Vec<CurvePoint> {
+        (1..=to / 100).map(|k| CurvePoint { episode: k * 100, score: c as f64 / 10.0 + k as f64 / 1e4 }).collect()
+    };
+    for (i, l) in leased.iter().enumerate() {
+        q.record_points(l.lease, &curve(config_of(l), 200)).await.unwrap();
+        assert_eq!(q.heartbeat(l.lease, 200).await.unwrap(), Heartbeat::Alive, "before the rung");
+        q.record_points(l.lease, &curve(config_of(l), 300)).await.unwrap();
+        assert_eq!(q.heartbeat(l.lease, 300).await.unwrap(), Heartbeat::Pause, "at the rung");
+        q.give_back(l.lease).await.unwrap();
+        if i < 5 {
+            assert!(q.lease("w").await.unwrap().is_none(), "a paused job waits for the rung's decision");
+            assert!(q.rung_decisions(id).await.unwrap().is_empty(), "decided before every job reached the rung");
+        }
+    }
+    // Decided: configuration 2 goes on, 0 and 1 are stopped with their curves.
+    let d = q.rung_decisions(id).await.unwrap();
+    assert_eq!(d.iter().map(|d| (d.1, d.4)).collect::<Vec<_>>(), [(0, false), (1, false), (2, true)]);
+    assert!((d[2].3.unwrap() - 0.2003).abs() < 1e-12, "{d:?}");
+    let e = q.experiment(id).await.unwrap();
+    for j in &e.jobs {
+        if j.config < 2 {
+            assert_eq!(j.state, JobState::Cancelled, "{j:?}");
+            assert!(j.error.as_deref().unwrap().starts_with("stopped early at rung 1 (300 episodes)"), "{j:?}");
+        } else {
+            assert_eq!(j.state, JobState::Queued, "{j:?}");
+        }
+    }
+    assert_eq!(q.curves(id).await.unwrap()[0].points.len(), 3, "a stopped job keeps its curve");
+    // Only configuration 2's jobs are leased again, and run to the end.
+    for _ in 0..2 {
+        let l = q.lease("w").await.unwrap().unwrap();
+        assert_eq!(config_of(&l), 2);
+        q.record_points(l.lease, &curve(2, 1000)).await.unwrap();
+        assert_eq!(q.heartbeat(l.lease, 1000).await.unwrap(), Heartbeat::Alive, "no rung ahead");
+        q.succeed(l.lease, &result()).await.unwrap();
+    }
+    assert!(q.lease("w").await.unwrap().is_none());
+    let sub = q.spec(id).await.unwrap();
+    let r = crate::sweep::results(&q.experiment(id).await.unwrap(), &sub.spec, &q.rung_decisions(id).await.unwrap());
+    let order: Vec<(u32, Option<u64>)> = r.configs.iter().map(|c| (c.config, c.stopped_at)).collect();
+    assert_eq!(order, [(2, None), (1, Some(300)), (0, Some(300))]);
+    assert_eq!(r.episodes_spent, 4 * 300 + 2 * 1000);
+    assert_eq!((r.preset_rank, r.early_stop.unwrap().rungs), (Some(3), vec![300]));
+}

@@ -418,3 +418,48 @@ async fn variant_and_best_travel_from_the_body_to_the_stored_spec_and_back() {
     )
     .await;
 }
+
+#[tokio::test]
+async fn a_sweep_is_submitted_ranked_and_its_bad_specs_refused() {
+    let (_d, st) = state().await;
+    let bad = StatusCode::UNPROCESSABLE_ENTITY;
+    let ppo = r#""algo":"ppo","env":"TGV","seeds":2,"episodes":100"#;
+    for (sweep, expect) in [
+        (
+            r#"{"params":[{"key":"actor_lr","values":[1e-4,2]}]}"#,
+            "sweep configuration 1 (actor_lr=2): invalid actor_lr 2",
+        ),
+        (r#"{"params":[{"key":"clipp","values":[0.1]}]}"#, r#"unknown key "clipp""#),
+        (r#"{"params":[{"key":"gamma","range":{"lo":0.9,"hi":0.99}}]}"#, "a range needs a random search"),
+        (r#"{"params":[{"key":"gamma","range":{"lo":0.99,"hi":0.9}}],"sample":4}"#, "is empty"),
+        (r#"{"params":[]}"#, "at least one parameter"),
+        (r#"{"params":[{"key":"gamma","values":[0.9]}],"sample":100000}"#, "sample = 100000 is not allowed"),
+        (r#"{"params":[{"key":"gamma","values":[0.9]}],"grid":true}"#, "grid"),
+        (r#"{"params":[{"key":"split","values":["test"]}]}"#, "split cannot be overridden"),
+    ] {
+        check_refused(&st, &format!(r#"{{{ppo},"sweep":{sweep}}}"#), bad, expect).await;
+    }
+    let values: Vec<String> = (0..17).map(|i| format!("0.{}", 10 + i)).collect();
+    let grid = format!(
+        r#"{{{ppo},"sweep":{{"params":[{{"key":"clip","values":[{v}]}},{{"key":"gae_lambda","values":[{v}]}}]}}}}"#,
+        v = values.join(",")
+    );
+    check_refused(&st, &grid, bad, "17 × 17 = 289 configurations is too large (at most 256").await;
+    assert!(st.queue.experiments().await.unwrap().is_empty(), "nothing bad was stored");
+
+    let body = format!(r#"{{{ppo},"sweep":{{"params":[{{"key":"clip","values":[0.1,0.2]}}]}}}}"#);
+    let (s, v) = submit(&st, &body).await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    assert_eq!(v["jobs"].as_array().unwrap().len(), 4);
+    let id = v["experiment_id"].as_i64().unwrap();
+    let (_, e) = send(&st, "GET", &format!("/api/v1/experiments/{id}"), None, None).await;
+    assert_eq!(e["configs"], json!([[["clip", "0.1"]], [["clip", "0.2"]]]));
+    assert_eq!(e["jobs"][3]["config"], 1);
+    let (s, r) = send(&st, "GET", &format!("/api/v1/experiments/{id}/sweep"), None, None).await;
+    assert_eq!(s, StatusCode::OK, "{r}");
+    assert_eq!((r["configs"].as_array().unwrap().len(), r["preset_rank"].as_u64()), (2, Some(1)));
+    assert_eq!((r["configs"][0]["config"].as_u64(), r["configs"][0]["preset"].as_bool()), (Some(0), Some(true)));
+    assert!(r["configs"][0]["iqm"].is_null());
+    let (s, _) = send(&st, "GET", "/api/v1/experiments/99/sweep", None, None).await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+}
