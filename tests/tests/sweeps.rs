@@ -190,7 +190,10 @@ async fn a_cancelled_sweep_cancels_all_its_jobs() {
     let w = start_worker(dir.path(), &url, TOKEN, 1, "w");
     let running = wait_for("a job to run", Duration::from_secs(60), || async {
         let e = get(&http, &exp_url).await?;
-        e["jobs"].as_array()?.iter().find(|j| j["state"] == "running" && j["episodes_done"].as_u64().unwrap_or(0) > 0)?["id"]
+        e["jobs"]
+            .as_array()?
+            .iter()
+            .find(|j| j["state"] == "running" && j["episodes_done"].as_u64().unwrap_or(0) > 0)?["id"]
             .as_i64()
     })
     .await;
