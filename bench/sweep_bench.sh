@@ -1,17 +1,18 @@
 #!/usr/bin/env bash
 # Early stopping against the full grid, through a real server and a remote
-# worker: PPO TGV, actor_lr × clip (3 × 3 configurations) × 3 seeds, 2000
-# episodes per job, first the whole grid, then the same sweep with
-# successive halving at RUNGS (default 500,1000; eta 3). Prints both ranked
+# worker: PPO TGV, actor_lr × clip (3 × 3 configurations) × 3 seeds,
+# EPISODES per job (default 2000), first the whole grid, then the same sweep
+# with successive halving at RUNGS (default 500,1000; eta 3). Prints both ranked
 # tables and the episodes each spent. Usage (from the repository root, after
 # `cargo build --profile test -p rlflow-node -p rlflow-worker -p rlflow-cli --bins`,
 # which puts the binaries in target/debug):
 #
-#   nice -n 5 bench/sweep_bench.sh [BIN_DIR] [RUNGS] [SLOTS]
+#   nice -n 5 bench/sweep_bench.sh [BIN_DIR] [RUNGS] [SLOTS] [EPISODES]
 set -euo pipefail
 bin=${1:-target/debug}
 rungs=${2:-500,1000}
 slots=${3:-2}
+episodes=${4:-2000}
 dir=$(mktemp -d)
 trap 'kill $(jobs -p) 2>/dev/null || true; rm -rf "$dir"' EXIT
 export RLFLOW_TOKEN=sweep-bench-token-0123456789
@@ -20,7 +21,7 @@ for _ in $(seq 100); do grep -q http "$dir/server.out" 2>/dev/null && break; sle
 url=$(head -1 "$dir/server.out" | awk '{print $NF}')
 "$bin/rlflow-worker" --server "$url" --token "$RLFLOW_TOKEN" --slots "$slots" --data-dir "$dir/worker" 2>"$dir/worker.log" &
 cli() { "$bin/rlflow-cli" --server "$url" "$@"; }
-sweep=(ppo TGV --seeds 3 --episodes 2000 --sweep actor_lr=1e-4,3e-4,1e-3 --sweep clip=0.1,0.2,0.3 --eval-episodes 1000)
+sweep=(ppo TGV --seeds 3 --episodes "$episodes" --sweep actor_lr=1e-4,3e-4,1e-3 --sweep clip=0.1,0.2,0.3 --eval-episodes 1000)
 run() {
     local id
     id=$(cli submit "${sweep[@]}" "$@" --json | python3 -c 'import json,sys; print(json.load(sys.stdin)["experiment_id"])')

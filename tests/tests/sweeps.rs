@@ -216,8 +216,10 @@ async fn a_cancelled_sweep_cancels_all_its_jobs() {
 
 /// Bad sweep specs are refused before anything is stored: by the CLI with
 /// a message and a failing exit, by the REST API with 400/422 and a message.
+/// A random search submitted twice with one seed draws the same
+/// configurations, within their ranges.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn bad_sweep_specs_are_refused_with_a_message() {
+async fn bad_sweep_specs_are_refused_and_a_random_search_is_reproducible() {
     let dir = tempfile::tempdir().unwrap();
     let (_server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &[]);
     for (args, want) in [
@@ -266,6 +268,47 @@ async fn bad_sweep_specs_are_refused_with_a_message() {
     }
     let list = get(&http, &format!("{url}/api/v1/experiments")).await.unwrap();
     assert_eq!(list["experiments"], json!([]), "nothing bad was stored");
+
+    // A random search: the same spec and seed give the same configurations.
+    let search = |seed: &str| {
+        let out = ok(cli_at(
+            &url,
+            &[
+                "submit",
+                "ppo",
+                "TGV",
+                "--seeds",
+                "2",
+                "--sweep",
+                "actor_lr=log:1e-5..1e-3",
+                "--sweep",
+                "gamma=0.95..0.999",
+                "--sweep",
+                "clip=0.1,0.2",
+                "--sample",
+                "5",
+                "--sweep-seed",
+                seed,
+                "--json",
+            ],
+        ));
+        serde_json::from_str::<Value>(&out).unwrap()["experiment_id"].as_i64().unwrap()
+    };
+    let (a, b, c) = (search("3"), search("3"), search("4"));
+    let configs = |id: i64| {
+        let http = http.clone();
+        let url = url.clone();
+        async move { get(&http, &format!("{url}/api/v1/experiments/{id}")).await.unwrap()["configs"].clone() }
+    };
+    let (ca, cb, cc) = (configs(a).await, configs(b).await, configs(c).await);
+    assert_eq!(ca.as_array().unwrap().len(), 5, "{ca}");
+    assert_eq!(ca, cb, "same spec and seed, same configurations");
+    assert_ne!(ca, cc, "another seed, other configurations");
+    for config in ca.as_array().unwrap() {
+        let lr: f64 = config[0][1].as_str().unwrap().parse().unwrap();
+        let gamma: f64 = config[1][1].as_str().unwrap().parse().unwrap();
+        assert!((1e-5..=1e-3).contains(&lr) && (0.95..=0.999).contains(&gamma), "{config}");
+    }
 }
 
 /// Early stopping through real workers: every job pauses at the rung (its
