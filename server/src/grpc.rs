@@ -9,8 +9,9 @@ use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status};
 use tracing::Instrument;
 
-use rlflow_api::{Overrides, SubmitRequest};
+use rlflow_api::{OverrideValue, Overrides, SubmitRequest, SweepParamRequest, SweepRequest};
 use rlflow_core::spec::{SpecError, TrainOptions};
+use rlflow_core::sweep::{EarlyStop, Range};
 
 use crate::auth::Token;
 use crate::queue::{self, CurvePoint, JobResult, Lease, Queue};
@@ -228,6 +229,13 @@ fn experiment_pb(e: rlflow_api::ExperimentView) -> pb::Experiment {
         best: e.best.to_string(),
         episodes: e.episodes,
         seeds: e.seeds,
+        configs: e
+            .configs
+            .iter()
+            .map(|c| pb::Configuration {
+                overrides: c.iter().map(|(k, v)| pb::Override { key: k.clone(), value: v.clone() }).collect(),
+            })
+            .collect(),
         jobs: e
             .jobs
             .into_iter()
@@ -241,8 +249,28 @@ fn experiment_pb(e: rlflow_api::ExperimentView) -> pb::Experiment {
                 eval_mean: j.eval_mean,
                 eval_ci95: j.eval_ci95,
                 error: j.error,
+                config: j.config,
             })
             .collect(),
+    }
+}
+
+/// The REST body's sweep from the wire's (checked with the rest of the
+/// submission by `SubmitRequest::validate`).
+fn sweep_request(s: pb::Sweep) -> SweepRequest {
+    SweepRequest {
+        params: s
+            .params
+            .into_iter()
+            .map(|p| SweepParamRequest {
+                key: p.key,
+                values: (!p.values.is_empty()).then(|| p.values.into_iter().map(OverrideValue::String).collect()),
+                range: p.range.map(|r| Range { lo: r.lo, hi: r.hi, log: r.log, integer: r.integer }),
+            })
+            .collect(),
+        sample: s.sample.map(i64::from),
+        seed: s.seed.map(|n| i64::try_from(n).unwrap_or(i64::MAX)),
+        early_stop: s.early_stop.map(|e| EarlyStop { rungs: e.rungs, eta: e.eta }),
     }
 }
 
@@ -266,6 +294,7 @@ impl pb::experiments_server::Experiments for ExperimentsService {
                 .map(to_i64),
             eval_episodes: r.eval_episodes.or(r.options.map(|o| o.eval_episodes).filter(|&n| n > 0)).map(to_i64),
             compare_rules: r.compare_rules.or(r.options.map(|o| o.compare_rules).filter(|&b| b)),
+            sweep: r.sweep.map(sweep_request),
             ..SubmitRequest::new(
                 r.algo.parse().map_err(|e: rlflow_core::algo::UnknownAlgo| bad(e.to_string()))?,
                 r.env.parse().map_err(|e: rlflow_core::env::EnvError| bad(e.to_string()))?,
