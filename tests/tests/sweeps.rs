@@ -406,11 +406,7 @@ async fn a_sweep_over_grpc_is_checked_and_expanded_like_one_over_rest() {
     let r = client.submit(req(vec![param("clip", &["0.1", "0.2"]), param("gamma", &["0.9", "0.99"])])).await;
     let r = r.expect("accepted").into_inner();
     assert_eq!(r.job_ids.len(), 8);
-    let e = client
-        .get(pb::GetExperimentRequest { experiment_id: r.experiment_id })
-        .await
-        .unwrap()
-        .into_inner();
+    let e = client.get(pb::GetExperimentRequest { experiment_id: r.experiment_id }).await.unwrap().into_inner();
     assert_eq!(e.configs.len(), 4);
     assert_eq!((e.configs[3].overrides[1].key.as_str(), e.configs[3].overrides[1].value.as_str()), ("gamma", "0.99"));
     assert_eq!(e.jobs.iter().map(|j| (j.config, j.seed)).collect::<Vec<_>>()[6], (3, 0));
