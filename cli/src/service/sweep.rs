@@ -190,7 +190,7 @@ mod tests {
             preset,
             scores: vec![iqm, None],
             iqm,
-            iqm_ci95: iqm.map(|m| [m - 0.1, m + 0.1]),
+            iqm_ci95: iqm.map(|m| [m - 0.125, m + 0.125]),
             best_seed: iqm.map(|_| 0),
             best_score: iqm,
             episodes_spent: 100,
@@ -223,12 +223,12 @@ mod tests {
         let r = results(vec![config(1, "1e-3", false, Some(1.5)), config(2, "1e-4", true, Some(1.2))]);
         let md = render(&r, Format::Markdown);
         assert!(
-            md.contains("| 2 | actor_lr=1e-4 **(paper)** | 1.200 [1.100, 1.300] | 1.200 (seed 0) | 1/2 | 100 |"),
+            md.contains("| 2 | actor_lr=1e-4 **(paper)** | 1.200 [1.075, 1.325] | 1.200 (seed 0) | 1/2 | 100 |"),
             "{md}"
         );
         assert!(md.contains("actor_lr=1e-4, ranks 2 of 2"), "{md}");
         let csv = render(&r, Format::Csv);
-        assert_eq!(csv.lines().nth(2).unwrap(), "2,1,\"actor_lr=1e-4\",true,1.2,1.1,1.3,0,1.2,1,2,100,");
+        assert_eq!(csv.lines().nth(2).unwrap(), "2,1,\"actor_lr=1e-4\",true,1.2,1.075,1.325,0,1.2,1,2,100,");
         assert!(render(&r, Format::Latex).contains("actor\\_lr=1e-4 (paper)"));
         let none = results(vec![config(1, "1e-3", false, None)]);
         assert!(render(&none, Format::Markdown).contains("No configuration of this sweep is the preset's"));
