@@ -113,7 +113,8 @@ pub struct RunScore {
     pub job_id: i64,
     pub seed: u64,
     pub eval_mean: f64,
-    pub eval_ci95: f64,
+    /// `None` when the evaluation stored none (a single episode has no CI).
+    pub eval_ci95: Option<f64>,
     /// The experiment's budget per seed and best-agent rule.
     pub episodes: u64,
     pub best: BestRule,
@@ -901,7 +902,7 @@ impl Queue {
                     job_id,
                     seed: seed as u64,
                     eval_mean,
-                    eval_ci95: eval_ci95.unwrap_or(f64::NAN),
+                    eval_ci95,
                     episodes: episodes as u64,
                     best,
                 })

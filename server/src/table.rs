@@ -51,7 +51,7 @@ pub fn learned_cell(
     let scores: Vec<f64> = runs.iter().map(|r| r.eval_mean).collect();
     Cell {
         mean: Some(best.eval_mean),
-        ci95: best.eval_ci95.is_finite().then_some(best.eval_ci95),
+        ci95: best.eval_ci95,
         seeds: Some(runs.len()),
         normalized: normalize(best.eval_mean, naive, surf),
         best_seed: Some(best.seed),
@@ -208,7 +208,7 @@ mod tests {
             job_id: seed as i64 + 10,
             seed,
             eval_mean: m,
-            eval_ci95: 0.01,
+            eval_ci95: Some(0.01),
             episodes: 500,
             best: rlflow_core::spec::BestRule::Final,
         };

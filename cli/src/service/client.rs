@@ -45,6 +45,22 @@ impl Client {
         self.answer(r, &format!("GET {path}")).await
     }
 
+    /// Every experiment, oldest first, read a page at a time (the largest
+    /// page the server gives), so that no answer grows with the database.
+    pub async fn experiments(&self) -> Result<Vec<rlflow_api::ExperimentView>> {
+        let mut all = Vec::new();
+        let mut cursor = 0;
+        loop {
+            let page: rlflow_api::ExperimentPage =
+                self.get(&format!("/api/v1/experiments?limit={}&cursor={cursor}", rlflow_api::MAX_PAGE)).await?;
+            all.extend(page.items);
+            match page.next_cursor {
+                Some(next) => cursor = next,
+                None => return Ok(all),
+            }
+        }
+    }
+
     pub async fn post<B: Serialize, T: DeserializeOwned>(&self, path: &str, body: &B) -> Result<T> {
         let token =
             self.token.as_deref().ok_or_else(|| anyhow!("this needs a token: pass --token or set RLFLOW_TOKEN"))?;

@@ -5,9 +5,7 @@ use std::time::Duration;
 
 use anyhow::Result;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use rlflow_api::{
-    CancelResponse, ExperimentList, ExperimentView, Overrides, RetryResponse, SubmitRequest, SubmitResponse,
-};
+use rlflow_api::{CancelResponse, ExperimentView, Overrides, RetryResponse, SubmitRequest, SubmitResponse};
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
 use rlflow_core::protocol::Protocol;
@@ -155,13 +153,13 @@ pub fn status(a: StatusArgs, conn: &Conn) -> Result<()> {
                 }
             }
             None => {
-                let list: ExperimentList = c.get("/api/v1/experiments").await?;
+                let list = c.experiments().await?;
                 if a.json {
-                    println!("{}", serde_json::to_string(&list.experiments)?);
-                } else if list.experiments.is_empty() {
+                    println!("{}", serde_json::to_string(&list)?);
+                } else if list.is_empty() {
                     println!("no experiments");
                 } else {
-                    list.experiments.iter().for_each(print_experiment);
+                    list.iter().for_each(print_experiment);
                 }
             }
         }

@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use rlflow_api::{ExperimentList, ExperimentView, JobState, SubmitRequest, SubmitResponse, Table};
+use rlflow_api::{ExperimentView, JobState, SubmitRequest, SubmitResponse, Table};
 use rlflow_core::env::{EnvConfig, EnvName, Environment, IfMissing};
 use rlflow_core::protocol::Protocol;
 use rlflow_core::spec::{BestRule, Variant};
@@ -191,14 +191,14 @@ async fn embedded(a: &ReproduceArgs, protocol: Protocol, requests: &[SubmitReque
     let client = Client::new(&Conn { server: node.url(), token: Some(node.server.token.clone()), server_given: true });
 
     let run = async {
-        let existing: ExperimentList = client.get("/api/v1/experiments").await?;
-        let ids: Vec<i64> = if existing.experiments.is_empty() {
+        let existing = client.experiments().await?;
+        let ids: Vec<i64> = if existing.is_empty() {
             let ids = submit_all(&client, requests).await?;
             eprintln!("submitted {} experiments", ids.len());
             ids
         } else {
-            eprintln!("going on with the {} experiments already in the database", existing.experiments.len());
-            existing.experiments.iter().map(|e| e.experiment_id).collect()
+            eprintln!("going on with the {} experiments already in the database", existing.len());
+            existing.iter().map(|e| e.experiment_id).collect()
         };
         wait_and_table(&client, &ids, a.variant).await
     };

@@ -184,7 +184,7 @@ async fn results_models_and_table_scores_come_from_the_latest_experiment() {
     let scores = q.latest_scores(EnvName::Tgv, Algo::Ppo, Variant::Paper).await.unwrap();
     assert!(scores.iter().all(|s| s.experiment_id == new && s.experiment_id != old));
     assert_eq!(scores.iter().map(|s| s.eval_mean).collect::<Vec<_>>(), [1.4, 1.6]);
-    assert!(scores[0].eval_ci95.is_nan(), "a NaN CI survives the round trip as NaN");
+    assert_eq!(scores[0].eval_ci95, None, "a NaN CI is stored and read back as no CI");
     assert!(q.latest_scores(EnvName::Abc, Algo::Ppo, Variant::Paper).await.unwrap().is_empty());
     assert!(matches!(q.model(12345).await, Err(Error::NotFound(_))));
 }
