@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 /// The columns of Table 3, in order: the learners, then the baselines.
-pub const COLUMNS: [&str; 6] = ["ppo", "a2c", "ql", "surf", "surf-discrete", "naive"];
+pub const COLUMNS: [&str; 7] = ["ppo", "a2c", "ql", "sac", "surf", "surf-discrete", "naive"];
 
 /// One cell. A learned cell without results has `mean: null` and `seeds: 0`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, ToSchema)]
@@ -64,6 +64,9 @@ pub struct Row {
     pub ppo: Cell,
     pub a2c: Cell,
     pub ql: Cell,
+    /// SAC (not in the paper; docs/science.md, "SAC").
+    #[serde(default)]
+    pub sac: Cell,
     pub surf: Cell,
     #[serde(rename = "surf-discrete")]
     pub surf_discrete: Cell,
@@ -77,6 +80,7 @@ impl Row {
             "ppo" => &self.ppo,
             "a2c" => &self.a2c,
             "ql" => &self.ql,
+            "sac" => &self.sac,
             "surf" => &self.surf,
             "surf-discrete" => &self.surf_discrete,
             "naive" => &self.naive,
@@ -101,7 +105,7 @@ pub struct Table {
     pub variant: Variant,
     /// TGV, ABC, TURB.
     pub rows: Vec<Row>,
-    /// Keyed by algorithm (`ppo`, `a2c`, `ql`).
+    /// Keyed by algorithm (`ppo`, `a2c`, `ql`, `sac`).
     pub aggregate: BTreeMap<String, Aggregate>,
     pub baseline_episodes: u64,
     pub bootstrap_resamples: usize,

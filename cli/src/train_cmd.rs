@@ -14,7 +14,7 @@ use crate::envs;
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
-    /// ql, a2c or ppo.
+    /// ql, a2c, ppo or sac.
     #[arg(value_parser = algo_name)]
     pub algo: Algo,
     /// TGV, ABC or TURB.

@@ -1,17 +1,22 @@
-//! PPO TGV's time to a confirmed deterministic score of 1.55, seeds 0–4.
+//! Episodes and time to a confirmed deterministic score: PPO and SAC side
+//! by side, TGV to 1.55 and ABC to 2.20.
 //!
-//! Protocol: for each seed, budgets from a fixed ladder are trained in
-//! turn, each a fresh `rlflow_core::train::train` run with the preset and
-//! the default options (so the learning rate anneals over that budget and
-//! the best agent is evaluated deterministically on 4000 episodes of its own
-//! seed stream, never seen in training). The seed's time is the wall time of
-//! the first (smallest) budget whose evaluation reaches 1.55 — the whole run:
-//! the normaliser's sampling, training and the evaluation (which uses every
-//! core). Runs below 1.55 are not counted. The figure is the median over the
-//! five seeds; the process CPU time of the counted runs is printed beside it,
-//! since wall time on a shared machine includes other processes' turns.
+//! Protocol: for each (algorithm, environment, seed), budgets from a fixed
+//! ladder are trained in turn, each a fresh `rlflow_core::train::train` run
+//! with the preset and the default options (so PPO's learning rate anneals
+//! over that budget and the best agent is evaluated deterministically on
+//! 4000 episodes of its own seed stream, never seen in training). The seed's
+//! figure is the first (smallest) budget whose evaluation reaches the target
+//! — its episodes, and the wall time of that whole run: the normaliser's
+//! sampling, training and the evaluation (which uses every core). Runs below
+//! the target are not counted. The figures are medians over the seeds; the
+//! process CPU time of the counted runs is printed beside them, since wall
+//! time on a shared machine includes other processes' turns. The best score
+//! of every run tried is printed too.
 //!
-//! Run with `cargo bench -p rlflow-core --bench time_to_score`.
+//! Run with `cargo bench -p rlflow-core --bench time_to_score` (both
+//! algorithms, both environments, seeds 0–4), or choose with
+//! `-- --algos ppo,sac --envs tgv,abc --seeds 3` (seeds `0..3`).
 
 use std::time::Instant;
 
@@ -20,11 +25,26 @@ use rlflow_core::env::{EnvConfig, EnvName, Environment};
 use rlflow_core::spec::Variant;
 use rlflow_core::train::{train, TrainOptions, TrainSpec, VecSink};
 
-/// The score to reach (the paper's PPO TGV is 1.62 ± 0.01; surfing 1.46).
-const TARGET: f64 = 1.55;
+/// The score to reach in `env` (the paper's PPO: TGV 1.62 ± 0.01, ABC
+/// 2.35 ± 0.03; surfing: 1.46 and 2.08).
+fn target(env: EnvName) -> f64 {
+    match env {
+        EnvName::Tgv => 1.55,
+        EnvName::Abc => 2.20,
+        EnvName::Turb => panic!("no target in TURB"),
+    }
+}
 
-/// Budgets tried in turn, in episodes.
-const LADDER: [u64; 12] = [2000, 3000, 4000, 5000, 6000, 8000, 10_000, 13_000, 16_000, 20_000, 25_000, 30_000];
+/// Budgets tried in turn, in episodes. SAC's start lower: it learns from
+/// every transition many times.
+fn ladder(algo: Algo, env: EnvName) -> &'static [u64] {
+    match (algo, env) {
+        (Algo::Sac, EnvName::Tgv) => &[250, 500, 750, 1000, 1500, 2000, 3000, 4000, 6000],
+        (Algo::Sac, _) => &[50, 100, 150, 200, 300, 400, 600, 800, 1200],
+        (_, EnvName::Tgv) => &[2000, 3000, 4000, 5000, 6000, 8000, 10_000, 13_000, 16_000, 20_000, 25_000, 30_000],
+        (_, _) => &[500, 1000, 1500, 2000, 3000, 4000, 5000, 6000, 8000, 10_000],
+    }
+}
 
 /// CPU time of the whole process (all threads), in seconds.
 fn process_cpu() -> f64 {
@@ -43,10 +63,10 @@ struct Run {
     cpu_s: f64,
 }
 
-fn run(env: &Environment, seed: u64, budget: u64, eval_episodes: usize) -> Run {
+fn run(algo: Algo, env: &Environment, seed: u64, budget: u64, eval_episodes: usize) -> Run {
     let spec = TrainSpec {
-        algo: Algo::Ppo,
-        env: EnvName::Tgv,
+        algo,
+        env: env.config.name,
         seed,
         episodes: Some(budget),
         overrides: vec![],
@@ -54,10 +74,10 @@ fn run(env: &Environment, seed: u64, budget: u64, eval_episodes: usize) -> Run {
         best: None,
     }
     .resolve()
-    .expect("the PPO TGV preset resolves");
+    .expect("a preset resolves");
     let opts = TrainOptions { eval_episodes, ..TrainOptions::default() };
     let (wall, cpu) = (Instant::now(), process_cpu());
-    let out = train(&spec, env, None, &opts, &mut VecSink::default()).expect("a PPO TGV run");
+    let out = train(&spec, env, None, &opts, &mut VecSink::default()).expect("a preset run");
     Run {
         budget,
         score: out.eval_mean,
@@ -77,53 +97,86 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
+/// The value after `--flag` on the command line, if any.
+fn arg(flag: &str) -> Option<String> {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1).cloned())
+}
+
 fn main() {
-    let env = Environment::analytic(EnvConfig::preset(EnvName::Tgv)).unwrap();
     // `cargo bench` passes --bench; `cargo test --all-targets` does not, and
     // only needs to know that the benchmark builds and runs.
     if !std::env::args().any(|a| a == "--bench") {
-        let r = run(&env, 0, 50, 50);
-        assert!(r.score.is_finite() && r.wall_s > 0.0);
+        let env = Environment::analytic(EnvConfig::preset(EnvName::Tgv)).unwrap();
+        for algo in [Algo::Ppo, Algo::Sac] {
+            let r = run(algo, &env, 0, 50, 50);
+            assert!(r.score.is_finite() && r.wall_s > 0.0);
+        }
         println!("time_to_score: smoke run only (use cargo bench for figures)");
         return;
     }
-    println!("PPO TGV: the smallest budget of {LADDER:?} whose best agent scores ≥ {TARGET} (4000 eval episodes)");
-    println!(
-        "{:>4}  {:>7}  {:>15}  {:>7}  {:>7}  tried below it",
-        "seed", "budget", "score ± 95% CI", "wall s", "CPU s"
-    );
-    let (mut walls, mut cpus) = (Vec::new(), Vec::new());
-    for seed in 0..5 {
-        let mut below = Vec::new();
-        let hit = LADDER.iter().find_map(|&b| {
-            let r = run(&env, seed, b, 4000);
-            if r.score >= TARGET {
-                Some(r)
-            } else {
-                below.push(format!("{}: {:.3}", r.budget, r.score));
-                None
+    let algos: Vec<Algo> = arg("--algos")
+        .unwrap_or_else(|| "ppo,sac".into())
+        .split(',')
+        .map(|a| a.parse().expect("--algos: a comma-separated list of ppo, sac, a2c, ql"))
+        .collect();
+    let envs: Vec<EnvName> = arg("--envs")
+        .unwrap_or_else(|| "tgv,abc".into())
+        .split(',')
+        .map(|e| e.parse().expect("--envs: a comma-separated list of tgv, abc"))
+        .collect();
+    let seeds: u64 = arg("--seeds").map_or(5, |s| s.parse().expect("--seeds: a number of seeds"));
+    for &name in &envs {
+        let env = Environment::analytic(EnvConfig::preset(name)).unwrap();
+        let goal = target(name);
+        for &algo in &algos {
+            let ladder = ladder(algo, name);
+            println!("\n{algo} {name}: the smallest budget of {ladder:?} whose best agent scores ≥ {goal} (4000 eval episodes)");
+            println!(
+                "{:>4}  {:>7}  {:>15}  {:>7}  {:>7}  tried below it",
+                "seed", "budget", "score ± 95% CI", "wall s", "CPU s"
+            );
+            let (mut episodes, mut walls, mut cpus) = (Vec::new(), Vec::new(), Vec::new());
+            for seed in 0..seeds {
+                let mut below = Vec::new();
+                let hit = ladder.iter().find_map(|&b| {
+                    let r = run(algo, &env, seed, b, 4000);
+                    if r.score >= goal {
+                        Some(r)
+                    } else {
+                        below.push(format!("{}: {:.3} ({:.0} s)", r.budget, r.score, r.wall_s));
+                        None
+                    }
+                });
+                match hit {
+                    Some(r) => {
+                        println!(
+                            "{seed:>4}  {:>7}  {:>7.3} ± {:.3}  {:>7.2}  {:>7.2}  {}",
+                            r.budget,
+                            r.score,
+                            r.ci95,
+                            r.wall_s,
+                            r.cpu_s,
+                            below.join(", ")
+                        );
+                        episodes.push(r.budget as f64);
+                        walls.push(r.wall_s);
+                        cpus.push(r.cpu_s);
+                    }
+                    None => println!("{seed:>4}  not reached within the ladder: {}", below.join(", ")),
+                }
             }
-        });
-        match hit {
-            Some(r) => {
+            if walls.len() as u64 == seeds {
                 println!(
-                    "{seed:>4}  {:>7}  {:>7.3} ± {:.3}  {:>7.2}  {:>7.2}  {}",
-                    r.budget,
-                    r.score,
-                    r.ci95,
-                    r.wall_s,
-                    r.cpu_s,
-                    below.join(", ")
+                    "{algo} {name}, median over seeds 0–{}: {:.0} episodes, {:.2} s wall, {:.2} s CPU",
+                    seeds - 1,
+                    median(episodes),
+                    median(walls),
+                    median(cpus)
                 );
-                walls.push(r.wall_s);
-                cpus.push(r.cpu_s);
+            } else {
+                println!("{algo} {name}: median not defined ({} of {seeds} seeds reached {goal})", walls.len());
             }
-            None => println!("{seed:>4}  not reached within the ladder: {}", below.join(", ")),
         }
-    }
-    if walls.len() == 5 {
-        println!("median over seeds 0–4: {:.2} s wall, {:.2} s CPU", median(walls), median(cpus));
-    } else {
-        println!("median over seeds 0–4: not defined ({} of 5 seeds reached {TARGET})", walls.len());
     }
 }

@@ -72,11 +72,12 @@ impl Protocol {
         DEFAULT_EVAL_EPISODES
     }
 
-    /// Every cell of Table 3's learned columns under this protocol.
+    /// Every cell of the paper's Table 3 learned columns under this
+    /// protocol (SAC, not in the paper, is submitted on its own).
     pub fn grid(self) -> Vec<Cell> {
         let mut cells = Vec::new();
         for env in EnvName::ALL {
-            for algo in Algo::ALL {
+            for algo in Algo::PAPER {
                 cells.push(self.cell(algo, env, Variant::Paper));
             }
         }
@@ -157,6 +158,9 @@ pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
         (Some(Algo::Ql), EnvName::Tgv) => 66_000.0,
         (Some(Algo::Ql), EnvName::Abc) => 476_000.0,
         (Some(Algo::Ql), EnvName::Turb) => 405_000.0,
+        (Some(Algo::Sac), EnvName::Tgv) => 1.0,
+        (Some(Algo::Sac), EnvName::Abc) => 1.0,
+        (Some(Algo::Sac), EnvName::Turb) => 1.0,
         // The evaluator: the deterministic policy and the flow, no learning.
         (None, EnvName::Tgv) => 220_000.0,
         (None, EnvName::Abc) => 1_000_000.0,

@@ -37,4 +37,8 @@ pub mod purpose {
     pub const BEST_AGENT: u64 = 7 << 40;
     /// Resampling of Table 3's bootstrap intervals.
     pub const BOOTSTRAP: u64 = 8 << 40;
+    /// SAC: which transitions of the replay buffer each update draws.
+    pub const REPLAY: u64 = 9 << 40;
+    /// SAC: the noise of the actions drawn inside an update.
+    pub const UPDATE_NOISE: u64 = 10 << 40;
 }

@@ -319,6 +319,7 @@ fn check_work(algo: &AlgoConfig, env: &EnvConfig) -> Result<(), SpecError> {
         AlgoConfig::Ql(c) => c.n_envs,
         AlgoConfig::A2c(c) => c.n_envs,
         AlgoConfig::Ppo(c) => c.n_envs,
+        AlgoConfig::Sac(c) => c.n_envs,
     } as u64;
     let steps = n_envs * env.substeps() as u64;
     if steps > MAX_DECISION_STEPS {
@@ -331,6 +332,7 @@ fn check_work(algo: &AlgoConfig, env: &EnvConfig) -> Result<(), SpecError> {
         AlgoConfig::Ql(_) => vec![],
         AlgoConfig::A2c(c) => vec![("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr)],
         AlgoConfig::Ppo(c) => vec![("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr), ("kappa_lr", c.kappa_lr)],
+        AlgoConfig::Sac(c) => vec![("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr), ("alpha_lr", c.alpha_lr)],
     };
     for (key, rate) in rates {
         if rate > MAX_LEARNING_RATE {

@@ -124,8 +124,8 @@ fn every_training_number_is_refused_with_a_message_or_resolves() {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(13);
     let mut seen = 0;
     for case in 0..3000 {
-        let algo = Algo::ALL[case % 3];
-        let env = EnvName::ALL[(case / 3) % 3];
+        let algo = Algo::ALL[case % Algo::ALL.len()];
+        let env = EnvName::ALL[(case / Algo::ALL.len()) % 3];
         let keys: Vec<&str> = AlgoConfig::preset(algo, env)
             .keys()
             .iter()

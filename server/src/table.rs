@@ -154,7 +154,7 @@ impl Tables {
                 c
             };
             let mut learned = Vec::new();
-            for algo in [Algo::Ppo, Algo::A2c, Algo::Ql] {
+            for algo in [Algo::Ppo, Algo::A2c, Algo::Ql, Algo::Sac] {
                 let runs = queue.latest_scores(env, algo, variant).await?;
                 let normalized: Vec<f64> = runs.iter().filter_map(|r| normalize(r.eval_mean, n, s)).collect();
                 strata.entry(algo).or_default().push(normalized);
@@ -166,6 +166,7 @@ impl Tables {
                 ppo: learned.next().unwrap(),
                 a2c: learned.next().unwrap(),
                 ql: learned.next().unwrap(),
+                sac: learned.next().unwrap(),
                 surf: with_norm(surf),
                 surf_discrete: with_norm(surf_discrete),
                 naive: with_norm(naive),

@@ -24,7 +24,7 @@ pub fn algo_name(s: &str) -> Result<Algo, String> {
 
 #[derive(Debug, clap::Args)]
 pub struct SubmitArgs {
-    /// ql, a2c or ppo.
+    /// ql, a2c, ppo or sac.
     #[arg(value_parser = algo_name)]
     pub algo: Algo,
     /// TGV, ABC or TURB.

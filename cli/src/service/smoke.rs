@@ -131,7 +131,7 @@ pub fn check_table(t: &Table) -> Result<()> {
                 bail!("{} {column}: no score ({})", r.env, c.note.as_deref().unwrap_or("no note"));
             }
         }
-        for column in ["ppo", "a2c", "ql"] {
+        for column in ["ppo", "a2c", "ql", "sac"] {
             let c = r.cell(column).expect("a learned column");
             match (c.seeds, c.spread, c.best_rule, c.iqm_ci95) {
                 (Some(n), Some(s), Some(_), Some(_)) if n == SEEDS as usize && s.n == n => {}
@@ -283,6 +283,7 @@ mod tests {
             ppo: learned.clone(),
             a2c: learned.clone(),
             ql: learned.clone(),
+            sac: learned.clone(),
             surf: base.clone(),
             surf_discrete: base.clone(),
             naive: base.clone(),

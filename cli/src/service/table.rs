@@ -8,17 +8,18 @@ use super::client::Client;
 use super::{block_on, Conn};
 
 /// The columns of Table 3 and their headings.
-pub const COLUMNS: [(&str, &str); 6] = [
+pub const COLUMNS: [(&str, &str); 7] = [
     ("ppo", "PPO"),
     ("a2c", "A2C"),
     ("ql", "QL"),
+    ("sac", "SAC"),
     ("surf", "Surfing"),
     ("surf-discrete", "Discrete surfing"),
     ("naive", "Naive"),
 ];
 
 /// The learned columns.
-const LEARNED: &[(&str, &str)] = &[("ppo", "PPO"), ("a2c", "A2C"), ("ql", "QL")];
+const LEARNED: &[(&str, &str)] = &[("ppo", "PPO"), ("a2c", "A2C"), ("ql", "QL"), ("sac", "SAC")];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
@@ -230,7 +231,8 @@ mod tests {
                 env: EnvName::Tgv,
                 ppo: learned,
                 a2c: empty.clone(),
-                ql: empty,
+                ql: empty.clone(),
+                sac: empty,
                 surf: base(1.48, Some(1.0)),
                 surf_discrete: base(1.47, None),
                 naive: base(1.0, Some(0.0)),
@@ -258,7 +260,7 @@ mod tests {
     #[test]
     fn csv_and_latex_have_one_line_per_cell_or_row_and_the_robustness() {
         let csv = render(&doc(), Format::Csv);
-        assert_eq!(csv.lines().count(), 1 + 6);
+        assert_eq!(csv.lines().count(), 1 + COLUMNS.len());
         assert!(
             csv.contains("TGV,ppo,1.623,0.011,3,paper,eval_peak:100:50,1000,1.4,1.5,1.623,1.5,1.4,1.6,1.3"),
             "{csv}"

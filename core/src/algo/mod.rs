@@ -11,10 +11,12 @@ pub mod a2c;
 pub mod gae;
 pub mod ppo;
 pub mod ql;
+pub mod sac;
 
 pub use a2c::A2cConfig;
 pub use ppo::PpoConfig;
 pub use ql::QlConfig;
+pub use sac::SacConfig;
 
 use std::fmt;
 use std::str::FromStr;
@@ -28,7 +30,8 @@ pub const CRITIC_HIDDEN: [usize; 2] = [100, 100];
 /// The critic's last layer is drawn in ±0.005 (paper, Table A1).
 pub const CRITIC_LAST_INIT: f64 = 0.005;
 
-/// The three learners of the paper.
+/// The three learners of the paper, and SAC (not in the paper: its
+/// conclusion asks for off-policy learners to be benchmarked).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -36,16 +39,21 @@ pub enum Algo {
     Ql,
     A2c,
     Ppo,
+    Sac,
 }
 
 impl Algo {
-    pub const ALL: [Algo; 3] = [Algo::Ppo, Algo::A2c, Algo::Ql];
+    pub const ALL: [Algo; 4] = [Algo::Ppo, Algo::A2c, Algo::Ql, Algo::Sac];
+    /// The paper's learners: the learned columns of its Table 3, which the
+    /// protocols' grids reproduce.
+    pub const PAPER: [Algo; 3] = [Algo::Ppo, Algo::A2c, Algo::Ql];
 
     pub fn as_str(self) -> &'static str {
         match self {
             Algo::Ql => "ql",
             Algo::A2c => "a2c",
             Algo::Ppo => "ppo",
+            Algo::Sac => "sac",
         }
     }
 }
@@ -58,7 +66,7 @@ impl fmt::Display for Algo {
 
 /// Error for an unknown algorithm name.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("unknown algorithm {0:?} (expected ql, a2c or ppo)")]
+#[error("unknown algorithm {0:?} (expected ql, a2c, ppo or sac)")]
 pub struct UnknownAlgo(pub String);
 
 impl FromStr for Algo {
@@ -68,6 +76,7 @@ impl FromStr for Algo {
             "ql" => Ok(Algo::Ql),
             "a2c" => Ok(Algo::A2c),
             "ppo" => Ok(Algo::Ppo),
+            "sac" => Ok(Algo::Sac),
             _ => Err(UnknownAlgo(s.to_string())),
         }
     }
@@ -131,6 +140,18 @@ impl Learner for ppo::PpoLearner {
     }
 }
 
+impl Learner for sac::SacLearner {
+    fn step(&mut self, finished: &mut Vec<f64>) {
+        sac::SacLearner::step(self, finished)
+    }
+    fn agent(&self) -> Agent {
+        sac::SacLearner::agent(self)
+    }
+    fn save(&self) -> serde_json::Value {
+        sac::SacLearner::save(self)
+    }
+}
+
 /// A learner's hyperparameters.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "algo", rename_all = "lowercase")]
@@ -138,6 +159,7 @@ pub enum AlgoConfig {
     Ql(QlConfig),
     A2c(A2cConfig),
     Ppo(PpoConfig),
+    Sac(SacConfig),
 }
 
 impl AlgoConfig {
@@ -147,6 +169,7 @@ impl AlgoConfig {
             Algo::Ql => AlgoConfig::Ql(QlConfig::preset(env)),
             Algo::A2c => AlgoConfig::A2c(A2cConfig::preset(env)),
             Algo::Ppo => AlgoConfig::Ppo(PpoConfig::preset(env)),
+            Algo::Sac => AlgoConfig::Sac(SacConfig::preset(env)),
         }
     }
 
@@ -155,6 +178,7 @@ impl AlgoConfig {
             AlgoConfig::Ql(_) => Algo::Ql,
             AlgoConfig::A2c(_) => Algo::A2c,
             AlgoConfig::Ppo(_) => Algo::Ppo,
+            AlgoConfig::Sac(_) => Algo::Sac,
         }
     }
 
@@ -164,6 +188,7 @@ impl AlgoConfig {
             AlgoConfig::Ql(_) => QlConfig::KEYS,
             AlgoConfig::A2c(_) => A2cConfig::KEYS,
             AlgoConfig::Ppo(_) => PpoConfig::KEYS,
+            AlgoConfig::Sac(_) => SacConfig::KEYS,
         }
     }
 
@@ -174,6 +199,7 @@ impl AlgoConfig {
             AlgoConfig::Ql(c) => Box::new(ql::QlLearner::new(c, env, seed, budget)),
             AlgoConfig::A2c(c) => Box::new(a2c::A2cLearner::new(c, env, seed)),
             AlgoConfig::Ppo(c) => Box::new(ppo::PpoLearner::new(c, env, seed, budget)),
+            AlgoConfig::Sac(c) => Box::new(sac::SacLearner::new(c, env, seed)),
         }
     }
 
@@ -189,6 +215,7 @@ impl AlgoConfig {
             AlgoConfig::Ql(c) => Box::new(ql::QlLearner::restore(c, env, seed, budget, saved)?),
             AlgoConfig::A2c(c) => Box::new(a2c::A2cLearner::restore(c, env, seed, saved)?),
             AlgoConfig::Ppo(c) => Box::new(ppo::PpoLearner::restore(c, env, seed, budget, saved)?),
+            AlgoConfig::Sac(c) => Box::new(sac::SacLearner::restore(c, env, seed, saved)?),
         })
     }
 
@@ -196,6 +223,7 @@ impl AlgoConfig {
     pub fn validate(&self) -> Result<(), String> {
         match self {
             AlgoConfig::Ppo(c) => c.validate(),
+            AlgoConfig::Sac(c) => c.validate(),
             _ => Ok(()),
         }
     }
@@ -206,6 +234,7 @@ impl AlgoConfig {
             AlgoConfig::Ql(c) => c.set(key, value),
             AlgoConfig::A2c(c) => c.set(key, value),
             AlgoConfig::Ppo(c) => c.set(key, value),
+            AlgoConfig::Sac(c) => c.set(key, value),
         }
     }
 }

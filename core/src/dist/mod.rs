@@ -8,6 +8,7 @@
 //! so a policy that starts uniform (`η ≈ 0`, from a small last layer) learns
 //! from its first update, and no separate κ head or softplus is needed.
 
+pub mod projected;
 pub mod vmf;
 pub mod von_mises;
 

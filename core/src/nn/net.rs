@@ -402,6 +402,7 @@ impl Net {
                 }
             }
             if l == 0 {
+                ws.top = src;
                 break;
             }
             // δ_prev[i, ·] = (Σ_j δ[i, j] W[j, ·]) ⊙ elu′(x[i, ·]).
@@ -462,6 +463,41 @@ impl Net {
     }
 }
 
+impl Net {
+    /// The gradient of the loss with respect to the inputs of the last
+    /// [`Self::backward`] on `ws`: `batch × n_in` values, row-major, into
+    /// `out`. (SAC's actor climbs the critic along its action inputs.) The
+    /// first layer's input gradient is `Wᵀ δ`; its inputs are few, so this is
+    /// a plain loop, in a fixed order.
+    pub fn input_grad(&self, ws: &Workspace, out: &mut [f64]) {
+        let layer = &self.layers[0];
+        let (m, n_in) = (ws.batch, layer.n_in);
+        assert_eq!(out.len(), m * n_in, "input gradient of the wrong length");
+        let delta = match ws.top {
+            2 => ws.d_out.as_slice(),
+            s => ws.delta[s].as_slice(),
+        };
+        let p = self.params.as_slice();
+        for i in 0..m {
+            let d = &delta[i * layer.s_out..i * layer.s_out + layer.n_out];
+            for k in 0..n_in {
+                out[i * n_in + k] = d.iter().enumerate().map(|(j, &dj)| dj as f64 * p[layer.index(j, k)] as f64).sum();
+            }
+        }
+    }
+
+    /// Polyak averaging towards `online` (same shape): `θ ← (1 − τ) θ + τ θ_online`,
+    /// in `f32`, padding staying zero (the target networks of SAC).
+    pub fn polyak_towards(&mut self, online: &Net, tau: f64) {
+        assert_eq!(self.sizes, online.sizes, "polyak: networks of different shapes");
+        let (t, keep) = (tau as f32, (1.0 - tau) as f32);
+        for (p, &q) in self.params.as_mut_slice().iter_mut().zip(online.params.as_slice()) {
+            *p = keep * *p + t * q;
+        }
+        self.copies_fresh = false;
+    }
+}
+
 impl PartialEq for Net {
     /// Same shape and weights (the copies and the instruction set are not state).
     fn eq(&self, other: &Self) -> bool {
@@ -493,6 +529,9 @@ pub struct Workspace {
     acts: Vec<Buf>,
     d_out: Buf,
     delta: [Buf; 2],
+    /// Which buffer holds the first layer's output gradient after a backward
+    /// pass (0, 1: `delta`; 2: `d_out`), for [`Net::input_grad`].
+    top: usize,
     batch: usize,
     capacity: usize,
 }
@@ -770,6 +809,63 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn input_gradients_match_finite_differences() {
+        // The same loss as above, differentiated with respect to the inputs
+        // (in f64 inputs through f32 rows: step 1e-2 as above). One-, two-
+        // and three-layer nets, thin and wide first layers, batches on both
+        // sides of COPY_MIN_BATCH.
+        for (sizes, batch) in [
+            (&[5usize, 100, 100, 1][..], 3),
+            (&[6, 100, 100, 1], 40),
+            (&[4, 3, 2], 5),
+            (&[3, 2], 2),
+            (&[4, 17, 4, 3], 33),
+        ] {
+            let (_, mut net) = nets(sizes, 4);
+            let frozen = net.clone();
+            let n_in = net.n_in();
+            let x = random(batch * n_in, 13);
+            let c = random(batch * net.n_out(), 14);
+            let loss = |x: &[f64]| {
+                let mut ws = frozen.workspace(batch);
+                fill_input(&frozen, &mut ws, x, batch);
+                frozen.forward(&mut ws);
+                outputs(&frozen, &ws).iter().zip(&c).map(|(y, c)| c * y + 0.5 * y * y).sum::<f64>()
+            };
+            let mut ws = net.workspace(batch);
+            fill_input(&net, &mut ws, &x, batch);
+            net.forward(&mut ws);
+            let y = outputs(&net, &ws);
+            let d: Vec<f64> = y.iter().zip(&c).map(|(y, c)| c + y).collect();
+            set_d_out(&net, &mut ws, &d);
+            let mut grad = net.zeros_like();
+            net.backward(&mut ws, &mut grad);
+            let mut g = vec![0.0; batch * n_in];
+            net.input_grad(&ws, &mut g);
+            let h = 1e-2;
+            for k in 0..x.len() {
+                let (mut plus, mut minus) = (x.clone(), x.clone());
+                plus[k] += h;
+                minus[k] -= h;
+                let fd = (loss(&plus) - loss(&minus)) / (2.0 * h);
+                assert!((fd - g[k]).abs() < 2e-3 * (1.0 + fd.abs()), "{sizes:?} batch {batch} input {k}: {} vs fd {fd}", g[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn polyak_averaging_blends_and_keeps_padding_zero() {
+        let (a, mut target) = nets(&[3, 40, 40, 4], 5);
+        let (b, online) = nets(&[3, 40, 40, 4], 6);
+        target.polyak_towards(&online, 0.25);
+        let got = target.to_mlp();
+        for (k, ((g, a), b)) in got.params.iter().zip(&a.params).zip(&b.params).enumerate() {
+            assert!((g - (0.75 * a + 0.25 * b)).abs() < 1e-6, "parameter {k}");
+        }
+        assert_eq!(target.pack_buf(&got.params), target.params, "padding moved");
     }
 
     /// Outputs, gradients and one Adam step, as bits.
