@@ -16,7 +16,8 @@
 //!
 //! Run with `cargo bench -p rlflow-core --bench time_to_score` (both
 //! algorithms, both environments, seeds 0–4), or choose with
-//! `-- --algos ppo,sac --envs tgv,abc --seeds 3` (seeds `0..3`).
+//! `-- --algos ppo,sac --envs tgv,abc --seeds 3` (seeds `0..3`); `--set
+//! key=value,…` overrides the presets (the figures are of the presets).
 
 use std::time::Instant;
 
@@ -35,12 +36,13 @@ fn target(env: EnvName) -> f64 {
     }
 }
 
-/// Budgets tried in turn, in episodes. SAC's start lower: it learns from
-/// every transition many times.
+/// Budgets tried in turn, in episodes. SAC's start lower (it learns from
+/// every transition many times) and are coarser: an SAC episode costs ten
+/// to a hundred times a PPO one.
 fn ladder(algo: Algo, env: EnvName) -> &'static [u64] {
     match (algo, env) {
-        (Algo::Sac, EnvName::Tgv) => &[250, 500, 750, 1000, 1500, 2000, 3000, 4000, 6000],
-        (Algo::Sac, _) => &[50, 100, 150, 200, 300, 400, 600, 800, 1200],
+        (Algo::Sac, EnvName::Tgv) => &[250, 500, 1000, 2000],
+        (Algo::Sac, _) => &[100, 200, 400, 800, 1600],
         (_, EnvName::Tgv) => &[2000, 3000, 4000, 5000, 6000, 8000, 10_000, 13_000, 16_000, 20_000, 25_000, 30_000],
         (_, _) => &[500, 1000, 1500, 2000, 3000, 4000, 5000, 6000, 8000, 10_000],
     }
@@ -63,13 +65,13 @@ struct Run {
     cpu_s: f64,
 }
 
-fn run(algo: Algo, env: &Environment, seed: u64, budget: u64, eval_episodes: usize) -> Run {
+fn run(algo: Algo, env: &Environment, seed: u64, budget: u64, eval_episodes: usize, sets: &[(String, String)]) -> Run {
     let spec = TrainSpec {
         algo,
         env: env.config.name,
         seed,
         episodes: Some(budget),
-        overrides: vec![],
+        overrides: sets.to_vec(),
         variant: Variant::Paper,
         best: None,
     }
@@ -109,7 +111,7 @@ fn main() {
     if !std::env::args().any(|a| a == "--bench") {
         let env = Environment::analytic(EnvConfig::preset(EnvName::Tgv)).unwrap();
         for algo in [Algo::Ppo, Algo::Sac] {
-            let r = run(algo, &env, 0, 50, 50);
+            let r = run(algo, &env, 0, 50, 50, &[]);
             assert!(r.score.is_finite() && r.wall_s > 0.0);
         }
         println!("time_to_score: smoke run only (use cargo bench for figures)");
@@ -126,6 +128,14 @@ fn main() {
         .map(|e| e.parse().expect("--envs: a comma-separated list of tgv, abc"))
         .collect();
     let seeds: u64 = arg("--seeds").map_or(5, |s| s.parse().expect("--seeds: a number of seeds"));
+    // Overrides of the presets (`--set key=value,key=value`), for every algorithm given.
+    let sets: Vec<(String, String)> = arg("--set")
+        .map(|s| {
+            s.split(',')
+                .map(|kv| kv.split_once('=').map(|(k, v)| (k.to_string(), v.to_string())).expect("--set: key=value,…"))
+                .collect()
+        })
+        .unwrap_or_default();
     for &name in &envs {
         let env = Environment::analytic(EnvConfig::preset(name)).unwrap();
         let goal = target(name);
@@ -140,7 +150,8 @@ fn main() {
             for seed in 0..seeds {
                 let mut below = Vec::new();
                 let hit = ladder.iter().find_map(|&b| {
-                    let r = run(algo, &env, seed, b, 4000);
+                    let r = run(algo, &env, seed, b, 4000, &sets);
+                    eprintln!("  {algo} {name} seed {seed} budget {b}: {:.3} ± {:.3}, {:.1} s wall", r.score, r.ci95, r.wall_s);
                     if r.score >= goal {
                         Some(r)
                     } else {

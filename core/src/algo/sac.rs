@@ -17,6 +17,12 @@
 //!   `updates_per_step` updates run on minibatches drawn uniformly from a
 //!   replay buffer (a ring of the last `buffer` transitions). The first
 //!   `warmup` transitions swim in uniformly random directions.
+//! - With `n_step = n > 1` a stored transition is `(oₜ, aₜ, Σₖ γᵏ rₜ₊ₖ, γⁿ,
+//!   oₜ₊ₙ)` over the next `n` decisions of the same agent (fewer at the end
+//!   of its episode), and the TD target bootstraps with that `γⁿ`. The
+//!   entropy terms of the intermediate decisions are left out, as in the
+//!   usual n-step SAC. Each agent's last `n − 1` decisions wait in the
+//!   checkpoint until their return is complete.
 //!
 //! The buffer holds network inputs, in `f32` (what the networks read; the
 //! reward, too, is rounded to `f32`), and goes into checkpoints as the bits
@@ -43,6 +49,8 @@ pub const MAX_BUFFER: usize = 1_000_000;
 pub const MAX_BATCH: usize = 4096;
 /// Most updates after one decision of every agent.
 pub const MAX_UPDATES_PER_STEP: usize = 64;
+/// Longest n-step return.
+pub const MAX_N_STEP: usize = 100;
 
 /// SAC hyperparameters. The paper has no SAC; the defaults are Haarnoja et
 /// al.'s (2018, Table 1) where they have one, and the paper's (Table A1) for
@@ -75,12 +83,17 @@ pub struct SacConfig {
     /// Transitions swum in uniformly random directions before the first
     /// update (at least `batch`). Default: 2000 (50 TGV episodes, 10 ABC).
     pub warmup: usize,
-    /// Initial entropy weight α. Default: 0.1 (not in Haarnoja et al.;
-    /// rewards here are ~0.1–0.4 per decision, so α = 1 would drown them).
+    /// Initial entropy weight α. Default: 0.01 (not in Haarnoja et al.,
+    /// who start at 1: rewards here are ~0.1–0.4 per decision, and from
+    /// 0.1 already the entropy term drove TGV's σ to its bound, the swimming
+    /// policy staying near uniform; docs/science.md §4).
     pub alpha_init: f64,
     /// Target entropy H̄ of the pre-image, in nats. Default: −dim(action)
     /// (Haarnoja et al.): −2 on the circle, −3 on the sphere, i.e. σ ≈ 0.09.
     pub target_entropy: f64,
+    /// Decisions summed in a stored return before it bootstraps. Default: 1
+    /// (Haarnoja et al.'s one-step target).
+    pub n_step: usize,
     /// Adam's ε. Default: 1e-8 (Adam's own default).
     pub adam_eps: f64,
     /// Observations sampled for the feature scaler. Default: 10⁶ (as PPO, docs/science.md §4).
@@ -101,6 +114,7 @@ impl SacConfig {
         "warmup",
         "alpha_init",
         "target_entropy",
+        "n_step",
         "adam_eps",
         "norm_samples",
     ];
@@ -117,8 +131,9 @@ impl SacConfig {
             n_envs: 10,
             updates_per_step: 1,
             warmup: 2000,
-            alpha_init: 0.1,
+            alpha_init: 0.01,
             target_entropy: -(env.dim() as f64),
+            n_step: 1,
             adam_eps: 1e-8,
             norm_samples: 1_000_000,
         }
@@ -138,6 +153,7 @@ impl SacConfig {
             "warmup" => self.warmup = parse::usize_in(key, value, 0, 100_000_000)?,
             "alpha_init" => self.alpha_init = parse::positive(key, value, false)?,
             "target_entropy" => self.target_entropy = parse::f64_in(key, value, -100.0, 100.0)?,
+            "n_step" => self.n_step = parse::usize_in(key, value, 1, MAX_N_STEP)?,
             "adam_eps" => self.adam_eps = parse::positive(key, value, false)?,
             "norm_samples" => self.norm_samples = parse::usize_in(key, value, 2, 100_000_000)?,
             _ => return Err(SetError::UnknownKey(key.into())),
@@ -155,7 +171,7 @@ impl SacConfig {
     }
 }
 
-/// The replay buffer: a ring of rows `[o, a, r, o']` of `f32`.
+/// The replay buffer: a ring of rows `[o, a, R, discount, o']` of `f32`.
 #[derive(Debug, Clone, PartialEq)]
 struct Replay {
     capacity: usize,
@@ -237,6 +253,9 @@ struct Saved {
     rng_update: Rng,
     transitions: u64,
     replay: SavedReplay,
+    /// Per agent, its decisions whose n-step return is not complete yet,
+    /// each `[o, a, r]` (at most `n_step − 1` of them between decisions).
+    pending: Vec<Vec<f64>>,
     env: VecEnvState,
 }
 
@@ -258,6 +277,7 @@ pub struct SacLearner {
     rng_update: Rng,
     transitions: u64,
     replay: Replay,
+    pending: Vec<std::collections::VecDeque<f64>>,
     // Scratch, sized once.
     obs: Vec<f64>,
     next_obs: Vec<f64>,
@@ -266,6 +286,8 @@ pub struct SacLearner {
     raw: Vec<f64>,
     draws: Vec<Draw>,
     rewards: Vec<f64>,
+    /// The bootstrap factor `γᵏ` of each minibatch row.
+    discounts: Vec<f64>,
     targets_y: Vec<f64>,
     q: [Vec<f64>; 2],
     d_raw: Vec<f64>,
@@ -294,6 +316,11 @@ fn mean_actor(actor: &Mlp, dim: usize) -> Mlp {
     let mut sizes = s.clone();
     *sizes.last_mut().unwrap() = dim;
     Mlp { sizes, params }
+}
+
+/// Floats in a buffer row: `o, a, R, discount, o'`.
+fn row_len(od: usize, dim: usize) -> usize {
+    2 * od + dim + 2
 }
 
 /// Write `[o, a]` into a critic input row (then 1, then zeros).
@@ -341,7 +368,8 @@ impl SacLearner {
             rng_replay: rng::stream(seed, rng::purpose::REPLAY),
             rng_update: rng::stream(seed, rng::purpose::UPDATE_NOISE),
             transitions: 0,
-            replay: Replay::new(cfg.buffer, 2 * od + dim + 1).save(),
+            replay: Replay::new(cfg.buffer, row_len(od, dim)).save(),
+            pending: vec![Vec::new(); cfg.n_envs],
             env: env.vec_env(cfg.n_envs, AutoReset::On, seed).state(),
         };
         Self::assemble(cfg, env, seed, s).expect("a new SAC learner is consistent")
@@ -380,7 +408,14 @@ impl SacLearner {
         let mut venv = env.vec_env(cfg.n_envs, AutoReset::On, seed);
         venv.restore(&s.env);
         let (n, od, dim, b) = (cfg.n_envs, venv.obs_dim(), venv.act_dim(), cfg.batch);
-        let replay = Replay::restore(cfg.buffer, 2 * od + dim + 1, s.replay)?;
+        let replay = Replay::restore(cfg.buffer, row_len(od, dim), s.replay)?;
+        let entry = od + dim + 1;
+        if s.pending.len() != n
+            || s.pending.iter().any(|p| p.len() % entry != 0 || p.len() / entry >= cfg.n_step || p.iter().any(|x| !x.is_finite()))
+        {
+            return Err(format!("pending returns do not fit {n} agents and n_step = {}", cfg.n_step));
+        }
+        let pending = s.pending.into_iter().map(Into::into).collect();
         let actor = Net::from_mlp(&s.actor);
         let critics = [Net::from_mlp(&s.critics[0]), Net::from_mlp(&s.critics[1])];
         let targets = [Net::from_mlp(&s.targets[0]), Net::from_mlp(&s.targets[1])];
@@ -395,6 +430,7 @@ impl SacLearner {
             raw: vec![0.0; rows * (dim + 1)],
             draws: vec![Draw::default(); rows],
             rewards: vec![0.0; b],
+            discounts: vec![0.0; b],
             targets_y: vec![0.0; b],
             q: [vec![0.0; b], vec![0.0; b]],
             d_raw: vec![0.0; dim + 1],
@@ -420,6 +456,7 @@ impl SacLearner {
             rng_update: s.rng_update,
             transitions: s.transitions,
             replay,
+            pending,
             venv,
             normaliser: s.normaliser,
             cfg,
@@ -441,6 +478,7 @@ impl SacLearner {
             rng_update: self.rng_update.clone(),
             transitions: self.transitions,
             replay: self.replay.save(),
+            pending: self.pending.iter().map(|p| p.iter().copied().collect()).collect(),
             env: self.venv.state(),
         };
         serde_json::to_value(s).expect("serialising a SAC learner")
@@ -503,19 +541,44 @@ impl SacLearner {
         }
         self.normaliser.apply(&mut self.next_obs);
         for i in 0..n {
-            let row = self.obs[i * od..(i + 1) * od]
-                .iter()
-                .chain(&self.actions[i * dim..(i + 1) * dim])
-                .chain(std::iter::once(&self.out.rewards[i]))
-                .chain(&self.next_obs[i * od..(i + 1) * od])
-                .map(|&x| x as f32);
-            self.replay.push(row);
+            self.record(i);
         }
         self.transitions += n as u64;
         if self.transitions >= self.cfg.warmup as u64 && self.replay.len >= self.cfg.batch {
             for _ in 0..self.cfg.updates_per_step {
                 self.update();
             }
+        }
+    }
+
+    /// Agent `i`'s decision into its pending returns, and every return it
+    /// completes into the buffer (all of them when its episode ended).
+    fn record(&mut self, i: usize) {
+        let (od, dim, gamma) = (self.od, self.dim, self.cfg.gamma);
+        let entry = od + dim + 1;
+        let p = &mut self.pending[i];
+        p.extend(&self.obs[i * od..(i + 1) * od]);
+        p.extend(&self.actions[i * dim..(i + 1) * dim]);
+        p.push_back(self.out.rewards[i]);
+        let o2 = &self.next_obs[i * od..(i + 1) * od];
+        let done = self.out.dones[i];
+        while p.len() / entry == self.cfg.n_step || (done && !p.is_empty()) {
+            // The oldest decision's return over every decision after it.
+            let k = p.len() / entry;
+            let (mut ret, mut discount) = (0.0, 1.0);
+            for j in 0..k {
+                ret += discount * p[j * entry + od + dim];
+                discount *= gamma;
+            }
+            let row = p
+                .iter()
+                .take(od + dim)
+                .copied()
+                .chain([ret, discount])
+                .chain(o2.iter().copied())
+                .map(|x| x as f32);
+            self.replay.push(row);
+            p.drain(..entry);
         }
     }
 
@@ -536,12 +599,13 @@ impl SacLearner {
                 let t = self.replay.get(k);
                 let (o, rest) = t.split_at(od);
                 let (a, rest) = rest.split_at(dim);
-                let (r, o2) = (rest[0], &rest[1..]);
+                let (r, discount, o2) = (rest[0], rest[1], &rest[2..]);
                 write_obs_row(&mut cur[i * sa..(i + 1) * sa], o);
                 write_obs_row(&mut next[i * sa..(i + 1) * sa], o2);
                 write_critic_row(&mut c0[i * sc..(i + 1) * sc], o, a.iter().copied());
                 write_critic_row(&mut c1[i * sc..(i + 1) * sc], o, a.iter().copied());
                 self.rewards[i] = r as f64;
+                self.discounts[i] = discount as f64;
             }
         }
         // TD targets from the current actor at o' and the target critics.
@@ -560,7 +624,7 @@ impl SacLearner {
         for i in 0..b {
             let q1 = self.ws_target[0].output()[i * os] as f64;
             let q2 = self.ws_target[1].output()[i * os] as f64;
-            self.targets_y[i] = self.rewards[i] + self.cfg.gamma * (q1.min(q2) - alpha * self.draws[i].log_prob);
+            self.targets_y[i] = self.rewards[i] + self.discounts[i] * (q1.min(q2) - alpha * self.draws[i].log_prob);
         }
         // Critics: ½ mean (Q − y)².
         for j in 0..2 {
@@ -666,9 +730,9 @@ mod tests {
 
     #[test]
     fn same_seed_same_run_and_a_resumed_run_is_bit_identical() {
-        for name in [EnvName::Tgv, EnvName::Abc] {
+        for (name, n_step) in [(EnvName::Tgv, 1), (EnvName::Abc, 1), (EnvName::Tgv, 3)] {
             let env = Environment::analytic(EnvConfig::preset(name)).unwrap();
-            let cfg = small(name);
+            let cfg = SacConfig { n_step, ..small(name) };
             // Past the warm-up and round the ring buffer (4 agents × 150 > 500).
             let mut a = SacLearner::new(cfg.clone(), &env, 7);
             let scores_a = run(&mut a, 150);
@@ -690,6 +754,31 @@ mod tests {
             assert_ne!(a.critics[0], a.targets[0]);
             let _ = scores_a;
         }
+    }
+
+    #[test]
+    fn n_step_returns_sum_the_discounted_rewards_up_to_the_episode_end() {
+        let env = Environment::analytic(EnvConfig::preset(EnvName::Tgv)).unwrap();
+        let cfg = SacConfig { n_envs: 1, n_step: 3, gamma: 0.5, ..small(EnvName::Tgv) };
+        let mut l = SacLearner::new(cfg, &env, 1);
+        l.out = StepOutput { rewards: vec![0.0], dones: vec![false], scores: vec![0.0], terminal_obs: vec![0.0; 2] };
+        // Decisions t = 0..5 with r = 1, 2, 4, 8, 16; the episode ends after the fifth.
+        for t in 0..5 {
+            l.obs = vec![t as f64, 0.0];
+            l.actions = vec![1.0, 0.0];
+            l.next_obs = vec![t as f64 + 1.0, 0.0];
+            l.out.rewards[0] = (1 << t) as f64;
+            l.out.dones[0] = t == 4;
+            l.record(0);
+        }
+        // (o, R, γᵏ, o'): three complete 3-step returns, then two cut by the end.
+        let want = [(0.0, 1.0 + 1.0 + 1.0, 0.125, 3.0), (1.0, 2.0 + 2.0 + 2.0, 0.125, 4.0), (2.0, 4.0 + 4.0 + 4.0, 0.125, 5.0), (3.0, 8.0 + 8.0, 0.25, 5.0), (4.0, 16.0, 0.5, 5.0)];
+        assert_eq!(l.replay.len, want.len());
+        for (k, (o, r, d, o2)) in want.into_iter().enumerate() {
+            let row = l.replay.get(k);
+            assert_eq!((row[0], row[4], row[5], row[6]), (o, r, d, o2), "row {k}: {row:?}");
+        }
+        assert!(l.pending[0].is_empty());
     }
 
     #[test]
