@@ -42,7 +42,7 @@ fn target(env: EnvName) -> f64 {
 fn ladder(algo: Algo, env: EnvName) -> &'static [u64] {
     match (algo, env) {
         (Algo::Sac, EnvName::Tgv) => &[250, 500, 1000, 2000],
-        (Algo::Sac, _) => &[100, 200, 400, 800, 1600],
+        (Algo::Sac, _) => &[50, 100, 200, 400],
         (_, EnvName::Tgv) => &[2000, 3000, 4000, 5000, 6000, 8000, 10_000, 13_000, 16_000, 20_000, 25_000, 30_000],
         (_, _) => &[500, 1000, 1500, 2000, 3000, 4000, 5000, 6000, 8000, 10_000],
     }
@@ -151,7 +151,10 @@ fn main() {
                 let mut below = Vec::new();
                 let hit = ladder.iter().find_map(|&b| {
                     let r = run(algo, &env, seed, b, 4000, &sets);
-                    eprintln!("  {algo} {name} seed {seed} budget {b}: {:.3} ± {:.3}, {:.1} s wall", r.score, r.ci95, r.wall_s);
+                    eprintln!(
+                        "  {algo} {name} seed {seed} budget {b}: {:.3} ± {:.3}, {:.1} s wall",
+                        r.score, r.ci95, r.wall_s
+                    );
                     if r.score >= goal {
                         Some(r)
                     } else {

@@ -146,7 +146,10 @@ impl Cell {
 /// rlflow-core --bench learn_bench`; A2C ABC/TURB and QL by timed
 /// `rlflow-cli train` runs less their start-up. QL and A2C move one agent,
 /// so TGV's 100 flow substeps per decision cannot be spread over vector
-/// lanes: there the environment, not the learner, sets the pace.
+/// lanes: there the environment, not the learner, sets the pace. SAC
+/// by `cargo run --release -p rlflow-core --example sac_progress -- ENV N`
+/// (TGV 300, ABC 100 episodes): one update of its 256-row minibatch per ten
+/// decisions costs far more than the flow.
 pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
     match (algo, env) {
         (Some(Algo::Ppo), EnvName::Tgv) => 162_000.0,
@@ -158,9 +161,11 @@ pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
         (Some(Algo::Ql), EnvName::Tgv) => 66_000.0,
         (Some(Algo::Ql), EnvName::Abc) => 476_000.0,
         (Some(Algo::Ql), EnvName::Turb) => 405_000.0,
-        (Some(Algo::Sac), EnvName::Tgv) => 1.0,
-        (Some(Algo::Sac), EnvName::Abc) => 1.0,
-        (Some(Algo::Sac), EnvName::Turb) => 1.0,
+        (Some(Algo::Sac), EnvName::Tgv) => 10_500.0,
+        (Some(Algo::Sac), EnvName::Abc) => 8_700.0,
+        // Not measured (it needs the TURB record); SAC's updates, not the
+        // flow, set its pace, so ABC's figure stands in.
+        (Some(Algo::Sac), EnvName::Turb) => 8_700.0,
         // The evaluator: the deterministic policy and the flow, no learning.
         (None, EnvName::Tgv) => 220_000.0,
         (None, EnvName::Abc) => 1_000_000.0,

@@ -77,8 +77,9 @@ pub struct SacConfig {
     /// step one).
     pub n_envs: usize,
     /// Gradient updates after each decision of all `n_envs` agents.
-    /// Default: 1, i.e. one update per 10 transitions (not Haarnoja et al.'s
-    /// one per transition: ten times cheaper per episode, docs/science.md §4).
+    /// Default: 10 in ABC and TURB, one update per transition (Haarnoja et
+    /// al.); 1 in TGV, one per ten transitions, where more did no better
+    /// (docs/science.md §4).
     pub updates_per_step: usize,
     /// Transitions swum in uniformly random directions before the first
     /// update (at least `batch`). Default: 2000 (50 TGV episodes, 10 ABC).
@@ -129,7 +130,7 @@ impl SacConfig {
             batch: 256,
             buffer: 100_000,
             n_envs: 10,
-            updates_per_step: 1,
+            updates_per_step: if env == EnvName::Tgv { 1 } else { 10 },
             warmup: 2000,
             alpha_init: 0.01,
             target_entropy: -(env.dim() as f64),
@@ -358,7 +359,10 @@ impl SacLearner {
         let s = Saved {
             normaliser: Normaliser::fit(&samples, od),
             actor_opt: Adam::new(actor.params.len(), cfg.adam_eps),
-            critic_opts: [Adam::new(critics[0].params.len(), cfg.adam_eps), Adam::new(critics[1].params.len(), cfg.adam_eps)],
+            critic_opts: [
+                Adam::new(critics[0].params.len(), cfg.adam_eps),
+                Adam::new(critics[1].params.len(), cfg.adam_eps),
+            ],
             actor,
             targets: critics.clone(),
             critics,
@@ -389,7 +393,8 @@ impl SacLearner {
                 return Err("critic of the wrong shape for this environment".into());
             }
         }
-        for (opt, net) in [(&s.actor_opt, &s.actor), (&s.critic_opts[0], &s.critics[0]), (&s.critic_opts[1], &s.critics[1])]
+        for (opt, net) in
+            [(&s.actor_opt, &s.actor), (&s.critic_opts[0], &s.critics[0]), (&s.critic_opts[1], &s.critics[1])]
         {
             if opt.m.len() != net.params.len() || opt.v.len() != net.params.len() {
                 return Err(format!("optimiser state of {} values for {} parameters", opt.m.len(), net.params.len()));
@@ -411,7 +416,9 @@ impl SacLearner {
         let replay = Replay::restore(cfg.buffer, row_len(od, dim), s.replay)?;
         let entry = od + dim + 1;
         if s.pending.len() != n
-            || s.pending.iter().any(|p| p.len() % entry != 0 || p.len() / entry >= cfg.n_step || p.iter().any(|x| !x.is_finite()))
+            || s.pending
+                .iter()
+                .any(|p| p.len() % entry != 0 || p.len() / entry >= cfg.n_step || p.iter().any(|x| !x.is_finite()))
         {
             return Err(format!("pending returns do not fit {n} agents and n_step = {}", cfg.n_step));
         }
@@ -445,7 +452,10 @@ impl SacLearner {
             grad_actor: actor.zeros_like(),
             grad_critic: critics[0].zeros_like(),
             actor_opt: Adam32::from_adam(&s.actor_opt, &actor),
-            critic_opts: [Adam32::from_adam(&s.critic_opts[0], &critics[0]), Adam32::from_adam(&s.critic_opts[1], &critics[1])],
+            critic_opts: [
+                Adam32::from_adam(&s.critic_opts[0], &critics[0]),
+                Adam32::from_adam(&s.critic_opts[1], &critics[1]),
+            ],
             actor,
             critics,
             targets,
@@ -495,7 +505,16 @@ impl SacLearner {
 
     /// Draws of the actor's last forward pass on `ws` (`m` rows), with noise
     /// from `rng`, into `self.draws`.
-    fn draw(actor: &Net, ws: &Workspace, m: usize, rng: &mut Rng, dim: usize, eps: &mut [f64], raw: &mut [f64], draws: &mut [Draw]) {
+    fn draw(
+        actor: &Net,
+        ws: &Workspace,
+        m: usize,
+        rng: &mut Rng,
+        dim: usize,
+        eps: &mut [f64],
+        raw: &mut [f64],
+        draws: &mut [Draw],
+    ) {
         let os = actor.out_stride();
         for i in 0..m {
             let r = &mut raw[i * (dim + 1)..(i + 1) * (dim + 1)];
@@ -526,7 +545,16 @@ impl SacLearner {
                 crate::nn::net::write_row(r, o);
             }
             self.actor.forward(&mut self.ws_act);
-            Self::draw(&self.actor, &self.ws_act, n, &mut self.rng_policy, dim, &mut self.eps, &mut self.raw, &mut self.draws);
+            Self::draw(
+                &self.actor,
+                &self.ws_act,
+                n,
+                &mut self.rng_policy,
+                dim,
+                &mut self.eps,
+                &mut self.raw,
+                &mut self.draws,
+            );
             for (a, d) in self.actions.chunks_exact_mut(dim).zip(&self.draws) {
                 a.copy_from_slice(d.action());
             }
@@ -570,13 +598,8 @@ impl SacLearner {
                 ret += discount * p[j * entry + od + dim];
                 discount *= gamma;
             }
-            let row = p
-                .iter()
-                .take(od + dim)
-                .copied()
-                .chain([ret, discount])
-                .chain(o2.iter().copied())
-                .map(|x| x as f32);
+            let row =
+                p.iter().take(od + dim).copied().chain([ret, discount]).chain(o2.iter().copied()).map(|x| x as f32);
             self.replay.push(row);
             p.drain(..entry);
         }
@@ -610,7 +633,16 @@ impl SacLearner {
         }
         // TD targets from the current actor at o' and the target critics.
         self.actor.forward(&mut self.ws_next);
-        Self::draw(&self.actor, &self.ws_next, b, &mut self.rng_update, dim, &mut self.eps, &mut self.raw, &mut self.draws);
+        Self::draw(
+            &self.actor,
+            &self.ws_next,
+            b,
+            &mut self.rng_update,
+            dim,
+            &mut self.eps,
+            &mut self.raw,
+            &mut self.draws,
+        );
         let next = self.ws_next.input_mut(b);
         for j in 0..2 {
             let rows = self.ws_target[j].input_mut(b);
@@ -638,7 +670,16 @@ impl SacLearner {
         }
         // Actor: mean (α log π(ã|o) − min Qⱼ(o, ã)), through the draw ã.
         self.actor.forward(&mut self.ws_cur);
-        Self::draw(&self.actor, &self.ws_cur, b, &mut self.rng_update, dim, &mut self.eps, &mut self.raw, &mut self.draws);
+        Self::draw(
+            &self.actor,
+            &self.ws_cur,
+            b,
+            &mut self.rng_update,
+            dim,
+            &mut self.eps,
+            &mut self.raw,
+            &mut self.draws,
+        );
         let cur = self.ws_cur.input_mut(b);
         for j in 0..2 {
             let rows = self.ws_critic[j].input_mut(b);
@@ -772,7 +813,13 @@ mod tests {
             l.record(0);
         }
         // (o, R, γᵏ, o'): three complete 3-step returns, then two cut by the end.
-        let want = [(0.0, 1.0 + 1.0 + 1.0, 0.125, 3.0), (1.0, 2.0 + 2.0 + 2.0, 0.125, 4.0), (2.0, 4.0 + 4.0 + 4.0, 0.125, 5.0), (3.0, 8.0 + 8.0, 0.25, 5.0), (4.0, 16.0, 0.5, 5.0)];
+        let want = [
+            (0.0, 1.0 + 1.0 + 1.0, 0.125, 3.0),
+            (1.0, 2.0 + 2.0 + 2.0, 0.125, 4.0),
+            (2.0, 4.0 + 4.0 + 4.0, 0.125, 5.0),
+            (3.0, 8.0 + 8.0, 0.25, 5.0),
+            (4.0, 16.0, 0.5, 5.0),
+        ];
         assert_eq!(l.replay.len, want.len());
         for (k, (o, r, d, o2)) in want.into_iter().enumerate() {
             let row = l.replay.get(k);
@@ -809,7 +856,11 @@ mod tests {
         // 300 episodes of 40 decisions, 10 agents.
         run(&mut l, 1200);
         let policy = l.agent().policy(2);
-        let r = crate::eval::evaluate(&env, policy.as_ref(), &crate::eval::EvalConfig { episodes: 200, seed: 5, ..Default::default() });
+        let r = crate::eval::evaluate(
+            &env,
+            policy.as_ref(),
+            &crate::eval::EvalConfig { episodes: 200, seed: 5, ..Default::default() },
+        );
         assert!(r.mean > 1.2, "SAC TGV after 300 episodes: {}", r.mean);
     }
 }

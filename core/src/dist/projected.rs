@@ -174,7 +174,11 @@ mod tests {
                     p[j] += h;
                     m[j] -= h;
                     let fd = (loss(&p) - loss(&m)) / (2.0 * h);
-                    assert!((fd - g[j]).abs() < 1e-6 * (1.0 + fd.abs()), "{dim}D trial {trial} raw[{j}]: {} vs {fd}", g[j]);
+                    assert!(
+                        (fd - g[j]).abs() < 1e-6 * (1.0 + fd.abs()),
+                        "{dim}D trial {trial} raw[{j}]: {} vs {fd}",
+                        g[j]
+                    );
                 }
             }
         }

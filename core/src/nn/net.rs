@@ -851,7 +851,11 @@ mod tests {
                 plus[k] += h;
                 minus[k] -= h;
                 let fd = (loss(&plus) - loss(&minus)) / (2.0 * h);
-                assert!((fd - g[k]).abs() < 2e-3 * (1.0 + fd.abs()), "{sizes:?} batch {batch} input {k}: {} vs fd {fd}", g[k]);
+                assert!(
+                    (fd - g[k]).abs() < 2e-3 * (1.0 + fd.abs()),
+                    "{sizes:?} batch {batch} input {k}: {} vs fd {fd}",
+                    g[k]
+                );
             }
         }
     }
