@@ -148,8 +148,8 @@ impl Cell {
 /// so TGV's 100 flow substeps per decision cannot be spread over vector
 /// lanes: there the environment, not the learner, sets the pace. SAC
 /// by `cargo run --release -p rlflow-core --example sac_progress -- ENV N`
-/// (TGV 300, ABC 100 episodes): one update of its 256-row minibatch per ten
-/// decisions costs far more than the flow.
+/// (TGV 300, ABC 300 episodes): its updates of 256-row minibatches (one per
+/// ten decisions in TGV, one per decision in ABC) cost far more than the flow.
 pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
     match (algo, env) {
         (Some(Algo::Ppo), EnvName::Tgv) => 162_000.0,
@@ -162,10 +162,10 @@ pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
         (Some(Algo::Ql), EnvName::Abc) => 476_000.0,
         (Some(Algo::Ql), EnvName::Turb) => 405_000.0,
         (Some(Algo::Sac), EnvName::Tgv) => 10_500.0,
-        (Some(Algo::Sac), EnvName::Abc) => 8_700.0,
-        // Not measured (it needs the TURB record); SAC's updates, not the
-        // flow, set its pace, so ABC's figure stands in.
-        (Some(Algo::Sac), EnvName::Turb) => 8_700.0,
+        (Some(Algo::Sac), EnvName::Abc) => 684.0,
+        // Not measured (it needs the TURB record); SAC's updates, one per
+        // transition as in ABC, not the flow, set its pace: ABC's figure.
+        (Some(Algo::Sac), EnvName::Turb) => 684.0,
         // The evaluator: the deterministic policy and the flow, no learning.
         (None, EnvName::Tgv) => 220_000.0,
         (None, EnvName::Abc) => 1_000_000.0,

@@ -67,7 +67,13 @@ pub fn requests() -> Vec<SubmitRequest> {
             r.episodes = Some(episodes(env));
             // Fewer samples for the feature scaler than the paper's 10⁶:
             // the smoke run checks the plumbing, not the science.
-            r.overrides = Some(Overrides::List(vec!["norm_samples=20000".into()]));
+            let mut overrides = vec!["norm_samples=20000".to_string()];
+            if algo == Algo::Sac {
+                // One update per ten transitions, not ABC's and TURB's one
+                // per transition: the plumbing in seconds, not minutes.
+                overrides.push("updates_per_step=1".into());
+            }
+            r.overrides = Some(Overrides::List(overrides));
             r.curve_every = Some(10);
             r.checkpoint_every = Some(20);
             r.eval_episodes = Some(50);

@@ -162,8 +162,8 @@ impl SacConfig {
         Ok(())
     }
 
-    /// Check combinations that single keys cannot: a minibatch needs a full
-    /// buffer's worth of distinct rows to be drawn from.
+    /// Check combinations that single keys cannot: a minibatch is drawn
+    /// from the buffer, which must be able to hold that many transitions.
     pub fn validate(&self) -> Result<(), String> {
         if self.batch > self.buffer {
             return Err(format!("batch = {} exceeds buffer = {} transitions", self.batch, self.buffer));
@@ -793,7 +793,6 @@ mod tests {
             // α has moved, every network has learned, the targets trail.
             assert_ne!(a.log_alpha, cfg.alpha_init.ln());
             assert_ne!(a.critics[0], a.targets[0]);
-            let _ = scores_a;
         }
     }
 
