@@ -306,7 +306,7 @@ mod tests {
     #[test]
     fn the_requests_cover_every_cell_and_are_valid() {
         let r = requests();
-        assert_eq!(r.len(), 9);
+        assert_eq!(r.len(), EnvName::ALL.len() * Algo::ALL.len());
         for s in &r {
             s.validate(&TrainOptions::default()).unwrap();
         }

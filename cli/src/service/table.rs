@@ -247,8 +247,8 @@ mod tests {
     #[test]
     fn markdown_has_every_column_and_the_robustness() {
         let md = render(&doc(), Format::Markdown);
-        assert!(md.starts_with("| env | PPO | A2C | QL | Surfing | Discrete surfing | Naive |\n"), "{md}");
-        assert!(md.contains("| TGV | 1.62 ± 0.01 | — | — | 1.48 ± 0.01 | 1.47 ± 0.01 | 1.00 ± 0.01 |"), "{md}");
+        assert!(md.starts_with("| env | PPO | A2C | QL | SAC | Surfing | Discrete surfing | Naive |\n"), "{md}");
+        assert!(md.contains("| TGV | 1.62 ± 0.01 | — | — | — | 1.48 ± 0.01 | 1.47 ± 0.01 | 1.00 ± 0.01 |"), "{md}");
         assert!(
             md.contains("| TGV | PPO | eval_peak:100:50 | 1000 | 3 | 1.40 / 1.50 / 1.62 | 1.50 [1.40, 1.60] | 1.30 |"),
             "{md}"
