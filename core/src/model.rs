@@ -94,7 +94,7 @@ impl Model {
         let want = match self.algo {
             Algo::Ql => "a table",
             Algo::Gsurf => "a surfing-horizon network",
-            Algo::A2c | Algo::Ppo => "an actor",
+            Algo::A2c | Algo::Ppo | Algo::Sac => "an actor",
         };
         if kind != want {
             return Err(bad(format!("a {} model holds {want}, not {kind}", self.algo)));

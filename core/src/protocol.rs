@@ -72,7 +72,8 @@ impl Protocol {
         DEFAULT_EVAL_EPISODES
     }
 
-    /// Every cell of Table 3's learned columns under this protocol.
+    /// Every cell of the paper's Table 3 learned columns under this
+    /// protocol (SAC, not in the paper, is submitted on its own).
     pub fn grid(self) -> Vec<Cell> {
         let mut cells = Vec::new();
         for env in EnvName::ALL {
@@ -145,7 +146,10 @@ impl Cell {
 /// rlflow-core --bench learn_bench`; A2C ABC/TURB and QL by timed
 /// `rlflow-cli train` runs less their start-up. QL and A2C move one agent,
 /// so TGV's 100 flow substeps per decision cannot be spread over vector
-/// lanes: there the environment, not the learner, sets the pace.
+/// lanes: there the environment, not the learner, sets the pace. SAC
+/// by `cargo run --release -p rlflow-core --example sac_progress -- ENV N`
+/// (TGV 300, ABC 300 episodes): its updates of 256-row minibatches (one per
+/// ten decisions in TGV, one per decision in ABC) cost far more than the flow.
 pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
     match (algo, env) {
         (Some(Algo::Ppo), EnvName::Tgv) => 162_000.0,
@@ -164,6 +168,11 @@ pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
         (Some(Algo::Ql), EnvName::Tgv) => 66_000.0,
         (Some(Algo::Ql), EnvName::Abc) => 476_000.0,
         (Some(Algo::Ql), EnvName::Turb) => 405_000.0,
+        (Some(Algo::Sac), EnvName::Tgv) => 10_500.0,
+        (Some(Algo::Sac), EnvName::Abc) => 684.0,
+        // Not measured (it needs the TURB record); SAC's updates, one per
+        // transition as in ABC, not the flow, set its pace: ABC's figure.
+        (Some(Algo::Sac), EnvName::Turb) => 684.0,
         // The evaluator: the deterministic policy and the flow, no learning.
         (None, EnvName::Tgv) => 220_000.0,
         (None, EnvName::Abc) => 1_000_000.0,

@@ -326,6 +326,7 @@ fn check_work(algo: &AlgoConfig, env: &EnvConfig) -> Result<(), SpecError> {
         AlgoConfig::A2c(c) => c.n_envs,
         AlgoConfig::Ppo(c) => c.n_envs,
         AlgoConfig::Gsurf(c) => c.ppo.n_envs,
+        AlgoConfig::Sac(c) => c.n_envs,
     } as u64;
     let steps = n_envs * env.substeps() as u64;
     if steps > MAX_DECISION_STEPS {
@@ -341,6 +342,7 @@ fn check_work(algo: &AlgoConfig, env: &EnvConfig) -> Result<(), SpecError> {
         AlgoConfig::Gsurf(c) => {
             vec![("actor_lr", c.ppo.actor_lr), ("critic_lr", c.ppo.critic_lr), ("std_lr", c.std_lr)]
         }
+        AlgoConfig::Sac(c) => vec![("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr), ("alpha_lr", c.alpha_lr)],
     };
     for (key, rate) in rates {
         if rate > MAX_LEARNING_RATE {

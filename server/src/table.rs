@@ -167,6 +167,7 @@ impl Tables {
                 a2c: learned.next().unwrap(),
                 ql: learned.next().unwrap(),
                 gsurf: learned.next().unwrap(),
+                sac: learned.next().unwrap(),
                 surf: with_norm(surf),
                 surf_discrete: with_norm(surf_discrete),
                 naive: with_norm(naive),

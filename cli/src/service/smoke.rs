@@ -67,7 +67,13 @@ pub fn requests() -> Vec<SubmitRequest> {
             r.episodes = Some(episodes(env));
             // Fewer samples for the feature scaler than the paper's 10⁶:
             // the smoke run checks the plumbing, not the science.
-            r.overrides = Some(Overrides::List(vec!["norm_samples=20000".into()]));
+            let mut overrides = vec!["norm_samples=20000".to_string()];
+            if algo == Algo::Sac {
+                // One update per ten transitions, not ABC's and TURB's one
+                // per transition: the plumbing in seconds, not minutes.
+                overrides.push("updates_per_step=1".into());
+            }
+            r.overrides = Some(Overrides::List(overrides));
             r.curve_every = Some(10);
             r.checkpoint_every = Some(20);
             r.eval_episodes = Some(50);
@@ -131,7 +137,7 @@ pub fn check_table(t: &Table) -> Result<()> {
                 bail!("{} {column}: no score ({})", r.env, c.note.as_deref().unwrap_or("no note"));
             }
         }
-        for column in ["ppo", "a2c", "ql", "gsurf"] {
+        for column in ["ppo", "a2c", "ql", "gsurf", "sac"] {
             let c = r.cell(column).expect("a learned column");
             match (c.seeds, c.spread, c.best_rule, c.iqm_ci95) {
                 (Some(n), Some(s), Some(_), Some(_)) if n == SEEDS as usize && s.n == n => {}
@@ -284,6 +290,7 @@ mod tests {
             a2c: learned.clone(),
             ql: learned.clone(),
             gsurf: learned.clone(),
+            sac: learned.clone(),
             surf: base.clone(),
             surf_discrete: base.clone(),
             naive: base.clone(),

@@ -8,18 +8,20 @@ use super::client::Client;
 use super::{block_on, Conn};
 
 /// The columns of Table 3 and their headings.
-pub const COLUMNS: [(&str, &str); 7] = [
+pub const COLUMNS: [(&str, &str); 8] = [
     ("ppo", "PPO"),
     ("a2c", "A2C"),
     ("ql", "QL"),
     ("gsurf", "Gen. surfing"),
+    ("sac", "SAC"),
     ("surf", "Surfing"),
     ("surf-discrete", "Discrete surfing"),
     ("naive", "Naive"),
 ];
 
 /// The learned columns.
-const LEARNED: &[(&str, &str)] = &[("ppo", "PPO"), ("a2c", "A2C"), ("ql", "QL"), ("gsurf", "Gen. surfing")];
+const LEARNED: &[(&str, &str)] =
+    &[("ppo", "PPO"), ("a2c", "A2C"), ("ql", "QL"), ("gsurf", "Gen. surfing"), ("sac", "SAC")];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
@@ -232,7 +234,8 @@ mod tests {
                 ppo: learned,
                 a2c: empty.clone(),
                 ql: empty.clone(),
-                gsurf: empty,
+                gsurf: empty.clone(),
+                sac: empty,
                 surf: base(1.48, Some(1.0)),
                 surf_discrete: base(1.47, None),
                 naive: base(1.0, Some(0.0)),
@@ -248,7 +251,7 @@ mod tests {
     fn markdown_has_every_column_and_the_robustness() {
         let md = render(&doc(), Format::Markdown);
         assert!(
-            md.starts_with("| env | PPO | A2C | QL | Gen. surfing | Surfing | Discrete surfing | Naive |\n"),
+            md.starts_with("| env | PPO | A2C | QL | Gen. surfing | SAC | Surfing | Discrete surfing | Naive |\n"),
             "{md}"
         );
         assert!(md.contains("| TGV | 1.62 ± 0.01 | — | — | — | 1.48 ± 0.01 | 1.47 ± 0.01 | 1.00 ± 0.01 |"), "{md}");

@@ -13,11 +13,13 @@ pub mod gae;
 pub mod gsurf;
 pub mod ppo;
 pub mod ql;
+pub mod sac;
 
 pub use a2c::A2cConfig;
 pub use gsurf::GsurfConfig;
 pub use ppo::PpoConfig;
 pub use ql::QlConfig;
+pub use sac::SacConfig;
 
 use std::fmt;
 use std::str::FromStr;
@@ -31,7 +33,9 @@ pub const CRITIC_HIDDEN: [usize; 2] = [100, 100];
 /// The critic's last layer is drawn in ±0.005 (paper, Table A1).
 pub const CRITIC_LAST_INIT: f64 = 0.005;
 
-/// The three learners of the paper, and the generalised surfer.
+/// The three learners of the paper, the generalised surfer (the paper's
+/// §4.3) and SAC (not in the paper: its conclusion asks for off-policy
+/// learners to be benchmarked).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -41,12 +45,15 @@ pub enum Algo {
     Ppo,
     /// Surfing with a learnt horizon τ*(G) ([`gsurf`]).
     Gsurf,
+    /// Soft actor–critic on directions ([`sac`]).
+    Sac,
 }
 
 impl Algo {
     /// Every learner.
-    pub const ALL: [Algo; 4] = [Algo::Ppo, Algo::A2c, Algo::Ql, Algo::Gsurf];
-    /// The paper's learners: the columns of its Table 3 and the protocols' grid.
+    pub const ALL: [Algo; 5] = [Algo::Ppo, Algo::A2c, Algo::Ql, Algo::Gsurf, Algo::Sac];
+    /// The paper's learners: the learned columns of its Table 3, which the
+    /// protocols' grids reproduce.
     pub const PAPER: [Algo; 3] = [Algo::Ppo, Algo::A2c, Algo::Ql];
 
     pub fn as_str(self) -> &'static str {
@@ -55,6 +62,7 @@ impl Algo {
             Algo::A2c => "a2c",
             Algo::Ppo => "ppo",
             Algo::Gsurf => "gsurf",
+            Algo::Sac => "sac",
         }
     }
 }
@@ -67,7 +75,7 @@ impl fmt::Display for Algo {
 
 /// Error for an unknown algorithm name.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("unknown algorithm {0:?} (expected ql, a2c, ppo or gsurf)")]
+#[error("unknown algorithm {0:?} (expected ql, a2c, ppo, gsurf or sac)")]
 pub struct UnknownAlgo(pub String);
 
 impl FromStr for Algo {
@@ -78,6 +86,7 @@ impl FromStr for Algo {
             "a2c" => Ok(Algo::A2c),
             "ppo" => Ok(Algo::Ppo),
             "gsurf" => Ok(Algo::Gsurf),
+            "sac" => Ok(Algo::Sac),
             _ => Err(UnknownAlgo(s.to_string())),
         }
     }
@@ -141,6 +150,18 @@ impl Learner for ppo::PpoLearner {
     }
 }
 
+impl Learner for sac::SacLearner {
+    fn step(&mut self, finished: &mut Vec<f64>) {
+        sac::SacLearner::step(self, finished)
+    }
+    fn agent(&self) -> Agent {
+        sac::SacLearner::agent(self)
+    }
+    fn save(&self) -> serde_json::Value {
+        sac::SacLearner::save(self)
+    }
+}
+
 /// A learner's hyperparameters.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "algo", rename_all = "lowercase")]
@@ -149,6 +170,7 @@ pub enum AlgoConfig {
     A2c(A2cConfig),
     Ppo(PpoConfig),
     Gsurf(GsurfConfig),
+    Sac(SacConfig),
 }
 
 impl AlgoConfig {
@@ -159,6 +181,7 @@ impl AlgoConfig {
             Algo::A2c => AlgoConfig::A2c(A2cConfig::preset(env)),
             Algo::Ppo => AlgoConfig::Ppo(PpoConfig::preset(env)),
             Algo::Gsurf => AlgoConfig::Gsurf(GsurfConfig::preset(env)),
+            Algo::Sac => AlgoConfig::Sac(SacConfig::preset(env)),
         }
     }
 
@@ -168,6 +191,7 @@ impl AlgoConfig {
             AlgoConfig::A2c(_) => Algo::A2c,
             AlgoConfig::Ppo(_) => Algo::Ppo,
             AlgoConfig::Gsurf(_) => Algo::Gsurf,
+            AlgoConfig::Sac(_) => Algo::Sac,
         }
     }
 
@@ -178,6 +202,7 @@ impl AlgoConfig {
             AlgoConfig::A2c(_) => A2cConfig::KEYS,
             AlgoConfig::Ppo(_) => PpoConfig::KEYS,
             AlgoConfig::Gsurf(_) => GsurfConfig::KEYS,
+            AlgoConfig::Sac(_) => SacConfig::KEYS,
         }
     }
 
@@ -189,6 +214,7 @@ impl AlgoConfig {
             AlgoConfig::A2c(c) => Box::new(a2c::A2cLearner::new(c, env, seed)),
             AlgoConfig::Ppo(c) => Box::new(ppo::PpoLearner::new(c, env, seed, budget)),
             AlgoConfig::Gsurf(c) => Box::new(gsurf::learner(&c, env, seed, budget)),
+            AlgoConfig::Sac(c) => Box::new(sac::SacLearner::new(c, env, seed)),
         }
     }
 
@@ -205,6 +231,7 @@ impl AlgoConfig {
             AlgoConfig::A2c(c) => Box::new(a2c::A2cLearner::restore(c, env, seed, saved)?),
             AlgoConfig::Ppo(c) => Box::new(ppo::PpoLearner::restore(c, env, seed, budget, saved)?),
             AlgoConfig::Gsurf(c) => Box::new(gsurf::restore(&c, env, seed, budget, saved)?),
+            AlgoConfig::Sac(c) => Box::new(sac::SacLearner::restore(c, env, seed, saved)?),
         })
     }
 
@@ -213,6 +240,7 @@ impl AlgoConfig {
         match self {
             AlgoConfig::Ppo(c) => c.validate(),
             AlgoConfig::Gsurf(c) => c.validate(),
+            AlgoConfig::Sac(c) => c.validate(),
             _ => Ok(()),
         }
     }
@@ -224,6 +252,7 @@ impl AlgoConfig {
             AlgoConfig::A2c(c) => c.set(key, value),
             AlgoConfig::Ppo(c) => c.set(key, value),
             AlgoConfig::Gsurf(c) => c.set(key, value),
+            AlgoConfig::Sac(c) => c.set(key, value),
         }
     }
 }

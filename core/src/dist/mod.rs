@@ -1,5 +1,6 @@
 //! Action distributions for the actor: directions by von Mises on the circle
-//! (2D) and von Mises–Fisher on the sphere S² (3D), and the 1-D normal
+//! (2D) and von Mises–Fisher on the sphere S² (3D), the projected normal
+//! ([`projected`]) of SAC's reparameterised directions, and the 1-D normal
 //! ([`gaussian`]) of the generalised surfer's log-horizon.
 //!
 //! The direction distributions are parameterised by their natural parameter
@@ -10,6 +11,7 @@
 //! from its first update, and no separate κ head or softplus is needed.
 
 pub mod gaussian;
+pub mod projected;
 pub mod vmf;
 pub mod von_mises;
 
