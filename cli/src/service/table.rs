@@ -254,7 +254,7 @@ mod tests {
             md.starts_with("| env | PPO | A2C | QL | Gen. surfing | SAC | Surfing | Discrete surfing | Naive |\n"),
             "{md}"
         );
-        assert!(md.contains("| TGV | 1.62 ± 0.01 | — | — | — | 1.48 ± 0.01 | 1.47 ± 0.01 | 1.00 ± 0.01 |"), "{md}");
+        assert!(md.contains("| TGV | 1.62 ± 0.01 | — | — | — | — | 1.48 ± 0.01 | 1.47 ± 0.01 | 1.00 ± 0.01 |"), "{md}");
         assert!(
             md.contains("| TGV | PPO | eval_peak:100:50 | 1000 | 3 | 1.40 / 1.50 / 1.62 | 1.50 [1.40, 1.60] | 1.30 |"),
             "{md}"
