@@ -61,6 +61,33 @@ async fn leases_take_the_oldest_job_once_and_bump_attempt_and_token() {
     assert_eq!(q.job(jobs[0]).await.unwrap().state, JobState::Running);
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_leases_each_get_their_own_job() {
+    let (_d, q) = queue(3).await;
+    let (_, jobs) = q.submit(&experiment(40)).await.unwrap();
+    // 48 callers at once for 40 jobs, on two threads.
+    let calls: Vec<_> = (0..48)
+        .map(|i| {
+            let q = q.clone();
+            tokio::spawn(async move { (format!("w{i}"), q.lease(&format!("w{i}")).await.unwrap()) })
+        })
+        .collect();
+    let mut got = Vec::new();
+    for c in calls {
+        let (worker, job) = c.await.unwrap();
+        if let Some(job) = job {
+            assert_eq!((job.attempt, job.lease.lease_token), (1, 1));
+            let view = q.job(job.lease.job_id).await.unwrap();
+            assert_eq!(view.worker.as_deref(), Some(worker.as_str()), "a job is held by the worker it went to");
+            assert_eq!(job.spec.seed, jobs.iter().position(|&j| j == job.lease.job_id).unwrap() as u64);
+            got.push(job.lease.job_id);
+        }
+    }
+    got.sort();
+    assert_eq!(got, jobs, "every job leased exactly once, 8 callers left without one");
+    assert!(q.lease("late").await.unwrap().is_none());
+}
+
 #[tokio::test]
 async fn an_expired_lease_requeues_counts_the_attempt_and_fences_the_old_holder() {
     let (_d, q) = queue(3).await;
