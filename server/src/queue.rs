@@ -618,7 +618,11 @@ impl Queue {
         let now = now_ms();
         let mut tx = self.w().begin().await?;
         // Both statements in one round trip, each under the lease's own
-        // check: both change a row or neither does.
+        // check: both change a row or neither does. (sqlx binds the unused
+        // numbers below a statement's highest `?NNN` positionally, and stops
+        // binding once that count passes the arguments: the second
+        // statement's six gaps stay below its ten, so ?9 and ?10 are bound.
+        // Every test that finishes a job fails if they are not.)
         let changed = sqlx::query(
             "INSERT OR REPLACE INTO results (job_id, episodes, best_episode, best_curve_score, eval_mean,
                                              eval_ci95, eval_episodes, model, created_at)
