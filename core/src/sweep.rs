@@ -24,7 +24,7 @@ use std::str::FromStr;
 use rand::RngCore as _;
 
 use crate::rng;
-use crate::spec::{SpecError, MAX_SWEEP_CONFIGS, MAX_SWEEP_PARAMS};
+use crate::spec::{BestRule, SpecError, MAX_SWEEP_CONFIGS, MAX_SWEEP_PARAMS};
 
 /// A numeric range of a random search.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -147,18 +147,61 @@ impl fmt::Display for SweepParam {
     }
 }
 
+/// What a rung ranks the configurations by.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RungScore {
+    /// The learning curve: each seed's first curve point (the 1000-episode
+    /// moving average of the stochastic training score) at or past the rung.
+    #[default]
+    Curve,
+    /// The deterministic evaluation of the best-agent rule `eval_peak`: each
+    /// seed's first evaluation (on the rule's training-split episodes) at or
+    /// past the rung. It needs that rule, with a period dividing every rung.
+    Eval,
+}
+
+impl RungScore {
+    /// The name in requests, in stored decisions and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            RungScore::Curve => "curve",
+            RungScore::Eval => "eval",
+        }
+    }
+}
+
+impl fmt::Display for RungScore {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for RungScore {
+    type Err = SpecError;
+    fn from_str(s: &str) -> Result<Self, SpecError> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "curve" => Ok(RungScore::Curve),
+            "eval" => Ok(RungScore::Eval),
+            _ => Err(SpecError(format!("unknown rung score {s:?} (expected curve or eval)"))),
+        }
+    }
+}
+
 /// Early stopping of a sweep's weak configurations: synchronous successive
 /// halving over the learning curves.
 ///
 /// At rung `k` (after `rungs[k]` training episodes) every job of every
 /// configuration still in the race waits (paused at a checkpoint, or
 /// finished); each configuration is then scored by the mean over its seeds
-/// of their first curve point at or after `rungs[k]` episodes (seed order;
-/// a seed without one does not count, a configuration without any scores
-/// −∞), and the best `⌈n / eta⌉` of the `n` go on (ties to the lower
-/// index); the jobs of the others are stopped (cancelled, their curves
-/// kept). The decision is a function of the curves alone, which depend on
-/// the seeds alone: the same sweep stops the same configurations.
+/// of their first [`RungScore`] at or after `rungs[k]` episodes — a curve
+/// point, or a deterministic evaluation (seed order; a seed without one does
+/// not count, a configuration without any scores −∞) — and the best
+/// `⌈n / eta⌉` of the `n` go on (ties to the lower index); the jobs of the
+/// others are stopped (cancelled, their curves kept). The decision is a
+/// function of the curves alone, which depend on the seeds alone: the same
+/// sweep stops the same configurations.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -167,6 +210,9 @@ pub struct EarlyStop {
     pub rungs: Vec<u64>,
     /// Keep the best `⌈n / eta⌉` configurations at each rung.
     pub eta: u32,
+    /// What a rung ranks by (default: the curve).
+    #[serde(default)]
+    pub score: RungScore,
 }
 
 impl EarlyStop {
@@ -175,8 +221,9 @@ impl EarlyStop {
     /// Largest `eta`.
     pub const MAX_ETA: u32 = 16;
 
-    /// Check the rungs against the budget of each job.
-    pub fn check(&self, budget: u64) -> Result<(), SpecError> {
+    /// Check the rungs against the budget of each job and, for
+    /// [`RungScore::Eval`], against the runs' best-agent rule `best`.
+    pub fn check(&self, budget: u64, best: BestRule) -> Result<(), SpecError> {
         if self.rungs.is_empty() || self.rungs.len() > Self::MAX_RUNGS {
             return Err(SpecError(format!(
                 "early stopping has {} rungs (expected 1 to {})",
@@ -198,6 +245,25 @@ impl EarlyStop {
                 self.eta,
                 Self::MAX_ETA
             )));
+        }
+        if self.score == RungScore::Eval {
+            let rungs: Vec<String> = self.rungs.iter().map(u64::to_string).collect();
+            match best {
+                BestRule::EvalPeak { every, .. } => {
+                    if let Some(r) = self.rungs.iter().find(|&&r| r % every != 0) {
+                        return Err(SpecError(format!(
+                            "early stopping by eval at rung {r}: the eval_peak period {every} does not divide it (expected a period dividing every rung, {})",
+                            rungs.join(", ")
+                        )));
+                    }
+                }
+                other => {
+                    return Err(SpecError(format!(
+                        "early stopping by eval needs the best-agent rule eval_peak:EVERY:EPISODES, not {other} (expected EVERY dividing every rung, {}; or rung score curve)",
+                        rungs.join(", ")
+                    )))
+                }
+            }
         }
         Ok(())
     }
@@ -343,21 +409,53 @@ mod tests {
 
     #[test]
     fn successive_halving_keeps_the_best_fraction_ties_to_the_lower_index() {
-        let es = EarlyStop { rungs: vec![100, 300], eta: 3 };
-        es.check(1000).unwrap();
+        let es = EarlyStop { rungs: vec![100, 300], eta: 3, score: RungScore::Curve };
+        es.check(1000, BestRule::CurvePeak).unwrap();
         let scores = [(0, 1.0), (1, 1.5), (2, f64::NEG_INFINITY), (3, 1.5), (4, 0.2), (5, 1.2), (6, 0.9)];
         assert_eq!(es.survivors(&scores), [1, 3, 5]);
         assert_eq!(es.survivors(&scores[..2]), [1]);
         assert_eq!(EarlyStop { eta: 2, ..es.clone() }.survivors(&scores), [1, 3, 5, 0]);
         for (bad, budget, want) in [
-            (EarlyStop { rungs: vec![], eta: 2 }, 1000, "0 rungs"),
-            (EarlyStop { rungs: vec![300, 200], eta: 2 }, 1000, "rung 200"),
-            (EarlyStop { rungs: vec![1000], eta: 2 }, 1000, "rung 1000"),
-            (EarlyStop { rungs: vec![100], eta: 1 }, 1000, "eta = 1"),
+            (EarlyStop { rungs: vec![], eta: 2, score: RungScore::Curve }, 1000, "0 rungs"),
+            (EarlyStop { rungs: vec![300, 200], eta: 2, score: RungScore::Curve }, 1000, "rung 200"),
+            (EarlyStop { rungs: vec![1000], eta: 2, score: RungScore::Curve }, 1000, "rung 1000"),
+            (EarlyStop { rungs: vec![100], eta: 1, score: RungScore::Curve }, 1000, "eta = 1"),
         ] {
-            let e = bad.check(budget).unwrap_err().to_string();
+            let e = bad.check(budget, BestRule::CurvePeak).unwrap_err().to_string();
             assert!(e.contains(want) && e.contains("expected"), "{e}");
         }
+    }
+
+    #[test]
+    fn ranking_by_eval_needs_eval_peak_with_a_period_dividing_every_rung() {
+        let es = EarlyStop { rungs: vec![2000, 4000], eta: 3, score: RungScore::Eval };
+        let eval = |every| BestRule::EvalPeak { every, episodes: 100 };
+        for every in [1, 500, 1000, 2000] {
+            es.check(8000, eval(every)).unwrap();
+        }
+        for (best, want) in [
+            (BestRule::CurvePeak, "not curve_peak"),
+            (BestRule::Final, "not final"),
+            (eval(3000), "rung 2000: the eval_peak period 3000"),
+            (eval(4000), "rung 2000: the eval_peak period 4000"),
+            (eval(1500), "rung 2000: the eval_peak period 1500"),
+        ] {
+            let e = es.check(8000, best).unwrap_err().to_string();
+            assert!(e.contains(want) && e.contains("expected") && e.contains("2000, 4000"), "{best}: {e}");
+        }
+        // The rung checks come first; ranking by the curve takes any rule.
+        let e = EarlyStop { rungs: vec![9000], ..es.clone() }.check(8000, eval(1000)).unwrap_err().to_string();
+        assert!(e.contains("rung 9000"), "{e}");
+        EarlyStop { score: RungScore::Curve, ..es.clone() }.check(8000, BestRule::Final).unwrap();
+        // The names, and a stored rule without a score reads as the curve.
+        for r in [RungScore::Curve, RungScore::Eval] {
+            assert_eq!(r.name().parse::<RungScore>().unwrap(), r);
+            assert_eq!(serde_json::to_string(&r).unwrap(), format!("{:?}", r.name()));
+        }
+        let e = "best".parse::<RungScore>().unwrap_err().to_string();
+        assert!(e.contains("\"best\"") && e.contains("expected curve or eval"), "{e}");
+        let old: EarlyStop = serde_json::from_str(r#"{"rungs":[100],"eta":2}"#).unwrap();
+        assert_eq!(old.score, RungScore::Curve);
     }
 
     fn err(s: Sweep) -> String {

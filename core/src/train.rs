@@ -29,6 +29,13 @@ pub struct CurvePoint {
     /// Moving average of `Z/(vT)` over the last 1000 finished episodes (or all
     /// of them, before the first thousand).
     pub score: f64,
+    /// With [`BestRule::EvalPeak`]: the deterministic training-split score of
+    /// the rule's evaluation made at this point's episode count. Every
+    /// evaluation rides on exactly one point: one is emitted for it when no
+    /// curve point was due there, and when a point at that count had already
+    /// gone out, the evaluation rides on the next one. `None`: no evaluation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval: Option<f64>,
 }
 
 /// The complete state of a run, opaque to everyone but the learner.
@@ -151,6 +158,9 @@ struct Tracker {
     next_eval: u64,
     #[serde(default)]
     eval_curve: Vec<CurvePoint>,
+    /// An evaluation not yet carried by a curve point.
+    #[serde(default)]
+    pending_eval: Option<f64>,
 }
 
 impl Tracker {
@@ -244,6 +254,7 @@ where
                     _ => 0,
                 },
                 eval_curve: Vec::new(),
+                pending_eval: None,
             },
         ),
         Some(ck) => {
@@ -281,26 +292,37 @@ where
         }
         if let BestRule::EvalPeak { every, episodes } = spec.best {
             // Evaluated where the learner can hand over a consistent agent
-            // (PPO: between updates), at the first boundary past each period.
-            if learner.at_boundary() && tracker.episodes_done >= tracker.next_eval {
+            // (PPO: between updates), at the first boundary past each period;
+            // and the last agent, when the budget did not end on a period.
+            let end = tracker.episodes_done >= budget
+                && tracker.eval_curve.last().is_none_or(|p| p.episode < tracker.episodes_done);
+            if (learner.at_boundary() && tracker.episodes_done >= tracker.next_eval) || end {
                 let episode = tracker.episodes_done;
                 let agent = learner.agent();
                 let score = train_split_score(&train_env, &agent, episodes, seed);
-                tracker.eval_curve.push(CurvePoint { episode, score });
+                tracker.eval_curve.push(CurvePoint { episode, score, eval: None });
+                tracker.pending_eval = Some(score);
                 offer(&mut tracker.best_eval, score, episode, || agent);
                 tracker.next_eval = (episode / every + 1) * every;
             }
         }
-        if tracker.episodes_done >= tracker.next_curve
-            || (tracker.episodes_done >= budget && tracker.last_point < tracker.episodes_done)
-        {
-            let point = CurvePoint { episode: tracker.episodes_done, score: tracker.score() };
-            // Early points average fewer than 1000 episodes: too noisy to crown
-            // a best agent on, so only a full window counts.
-            if tracker.window.len() >= full_window {
-                offer(&mut tracker.best, point.score, point.episode, || learner.agent());
+        let due = tracker.episodes_done >= tracker.next_curve
+            || (tracker.episodes_done >= budget && tracker.last_point < tracker.episodes_done);
+        // An evaluation gets a point of its own, so that it reaches the sink
+        // at its episode count (a sweep's rung is decided on it).
+        if due || (tracker.pending_eval.is_some() && tracker.last_point < tracker.episodes_done) {
+            let point =
+                CurvePoint { episode: tracker.episodes_done, score: tracker.score(), eval: tracker.pending_eval.take() };
+            if due {
+                // Early points average fewer than 1000 episodes: too noisy to
+                // crown a best agent on, so only a full window counts. Only
+                // the periodic points are candidates, so that the curve-peak
+                // agent does not depend on the best-agent rule.
+                if tracker.window.len() >= full_window {
+                    offer(&mut tracker.best, point.score, point.episode, || learner.agent());
+                }
+                tracker.next_curve = (tracker.episodes_done / opts.curve_every + 1) * opts.curve_every;
             }
-            tracker.next_curve = (tracker.episodes_done / opts.curve_every + 1) * opts.curve_every;
             tracker.last_point = tracker.episodes_done;
             if !sink.curve_point(point).map_err(TrainError::Sink)? {
                 stopped = true;
@@ -325,16 +347,6 @@ where
         }
     }
 
-    if let BestRule::EvalPeak { episodes, .. } = spec.best {
-        // The last agent is a candidate too, when the budget did not end on a period.
-        if !stopped && tracker.eval_curve.last().is_none_or(|p| p.episode < tracker.episodes_done) {
-            let episode = tracker.episodes_done;
-            let agent = learner.agent();
-            let score = train_split_score(&train_env, &agent, episodes, seed);
-            tracker.eval_curve.push(CurvePoint { episode, score });
-            offer(&mut tracker.best_eval, score, episode, || agent);
-        }
-    }
     let last_score = if tracker.window.is_empty() { f64::NAN } else { tracker.score() };
     let last = Best { score: last_score, episode: tracker.episodes_done, agent: learner.agent() };
     // The candidate of every rule this run tracked; a rule without one (no
@@ -513,11 +525,27 @@ mod tests {
         let model = Model::from_bytes(&ev.model).unwrap();
         let again = train_split_score(&tgv(), &model.agent, 24, base.seed);
         assert_eq!(again, top.score);
-        // The learning itself does not depend on the rule: same curve, same final agent.
+        // The learning itself does not depend on the rule: the same curve, with
+        // one more point for each evaluation that fell between two of its
+        // points, and every evaluation carried by exactly one point.
         let (mut a, mut b) = (VecSink::default(), VecSink::default());
-        run(&base, None, &mut a).unwrap();
-        run(&TrainSpec { best: Some(rule), ..base }, None, &mut b).unwrap();
-        assert_eq!(a.points, b.points);
+        let cp = run(&base, None, &mut a).unwrap();
+        let ep = run(&TrainSpec { best: Some(rule), ..base }, None, &mut b).unwrap();
+        assert!(a.points.iter().all(|p| p.eval.is_none()));
+        let periodic: Vec<CurvePoint> =
+            b.points.iter().filter(|p| a.points.iter().any(|q| q.episode == p.episode)).copied().collect();
+        assert_eq!(periodic.iter().map(|p| CurvePoint { eval: None, ..*p }).collect::<Vec<_>>(), a.points);
+        assert!(b.points.iter().filter(|p| !periodic.contains(p)).all(|p| p.eval.is_some()));
+        assert!(b.points.len() > a.points.len(), "no evaluation fell between two curve points");
+        let carried: Vec<(u64, f64)> = b.points.iter().filter_map(|p| p.eval.map(|e| (p.episode, e))).collect();
+        let made: Vec<(u64, f64)> = ep.eval_curve.iter().map(|p| (p.episode, p.score)).collect();
+        assert_eq!(carried.len(), made.len(), "{carried:?} {made:?}");
+        for (c, m) in carried.iter().zip(&made) {
+            assert!(c.1 == m.1 && c.0 >= m.0, "evaluation {m:?} carried as {c:?}");
+        }
+        assert!(b.points.windows(2).all(|w| w[0].episode < w[1].episode));
+        // And the curve-peak agent is the same whichever rule the run keeps.
+        assert_eq!(cp.best_episode, cmp.rules[0].episode);
     }
 
     #[test]
