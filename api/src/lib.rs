@@ -221,6 +221,11 @@ pub struct CurvePoint {
     pub episode: u64,
     /// Moving average of Z/(vT) over the last 1000 episodes; `null` if not finite.
     pub score: Option<f64>,
+    /// With the best-agent rule `eval_peak`: the deterministic
+    /// training-split score of the evaluation made at this episode count
+    /// (absent: none was).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval: Option<f64>,
 }
 
 /// One job's learning curve.
@@ -329,7 +334,8 @@ pub struct ConfigResult {
     pub jobs: u32,
     /// With early stopping: the configuration's score at each rung it was
     /// judged at (the mean over seeds of their first curve point at or past
-    /// the rung), in rung order.
+    /// the rung, or with `early_stop.score = eval` of their first
+    /// deterministic evaluation at or past it), in rung order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub rung_scores: Vec<Option<f64>>,
     /// With early stopping: the episode count of the rung it was stopped at

@@ -392,7 +392,7 @@ impl ExperimentSpec {
             resolve(c)?;
         }
         if let Some(es) = self.sweep.as_ref().and_then(|s| s.early_stop.as_ref()) {
-            es.check(resolved.budget).map_err(|e| Invalid(e.to_string()))?;
+            es.check(resolved.budget, resolved.best).map_err(|e| Invalid(e.to_string()))?;
         }
         self.options.validate().map_err(|e| Invalid(e.to_string()))?;
         Ok(Submission { budget: resolved.budget, best: resolved.best, spec: self })

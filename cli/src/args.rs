@@ -59,6 +59,10 @@ pub fn positive_f64(s: &str) -> Result<f64, String> {
 }
 
 /// `KEY=V1,V2,…`, `KEY=LO..HI` or `KEY=log:LO..HI`: one swept parameter.
+pub fn rung_score(s: &str) -> Result<rlflow_core::sweep::RungScore, String> {
+    s.parse().map_err(|e: rlflow_core::spec::SpecError| e.to_string())
+}
+
 pub fn sweep_param(s: &str) -> Result<rlflow_core::sweep::SweepParam, String> {
     s.parse().map_err(|e: rlflow_core::spec::SpecError| e.to_string())
 }

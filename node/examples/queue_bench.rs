@@ -141,7 +141,7 @@ async fn main() -> anyhow::Result<()> {
                         let points = (0..256)
                             .map(|_| {
                                 episode += 1;
-                                pb::CurvePoint { episode, score: 1.0 + (episode % 7) as f64 * 0.01 }
+                                pb::CurvePoint { episode, score: 1.0 + (episode % 7) as f64 * 0.01, eval: None }
                             })
                             .collect();
                         messages.push(pb::RecordRequest {

@@ -11,7 +11,7 @@ use tracing::Instrument;
 
 use rlflow_api::{OverrideValue, Overrides, SubmitRequest, SweepParamRequest, SweepRequest};
 use rlflow_core::spec::{SpecError, TrainOptions};
-use rlflow_core::sweep::{EarlyStop, Range};
+use rlflow_core::sweep::{EarlyStop, Range, RungScore};
 
 use crate::auth::Token;
 use crate::queue::{self, CurvePoint, JobResult, Lease, Queue};
@@ -163,8 +163,11 @@ impl pb::queue_server::Queue for QueueService {
             let lease = lease_of(msg.lease)?;
             match msg.item {
                 Some(pb::record_request::Item::Points(p)) => {
-                    let points: Vec<CurvePoint> =
-                        p.points.iter().map(|p| CurvePoint { episode: p.episode, score: p.score }).collect();
+                    let points: Vec<CurvePoint> = p
+                        .points
+                        .iter()
+                        .map(|p| CurvePoint { episode: p.episode, score: p.score, eval: p.eval })
+                        .collect();
                     q.record_points(lease, &points).await?;
                     ack.points += points.len() as u64;
                 }
@@ -256,9 +259,20 @@ fn experiment_pb(e: rlflow_api::ExperimentView) -> pb::Experiment {
 }
 
 /// The REST body's sweep from the wire's (checked with the rest of the
-/// submission by `SubmitRequest::validate`).
-fn sweep_request(s: pb::Sweep) -> SweepRequest {
-    SweepRequest {
+/// submission by `SubmitRequest::validate`; only the rung score's name is
+/// read here).
+fn sweep_request(s: pb::Sweep) -> Result<SweepRequest, Status> {
+    let early_stop = match s.early_stop {
+        None => None,
+        Some(e) => {
+            let score = match e.score.as_str() {
+                "" => RungScore::Curve,
+                name => name.parse().map_err(|e: SpecError| Status::invalid_argument(e.to_string()))?,
+            };
+            Some(EarlyStop { rungs: e.rungs, eta: e.eta, score })
+        }
+    };
+    Ok(SweepRequest {
         params: s
             .params
             .into_iter()
@@ -270,8 +284,8 @@ fn sweep_request(s: pb::Sweep) -> SweepRequest {
             .collect(),
         sample: s.sample.map(i64::from),
         seed: s.seed.map(|n| i64::try_from(n).unwrap_or(i64::MAX)),
-        early_stop: s.early_stop.map(|e| EarlyStop { rungs: e.rungs, eta: e.eta }),
-    }
+        early_stop,
+    })
 }
 
 #[tonic::async_trait]
@@ -294,7 +308,7 @@ impl pb::experiments_server::Experiments for ExperimentsService {
                 .map(to_i64),
             eval_episodes: r.eval_episodes.or(r.options.map(|o| o.eval_episodes).filter(|&n| n > 0)).map(to_i64),
             compare_rules: r.compare_rules.or(r.options.map(|o| o.compare_rules).filter(|&b| b)),
-            sweep: r.sweep.map(sweep_request),
+            sweep: r.sweep.map(sweep_request).transpose()?,
             ..SubmitRequest::new(
                 r.algo.parse().map_err(|e: rlflow_core::algo::UnknownAlgo| bad(e.to_string()))?,
                 r.env.parse().map_err(|e: rlflow_core::env::EnvError| bad(e.to_string()))?,

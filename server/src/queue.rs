@@ -25,6 +25,7 @@ use rlflow_api::{
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
 use rlflow_core::spec::{BestRule, TrainOptions, Variant};
+use rlflow_core::sweep::RungScore;
 use rlflow_core::train::TrainSpec;
 use sqlx::{Row, SqlitePool};
 use tokio::sync::{watch, Notify};
@@ -54,6 +55,19 @@ pub enum Error {
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// The SQL condition "job `$j` is at its next early-stopping rung": it has a
+/// curve point at or past `pause_at` — one carrying a deterministic
+/// evaluation when its rungs rank by evaluations (`pause_on_eval`). The
+/// lease, the heartbeat and the rung decisions all ask it, in these words.
+macro_rules! at_rung {
+    ($j:literal) => {
+        concat!(
+            "(", $j, ".pause_at IS NOT NULL AND EXISTS (SELECT 1 FROM curve_points c WHERE c.job_id = ", $j,
+            ".id AND c.episode >= ", $j, ".pause_at AND (", $j, ".pause_on_eval = 0 OR c.eval IS NOT NULL)))"
+        )
+    };
+}
 
 /// Milliseconds since the Unix epoch.
 pub fn now_ms() -> i64 {
@@ -107,6 +121,8 @@ pub struct JobResult {
 pub struct CurvePoint {
     pub episode: u64,
     pub score: f64,
+    /// The deterministic evaluation made at this episode count, if any.
+    pub eval: Option<f64>,
 }
 
 /// One succeeded run, as Table 3 needs it.
@@ -256,12 +272,14 @@ impl Queue {
         .fetch_one(&mut *tx)
         .await?;
         let mut job_ids = Vec::with_capacity(e.n_configs() * e.seeds as usize);
-        let pause_at = e.sweep.as_ref().and_then(|s| s.early_stop.as_ref()).map(|es| es.rungs[0] as i64);
+        let early_stop = e.sweep.as_ref().and_then(|s| s.early_stop.as_ref());
+        let pause_at = early_stop.map(|es| es.rungs[0] as i64);
+        let pause_on_eval = early_stop.is_some_and(|es| es.score == RungScore::Eval);
         for config in 0..e.n_configs() {
             for seed in 0..e.seeds {
                 let id: i64 = sqlx::query_scalar(
-                    "INSERT INTO jobs (experiment_id, config, seed, max_attempts, created_at, pause_at)
-                     VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+                    "INSERT INTO jobs (experiment_id, config, seed, max_attempts, created_at, pause_at, pause_on_eval)
+                     VALUES (?, ?, ?, ?, ?, ?, ?) RETURNING id",
                 )
                 .bind(experiment_id)
                 .bind(config as i64)
@@ -269,6 +287,7 @@ impl Queue {
                 .bind(self.max_attempts as i64)
                 .bind(now)
                 .bind(pause_at)
+                .bind(pause_on_eval)
                 .fetch_one(&mut *tx)
                 .await?;
                 job_ids.push(id);
@@ -373,21 +392,21 @@ impl Queue {
         // The claim is one statement (so it needs no transaction) that also
         // returns what the worker needs: the job's checkpoint and its
         // experiment's spec.
-        let row = sqlx::query(
+        let row = sqlx::query(concat!(
             "UPDATE jobs
              SET state = 'running', attempts = attempts + 1, lease_token = lease_token + 1,
                  lease_expires_at = ?, worker_id = ?, started_at = COALESCE(started_at, ?),
                  -- The new attempt starts from the checkpoint: its progress, not
                  -- the furthest any earlier attempt got.
                  episodes_done = COALESCE((SELECT c.episodes_done FROM checkpoints c WHERE c.job_id = jobs.id), 0)
-             WHERE id = (SELECT id FROM jobs WHERE state = 'queued' AND NOT (pause_at IS NOT NULL AND EXISTS
-                             (SELECT 1 FROM curve_points c WHERE c.job_id = jobs.id AND c.episode >= jobs.pause_at))
-                         ORDER BY id LIMIT 1)
+             WHERE id = (SELECT id FROM jobs WHERE state = 'queued' AND NOT ",
+            at_rung!("jobs"),
+            " ORDER BY id LIMIT 1)
              RETURNING id, experiment_id, config, seed, attempts, lease_token,
                        (SELECT c.episodes_done FROM checkpoints c WHERE c.job_id = jobs.id) AS checkpoint_episodes,
                        (SELECT c.bytes FROM checkpoints c WHERE c.job_id = jobs.id) AS checkpoint,
                        (SELECT e.spec FROM experiments e WHERE e.id = jobs.experiment_id) AS spec",
-        )
+        ))
         .bind(expires)
         .bind(worker_id)
         .bind(now)
@@ -501,13 +520,11 @@ impl Queue {
         }
     }
 
-    /// Whether a job has a curve point at or past its next early-stopping
-    /// rung (it must wait there for the rung's decision).
+    /// Whether a job has reached its next early-stopping rung (a curve
+    /// point at or past it; one carrying an evaluation, when its rungs rank
+    /// by evaluations): it must wait there for the rung's decision.
     pub async fn at_rung(&self, job_id: i64) -> Result<bool> {
-        let at: Option<i64> = sqlx::query_scalar(
-            "SELECT 1 FROM jobs j WHERE j.id = ? AND j.pause_at IS NOT NULL
-               AND EXISTS (SELECT 1 FROM curve_points c WHERE c.job_id = j.id AND c.episode >= j.pause_at)",
-        )
+        let at: Option<i64> = sqlx::query_scalar(concat!("SELECT 1 FROM jobs j WHERE j.id = ? AND ", at_rung!("j")))
         .bind(job_id)
         .fetch_optional(self.r())
         .await?;
@@ -524,8 +541,9 @@ impl Queue {
     pub async fn record_points(&self, lease: Lease, points: &[CurvePoint]) -> Result<u64> {
         let mut tx = self.w().begin().await?;
         self.check_lease(&mut tx, lease).await?;
-        let (budget, stored_last, pause_at): (i64, Option<i64>, Option<i64>) = sqlx::query_as(
-            "SELECT e.episodes_total, (SELECT MAX(episode) FROM curve_points WHERE job_id = j.id), j.pause_at
+        let (budget, stored_last, pause_at, pause_on_eval): (i64, Option<i64>, Option<i64>, bool) = sqlx::query_as(
+            "SELECT e.episodes_total, (SELECT MAX(episode) FROM curve_points WHERE job_id = j.id), j.pause_at,
+                    j.pause_on_eval
              FROM jobs j JOIN experiments e ON e.id = j.experiment_id WHERE j.id = ?",
         )
         .bind(lease.job_id)
@@ -548,6 +566,12 @@ impl Queue {
                     p.episode, lease.job_id, p.score
                 )));
             }
+            if let Some(x) = p.eval.filter(|x| !x.is_finite()) {
+                return Err(Error::Invalid(format!(
+                    "curve point at episode {} of job {} has eval {x} (expected a finite number, or none)",
+                    p.episode, lease.job_id
+                )));
+            }
             if p.episode <= newest {
                 let stored: Option<i64> =
                     sqlx::query_scalar("SELECT 1 FROM curve_points WHERE job_id = ? AND episode = ?")
@@ -568,9 +592,10 @@ impl Queue {
         }
         // One multi-row INSERT per chunk rather than one statement per point.
         for chunk in fresh.chunks(INSERT_CHUNK) {
-            let mut q = sqlx::QueryBuilder::<sqlx::Sqlite>::new("INSERT INTO curve_points (job_id, episode, score) ");
+            let mut q =
+                sqlx::QueryBuilder::<sqlx::Sqlite>::new("INSERT INTO curve_points (job_id, episode, score, eval) ");
             q.push_values(chunk, |mut row, p| {
-                row.push_bind(lease.job_id).push_bind(p.episode as i64).push_bind(finite(p.score));
+                row.push_bind(lease.job_id).push_bind(p.episode as i64).push_bind(finite(p.score)).push_bind(p.eval);
             });
             q.push(" ON CONFLICT (job_id, episode) DO NOTHING");
             new += q.build().execute(&mut *tx).await?.rows_affected();
@@ -586,7 +611,12 @@ impl Queue {
             self.changed(ChangeKind::Curve);
         }
         let before = stored_last.unwrap_or(0);
-        if pause_at.is_some_and(|p| before < p && p <= last as i64) {
+        let reached = |p: i64| match pause_on_eval {
+            false => before < p && p <= last as i64,
+            // The first evaluation at or past the rung (or one sent again).
+            true => fresh.iter().any(|q| q.episode as i64 >= p && q.eval.is_some()),
+        };
+        if pause_at.is_some_and(reached) {
             // The job just reached its rung: wake its held heartbeat to pause it.
             self.cancels.send_modify(|c| *c += 1);
         }
@@ -744,14 +774,23 @@ impl Queue {
             };
             // (config, state, paused at the rung, first score at or past it), seed order.
             type JobRow = (i64, String, bool, Option<f64>);
-            let jobs: Vec<JobRow> = sqlx::query_as(
-                "SELECT j.config, j.state,
-                        j.pause_at IS NOT NULL AND EXISTS
-                            (SELECT 1 FROM curve_points c WHERE c.job_id = j.id AND c.episode >= j.pause_at),
-                        (SELECT c.score FROM curve_points c WHERE c.job_id = j.id AND c.episode >= ?
-                         ORDER BY c.episode LIMIT 1)
-                 FROM jobs j WHERE j.experiment_id = ? ORDER BY j.config, j.seed",
-            )
+            let query = match es.score {
+                RungScore::Curve => concat!(
+                    "SELECT j.config, j.state, ",
+                    at_rung!("j"),
+                    ", (SELECT c.score FROM curve_points c WHERE c.job_id = j.id AND c.episode >= ?
+                        ORDER BY c.episode LIMIT 1)
+                     FROM jobs j WHERE j.experiment_id = ? ORDER BY j.config, j.seed"
+                ),
+                RungScore::Eval => concat!(
+                    "SELECT j.config, j.state, ",
+                    at_rung!("j"),
+                    ", (SELECT c.eval FROM curve_points c WHERE c.job_id = j.id AND c.episode >= ? AND c.eval IS NOT NULL
+                        ORDER BY c.episode LIMIT 1)
+                     FROM jobs j WHERE j.experiment_id = ? ORDER BY j.config, j.seed"
+                ),
+            };
+            let jobs: Vec<JobRow> = sqlx::query_as(query)
             .bind(episodes as i64)
             .bind(experiment_id)
             .fetch_all(&mut *tx)
@@ -782,8 +821,8 @@ impl Queue {
             for &(c, score) in &scores {
                 let kept = survivors.contains(&c);
                 sqlx::query(
-                    "INSERT INTO rung_decisions (experiment_id, rung, config, episodes, score, kept, decided_at)
-                     VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    "INSERT INTO rung_decisions (experiment_id, rung, config, episodes, score, kept, decided_at, measure)
+                     VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                 )
                 .bind(experiment_id)
                 .bind(k as i64)
@@ -792,6 +831,7 @@ impl Queue {
                 .bind(finite(score))
                 .bind(kept)
                 .bind(now)
+                .bind(es.score.name())
                 .execute(&mut *tx)
                 .await?;
                 if kept {
@@ -803,8 +843,9 @@ impl Queue {
                         .await?;
                 } else {
                     let why = format!(
-                        "stopped early at rung {} ({episodes} episodes): mean curve score {score:.3}, not in the best {} of {}",
+                        "stopped early at rung {} ({episodes} episodes): mean {} score {score:.3}, not in the best {} of {}",
                         k + 1,
+                        es.score,
                         survivors.len(),
                         scores.len()
                     );
@@ -1055,8 +1096,8 @@ impl Queue {
         let e = self.experiment(experiment_id).await?;
         let mut out = Vec::with_capacity(e.jobs.len());
         for j in &e.jobs {
-            let points: Vec<(i64, Option<f64>)> =
-                sqlx::query_as("SELECT episode, score FROM curve_points WHERE job_id = ? ORDER BY episode")
+            let points: Vec<(i64, Option<f64>, Option<f64>)> =
+                sqlx::query_as("SELECT episode, score, eval FROM curve_points WHERE job_id = ? ORDER BY episode")
                     .bind(j.id)
                     .fetch_all(self.r())
                     .await?;
@@ -1066,7 +1107,11 @@ impl Queue {
                 seed: j.seed,
                 points: points
                     .into_iter()
-                    .map(|(e, s)| rlflow_api::CurvePoint { episode: e as u64, score: s.filter(|x| x.is_finite()) })
+                    .map(|(e, s, v)| rlflow_api::CurvePoint {
+                        episode: e as u64,
+                        score: s.filter(|x| x.is_finite()),
+                        eval: v.filter(|x| x.is_finite()),
+                    })
                     .collect(),
             });
         }

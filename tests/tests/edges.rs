@@ -76,7 +76,7 @@ async fn get(http: &reqwest::Client, url: &str) -> Value {
 }
 
 fn points(episodes: &[u64]) -> Vec<pb::CurvePoint> {
-    episodes.iter().map(|&episode| pb::CurvePoint { episode, score: 0.5 }).collect()
+    episodes.iter().map(|&episode| pb::CurvePoint { episode, score: 0.5, eval: None }).collect()
 }
 
 async fn record(client: &mut rlflow_worker::Client, lease: pb::Lease, episodes: &[u64]) -> Result<u64, tonic::Status> {

@@ -229,6 +229,16 @@ async fn bad_sweep_specs_are_refused_and_a_random_search_is_reproducible() {
         (vec!["--sweep", "gamma=0.9..0.99"], "a range needs a random search"),
         (vec!["--sweep", "gamma"], "expected KEY=V1,V2"),
         (vec!["--sample", "3"], "need at least one --sweep"),
+        (
+            vec!["--sweep", "clip=0.1,0.2", "--rungs", "400", "--rung-score", "eval"],
+            "early stopping by eval needs the best-agent rule eval_peak:EVERY:EPISODES, not curve_peak",
+        ),
+        (
+            vec!["--sweep", "clip=0.1,0.2", "--rungs", "400", "--rung-score", "eval", "--best", "eval_peak:300:10"],
+            "the eval_peak period 300 does not divide it",
+        ),
+        (vec!["--sweep", "clip=0.1,0.2", "--rung-score", "eval"], "--rung-score needs --rungs"),
+        (vec!["--sweep", "clip=0.1,0.2", "--rungs", "400", "--rung-score", "peak"], "expected curve or eval"),
     ] {
         let mut a = vec!["submit", "ppo", "TGV", "--seeds", "2"];
         a.extend(&args);
@@ -379,6 +389,89 @@ async fn early_stopping_pauses_at_the_rung_and_stops_the_weak_configurations() {
     }
     let spent = r["episodes_spent"].as_u64().unwrap();
     assert!(spent * 100 < 65 * 6 * 4000, "spent {spent} episodes of the full grid's {}", 6 * 4000);
+}
+
+/// Early stopping ranked by deterministic evaluations through real workers:
+/// each rung score is the mean over seeds of the first evaluation at or past
+/// the rung that the curves served by the API carry, and the weak
+/// configurations are stopped with that reason.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn early_stopping_by_eval_ranks_on_the_evaluations_the_curves_carry() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &["--lease-ttl-ms", "1500"]);
+    let http = reqwest::Client::new();
+    let out = ok(cli_at(
+        &url,
+        &[
+            "submit",
+            "ppo",
+            "TGV",
+            "--seeds",
+            "2",
+            "--episodes",
+            "1200",
+            "--sweep",
+            "actor_lr=1e-5,1e-4,1e-3",
+            "--best",
+            "eval_peak:200:40",
+            "--rungs",
+            "400",
+            "--rung-score",
+            "eval",
+            "--curve-every",
+            "100",
+            "--checkpoint-every",
+            "200",
+            "--eval-episodes",
+            "50",
+            "--json",
+        ],
+    ));
+    let exp = serde_json::from_str::<Value>(&out).unwrap()["experiment_id"].as_i64().unwrap();
+    let exp_url = format!("{url}/api/v1/experiments/{exp}");
+    let _a = start_worker(dir.path(), &url, TOKEN, 1, "wa");
+    let _b = start_worker(dir.path(), &url, TOKEN, 1, "wb");
+    let done = wait_for("the sweep to end", Duration::from_secs(600), || async {
+        let e = get(&http, &exp_url).await?;
+        (e["state"] == "done").then_some(e)
+    })
+    .await;
+    let r: Value = serde_json::from_str(&ok(cli_at(&url, &["sweep", &exp.to_string(), "--json"]))).unwrap();
+    let md = ok(cli_at(&url, &["sweep", &exp.to_string()]));
+    assert!(md.contains("by mean eval score"), "{md}");
+    assert_eq!(r["early_stop"]["score"], "eval", "{r}");
+    let curves = get(&http, &format!("{exp_url}/curves")).await.unwrap();
+    let configs = r["configs"].as_array().unwrap();
+    for c in configs {
+        // The rung score from the curves: per seed, the first point at or
+        // past the rung that carries an evaluation.
+        let firsts: Vec<f64> = curves["jobs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|j| j["config"] == c["config"])
+            .map(|j| {
+                let p = j["points"].as_array().unwrap().iter().find(|p| {
+                    p["episode"].as_u64().unwrap() >= 400 && p["eval"].is_number()
+                });
+                p.unwrap_or_else(|| panic!("no evaluation past the rung: {j}"))["eval"].as_f64().unwrap()
+            })
+            .collect();
+        assert_eq!(firsts.len(), 2);
+        let mean = firsts.iter().sum::<f64>() / 2.0;
+        let rung = c["rung_scores"][0].as_f64().unwrap();
+        assert!((rung - mean).abs() < 1e-12, "config {}: rung score {rung}, evaluations {firsts:?}", c["config"]);
+    }
+    let winner = &configs[0];
+    assert!(winner["stopped_at"].is_null() && winner["iqm"].is_number(), "{winner}");
+    for loser in &configs[1..] {
+        assert_eq!(loser["stopped_at"], 400, "{loser}");
+        assert!(loser["rung_scores"][0].as_f64().unwrap() <= winner["rung_scores"][0].as_f64().unwrap());
+    }
+    for j in done["jobs"].as_array().unwrap().iter().filter(|j| j["config"] != winner["config"]) {
+        assert_eq!(j["state"], "cancelled", "{j}");
+        assert!(j["error"].as_str().unwrap().contains("mean eval score"), "{j}");
+    }
 }
 
 /// The gRPC `Experiments` service takes the same typed sweep as REST, checks

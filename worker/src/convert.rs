@@ -17,7 +17,7 @@ pub trait IntoWire {
 impl IntoWire for CurvePoint {
     type Wire = pb::CurvePoint;
     fn into_wire(self) -> pb::CurvePoint {
-        pb::CurvePoint { episode: self.episode, score: self.score }
+        pb::CurvePoint { episode: self.episode, score: self.score, eval: self.eval }
     }
 }
 

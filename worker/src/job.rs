@@ -423,10 +423,10 @@ mod tests {
     fn pending_batches_points_and_keeps_checkpoints_in_order() {
         let mut p = Pending::default();
         for i in 1..=POINTS_PER_MESSAGE as u64 + 1 {
-            p.push(lease(), Event::Point(pb::CurvePoint { episode: i, score: 0.0 }));
+            p.push(lease(), Event::Point(pb::CurvePoint { episode: i, score: 0.0, eval: None }));
         }
         p.push(lease(), Event::Checkpoint(pb::Checkpoint { episodes_done: 300, bytes: vec![1u8].into() }));
-        p.push(lease(), Event::Point(pb::CurvePoint { episode: 400, score: 0.0 }));
+        p.push(lease(), Event::Point(pb::CurvePoint { episode: 400, score: 0.0, eval: None }));
         assert_eq!((p.messages.len(), p.points, p.has_checkpoint), (4, POINTS_PER_MESSAGE + 2, true));
         use pb::record_request::Item;
         let kinds: Vec<usize> = p

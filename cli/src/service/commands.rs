@@ -12,7 +12,7 @@ use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
 use rlflow_core::protocol::Protocol;
 use rlflow_core::spec::{BestRule, Variant};
-use rlflow_core::sweep::{EarlyStop, SweepParam};
+use rlflow_core::sweep::{EarlyStop, RungScore, SweepParam};
 
 use super::client::Client;
 use super::plan::Plan;
@@ -63,12 +63,17 @@ pub struct SubmitArgs {
     pub sweep_seed: Option<u64>,
     /// Stop weak configurations early at these episode counts (synchronous
     /// successive halving: at each rung, keep the best 1/eta by the mean
-    /// curve score over seeds).
+    /// score over seeds, see --rung-score).
     #[arg(long, value_name = "EPISODES,…", value_delimiter = ',', value_parser = crate::args::positive_usize)]
     pub rungs: Vec<usize>,
     /// With --rungs: keep the best ⌈n/eta⌉ configurations at each rung.
     #[arg(long, default_value_t = 3)]
     pub eta: u32,
+    /// With --rungs: rank by the learning curve (curve: each seed's first
+    /// curve point at or past the rung) or by the deterministic evaluations
+    /// of --best eval_peak:EVERY:EPISODES (eval; EVERY must divide every rung).
+    #[arg(long, value_parser = crate::args::rung_score)]
+    pub rung_score: Option<RungScore>,
     /// Episodes between curve points.
     #[arg(long, value_parser = crate::args::positive_usize)]
     pub curve_every: Option<usize>,
@@ -111,10 +116,16 @@ pub fn submit_request(a: &SubmitArgs) -> Result<SubmitRequest> {
     if a.sweep.is_empty() && (a.sample.is_some() || a.sweep_seed.is_some() || !a.rungs.is_empty()) {
         anyhow::bail!("--sample, --sweep-seed and --rungs need at least one --sweep KEY=VALUES");
     }
+    if a.rungs.is_empty() && a.rung_score.is_some() {
+        anyhow::bail!("--rung-score needs --rungs EPISODES,…");
+    }
     if !a.sweep.is_empty() {
         let sample = a.sample.map(|k| u32::try_from(k).unwrap_or(u32::MAX));
-        let early_stop =
-            (!a.rungs.is_empty()).then(|| EarlyStop { rungs: a.rungs.iter().map(|&n| n as u64).collect(), eta: a.eta });
+        let early_stop = (!a.rungs.is_empty()).then(|| EarlyStop {
+            rungs: a.rungs.iter().map(|&n| n as u64).collect(),
+            eta: a.eta,
+            score: a.rung_score.unwrap_or_default(),
+        });
         r.sweep = Some(SweepRequest::new(&a.sweep, sample, a.sweep_seed, early_stop));
     }
     Ok(r)

@@ -4,7 +4,7 @@
 
 use anyhow::Result;
 use rlflow_api::{ConfigResult, SweepResults};
-use rlflow_core::sweep::describe;
+use rlflow_core::sweep::{describe, RungScore};
 
 use super::client::Client;
 use super::table::Format;
@@ -109,8 +109,14 @@ pub fn render(r: &SweepResults, format: Format) -> String {
             }
             if let Some(es) = es {
                 out.push_str(&format!(
-                    "\nEarly stopping: successive halving at {:?} episodes, the best ⌈n/{}⌉ by mean curve score over seeds go on.\n",
-                    es.rungs, es.eta
+                    "\nEarly stopping: successive halving at {:?} episodes, the best ⌈n/{}⌉ by mean {} score over seeds go on{}.\n",
+                    es.rungs,
+                    es.eta,
+                    es.score,
+                    match es.score {
+                        RungScore::Curve => " (the first curve point at or past each rung)",
+                        RungScore::Eval => " (the first deterministic evaluation of the best-agent rule at or past each rung)",
+                    }
                 ));
             }
             out.push_str(&format!(

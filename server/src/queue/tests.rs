@@ -24,7 +24,7 @@ fn experiment(seeds: u32) -> Submission {
 }
 
 fn points(episodes: impl IntoIterator<Item = u64>) -> Vec<CurvePoint> {
-    episodes.into_iter().map(|e| CurvePoint { episode: e, score: e as f64 / 1000.0 }).collect()
+    episodes.into_iter().map(|e| CurvePoint { episode: e, score: e as f64 / 1000.0, eval: None }).collect()
 }
 
 /// Pretend the clock moved past every lease.
@@ -460,7 +460,7 @@ async fn early_stopping_pauses_jobs_at_a_rung_then_keeps_the_best_third_and_stop
             &["clip=0.1,0.2,0.3".parse().unwrap()],
             None,
             None,
-            Some(rlflow_core::sweep::EarlyStop { rungs: vec![300], eta: 3 }),
+            Some(rlflow_core::sweep::EarlyStop { rungs: vec![300], eta: 3, score: RungScore::Curve }),
         )),
         ..SubmitRequest::new(Algo::Ppo, EnvName::Tgv, 2)
     };
@@ -473,7 +473,7 @@ async fn early_stopping_pauses_jobs_at_a_rung_then_keeps_the_best_third_and_stop
     let config_of = |l: &LeasedJob| ((l.lease.job_id - jobs[0]) / 2) as usize;
     // Configuration c scores c/10 on its curve, so configuration 2 is the best.
     let curve = |c: usize, to: u64| -> Vec<CurvePoint> {
-        (1..=to / 100).map(|k| CurvePoint { episode: k * 100, score: c as f64 / 10.0 + k as f64 / 1e4 }).collect()
+        (1..=to / 100).map(|k| CurvePoint { episode: k * 100, score: c as f64 / 10.0 + k as f64 / 1e4, eval: None }).collect()
     };
     for (i, l) in leased.iter().enumerate() {
         q.record_points(l.lease, &curve(config_of(l), 200)).await.unwrap();
@@ -554,4 +554,87 @@ async fn leases_of_one_experiment_read_its_spec_once_and_all_get_it() {
         assert_eq!(j.spec.seed, seed as u64 + 1);
         assert_eq!((&j.spec.overrides, j.spec.algo), (&first.spec.overrides, first.spec.algo));
     }
+}
+
+#[tokio::test]
+async fn early_stopping_by_eval_waits_for_an_evaluation_past_the_rung_and_ranks_by_it() {
+    let (_d, q) = queue(3).await;
+    let request = |best: &str| SubmitRequest {
+        episodes: Some(1000),
+        eval_episodes: Some(10),
+        best: Some(best.parse().unwrap()),
+        sweep: Some(rlflow_api::SweepRequest::new(
+            &["clip=0.1,0.2,0.3".parse().unwrap()],
+            None,
+            None,
+            Some(rlflow_core::sweep::EarlyStop { rungs: vec![300], eta: 3, score: RungScore::Eval }),
+        )),
+        ..SubmitRequest::new(Algo::Ppo, EnvName::Tgv, 2)
+    };
+    // Ranking by evaluations needs them at the rung.
+    for bad in ["curve_peak", "eval_peak:200:10"] {
+        let e = request(bad).validate(&TrainOptions::default()).unwrap_err().0;
+        assert!(e.contains("early stopping by eval") && e.contains("expected"), "{bad}: {e}");
+    }
+    let (id, jobs) = q.submit(&request("eval_peak:300:10").validate(&TrainOptions::default()).unwrap()).await.unwrap();
+    let config_of = |l: &LeasedJob| ((l.lease.job_id - jobs[0]) / 2) as usize;
+    // The curve favours configuration 2 (c/10), the evaluations configuration 0.
+    let curve = |c: usize, from: u64, to: u64| -> Vec<CurvePoint> {
+        (from / 100..=to / 100)
+            .map(|k| CurvePoint { episode: k * 100, score: c as f64 / 10.0 + k as f64 / 1e4, eval: None })
+            .collect()
+    };
+    let eval = |l: &LeasedJob, episode: u64| CurvePoint {
+        episode,
+        score: 0.5,
+        eval: Some(1.0 - config_of(l) as f64 / 10.0 + l.spec.seed as f64 / 100.0),
+    };
+    // A curve point past the rung does not pause a job that ranks by
+    // evaluations, and a job given back there is leased again.
+    let first = q.lease("w").await.unwrap().unwrap();
+    q.record_points(first.lease, &curve(0, 100, 300)).await.unwrap();
+    assert_eq!(q.heartbeat(first.lease, 300).await.unwrap(), Heartbeat::Alive, "past the rung, no evaluation yet");
+    q.give_back(first.lease).await.unwrap();
+    let bad = CurvePoint { eval: Some(f64::NAN), ..eval(&first, 320) };
+    let mut leased = Vec::new();
+    while let Some(l) = q.lease("w").await.unwrap() {
+        leased.push(l);
+    }
+    assert_eq!(leased.len(), 6, "the job given back before its evaluation is leased again");
+    let e = q.record_points(leased[0].lease, &[bad]).await.unwrap_err().to_string();
+    assert!(e.contains("eval NaN") && e.contains("expected a finite number"), "{e}");
+    for (i, l) in leased.iter().enumerate() {
+        q.record_points(l.lease, &curve(config_of(l), 100, 300)).await.unwrap();
+        // The evaluation of the period that ends at the rung, made at the
+        // first boundary past it, on a point of its own.
+        q.record_points(l.lease, &[eval(l, 350)]).await.unwrap();
+        assert_eq!(q.heartbeat(l.lease, 350).await.unwrap(), Heartbeat::Pause, "at the rung");
+        q.give_back(l.lease).await.unwrap();
+        if i < 5 {
+            assert!(q.lease("w").await.unwrap().is_none(), "a paused job waits for the rung's decision");
+        }
+    }
+    // Decided on the evaluations (mean over the two seeds), not the curve.
+    let d = q.rung_decisions(id).await.unwrap();
+    assert_eq!(d.iter().map(|d| (d.1, d.4)).collect::<Vec<_>>(), [(0, true), (1, false), (2, false)]);
+    assert!((d[0].3.unwrap() - 1.005).abs() < 1e-12 && (d[2].3.unwrap() - 0.805).abs() < 1e-12, "{d:?}");
+    let measures: Vec<String> =
+        sqlx::query_scalar("SELECT measure FROM rung_decisions WHERE experiment_id = ? ORDER BY config")
+            .bind(id)
+            .fetch_all(&q.db.write)
+            .await
+            .unwrap();
+    assert_eq!(measures, ["eval"; 3]);
+    let e = q.experiment(id).await.unwrap();
+    let stopped = e.jobs.iter().find(|j| j.config == 2).unwrap();
+    assert!(stopped.error.as_deref().unwrap().contains("mean eval score 0.805"), "{stopped:?}");
+    // The curves keep the evaluations.
+    let curves = q.curves(id).await.unwrap();
+    let evals: Vec<(u64, Option<f64>)> = curves[0].points.iter().map(|p| (p.episode, p.eval)).collect();
+    assert_eq!(evals, [(100, None), (200, None), (300, None), (350, Some(1.0))]);
+    // Configuration 0 goes on to the end: no rung ahead.
+    let l = q.lease("w").await.unwrap().unwrap();
+    assert_eq!(config_of(&l), 0);
+    q.record_points(l.lease, &[eval(&l, 650)]).await.unwrap();
+    assert_eq!(q.heartbeat(l.lease, 650).await.unwrap(), Heartbeat::Alive);
 }

@@ -152,7 +152,7 @@ async fn submit_status_curves_and_cancel() {
 
     // A worker's progress shows in the curves.
     let leased = st.queue.lease("w").await.unwrap().unwrap();
-    st.queue.record_points(leased.lease, &[queue::CurvePoint { episode: 100, score: 1.25 }]).await.unwrap();
+    st.queue.record_points(leased.lease, &[queue::CurvePoint { episode: 100, score: 1.25, eval: None }]).await.unwrap();
     let (_, c) = send(&st, "GET", &format!("/api/v1/experiments/{id}/curves"), None, None).await;
     assert_eq!(c["jobs"][0]["points"], json!([{"episode": 100, "score": 1.25}]));
     assert_eq!(c["jobs"][1]["points"], json!([]));
