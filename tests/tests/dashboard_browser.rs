@@ -2,7 +2,10 @@
 //! experiment, `/` loaded in headless Chromium, and the rendered DOM must
 //! hold the experiment, its learning curves (one SVG path per job, with as
 //! many points as the API serves, their mean and the naive level) and
-//! Table 3 (the same numbers as `GET /api/v1/table`). Then, with a job
+//! Table 3 (the same numbers as `GET /api/v1/table`); a sweep's curves must
+//! be drawn apart from that grid, grouped by configuration: one colour per
+//! configuration for its seeds' lines and their mean, and a legend naming
+//! each configuration's overrides in that colour. Then, with a job
 //! still training, a page kept open (Chromium driven over the DevTools
 //! protocol) must redraw its curve as points arrive, through the server-sent
 //! events alone (its fallback poll set to 10 minutes, and no poll counted),
@@ -18,7 +21,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use rlflow_api::{SubmitRequest, SubmitResponse};
+use rlflow_api::{SubmitRequest, SubmitResponse, SweepRequest};
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
 use rlflow_e2e::{start_server, start_worker};
@@ -297,20 +300,17 @@ async fn dashboard_shows_curves_and_table_in_headless_chromium() {
     let _worker = start_worker(dir.path(), &base, TOKEN, 1, "w1");
     let http = reqwest::Client::new();
 
-    // A finished experiment: Q-learning in TGV, two seeds.
+    // A finished experiment: Q-learning in TGV, two seeds; and a finished
+    // sweep of it: two learning rates × two seeds.
     let created = submit(&http, &base, ql_tgv(2, 400, 200)).await;
     let id = created.experiment_id;
-    let started = Instant::now();
-    let experiment = loop {
-        let e: Value = http.get(format!("{base}/api/v1/experiments/{id}")).send().await.unwrap().json().await.unwrap();
-        let states: Vec<&str> = e["jobs"].as_array().unwrap().iter().map(|j| j["state"].as_str().unwrap()).collect();
-        if states.iter().all(|s| *s == "succeeded") {
-            break e;
-        }
-        assert!(!states.iter().any(|s| *s == "failed" || *s == "cancelled"), "a job did not succeed: {e}");
-        assert!(started.elapsed() < Duration::from_secs(600), "the experiment did not finish in 600 s: {e}");
-        tokio::time::sleep(Duration::from_millis(250)).await;
+    let sweep_request = SubmitRequest {
+        sweep: Some(SweepRequest::new(&["lr=0.5,0.8".parse().unwrap()], None, None, None)),
+        ..ql_tgv(2, 300, 50)
     };
+    let sweep_id = submit(&http, &base, sweep_request).await.experiment_id;
+    let experiment = finished(&http, &base, id).await;
+    finished(&http, &base, sweep_id).await;
     let curves: Value =
         http.get(format!("{base}/api/v1/experiments/{id}/curves")).send().await.unwrap().json().await.unwrap();
     // Ask for the table once before the browser does, so that the baselines
@@ -406,8 +406,99 @@ async fn dashboard_shows_curves_and_table_in_headless_chromium() {
         tokio::task::block_in_place(|| b.screenshots(&out, "dashboard"));
     }
 
+    sweep_grouped_by_configuration(&mut b, &http, &base, sweep_id).await;
     live_updates_and_phone_width(&mut b, &http, &base).await;
     server.terminate(Duration::from_secs(10));
+}
+
+/// Wait until every job of experiment `id` has succeeded; its view.
+async fn finished(http: &reqwest::Client, base: &str, id: i64) -> Value {
+    let started = Instant::now();
+    loop {
+        let e: Value = http.get(format!("{base}/api/v1/experiments/{id}")).send().await.unwrap().json().await.unwrap();
+        let states: Vec<&str> = e["jobs"].as_array().unwrap().iter().map(|j| j["state"].as_str().unwrap()).collect();
+        if states.iter().all(|s| *s == "succeeded") {
+            return e;
+        }
+        assert!(!states.iter().any(|s| *s == "failed" || *s == "cancelled"), "a job did not succeed: {e}");
+        assert!(started.elapsed() < Duration::from_secs(600), "experiment {id} did not finish in 600 s: {e}");
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+}
+
+/// A sweep's curves are drawn in a panel of their own, grouped by
+/// configuration: each job's line in its configuration's colour (the same
+/// for its seeds, another for each other configuration), a mean line per
+/// configuration in that colour, and a legend that names each
+/// configuration's overrides beside the same colour; none of its jobs is in
+/// the Fig. 4 grid.
+async fn sweep_grouped_by_configuration(b: &mut Browser, http: &reqwest::Client, base: &str, id: i64) {
+    let curves: Value =
+        http.get(format!("{base}/api/v1/experiments/{id}/curves")).send().await.unwrap().json().await.unwrap();
+    let jobs = curves["jobs"].as_array().unwrap();
+    assert_eq!(jobs.len(), 4, "{curves}");
+    let panel = format!(r#"div.cell.sweep[data-experiment-id="{id}"]"#);
+    let drawn = tokio::task::block_in_place(|| {
+        b.wait_until("the sweep's panel", Duration::from_secs(20), &format!("!!document.querySelector('{panel} svg.sweep-cell')"));
+        b.eval(&format!(
+            r#"JSON.stringify({{
+                lines: [...document.querySelectorAll('{panel} svg.sweep-cell path.config-line')].map(p =>
+                    ({{ job: +p.dataset.jobId, config: +p.dataset.config, seed: +p.dataset.seed, points: +p.dataset.points, stroke: p.getAttribute('stroke') }})),
+                means: [...document.querySelectorAll('{panel} svg.sweep-cell path.config-mean')].map(p =>
+                    ({{ config: +p.dataset.config, seeds: +p.dataset.seeds, stroke: p.getAttribute('stroke') }})),
+                legend: [...document.querySelectorAll('{panel} .sweep-legend .config-key')].map(k =>
+                    ({{ config: +k.dataset.config, color: k.dataset.color, text: k.textContent.trim(),
+                        swatch: getComputedStyle(k.querySelector('i')).borderTopColor }})),
+                inGrid: [...document.querySelectorAll('#curve-grid path[data-job-id]')].map(p => +p.dataset.jobId)
+            }})"#
+        ))
+    });
+    let drawn: Value = serde_json::from_str(drawn.as_str().expect("a JSON string")).unwrap();
+    let (lines, means, legend) =
+        (drawn["lines"].as_array().unwrap(), drawn["means"].as_array().unwrap(), drawn["legend"].as_array().unwrap());
+    // The legend: one entry per configuration, named by its overrides, each
+    // with its own colour, drawn in its swatch.
+    let names: Vec<(u64, &str)> = legend.iter().map(|k| (k["config"].as_u64().unwrap(), k["text"].as_str().unwrap())).collect();
+    assert_eq!(names, [(0, "lr=0.5"), (1, "lr=0.8")], "{drawn}");
+    let color = |c: u64| legend[c as usize]["color"].as_str().unwrap().to_string();
+    assert_ne!(color(0), color(1), "two configurations, one colour: {drawn}");
+    for k in legend {
+        assert_eq!(css_rgb(k["swatch"].as_str().unwrap()), css_rgb(k["color"].as_str().unwrap()), "swatch {k}");
+    }
+    // Every job: one line, its configuration's colour, all its points.
+    for job in jobs {
+        let (job_id, config) = (job["job_id"].as_i64().unwrap(), job["config"].as_u64().unwrap());
+        let line = lines
+            .iter()
+            .find(|l| l["job"].as_i64() == Some(job_id))
+            .unwrap_or_else(|| panic!("no line for sweep job {job_id}: {drawn}"));
+        assert_eq!(line["config"].as_u64(), Some(config), "{line}");
+        assert_eq!(line["seed"], job["seed"], "{line}");
+        assert_eq!(line["points"].as_u64(), Some(job["points"].as_array().unwrap().len() as u64), "{line}");
+        assert_eq!(line["stroke"].as_str().unwrap(), color(config), "job {job_id} is not in its configuration's colour");
+    }
+    assert_eq!(lines.len(), 4, "{drawn}");
+    // A mean per configuration, over its two seeds, in its colour.
+    let mut m: Vec<(u64, u64, String)> = means
+        .iter()
+        .map(|m| (m["config"].as_u64().unwrap(), m["seeds"].as_u64().unwrap(), m["stroke"].as_str().unwrap().to_string()))
+        .collect();
+    m.sort();
+    assert_eq!(m, [(0, 2, color(0)), (1, 2, color(1))], "{drawn}");
+    // And the configurations are not mixed into the Fig. 4 grid's seeds.
+    let in_grid: Vec<i64> = drawn["inGrid"].as_array().unwrap().iter().map(|v| v.as_i64().unwrap()).collect();
+    assert!(jobs.iter().all(|j| !in_grid.contains(&j["job_id"].as_i64().unwrap())), "a sweep job in the grid: {drawn}");
+}
+
+/// `#1f77b4` or `rgb(31, 119, 180)` as its three channels.
+fn css_rgb(color: &str) -> [u8; 3] {
+    if let Some(hex) = color.strip_prefix('#') {
+        let c = |i: usize| u8::from_str_radix(&hex[i..i + 2], 16).unwrap();
+        return [c(0), c(2), c(4)];
+    }
+    let inner = color.trim_start_matches("rgba(").trim_start_matches("rgb(").trim_end_matches(')');
+    let v: Vec<u8> = inner.split(',').take(3).map(|x| x.trim().parse().unwrap()).collect();
+    [v[0], v[1], v[2]]
 }
 
 /// The fixtures: Q-learning in TGV, a curve point every 20 episodes.
@@ -486,7 +577,7 @@ async fn live_updates_and_phone_width(b: &mut Browser, http: &reqwest::Client, b
 
         b.assert_fits_a_phone();
         let cells =
-            b.eval("[...document.querySelectorAll('svg.curve-cell')].map(s => s.getBoundingClientRect().right)");
+            b.eval("[...document.querySelectorAll('svg.curve-cell, svg.sweep-cell')].map(s => s.getBoundingClientRect().right)");
         assert!(
             cells.as_array().unwrap().iter().all(|r| r.as_f64().unwrap() <= 390.0),
             "a curve cell overflows the phone's width: {cells}"
