@@ -1,6 +1,6 @@
 //! Speed of the learners, one thread, with their presets' hyperparameters:
 //! environment decisions per CPU-second for PPO on TGV, ABC and TURB and for
-//! A2C on TGV, each beside the `f64` learner as it was before the `f32`
+//! A2C on TGV, ABC and TURB, each beside the `f64` learner as it was before the `f32`
 //! networks (kept under `benches/f64/`), in the same run; and the part
 //! outside the environment ("nets": the networks, sampling, GAE), as the
 //! learner's time less that of the environment stepped alone.
@@ -122,6 +122,31 @@ fn env_only(env: &Environment, n: usize, decisions: usize) -> f64 {
     (steps * n) as f64 / (thread_cpu() - t)
 }
 
+/// PPO on each preset over its first episodes, beside the `f64` learner.
+fn ppo_rows() {
+    println!("PPO, one thread, preset hyperparameters, decisions per CPU-second over a run's first episodes;");
+    println!("\"env\": the environment alone (same agents, same decisions), \"nets\": the rest (µs per decision):");
+    println!(
+        "{:>5} {:>8}  {:>9} {:>9} {:>8}  {:>7}  {:>9} {:>9}  {:>12}",
+        "env", "episodes", "f32 (new)", "f64 (old)", "speed-up", "env µs", "nets new", "nets old", "nets alone/s"
+    );
+    // TGV and ABC: their default budgets; TURB: a fifth of its 10,000.
+    for (name, episodes) in [(EnvName::Tgv, 40_000), (EnvName::Abc, 5_000), (EnvName::Turb, 2_000)] {
+        let env = environment(name);
+        let n = PpoConfig::preset(name).n_envs;
+        let decisions = episodes as usize * env.config.decisions;
+        let env_us = 1e6 / env_only(&env, n, decisions.min(1_000_000));
+        let (new, old) = (ppo(&env, episodes, false), ppo(&env, episodes, true));
+        let (nets_new, nets_old) = (1e6 / new - env_us, 1e6 / old - env_us);
+        println!(
+            "{:>5} {episodes:>8}  {new:>9.0} {old:>9.0} {:>7.2}×  {env_us:>7.2}  {nets_new:>9.2} {nets_old:>9.2}  {:>12.0}",
+            name.as_str(),
+            new / old,
+            1e6 / nets_new
+        );
+    }
+}
+
 fn main() {
     // `--profile ENV` (or `a2c`): only the new PPO (A2C TGV) learner, long
     // enough for a profiler.
@@ -146,37 +171,30 @@ fn main() {
         println!("learn_bench: smoke run only (use cargo bench for figures)");
         return;
     }
-    println!("PPO, one thread, preset hyperparameters, decisions per CPU-second over a run's first episodes;");
-    println!("\"env\": the environment alone (same agents, same decisions), \"nets\": the rest (µs per decision):");
+    // `-- --only a2c`: the A2C rows alone (the PPO rows take minutes).
+    let only_a2c = args.windows(2).any(|w| w[0] == "--only" && w[1] == "a2c");
+    if !only_a2c {
+        ppo_rows();
+        println!();
+    }
+    println!("A2C, one agent, one update per decision (actor and critic forward, backward and Adam), per CPU-second:");
     println!(
-        "{:>5} {:>8}  {:>9} {:>9} {:>8}  {:>7}  {:>9} {:>9}  {:>12}",
-        "env", "episodes", "f32 (new)", "f64 (old)", "speed-up", "env µs", "nets new", "nets old", "nets alone/s"
+        "{:>5} {:>9}  {:>9} {:>9} {:>8}  {:>7}  {:>9} {:>9}",
+        "env", "decisions", "f32 (new)", "f64 (old)", "speed-up", "env µs", "nets new", "nets old"
     );
-    // TGV and ABC: their default budgets; TURB: a fifth of its 10,000.
-    for (name, episodes) in [(EnvName::Tgv, 40_000), (EnvName::Abc, 5_000), (EnvName::Turb, 2_000)] {
+    for (name, decisions) in [(EnvName::Tgv, 200_000), (EnvName::Abc, 200_000), (EnvName::Turb, 200_000)] {
         let env = environment(name);
-        let n = PpoConfig::preset(name).n_envs;
-        let decisions = episodes as usize * env.config.decisions;
-        let env_us = 1e6 / env_only(&env, n, decisions.min(1_000_000));
-        let (new, old) = (ppo(&env, episodes, false), ppo(&env, episodes, true));
-        let (nets_new, nets_old) = (1e6 / new - env_us, 1e6 / old - env_us);
+        // Once unmeasured: the first pass over TURB's memory-mapped record
+        // takes its page faults, which the learners after it would not pay.
+        env_only(&env, 1, decisions);
+        let env_us = 1e6 / env_only(&env, 1, decisions);
+        let (new, old) = (a2c(&env, decisions, false), a2c(&env, decisions, true));
         println!(
-            "{:>5} {episodes:>8}  {new:>9.0} {old:>9.0} {:>7.2}×  {env_us:>7.2}  {nets_new:>9.2} {nets_old:>9.2}  {:>12.0}",
+            "{:>5} {decisions:>9}  {new:>9.0} {old:>9.0} {:>7.2}×  {env_us:>7.2}  {:>9.2} {:>9.2}",
             name.as_str(),
             new / old,
-            1e6 / nets_new
+            1e6 / new - env_us,
+            1e6 / old - env_us
         );
     }
-    let env = environment(EnvName::Tgv);
-    let decisions = 200_000;
-    let env_us = 1e6 / env_only(&env, 1, decisions);
-    let (new, old) = (a2c(&env, decisions, false), a2c(&env, decisions, true));
-    println!("\nA2C TGV, one agent, one update per decision, {decisions} decisions, per CPU-second:");
-    println!(
-        "  f32 {new:.0} decisions/s, f64 {old:.0} ({:.2}×); {:.1} µs per decision: environment {env_us:.1}, nets {:.1} (f64 {:.1})",
-        new / old,
-        1e6 / new,
-        1e6 / new - env_us,
-        1e6 / old - env_us
-    );
 }
