@@ -311,8 +311,11 @@ where
         // An evaluation gets a point of its own, so that it reaches the sink
         // at its episode count (a sweep's rung is decided on it).
         if due || (tracker.pending_eval.is_some() && tracker.last_point < tracker.episodes_done) {
-            let point =
-                CurvePoint { episode: tracker.episodes_done, score: tracker.score(), eval: tracker.pending_eval.take() };
+            let point = CurvePoint {
+                episode: tracker.episodes_done,
+                score: tracker.score(),
+                eval: tracker.pending_eval.take(),
+            };
             if due {
                 // Early points average fewer than 1000 episodes: too noisy to
                 // crown a best agent on, so only a full window counts. Only

@@ -63,8 +63,15 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 macro_rules! at_rung {
     ($j:literal) => {
         concat!(
-            "(", $j, ".pause_at IS NOT NULL AND EXISTS (SELECT 1 FROM curve_points c WHERE c.job_id = ", $j,
-            ".id AND c.episode >= ", $j, ".pause_at AND (", $j, ".pause_on_eval = 0 OR c.eval IS NOT NULL)))"
+            "(",
+            $j,
+            ".pause_at IS NOT NULL AND EXISTS (SELECT 1 FROM curve_points c WHERE c.job_id = ",
+            $j,
+            ".id AND c.episode >= ",
+            $j,
+            ".pause_at AND (",
+            $j,
+            ".pause_on_eval = 0 OR c.eval IS NOT NULL)))"
         )
     };
 }
@@ -525,9 +532,9 @@ impl Queue {
     /// by evaluations): it must wait there for the rung's decision.
     pub async fn at_rung(&self, job_id: i64) -> Result<bool> {
         let at: Option<i64> = sqlx::query_scalar(concat!("SELECT 1 FROM jobs j WHERE j.id = ? AND ", at_rung!("j")))
-        .bind(job_id)
-        .fetch_optional(self.r())
-        .await?;
+            .bind(job_id)
+            .fetch_optional(self.r())
+            .await?;
         Ok(at.is_some())
     }
 
@@ -794,11 +801,8 @@ impl Queue {
                      FROM jobs j WHERE j.experiment_id = ? ORDER BY j.config, j.seed"
                 ),
             };
-            let jobs: Vec<JobRow> = sqlx::query_as(query)
-            .bind(episodes as i64)
-            .bind(experiment_id)
-            .fetch_all(&mut *tx)
-            .await?;
+            let jobs: Vec<JobRow> =
+                sqlx::query_as(query).bind(episodes as i64).bind(experiment_id).fetch_all(&mut *tx).await?;
             let racing = |c: &i64| alive.contains(&(*c as usize));
             let ready = jobs.iter().filter(|j| racing(&j.0)).all(|(_, state, paused, _)| {
                 matches!(state.as_str(), "succeeded" | "failed" | "cancelled") || (state == "queued" && *paused)

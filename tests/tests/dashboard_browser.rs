@@ -439,7 +439,11 @@ async fn sweep_grouped_by_configuration(b: &mut Browser, http: &reqwest::Client,
     assert_eq!(jobs.len(), 4, "{curves}");
     let panel = format!(r#"div.cell.sweep[data-experiment-id="{id}"]"#);
     let drawn = tokio::task::block_in_place(|| {
-        b.wait_until("the sweep's panel", Duration::from_secs(20), &format!("!!document.querySelector('{panel} svg.sweep-cell')"));
+        b.wait_until(
+            "the sweep's panel",
+            Duration::from_secs(20),
+            &format!("!!document.querySelector('{panel} svg.sweep-cell')"),
+        );
         b.eval(&format!(
             r#"JSON.stringify({{
                 lines: [...document.querySelectorAll('{panel} svg.sweep-cell path.config-line')].map(p =>
@@ -458,7 +462,8 @@ async fn sweep_grouped_by_configuration(b: &mut Browser, http: &reqwest::Client,
         (drawn["lines"].as_array().unwrap(), drawn["means"].as_array().unwrap(), drawn["legend"].as_array().unwrap());
     // The legend: one entry per configuration, named by its overrides, each
     // with its own colour, drawn in its swatch.
-    let names: Vec<(u64, &str)> = legend.iter().map(|k| (k["config"].as_u64().unwrap(), k["text"].as_str().unwrap())).collect();
+    let names: Vec<(u64, &str)> =
+        legend.iter().map(|k| (k["config"].as_u64().unwrap(), k["text"].as_str().unwrap())).collect();
     assert_eq!(names, [(0, "lr=0.5"), (1, "lr=0.8")], "{drawn}");
     let color = |c: u64| legend[c as usize]["color"].as_str().unwrap().to_string();
     assert_ne!(color(0), color(1), "two configurations, one colour: {drawn}");
@@ -475,13 +480,19 @@ async fn sweep_grouped_by_configuration(b: &mut Browser, http: &reqwest::Client,
         assert_eq!(line["config"].as_u64(), Some(config), "{line}");
         assert_eq!(line["seed"], job["seed"], "{line}");
         assert_eq!(line["points"].as_u64(), Some(job["points"].as_array().unwrap().len() as u64), "{line}");
-        assert_eq!(line["stroke"].as_str().unwrap(), color(config), "job {job_id} is not in its configuration's colour");
+        assert_eq!(
+            line["stroke"].as_str().unwrap(),
+            color(config),
+            "job {job_id} is not in its configuration's colour"
+        );
     }
     assert_eq!(lines.len(), 4, "{drawn}");
     // A mean per configuration, over its two seeds, in its colour.
     let mut m: Vec<(u64, u64, String)> = means
         .iter()
-        .map(|m| (m["config"].as_u64().unwrap(), m["seeds"].as_u64().unwrap(), m["stroke"].as_str().unwrap().to_string()))
+        .map(|m| {
+            (m["config"].as_u64().unwrap(), m["seeds"].as_u64().unwrap(), m["stroke"].as_str().unwrap().to_string())
+        })
         .collect();
     m.sort();
     assert_eq!(m, [(0, 2, color(0)), (1, 2, color(1))], "{drawn}");

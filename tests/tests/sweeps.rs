@@ -451,9 +451,11 @@ async fn early_stopping_by_eval_ranks_on_the_evaluations_the_curves_carry() {
             .iter()
             .filter(|j| j["config"] == c["config"])
             .map(|j| {
-                let p = j["points"].as_array().unwrap().iter().find(|p| {
-                    p["episode"].as_u64().unwrap() >= 400 && p["eval"].is_number()
-                });
+                let p = j["points"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .find(|p| p["episode"].as_u64().unwrap() >= 400 && p["eval"].is_number());
                 p.unwrap_or_else(|| panic!("no evaluation past the rung: {j}"))["eval"].as_f64().unwrap()
             })
             .collect();

@@ -500,7 +500,9 @@ async fn early_stopping_pauses_jobs_at_a_rung_then_keeps_the_best_third_and_stop
     let config_of = |l: &LeasedJob| ((l.lease.job_id - jobs[0]) / 2) as usize;
     // Configuration c scores c/10 on its curve, so configuration 2 is the best.
     let curve = |c: usize, to: u64| -> Vec<CurvePoint> {
-        (1..=to / 100).map(|k| CurvePoint { episode: k * 100, score: c as f64 / 10.0 + k as f64 / 1e4, eval: None }).collect()
+        (1..=to / 100)
+            .map(|k| CurvePoint { episode: k * 100, score: c as f64 / 10.0 + k as f64 / 1e4, eval: None })
+            .collect()
     };
     for (i, l) in leased.iter().enumerate() {
         q.record_points(l.lease, &curve(config_of(l), 200)).await.unwrap();
