@@ -142,9 +142,9 @@ impl Cell {
 /// Decisions per CPU-second of one learner on its preset, training
 /// (rollout and updates, one thread), and of the deterministic evaluator,
 /// measured on the project machine on 2026-12-15 (BENCHMARKS.md, "Learners
-/// on f32 networks", records the runs): PPO and A2C TGV by `cargo bench -p
-/// rlflow-core --bench learn_bench`; A2C ABC/TURB and QL by timed
-/// `rlflow-cli train` runs less their start-up. QL and A2C move one agent,
+/// on f32 networks", records the runs): PPO and A2C by `cargo bench -p
+/// rlflow-core --bench learn_bench` (A2C: the lowest of its runs that day);
+/// QL by timed `rlflow-cli train` runs less their start-up. QL and A2C move one agent,
 /// so TGV's 100 flow substeps per decision cannot be spread over vector
 /// lanes: there the environment, not the learner, sets the pace. SAC
 /// by `cargo run --release -p rlflow-core --example sac_progress -- ENV N`
@@ -162,9 +162,9 @@ pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
         (Some(Algo::Gsurf), EnvName::Tgv) => 151_000.0,
         (Some(Algo::Gsurf), EnvName::Abc) => 103_000.0,
         (Some(Algo::Gsurf), EnvName::Turb) => 182_000.0,
-        (Some(Algo::A2c), EnvName::Tgv) => 34_000.0,
-        (Some(Algo::A2c), EnvName::Abc) => 71_000.0,
-        (Some(Algo::A2c), EnvName::Turb) => 50_000.0,
+        (Some(Algo::A2c), EnvName::Tgv) => 42_000.0,
+        (Some(Algo::A2c), EnvName::Abc) => 84_000.0,
+        (Some(Algo::A2c), EnvName::Turb) => 64_000.0,
         (Some(Algo::Ql), EnvName::Tgv) => 66_000.0,
         (Some(Algo::Ql), EnvName::Abc) => 476_000.0,
         (Some(Algo::Ql), EnvName::Turb) => 405_000.0,
