@@ -192,7 +192,16 @@ pub fn cpu_hours(spec: &TrainSpec, eval_episodes: usize) -> f64 {
     // substeps of flow on top.
     let preset = crate::env::EnvConfig::preset(spec.env);
     let substeps_ratio = r.env.substeps() as f64 * decisions / (preset.substeps() as f64 * preset.decisions as f64);
-    let learner = decisions_per_cpu_second(Some(spec.algo), spec.env);
+    let learner = match (spec.algo, spec.env, spec.variant) {
+        // The authors' TURB PPO, 1000 environments × 100 steps (minibatches
+        // of 20,000 rows, the agents' stencils spread over the record): the
+        // difference of timed `rlflow-cli train ppo TURB --variant authors
+        // --eval-episodes 1` runs of 2000 and 6000 episodes (24.7 s of user
+        // CPU for 2·10⁶ decisions, 2026-12-15); the preset measured the same
+        // way gives 198,000, the bench's 188,000.
+        (Algo::Ppo, EnvName::Turb, Variant::Authors) => 81_000.0,
+        _ => decisions_per_cpu_second(Some(spec.algo), spec.env),
+    };
     let eval = decisions_per_cpu_second(None, spec.env);
     let train_s = r.budget as f64 * decisions / learner * substeps_ratio.max(1.0);
     let periodic = match r.best {
