@@ -337,6 +337,19 @@ fn write_critic_row(row: &mut [f32], obs: &[f32], action: impl Iterator<Item = f
     row[k + 1..].fill(0.0);
 }
 
+/// Write `[o, ã]` rows of `b` samples into both workspaces' inputs: the
+/// observations from the actor's input rows `obs` (stride `sa`, `od` values
+/// each), the actions from `draws`.
+fn write_drawn_rows(wss: &mut [Workspace; 2], obs: &[f32], draws: &[Draw], b: usize, sc: usize, sa: usize, od: usize) {
+    for ws in wss {
+        let rows = ws.input_mut(b);
+        for i in 0..b {
+            let a = draws[i].action().iter().map(|&x| x as f32);
+            write_critic_row(&mut rows[i * sc..(i + 1) * sc], &obs[i * sa..i * sa + od], a);
+        }
+    }
+}
+
 /// Write observation values into an actor input row.
 fn write_obs_row(row: &mut [f32], obs: &[f32]) {
     let n = obs.len();
@@ -643,13 +656,8 @@ impl SacLearner {
             &mut self.raw,
             &mut self.draws,
         );
-        let next = self.ws_next.input_mut(b);
+        write_drawn_rows(&mut self.ws_target, self.ws_next.input_mut(b), &self.draws, b, sc, sa, od);
         for j in 0..2 {
-            let rows = self.ws_target[j].input_mut(b);
-            for i in 0..b {
-                let a = self.draws[i].action().iter().map(|&x| x as f32);
-                write_critic_row(&mut rows[i * sc..(i + 1) * sc], &next[i * sa..i * sa + od], a);
-            }
             self.targets[j].forward(&mut self.ws_target[j]);
         }
         let os = self.critics[0].out_stride();
@@ -680,13 +688,8 @@ impl SacLearner {
             &mut self.raw,
             &mut self.draws,
         );
-        let cur = self.ws_cur.input_mut(b);
+        write_drawn_rows(&mut self.ws_critic, self.ws_cur.input_mut(b), &self.draws, b, sc, sa, od);
         for j in 0..2 {
-            let rows = self.ws_critic[j].input_mut(b);
-            for i in 0..b {
-                let a = self.draws[i].action().iter().map(|&x| x as f32);
-                write_critic_row(&mut rows[i * sc..(i + 1) * sc], &cur[i * sa..i * sa + od], a);
-            }
             self.critics[j].forward(&mut self.ws_critic[j]);
             for i in 0..b {
                 self.q[j][i] = self.ws_critic[j].output()[i * os] as f64;
