@@ -76,6 +76,31 @@ async fn wait_done(http: &reqwest::Client, exp_url: &str) -> Value {
     .await
 }
 
+/// Submit PPO TGV over `actor_lr` ∈ {1e-5, 1e-4, 1e-3} × 2 seeds with
+/// `extra` options (budget, rungs, rules), run it on two worker processes
+/// until it is done: `(experiment id, its URL, the finished experiment)`.
+async fn run_lr_sweep(
+    dir: &std::path::Path,
+    url: &str,
+    http: &reqwest::Client,
+    extra: &[&str],
+) -> (i64, String, Value) {
+    let mut args = vec!["submit", "ppo", "TGV", "--seeds", "2", "--sweep", "actor_lr=1e-5,1e-4,1e-3"];
+    args.extend_from_slice(extra);
+    args.extend(["--curve-every", "100", "--checkpoint-every", "200", "--eval-episodes", "50", "--json"]);
+    let out = ok(cli_at(url, &args));
+    let exp = serde_json::from_str::<Value>(&out).unwrap()["experiment_id"].as_i64().unwrap();
+    let exp_url = format!("{url}/api/v1/experiments/{exp}");
+    let _a = start_worker(dir, url, TOKEN, 1, "wa");
+    let _b = start_worker(dir, url, TOKEN, 1, "wb");
+    let done = wait_for("the sweep to end", Duration::from_secs(600), || async {
+        let e = get(http, &exp_url).await?;
+        (e["state"] == "done").then_some(e)
+    })
+    .await;
+    (exp, exp_url, done)
+}
+
 /// `(config, seed) → points` of an experiment's curves.
 async fn curves(http: &reqwest::Client, exp_url: &str) -> Vec<((u64, u64), Value)> {
     let c = get(http, &format!("{exp_url}/curves")).await.unwrap();
@@ -331,40 +356,8 @@ async fn early_stopping_pauses_at_the_rung_and_stops_the_weak_configurations() {
     let dir = tempfile::tempdir().unwrap();
     let (_server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &["--lease-ttl-ms", "1500"]);
     let http = reqwest::Client::new();
-    let out = ok(cli_at(
-        &url,
-        &[
-            "submit",
-            "ppo",
-            "TGV",
-            "--seeds",
-            "2",
-            "--episodes",
-            "4000",
-            "--sweep",
-            "actor_lr=1e-5,1e-4,1e-3",
-            "--rungs",
-            "400",
-            "--eta",
-            "3",
-            "--curve-every",
-            "100",
-            "--checkpoint-every",
-            "200",
-            "--eval-episodes",
-            "50",
-            "--json",
-        ],
-    ));
-    let exp = serde_json::from_str::<Value>(&out).unwrap()["experiment_id"].as_i64().unwrap();
-    let exp_url = format!("{url}/api/v1/experiments/{exp}");
-    let _a = start_worker(dir.path(), &url, TOKEN, 1, "wa");
-    let _b = start_worker(dir.path(), &url, TOKEN, 1, "wb");
-    let done = wait_for("the sweep to end", Duration::from_secs(600), || async {
-        let e = get(&http, &exp_url).await?;
-        (e["state"] == "done").then_some(e)
-    })
-    .await;
+    let (exp, exp_url, done) =
+        run_lr_sweep(dir.path(), &url, &http, &["--episodes", "4000", "--rungs", "400", "--eta", "3"]).await;
     let r: Value = serde_json::from_str(&ok(cli_at(&url, &["sweep", &exp.to_string(), "--json"]))).unwrap();
     eprintln!("{}", ok(cli_at(&url, &["sweep", &exp.to_string()])));
     let configs = r["configs"].as_array().unwrap();
@@ -400,42 +393,8 @@ async fn early_stopping_by_eval_ranks_on_the_evaluations_the_curves_carry() {
     let dir = tempfile::tempdir().unwrap();
     let (_server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &["--lease-ttl-ms", "1500"]);
     let http = reqwest::Client::new();
-    let out = ok(cli_at(
-        &url,
-        &[
-            "submit",
-            "ppo",
-            "TGV",
-            "--seeds",
-            "2",
-            "--episodes",
-            "1200",
-            "--sweep",
-            "actor_lr=1e-5,1e-4,1e-3",
-            "--best",
-            "eval_peak:200:40",
-            "--rungs",
-            "400",
-            "--rung-score",
-            "eval",
-            "--curve-every",
-            "100",
-            "--checkpoint-every",
-            "200",
-            "--eval-episodes",
-            "50",
-            "--json",
-        ],
-    ));
-    let exp = serde_json::from_str::<Value>(&out).unwrap()["experiment_id"].as_i64().unwrap();
-    let exp_url = format!("{url}/api/v1/experiments/{exp}");
-    let _a = start_worker(dir.path(), &url, TOKEN, 1, "wa");
-    let _b = start_worker(dir.path(), &url, TOKEN, 1, "wb");
-    let done = wait_for("the sweep to end", Duration::from_secs(600), || async {
-        let e = get(&http, &exp_url).await?;
-        (e["state"] == "done").then_some(e)
-    })
-    .await;
+    let args = ["--episodes", "1200", "--best", "eval_peak:200:40", "--rungs", "400", "--rung-score", "eval"];
+    let (exp, exp_url, done) = run_lr_sweep(dir.path(), &url, &http, &args).await;
     let r: Value = serde_json::from_str(&ok(cli_at(&url, &["sweep", &exp.to_string(), "--json"]))).unwrap();
     let md = ok(cli_at(&url, &["sweep", &exp.to_string()]));
     assert!(md.contains("by mean eval score"), "{md}");
