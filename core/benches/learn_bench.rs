@@ -88,14 +88,26 @@ fn ppo(env: &Environment, episodes: u64, old: bool) -> f64 {
     }
 }
 
-fn a2c(env: &Environment, decisions: usize, old: bool) -> f64 {
+/// Which A2C learner a row times.
+#[derive(Clone, Copy, PartialEq)]
+enum A2cPath {
+    /// The `f64` learner of before the `f32` networks.
+    F64,
+    /// `f32`, the critic's step before the next decision's substeps.
+    InOrder,
+    /// `f32`, the critic's step during them (the learner's default; same bits).
+    Interleaved,
+}
+
+fn a2c(env: &Environment, decisions: usize, path: A2cPath) -> f64 {
     let cfg = A2cConfig::preset(env.config.name);
     let n = cfg.n_envs;
-    if old {
+    if path == A2cPath::F64 {
         let mut l = a2c_f64::A2cLearner::new(cfg, env, 0);
         timed(decisions / n, n, |f| l.step(f))
     } else {
         let mut l = A2cLearner::new(cfg, env, 0);
+        l.set_interleave(path == A2cPath::Interleaved);
         timed(decisions / n, n, |f| l.step(f))
     }
 }
@@ -153,7 +165,7 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "--profile") {
         if args[i + 1] == "a2c" {
-            println!("{:.0} decisions/s", a2c(&environment(EnvName::Tgv), 300_000, false));
+            println!("{:.0} decisions/s", a2c(&environment(EnvName::Tgv), 300_000, A2cPath::Interleaved));
             return;
         }
         let name: EnvName = args[i + 1].parse().unwrap();
@@ -166,7 +178,9 @@ fn main() {
     if !std::env::args().any(|a| a == "--bench") {
         let env = environment(EnvName::Tgv);
         assert!(ppo(&env, 30, false) > 0.0 && ppo(&env, 30, true) > 0.0);
-        assert!(a2c(&env, 20, false) > 0.0 && a2c(&env, 20, true) > 0.0);
+        for path in [A2cPath::F64, A2cPath::InOrder, A2cPath::Interleaved] {
+            assert!(a2c(&env, 20, path) > 0.0);
+        }
         assert!(env_only(&env, 10, 100) > 0.0);
         println!("learn_bench: smoke run only (use cargo bench for figures)");
         return;
@@ -178,9 +192,20 @@ fn main() {
         println!();
     }
     println!("A2C, one agent, one update per decision (actor and critic forward, backward and Adam), per CPU-second:");
+    println!("\"interleaved\": the critic's step during the next decision's substeps (the default), \"in order\": before them;");
+    println!("\"nets\": the learner's time beyond the environment alone, µs per decision:");
     println!(
-        "{:>5} {:>9}  {:>9} {:>9} {:>8}  {:>7}  {:>9} {:>9}",
-        "env", "decisions", "f32 (new)", "f64 (old)", "speed-up", "env µs", "nets new", "nets old"
+        "{:>5} {:>9}  {:>11} {:>9} {:>9} {:>8}  {:>7}  {:>11} {:>9} {:>9}",
+        "env",
+        "decisions",
+        "interleaved",
+        "in order",
+        "f64 (old)",
+        "speed-up",
+        "env µs",
+        "nets interl",
+        "in order",
+        "f64"
     );
     for (name, decisions) in [(EnvName::Tgv, 200_000), (EnvName::Abc, 200_000), (EnvName::Turb, 200_000)] {
         let env = environment(name);
@@ -188,12 +213,20 @@ fn main() {
         // takes its page faults, which the learners after it would not pay.
         env_only(&env, 1, decisions);
         let env_us = 1e6 / env_only(&env, 1, decisions);
-        let (new, old) = (a2c(&env, decisions, false), a2c(&env, decisions, true));
+        // Interleaved and in order twice each, alternating, so that load
+        // weighs on both alike; the better run of each.
+        let (mut inter, mut order) = (0.0f64, 0.0f64);
+        for _ in 0..2 {
+            inter = inter.max(a2c(&env, decisions, A2cPath::Interleaved));
+            order = order.max(a2c(&env, decisions, A2cPath::InOrder));
+        }
+        let old = a2c(&env, decisions, A2cPath::F64);
         println!(
-            "{:>5} {decisions:>9}  {new:>9.0} {old:>9.0} {:>7.2}×  {env_us:>7.2}  {:>9.2} {:>9.2}",
+            "{:>5} {decisions:>9}  {inter:>11.0} {order:>9.0} {old:>9.0} {:>7.2}×  {env_us:>7.2}  {:>11.2} {:>9.2} {:>9.2}",
             name.as_str(),
-            new / old,
-            1e6 / new - env_us,
+            inter / old,
+            1e6 / inter - env_us,
+            1e6 / order - env_us,
             1e6 / old - env_us
         );
     }

@@ -15,7 +15,7 @@
 use rand::Rng as _;
 
 use crate::env::{EnvConfig, Environment, FlowKind};
-use crate::flow::{Flow, Gradient, PERIOD};
+use crate::flow::{Flow, Gradient, Interleave, PERIOD};
 use crate::rng::{self, Rng};
 
 /// What happens to an agent whose episode ends.
@@ -68,6 +68,9 @@ pub trait VecEnvironment: Send {
     /// Swim for one decision interval with the given directions
     /// (`n_envs × act_dim`, normalised here), then report.
     fn step(&mut self, actions: &[f64], out: &mut StepOutput);
+    /// [`Self::step`], with `work` interleaved with the substeps
+    /// ([`Flow::advance_with`]): the same bits, and `work` done on return.
+    fn step_with(&mut self, actions: &[f64], out: &mut StepOutput, work: &mut dyn Interleave);
     /// Unwrapped position of agent `i`.
     fn position(&self, i: usize) -> Vec<f64>;
     /// Absolute flow time of agent `i`.
@@ -306,6 +309,58 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnv<D, F> {
         &self.flow
     }
 
+    /// One decision of every agent; `work` (if any) goes to the flow's substeps.
+    fn step_inner(&mut self, actions: &[f64], out: &mut StepOutput, work: Option<&mut dyn Interleave>) {
+        let n = self.swarm.n;
+        assert_eq!(actions.len(), n * D, "action buffer of the wrong length");
+        for (i, p) in actions.chunks_exact(D).enumerate() {
+            let norm = p.iter().map(|c| c * c).sum::<f64>().sqrt();
+            // A zero or non-finite direction means "do not swim" rather than NaN.
+            // (Not `0 × p`: that is NaN for a non-finite component.)
+            let finite = norm.is_finite();
+            let scale = if norm > 0.0 && finite { self.config.speed / norm } else { 0.0 };
+            for d in 0..D {
+                self.swarm.swim[d][i] = if finite { scale * p[d] } else { 0.0 };
+            }
+        }
+        self.z_before.copy_from_slice(&self.swarm.x[D - 1][..n]);
+        match work {
+            Some(work) => self.flow.advance_with(&mut self.swarm, self.substeps, work),
+            None => self.flow.advance(&mut self.swarm, self.substeps),
+        }
+
+        let od = self.obs_dim();
+        out.rewards.resize(n, 0.0);
+        out.dones.resize(n, false);
+        out.scores.resize(n, f64::NAN);
+        out.terminal_obs.resize(n * od, 0.0);
+        let norm = self.config.speed * self.config.episode_time();
+        let mut rng = self.rng.clone();
+        let mut reset = None::<std::ops::Range<usize>>;
+        for i in 0..n {
+            let z = self.swarm.x[D - 1][i];
+            out.rewards[i] = z - self.z_before[i];
+            self.decisions_done[i] += 1;
+            let done = self.decisions_done[i] >= self.config.decisions;
+            out.dones[i] = done;
+            if done {
+                out.scores[i] = (z - self.start_z[i]) / norm;
+                let row = &mut out.terminal_obs[i * od..(i + 1) * od];
+                self.config.observable.compute(&self.swarm.gradient(i), row);
+                if self.reset == AutoReset::On {
+                    self.place(i, &mut rng);
+                    reset = Some(reset.map_or(i..i + 1, |r| r.start..i + 1));
+                }
+            } else {
+                out.scores[i] = f64::NAN;
+            }
+        }
+        self.rng = rng;
+        if let Some(r) = reset {
+            self.flow.sample(&mut self.swarm, r);
+        }
+    }
+
     /// Restart agent `i` from `rng` without sampling the flow there.
     fn place(&mut self, i: usize, rng: &mut Rng) {
         let start = self.config.start;
@@ -363,51 +418,11 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnvironment for VecEnv<D, F> {
     }
 
     fn step(&mut self, actions: &[f64], out: &mut StepOutput) {
-        let n = self.swarm.n;
-        assert_eq!(actions.len(), n * D, "action buffer of the wrong length");
-        for (i, p) in actions.chunks_exact(D).enumerate() {
-            let norm = p.iter().map(|c| c * c).sum::<f64>().sqrt();
-            // A zero or non-finite direction means "do not swim" rather than NaN.
-            // (Not `0 × p`: that is NaN for a non-finite component.)
-            let finite = norm.is_finite();
-            let scale = if norm > 0.0 && finite { self.config.speed / norm } else { 0.0 };
-            for d in 0..D {
-                self.swarm.swim[d][i] = if finite { scale * p[d] } else { 0.0 };
-            }
-        }
-        self.z_before.copy_from_slice(&self.swarm.x[D - 1][..n]);
-        self.flow.advance(&mut self.swarm, self.substeps);
+        self.step_inner(actions, out, None);
+    }
 
-        let od = self.obs_dim();
-        out.rewards.resize(n, 0.0);
-        out.dones.resize(n, false);
-        out.scores.resize(n, f64::NAN);
-        out.terminal_obs.resize(n * od, 0.0);
-        let norm = self.config.speed * self.config.episode_time();
-        let mut rng = self.rng.clone();
-        let mut reset = None::<std::ops::Range<usize>>;
-        for i in 0..n {
-            let z = self.swarm.x[D - 1][i];
-            out.rewards[i] = z - self.z_before[i];
-            self.decisions_done[i] += 1;
-            let done = self.decisions_done[i] >= self.config.decisions;
-            out.dones[i] = done;
-            if done {
-                out.scores[i] = (z - self.start_z[i]) / norm;
-                let row = &mut out.terminal_obs[i * od..(i + 1) * od];
-                self.config.observable.compute(&self.swarm.gradient(i), row);
-                if self.reset == AutoReset::On {
-                    self.place(i, &mut rng);
-                    reset = Some(reset.map_or(i..i + 1, |r| r.start..i + 1));
-                }
-            } else {
-                out.scores[i] = f64::NAN;
-            }
-        }
-        self.rng = rng;
-        if let Some(r) = reset {
-            self.flow.sample(&mut self.swarm, r);
-        }
+    fn step_with(&mut self, actions: &[f64], out: &mut StepOutput, work: &mut dyn Interleave) {
+        self.step_inner(actions, out, Some(work));
     }
 
     fn position(&self, i: usize) -> Vec<f64> {

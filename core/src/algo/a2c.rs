@@ -12,12 +12,23 @@
 //! gradients are averaged into one step (synchronous A2C); the default of 1
 //! is the textbook algorithm. The networks are the `f32` [`Net`]s, held in
 //! checkpoints in their exact `f64` form.
+//!
+//! Speed without other bits: the critic's backward pass and Adam step of a
+//! decision are done during the next decision's flow substeps
+//! ([`Interleave`]), because nothing before the next critic forward reads
+//! the critic. One agent's substeps are a latency-bound chain (TGV: 100 RK4
+//! substeps, ~14 µs) that leaves the divider and most vector units idle,
+//! and Adam's square roots and divisions are what the critic's step is made
+//! of. Every operation and its order are unchanged; a checkpoint saves the
+//! critic with its pending step applied.
 
 use crate::agent::Agent;
 use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
 use crate::dist::Directions;
 use crate::env::{EnvName, Environment};
-use crate::nn::net::{write_row, Workspace};
+use crate::flow::Interleave;
+use crate::nn::kernels::AdamStep;
+use crate::nn::net::{write_row, Workspace, LANES};
 use crate::nn::{Adam, Adam32, Buf, LastLayerInit, Mlp, Net};
 use crate::normalise::{sample_observations, Normaliser};
 use crate::rng::{self, Rng};
@@ -112,6 +123,63 @@ pub struct A2cLearner {
     /// The critic's batch: `o` of every agent, then `o'`.
     ws_critic: Workspace,
     out: StepOutput,
+    /// The critic's last backward pass and Adam step are still to be done
+    /// (`ws_critic` holds the forward pass and output gradients they need).
+    critic_pending: bool,
+    /// Whether the pending critic step runs during the flow's substeps
+    /// (default) or before them: the same bits; benches time both.
+    interleave: bool,
+}
+
+/// The critic's deferred update, run in pieces by the flow: the backward
+/// pass and Adam's constants with the first piece, Adam's parameter update
+/// spread over all of them.
+struct CriticStep<'a> {
+    critic: &'a mut Net,
+    ws: &'a mut Workspace,
+    grad: &'a mut Buf,
+    opt: &'a mut Adam32,
+    lr: f64,
+    max_norm: f64,
+    step: Option<AdamStep>,
+    /// Vectors of parameters updated so far.
+    done: usize,
+}
+
+impl<'a> CriticStep<'a> {
+    fn new(
+        critic: &'a mut Net,
+        ws: &'a mut Workspace,
+        grad: &'a mut Buf,
+        opt: &'a mut Adam32,
+        cfg: &A2cConfig,
+    ) -> Self {
+        let (lr, max_norm) = (cfg.critic_lr, cfg.max_grad_norm);
+        Self { critic, ws, grad, opt, lr, max_norm, step: None, done: 0 }
+    }
+
+    fn run_all(mut self) {
+        self.run(0, 1);
+    }
+}
+
+impl Interleave for CriticStep<'_> {
+    fn run(&mut self, piece: usize, pieces: usize) {
+        if piece == 0 {
+            self.critic.backward(self.ws, self.grad);
+            self.step = Some(self.opt.begin(self.critic, self.grad, self.lr, self.max_norm).0);
+        }
+        let Some(c) = &self.step else { unreachable!("piece 0 runs first") };
+        let vectors = self.grad.len() / LANES;
+        let end = if piece + 1 >= pieces { vectors } else { vectors * (piece + 1) / pieces };
+        if end > self.done {
+            // SAFETY: the critic's gradient and moments have its shape
+            // (CriticStep::new's arguments belong together), and done ≤ end
+            // ≤ the vectors of the gradient.
+            unsafe { self.opt.apply_vectors(self.critic, self.grad, c, self.done, end - self.done) };
+            self.done = end;
+        }
+    }
 }
 
 impl A2cLearner {
@@ -178,6 +246,8 @@ impl A2cLearner {
             ws_actor: actor.workspace(n),
             ws_critic: critic.workspace(2 * n),
             out: StepOutput::default(),
+            critic_pending: false,
+            interleave: true,
             venv,
             normaliser: s.normaliser,
             actor_opt: Adam32::from_adam(&s.actor_opt, &actor),
@@ -190,16 +260,30 @@ impl A2cLearner {
     }
 
     pub fn save(&self) -> serde_json::Value {
+        // A pending critic step is applied to copies: the saved learner is
+        // the one whose next step would follow this one.
+        let (mut critic, mut critic_opt) = (self.critic.clone(), self.critic_opt.clone());
+        if self.critic_pending {
+            let (mut ws, mut grad) = (self.ws_critic.clone(), self.grad_critic.clone());
+            CriticStep::new(&mut critic, &mut ws, &mut grad, &mut critic_opt, &self.cfg).run_all();
+        }
         let s = Saved {
             normaliser: self.normaliser.clone(),
             actor: self.actor.to_mlp(),
-            critic: self.critic.to_mlp(),
+            critic: critic.to_mlp(),
             actor_opt: self.actor_opt.to_adam(&self.actor),
-            critic_opt: self.critic_opt.to_adam(&self.critic),
+            critic_opt: critic_opt.to_adam(&critic),
             rng_policy: self.rng_policy.clone(),
             env: self.venv.state(),
         };
         serde_json::to_value(s).expect("serialising an A2C learner")
+    }
+
+    /// Run the pending critic step during the flow's substeps (`true`, the
+    /// default) or before them (`false`, the straightforward order): the
+    /// same bits either way.
+    pub fn set_interleave(&mut self, on: bool) {
+        self.interleave = on;
     }
 
     pub fn agent(&self) -> Agent {
@@ -226,7 +310,24 @@ impl A2cLearner {
             }
             self.dist.sample(e, &mut self.rng_policy, &mut self.actions[i * dim..(i + 1) * dim]);
         }
-        self.venv.step(&self.actions, &mut self.out);
+        if self.critic_pending {
+            self.critic_pending = false;
+            let mut work = CriticStep::new(
+                &mut self.critic,
+                &mut self.ws_critic,
+                &mut self.grad_critic,
+                &mut self.critic_opt,
+                &self.cfg,
+            );
+            if self.interleave {
+                self.venv.step_with(&self.actions, &mut self.out, &mut work);
+            } else {
+                work.run_all();
+                self.venv.step(&self.actions, &mut self.out);
+            }
+        } else {
+            self.venv.step(&self.actions, &mut self.out);
+        }
         // The next observation: the one the episode ended in, for ended episodes.
         self.venv.observe(&mut self.next_obs);
         for i in 0..n {
@@ -259,9 +360,51 @@ impl A2cLearner {
         }
         self.actor.backward(&mut self.ws_actor, &mut self.grad_actor);
         self.actor_opt.step(&mut self.actor, &self.grad_actor, self.cfg.actor_lr, self.cfg.max_grad_norm);
-        // Backward through the first n rows only: the o' rows carry no gradient.
+        // Backward through the first n rows only: the o' rows carry no
+        // gradient. The critic's backward pass and step wait for the next
+        // decision's substeps (module docs).
         self.ws_critic.truncate(n);
-        self.critic.backward(&mut self.ws_critic, &mut self.grad_critic);
-        self.critic_opt.step(&mut self.critic, &self.grad_critic, self.cfg.critic_lr, self.cfg.max_grad_norm);
+        self.critic_pending = true;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::EnvName;
+
+    /// `n` decisions of a TGV learner with the critic's step interleaved
+    /// with the substeps or not; the parameters and curve that come out.
+    fn run(interleave: bool, n_envs: usize, decisions: usize) -> (serde_json::Value, Vec<f64>) {
+        let env = Environment::analytic(crate::env::EnvConfig::preset(EnvName::Tgv)).unwrap();
+        let cfg = A2cConfig {
+            n_envs,
+            norm_samples: 1000,
+            critic_lr: 1e-3,
+            actor_lr: 1e-3,
+            ..A2cConfig::preset(EnvName::Tgv)
+        };
+        let mut l = A2cLearner::new(cfg, &env, 7);
+        l.set_interleave(interleave);
+        let mut finished = Vec::new();
+        for _ in 0..decisions {
+            l.step(&mut finished);
+        }
+        (l.save(), finished)
+    }
+
+    #[test]
+    fn the_critic_step_during_the_substeps_gives_the_same_bits() {
+        // 90 decisions: two episodes and a bit, so the save settles a pending step.
+        for n_envs in [1, 3] {
+            let (a, sa) = run(true, n_envs, 90);
+            let (b, sb) = run(false, n_envs, 90);
+            assert_eq!(a, b, "{n_envs} agents: learners differ");
+            assert_eq!(
+                sa.iter().map(|s| s.to_bits()).collect::<Vec<_>>(),
+                sb.iter().map(|s| s.to_bits()).collect::<Vec<_>>()
+            );
+            assert!(sa.len() >= 2 * n_envs);
+        }
     }
 }

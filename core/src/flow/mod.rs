@@ -60,6 +60,26 @@ pub trait Flow<const D: usize>: Send + Sync + Clone {
         let n = s.n;
         crate::vecenv::advance_pointwise(self, s, substeps, 0..n);
     }
+
+    /// [`Self::advance`], with `work` done in the same call: the bits of
+    /// the agents are those of `advance`, and all of `work` is done when it
+    /// returns. A flow whose substeps are one latency-bound chain (TGV with
+    /// one agent) runs a piece of `work` before each substep, so that work
+    /// which does not depend on the flow fills the execution units the chain
+    /// leaves idle; the default does all of it first.
+    fn advance_with(&self, s: &mut Swarm<D>, substeps: usize, work: &mut dyn Interleave) {
+        work.run(0, 1);
+        self.advance(s, substeps);
+    }
+}
+
+/// Work that [`Flow::advance_with`] interleaves with the substeps of a
+/// decision (A2C's critic update, which the next decision's flow does not
+/// depend on).
+pub trait Interleave {
+    /// Piece `piece` of `pieces`: called for `piece = 0, 1, …, pieces − 1`
+    /// in turn, once each; the work must be complete after the last.
+    fn run(&mut self, piece: usize, pieces: usize);
 }
 
 /// Reduce a coordinate to the periodic cell `[0, 2π)`.

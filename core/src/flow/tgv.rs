@@ -4,7 +4,7 @@
 
 use std::ops::Range;
 
-use super::{Flow, Gradient};
+use super::{Flow, Gradient, Interleave};
 use crate::fastmath::{sin_cos, sin_cos_lanes, Lanes};
 use crate::vecenv::{Swarm, LANES};
 
@@ -49,8 +49,23 @@ impl Flow<2> for Tgv {
     }
 
     fn advance(&self, s: &mut Swarm<2>, substeps: usize) {
-        advance_simd(self.u0, s, substeps);
+        advance_simd(self.u0, s, substeps, &mut NoWork);
     }
+
+    fn advance_with(&self, s: &mut Swarm<2>, substeps: usize, work: &mut dyn Interleave) {
+        if substeps == 0 {
+            work.run(0, 1);
+        }
+        advance_with_simd(self.u0, s, substeps, work);
+    }
+}
+
+/// No work to interleave: [`Flow::advance`]'s kernel, with nothing in its loop.
+struct NoWork;
+
+impl Interleave for NoWork {
+    #[inline(always)]
+    fn run(&mut self, _: usize, _: usize) {}
 }
 
 /// The velocity of every lane: `Tgv::velocity`, lane by lane.
@@ -110,10 +125,16 @@ fn sample_kernel(u0: f64, s: &mut Swarm<2>, agents: Range<usize>) {
 /// agents go together ([`crate::vecenv::for_blocks`]): four independent
 /// dependency chains (a sine polynomial is a dozen dependent operations, each
 /// RK4 stage needs the previous one) keep the vector units busy.
+///
+/// `work` runs a piece before each substep of the first block, in the same
+/// instruction stream: it is independent of the chain, so the core executes
+/// it while the chain waits on its sines (a call per substep: one agent's
+/// substep is ~140 ns, the call a few).
 #[inline(always)]
-fn advance_kernel(u0: f64, s: &mut Swarm<2>, substeps: usize) {
+fn advance_kernel<W: Interleave + ?Sized>(u0: f64, s: &mut Swarm<2>, substeps: usize, work: &mut W) {
     let len = s.padded_len();
-    crate::for_blocks!(len, |first, N| advance_block::<N>(u0, s, substeps, first));
+    let mut work = Some(work);
+    crate::for_blocks!(len, |first, N| advance_block::<N, W>(u0, s, substeps, first, work.take()));
     for k in &mut s.substeps_done {
         *k += substeps as u64;
     }
@@ -121,15 +142,30 @@ fn advance_kernel(u0: f64, s: &mut Swarm<2>, substeps: usize) {
 }
 
 #[inline(always)]
-fn advance_block<const N: usize>(u0: f64, s: &mut Swarm<2>, substeps: usize, first: usize) {
+fn advance_block<const N: usize, W: Interleave + ?Sized>(
+    u0: f64,
+    s: &mut Swarm<2>,
+    substeps: usize,
+    first: usize,
+    mut work: Option<&mut W>,
+) {
     let h = s.dt;
     let (mut x, mut z): ([f64; N], [f64; N]) = (load(&s.x[0], first), load(&s.x[1], first));
     let (wx, wz): ([f64; N], [f64; N]) = (load(&s.swim[0], first), load(&s.swim[1], first));
     let (mut ux, mut uz): ([f64; N], [f64; N]) = (load(&s.u[0], first), load(&s.u[1], first));
+    // A piece of work after each stage's velocity: the chain's next
+    // operations then wait in the scheduler beside the work's.
+    let pieces = 4 * substeps;
+    let mut piece = |i: usize| {
+        if let Some(w) = work.as_deref_mut() {
+            w.run(i, pieces);
+        }
+    };
     for step in 0..substeps {
         if step > 0 {
             (ux, uz) = velocity_lanes(u0, &x, &z);
         }
+        piece(4 * step);
         let (mut ax, mut az, mut px, mut pz) = ([0.0; N], [0.0; N], [0.0; N], [0.0; N]);
         for l in 0..N {
             let (kx, kz) = (ux[l] + wx[l], uz[l] + wz[l]);
@@ -139,6 +175,7 @@ fn advance_block<const N: usize>(u0: f64, s: &mut Swarm<2>, substeps: usize, fir
             pz[l] = z[l] + 0.5 * h * kz;
         }
         let (vx, vz) = velocity_lanes(u0, &px, &pz);
+        piece(4 * step + 1);
         for l in 0..N {
             let (kx, kz) = (vx[l] + wx[l], vz[l] + wz[l]);
             ax[l] += 2.0 * kx;
@@ -147,6 +184,7 @@ fn advance_block<const N: usize>(u0: f64, s: &mut Swarm<2>, substeps: usize, fir
             pz[l] = z[l] + 0.5 * h * kz;
         }
         let (vx, vz) = velocity_lanes(u0, &px, &pz);
+        piece(4 * step + 2);
         for l in 0..N {
             let (kx, kz) = (vx[l] + wx[l], vz[l] + wz[l]);
             ax[l] += 2.0 * kx;
@@ -155,6 +193,7 @@ fn advance_block<const N: usize>(u0: f64, s: &mut Swarm<2>, substeps: usize, fir
             pz[l] = z[l] + h * kz;
         }
         let (vx, vz) = velocity_lanes(u0, &px, &pz);
+        piece(4 * step + 3);
         for l in 0..N {
             let (kx, kz) = (vx[l] + wx[l], vz[l] + wz[l]);
             x[l] += h / 6.0 * (ax[l] + kx);
@@ -166,7 +205,10 @@ fn advance_block<const N: usize>(u0: f64, s: &mut Swarm<2>, substeps: usize, fir
 }
 
 crate::simd_fn! { fn sample_simd(u0: f64, s: &mut Swarm<2>, agents: Range<usize>) = sample_kernel; }
-crate::simd_fn! { fn advance_simd(u0: f64, s: &mut Swarm<2>, substeps: usize) = advance_kernel; }
+crate::simd_fn! { fn advance_simd(u0: f64, s: &mut Swarm<2>, substeps: usize, work: &mut NoWork) = advance_kernel::<NoWork>; }
+crate::simd_fn! {
+    fn advance_with_simd(u0: f64, s: &mut Swarm<2>, substeps: usize, work: &mut dyn Interleave) = advance_kernel::<dyn Interleave>;
+}
 
 #[cfg(test)]
 mod tests {

@@ -408,12 +408,23 @@ pub(crate) struct AdamStep {
 /// < 1e-15 ≪ ε ≥ 1e-8 to the step.
 pub(crate) const MOMENT_FLOOR: f32 = 1e-30;
 
-/// One Adam step over whole vectors, in one pass:
+/// One Adam step over `vectors` × 16 floats, in one pass:
 /// `g ← s·g; m ← β₁m + (1−β₁)g; v ← β₂v + (1−β₂)g²; p ← p − step · m / (√v / √bc₂ + ε)`,
-/// with moments below [`MOMENT_FLOOR`] set to zero.
+/// with moments below [`MOMENT_FLOOR`] set to zero. Raw pointers, because a
+/// caller that updates a network piece by piece calls it many times per step.
+///
+/// # Safety
+/// Each pointer must be valid for `16 × vectors` floats, `p`, `m`, `v`
+/// writable and none overlapping another.
 #[inline(always)]
-pub(crate) fn adam<V: V16>(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: &AdamStep) {
-    assert!(p.len() == g.len() && p.len() == m.len() && p.len() == v.len() && p.len().is_multiple_of(16));
+pub(crate) unsafe fn adam_vectors<V: V16>(
+    p: *mut f32,
+    g: *const f32,
+    m: *mut f32,
+    v: *mut f32,
+    vectors: usize,
+    c: &AdamStep,
+) {
     let (s, b1, ob1, b2, ob2) = (
         V::splat(c.grad_scale),
         V::splat(c.beta1),
@@ -423,17 +434,17 @@ pub(crate) fn adam<V: V16>(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32
     );
     let (step, ibc, eps) = (V::splat(-c.step), V::splat(c.inv_sqrt_bc2), V::splat(c.eps));
     let floor = V::splat(MOMENT_FLOOR);
-    for k in (0..p.len()).step_by(16) {
-        // SAFETY: k + 16 ≤ len for all four slices (asserted above).
+    for k in (0..vectors * 16).step_by(16) {
+        // SAFETY: k + 16 ≤ 16 × vectors for all four (the caller's contract).
         unsafe {
-            let gk = V::load(g.as_ptr().add(k)).mul(s);
-            let mk = b1.mul_add(V::load(m.as_ptr().add(k)), ob1.mul(gk)).zero_below(floor);
-            let vk = b2.mul_add(V::load(v.as_ptr().add(k)), ob2.mul(gk).mul(gk)).zero_below(floor);
+            let gk = V::load(g.add(k)).mul(s);
+            let mk = b1.mul_add(V::load(m.add(k)), ob1.mul(gk)).zero_below(floor);
+            let vk = b2.mul_add(V::load(v.add(k)), ob2.mul(gk).mul(gk)).zero_below(floor);
             let denom = vk.sqrt().mul_add(ibc, eps);
-            let pk = step.mul_add(mk.div(denom), V::load(p.as_ptr().add(k)));
-            mk.store(m.as_mut_ptr().add(k));
-            vk.store(v.as_mut_ptr().add(k));
-            pk.store(p.as_mut_ptr().add(k));
+            let pk = step.mul_add(mk.div(denom), V::load(p.add(k)));
+            mk.store(m.add(k));
+            vk.store(v.add(k));
+            pk.store(p.add(k));
         }
     }
 }
@@ -466,8 +477,8 @@ entry_point!(
     sum_squares_on => sum_squares(g: &[f32]) -> f32
 );
 entry_point!(
-    /// [`adam`] for `isa`.
-    adam_on => adam(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: &AdamStep)
+    /// [`adam_vectors`] for `isa`.
+    adam_vectors_on => adam_vectors(p: *mut f32, g: *const f32, m: *mut f32, v: *mut f32, vectors: usize, c: &AdamStep)
 );
 
 #[cfg(test)]

@@ -641,11 +641,19 @@ impl Adam32 {
     /// size `lr`; returns the norm before clipping (`None` without a clip:
     /// it is not computed).
     pub fn step(&mut self, net: &mut Net, grad: &Buf, lr: f64, max_norm: f64) -> Option<f64> {
+        let (c, norm) = self.begin(net, grad, lr, max_norm);
+        self.apply(net, grad, &c, 0..grad.len());
+        norm
+    }
+
+    /// The first half of [`Self::step`]: count the step and fix its
+    /// constants (the clip needs the whole gradient). [`Self::apply`] then
+    /// updates the parameters, in one range or in several.
+    pub(crate) fn begin(&mut self, net: &Net, grad: &Buf, lr: f64, max_norm: f64) -> (AdamStep, Option<f64>) {
         assert!(grad.len() == net.params.len() && self.m.len() == grad.len(), "adam: shape mismatch");
-        let isa = net.isa;
         let norm = (max_norm < f64::INFINITY)
             // SAFETY: a net's isa is always one the CPU has (Isa::detect, set_isa).
-            .then(|| (unsafe { kernels::sum_squares_on(isa, grad.as_slice()) } as f64).sqrt());
+            .then(|| (unsafe { kernels::sum_squares_on(net.isa, grad.as_slice()) } as f64).sqrt());
         let scale = match norm {
             Some(norm) if norm > max_norm && norm.is_finite() => max_norm / norm,
             _ => 1.0,
@@ -663,11 +671,42 @@ impl Adam32 {
             inv_sqrt_bc2: (1.0 / (1.0 - b2.powi(t)).sqrt()) as f32,
             eps: self.eps as f32,
         };
-        let (p, m, v) = (net.params.as_mut_slice(), self.m.as_mut_slice(), self.v.as_mut_slice());
-        // SAFETY: as above.
-        unsafe { kernels::adam_on(isa, p, grad.as_slice(), m, v, &c) };
+        (c, norm)
+    }
+
+    /// The update of [`Self::begin`]'s step on the parameters of `range`
+    /// (whole vectors: its ends are multiples of [`LANES`]). Each parameter
+    /// is updated alone, so the pieces give the bits of one pass.
+    pub(crate) fn apply(&mut self, net: &mut Net, grad: &Buf, c: &AdamStep, range: std::ops::Range<usize>) {
+        assert!(grad.len() == net.params.len() && self.m.len() == grad.len(), "adam: shape mismatch");
+        assert!(range.start.is_multiple_of(LANES) && range.end.is_multiple_of(LANES) && range.end <= grad.len(), "adam: bad range");
+        let (first, count) = (range.start / LANES, (range.end - range.start) / LANES);
+        // SAFETY: checked just above.
+        unsafe { self.apply_vectors(net, grad, c, first, count) }
+    }
+
+    /// [`Self::apply`] on the vectors `first .. first + count`, unchecked:
+    /// the lean form for a step taken in many small pieces.
+    ///
+    /// # Safety
+    /// `grad` must have the shape of `net`'s parameters and of this
+    /// optimiser's moments, and `first + count` ≤ `grad.len() / LANES`.
+    #[inline]
+    pub(crate) unsafe fn apply_vectors(&mut self, net: &mut Net, grad: &Buf, c: &AdamStep, first: usize, count: usize) {
+        let k = first * LANES;
         net.copies_fresh = false;
-        norm
+        // SAFETY: the caller's contract; a net's isa is one the CPU has.
+        unsafe {
+            kernels::adam_vectors_on(
+                net.isa,
+                net.params.as_mut_slice().as_mut_ptr().add(k),
+                grad.as_slice().as_ptr().add(k),
+                self.m.as_mut_slice().as_mut_ptr().add(k),
+                self.v.as_mut_slice().as_mut_ptr().add(k),
+                count,
+                c,
+            )
+        }
     }
 }
 
