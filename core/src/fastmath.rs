@@ -8,6 +8,11 @@
 //! then the degree-13/14 minimax polynomials on [-π/4, π/4]) written without
 //! branches, so a loop over many agents compiles to straight-line SIMD code.
 //!
+//! [`sin_cos_fused`] is the same kernel with fused multiply-adds (shorter
+//! dependency chains, other last bits); TGV uses it, while ABC and the TURB
+//! record's forcing keep [`sin_cos`], whose bits their pinned digests and
+//! dataset hash hold.
+//!
 //! Accuracy: within a few ulp of libm for |x| < 1e5, far beyond what the flows
 //! need (positions stay within a few hundred of the origin over an episode);
 //! tested against `f64::sin`/`f64::cos` below.
@@ -55,6 +60,34 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     (f64::from_bits(s.to_bits() ^ sin_sign), f64::from_bits(c.to_bits() ^ cos_sign))
 }
 
+/// [`sin_cos`] with fused multiply-adds: the same reduction and polynomials,
+/// each `a · b + c` one rounding instead of two, so the dependency chain from
+/// `x` to the result is about 40% shorter (a TGV substep of one agent is four
+/// of these in a row). The flows whose bits are pinned elsewhere keep
+/// [`sin_cos`]: the TURB record's forcing, ABC. Every instruction-set path
+/// fuses (`f64::mul_add` is IEEE `fusedMultiplyAdd`: the hardware FMA in the
+/// AVX2 and AVX-512 kernels, libm's exact `fma` on the baseline), so results
+/// are the same bits on every machine.
+#[inline(always)]
+pub fn sin_cos_fused(x: f64) -> (f64, f64) {
+    let shifted = x.mul_add(TWO_OVER_PI, ROUND_MAGIC);
+    let quadrant = shifted.to_bits();
+    let j = shifted - ROUND_MAGIC;
+    let r = (-j).mul_add(PIO2_3, (-j).mul_add(PIO2_2, (-j).mul_add(PIO2_1, x)));
+
+    let z = r * r;
+    let ps = z.mul_add(z.mul_add(z.mul_add(z.mul_add(z.mul_add(S6, S5), S4), S3), S2), S1);
+    let sin_r = (r * z).mul_add(ps, r);
+    let pc = z.mul_add(z.mul_add(z.mul_add(z.mul_add(z.mul_add(C6, C5), C4), C3), C2), C1);
+    let cos_r = (z * z).mul_add(pc, (-0.5f64).mul_add(z, 1.0));
+
+    let swap = quadrant & 1 == 1;
+    let (s, c) = if swap { (cos_r, sin_r) } else { (sin_r, cos_r) };
+    let sin_sign = (quadrant & 2) << 62;
+    let cos_sign = ((quadrant + 1) & 2) << 62;
+    (f64::from_bits(s.to_bits() ^ sin_sign), f64::from_bits(c.to_bits() ^ cos_sign))
+}
+
 /// Eight f64 lanes: one AVX-512 register, two AVX2 ones, four SSE2 ones.
 /// Kernels written as loops over the lanes of such arrays compile to
 /// straight-line vector code at whatever width the dispatch chose.
@@ -68,6 +101,16 @@ pub fn sin_cos_lanes<const N: usize>(x: &[f64; N]) -> ([f64; N], [f64; N]) {
     let (mut s, mut c) = ([0.0; N], [0.0; N]);
     for l in 0..N {
         (s[l], c[l]) = sin_cos(x[l]);
+    }
+    (s, c)
+}
+
+/// [`sin_cos_fused`] of every lane (as [`sin_cos_lanes`]).
+#[inline(always)]
+pub fn sin_cos_fused_lanes<const N: usize>(x: &[f64; N]) -> ([f64; N], [f64; N]) {
+    let (mut s, mut c) = ([0.0; N], [0.0; N]);
+    for l in 0..N {
+        (s[l], c[l]) = sin_cos_fused(x[l]);
     }
     (s, c)
 }
@@ -102,7 +145,10 @@ pub fn simd_level() -> SimdLevel {
         {
             return SimdLevel::Avx512;
         }
-        if limit >= SimdLevel::Avx2 as u8 && std::arch::is_x86_feature_detected!("avx2") {
+        if limit >= SimdLevel::Avx2 as u8
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
             return SimdLevel::Avx2;
         }
     }
@@ -132,7 +178,7 @@ macro_rules! simd_fn {
                 fn avx512($($arg: $ty),*) $(-> $ret)? {
                     $kernel($($arg),*)
                 }
-                #[target_feature(enable = "avx2")]
+                #[target_feature(enable = "avx2,fma")]
                 fn avx2($($arg: $ty),*) $(-> $ret)? {
                     $kernel($($arg),*)
                 }
@@ -164,24 +210,41 @@ mod tests {
 
     #[test]
     fn matches_libm_over_a_wide_range() {
-        let mut worst: f64 = 0.0;
-        let n = 200_000;
-        for i in 0..n {
-            let x = -1000.0 + 2000.0 * (i as f64 + 0.37) / n as f64;
-            let (s, c) = sin_cos(x);
-            worst = worst.max(ulp_err(s, x.sin())).max(ulp_err(c, x.cos()));
+        for (name, f) in [("sin_cos", sin_cos as fn(f64) -> (f64, f64)), ("sin_cos_fused", sin_cos_fused)] {
+            let mut worst: f64 = 0.0;
+            let n = 200_000;
+            for i in 0..n {
+                let x = -1000.0 + 2000.0 * (i as f64 + 0.37) / n as f64;
+                let (s, c) = f(x);
+                worst = worst.max(ulp_err(s, x.sin())).max(ulp_err(c, x.cos()));
+            }
+            assert!(worst < 4.0, "{name}: worst error {worst} ulp");
         }
-        assert!(worst < 4.0, "worst error {worst} ulp");
+    }
+
+    #[test]
+    fn the_fused_form_differs_from_the_plain_one_only_in_rounding() {
+        // Not the same bits (that is the point), but within an ulp or two.
+        let (mut differ, n) = (0, 100_000);
+        for i in 0..n {
+            let x = -50.0 + 100.0 * (i as f64 + 0.61) / n as f64;
+            let ((s, c), (fs, fc)) = (sin_cos(x), sin_cos_fused(x));
+            assert!(ulp_err(s, fs) <= 4.0 && ulp_err(c, fc) <= 4.0, "x={x}");
+            differ += usize::from(s != fs || c != fc);
+        }
+        assert!(differ > 0, "the fused form gave the plain form's bits everywhere");
     }
 
     #[test]
     fn exact_at_special_points() {
-        let (s, c) = sin_cos(0.0);
-        assert_eq!((s, c), (0.0, 1.0));
-        for k in -8..=8 {
-            let x = k as f64 * std::f64::consts::FRAC_PI_2;
-            let (s, c) = sin_cos(x);
-            assert!(ulp_err(s, x.sin()) < 2.0 && ulp_err(c, x.cos()) < 2.0, "x={x}");
+        for f in [sin_cos as fn(f64) -> (f64, f64), sin_cos_fused] {
+            let (s, c) = f(0.0);
+            assert_eq!((s, c), (0.0, 1.0));
+            for k in -8..=8 {
+                let x = k as f64 * std::f64::consts::FRAC_PI_2;
+                let (s, c) = f(x);
+                assert!(ulp_err(s, x.sin()) < 2.0 && ulp_err(c, x.cos()) < 2.0, "x={x}");
+            }
         }
     }
 }

@@ -7,7 +7,12 @@
 //! array of agents, AVX2 batches of the same arithmetic as the pointwise
 //! formulas). Every faster path must reproduce them exactly: a speed-up may
 //! change how the arithmetic is scheduled, never which IEEE operations are
-//! done in which order. Agent
+//! done in which order. One deliberate exception, re-recorded: TGV's sines
+//! and cosines became fused multiply-adds (`fastmath::sin_cos_fused`, 2026-12-15),
+//! which changes TGV's last bits (not its physics: the flow tests and the
+//! learners' scores were measured again, BENCHMARKS.md "Same learning"), so
+//! the four TGV digests are those of the fused arithmetic, and every
+//! instruction-set path must still give them. Agent
 //! counts are chosen off the SIMD widths (1, 7, 10, 13, 37, 100) so that the
 //! partial vectors at the end of a batch are covered, and each run goes past an
 //! episode end so that terminal observations and automatic resets are too.
@@ -119,17 +124,17 @@ fn check_digests(path: &str) {
         (
             "TGV preset, 100 agents",
             run(&analytic(EnvName::Tgv, &[]), 100, AutoReset::On, 11, 45),
-            "29883e3d8faab62c0f16425d7fa6381fa751726ebb316f0892c20ecca82d7842",
+            "7e03eee20560c8c29e308037c2eb2c33d7b98a4d40d6fdecdb372ec00f24288e",
         ),
         (
             "TGV, decision interval 0.1, 13 agents",
             run(&analytic(EnvName::Tgv, &[("decision_interval", "0.1")]), 13, AutoReset::On, 12, 410),
-            "21fd9dad5b2b92e0d7aa1e0e75129e2eba506148fd3fc294724ae034878dc51e",
+            "9e51850307519d368b7f99f652f79fafa26a74dc213e6727e49541f2dd84f6cb",
         ),
         (
             "TGV, 1 agent, no reset",
             run(&analytic(EnvName::Tgv, &[]), 1, AutoReset::Off, 13, 40),
-            "a16e26c0f2559349ed99969bf7db5833580b22de8eb675ca6a87ff42e22ebaa7",
+            "70c3da935269d150b7b83ece0a9a210b0f129c17412789d9bcabaf78d3f8abe0",
         ),
         (
             "ABC preset, 10 agents",
@@ -170,7 +175,7 @@ fn check_digests(path: &str) {
         (
             "eval surf TGV, 200 episodes",
             scores(evaluate(&tgv, &surf(2.0, &tgv), &EvalConfig { episodes: 200, seed: 4, batch: 64 })),
-            "aa69aca7b93301f812057497b7282047fbafcc6b81529c0a31dd5d0b78ac2c4b",
+            "1b7077b23263479e6d558a9a455bcd9c95708a830c3dba7c23f5aa60f7cef237",
         ),
         (
             "eval surf ABC, 50 episodes",

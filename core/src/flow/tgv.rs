@@ -5,7 +5,7 @@
 use std::ops::Range;
 
 use super::{Flow, Gradient, Interleave};
-use crate::fastmath::{sin_cos, sin_cos_lanes, Lanes};
+use crate::fastmath::{sin_cos_fused, sin_cos_fused_lanes, Lanes};
 use crate::vecenv::{Swarm, LANES};
 
 /// Taylor–Green vortices of amplitude `u0` (`U`, the maximum speed).
@@ -31,14 +31,14 @@ impl Tgv {
 impl Flow<2> for Tgv {
     #[inline]
     fn velocity(&self, x: &[f64; 2], _t: f64) -> [f64; 2] {
-        let (sx, cx) = sin_cos(x[0]);
-        let (sz, cz) = sin_cos(x[1]);
+        let (sx, cx) = sin_cos_fused(x[0]);
+        let (sz, cz) = sin_cos_fused(x[1]);
         [-self.u0 * cx * sz, self.u0 * sx * cz]
     }
 
     fn velocity_gradient(&self, x: &[f64; 2], t: f64) -> ([f64; 2], Gradient<2>) {
-        let (sx, cx) = sin_cos(x[0]);
-        let (sz, cz) = sin_cos(x[1]);
+        let (sx, cx) = sin_cos_fused(x[0]);
+        let (sz, cz) = sin_cos_fused(x[1]);
         let u = self.u0;
         let a = [[u * sx * sz, -u * cx * cz], [u * cx * cz, -u * sx * sz]];
         (self.velocity(x, t), a)
@@ -71,7 +71,7 @@ impl Interleave for NoWork {
 /// The velocity of every lane: `Tgv::velocity`, lane by lane.
 #[inline(always)]
 fn velocity_lanes<const N: usize>(u0: f64, x: &[f64; N], z: &[f64; N]) -> ([f64; N], [f64; N]) {
-    let ((sx, cx), (sz, cz)) = (sin_cos_lanes(x), sin_cos_lanes(z));
+    let ((sx, cx), (sz, cz)) = (sin_cos_fused_lanes(x), sin_cos_fused_lanes(z));
     let (mut ux, mut uz) = ([0.0; N], [0.0; N]);
     for l in 0..N {
         ux[l] = -u0 * cx[l] * sz[l];
@@ -100,7 +100,7 @@ fn sample_kernel(u0: f64, s: &mut Swarm<2>, agents: Range<usize>) {
     for c in agents.start / LANES..agents.end.div_ceil(LANES) {
         let first = c * LANES;
         let (x, z): (Lanes, Lanes) = (load(&s.x[0], first), load(&s.x[1], first));
-        let ((sx, cx), (sz, cz)) = (sin_cos_lanes(&x), sin_cos_lanes(&z));
+        let ((sx, cx), (sz, cz)) = (sin_cos_fused_lanes(&x), sin_cos_fused_lanes(&z));
         let (mut ux, mut uz) = ([0.0; LANES], [0.0; LANES]);
         let (mut a00, mut a01, mut a10, mut a11) = ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
         for l in 0..LANES {
