@@ -146,13 +146,15 @@ impl Cell {
 /// rlflow-core --bench learn_bench` (A2C: the lowest of its runs that day);
 /// QL by timed `rlflow-cli train` runs less their start-up. QL and A2C move one agent,
 /// so TGV's 100 flow substeps per decision cannot be spread over vector
-/// lanes: there the environment, not the learner, sets the pace. SAC
+/// lanes: there the environment, not the learner, sets the pace. The TGV
+/// rows were measured again after TGV's sines became fused multiply-adds
+/// and A2C's critic step moved into the substeps (machine quieter, load 1). SAC
 /// by `cargo run --release -p rlflow-core --example sac_progress -- ENV N`
 /// (TGV 300, ABC 300 episodes): its updates of 256-row minibatches (one per
 /// ten decisions in TGV, one per decision in ABC) cost far more than the flow.
 pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
     match (algo, env) {
-        (Some(Algo::Ppo), EnvName::Tgv) => 162_000.0,
+        (Some(Algo::Ppo), EnvName::Tgv) => 235_000.0,
         (Some(Algo::Ppo), EnvName::Abc) => 112_000.0,
         (Some(Algo::Ppo), EnvName::Turb) => 188_000.0,
         // PPO's rates times the ratio of timed `rlflow-cli train ppo|gsurf
@@ -162,10 +164,10 @@ pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
         (Some(Algo::Gsurf), EnvName::Tgv) => 151_000.0,
         (Some(Algo::Gsurf), EnvName::Abc) => 103_000.0,
         (Some(Algo::Gsurf), EnvName::Turb) => 182_000.0,
-        (Some(Algo::A2c), EnvName::Tgv) => 42_000.0,
+        (Some(Algo::A2c), EnvName::Tgv) => 52_000.0,
         (Some(Algo::A2c), EnvName::Abc) => 84_000.0,
         (Some(Algo::A2c), EnvName::Turb) => 64_000.0,
-        (Some(Algo::Ql), EnvName::Tgv) => 66_000.0,
+        (Some(Algo::Ql), EnvName::Tgv) => 98_000.0,
         (Some(Algo::Ql), EnvName::Abc) => 476_000.0,
         (Some(Algo::Ql), EnvName::Turb) => 405_000.0,
         (Some(Algo::Sac), EnvName::Tgv) => 10_500.0,
