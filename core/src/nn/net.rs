@@ -679,7 +679,10 @@ impl Adam32 {
     /// is updated alone, so the pieces give the bits of one pass.
     pub(crate) fn apply(&mut self, net: &mut Net, grad: &Buf, c: &AdamStep, range: std::ops::Range<usize>) {
         assert!(grad.len() == net.params.len() && self.m.len() == grad.len(), "adam: shape mismatch");
-        assert!(range.start.is_multiple_of(LANES) && range.end.is_multiple_of(LANES) && range.end <= grad.len(), "adam: bad range");
+        assert!(
+            range.start.is_multiple_of(LANES) && range.end.is_multiple_of(LANES) && range.end <= grad.len(),
+            "adam: bad range"
+        );
         let (first, count) = (range.start / LANES, (range.end - range.start) / LANES);
         // SAFETY: checked just above.
         unsafe { self.apply_vectors(net, grad, c, first, count) }
