@@ -52,7 +52,13 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     let sin_r = r + r * z * (S1 + z * (S2 + z * (S3 + z * (S4 + z * (S5 + z * S6)))));
     let cos_r = 1.0 - 0.5 * z + z * z * (C1 + z * (C2 + z * (C3 + z * (C4 + z * (C5 + z * C6)))));
 
-    // Quadrant q = j mod 4: (sin, cos) = (s, c), (c, -s), (-s, -c), (-c, s).
+    in_quadrant(quadrant, sin_r, cos_r)
+}
+
+/// `(sin x, cos x)` from the sine and cosine of the reduced argument and
+/// the quadrant `q` (its low bits): `(s, c), (c, −s), (−s, −c), (−c, s)`.
+#[inline(always)]
+fn in_quadrant(quadrant: u64, sin_r: f64, cos_r: f64) -> (f64, f64) {
     let swap = quadrant & 1 == 1;
     let (s, c) = if swap { (cos_r, sin_r) } else { (sin_r, cos_r) };
     let sin_sign = (quadrant & 2) << 62;
@@ -80,12 +86,7 @@ pub fn sin_cos_fused(x: f64) -> (f64, f64) {
     let sin_r = (r * z).mul_add(ps, r);
     let pc = z.mul_add(z.mul_add(z.mul_add(z.mul_add(z.mul_add(C6, C5), C4), C3), C2), C1);
     let cos_r = (z * z).mul_add(pc, (-0.5f64).mul_add(z, 1.0));
-
-    let swap = quadrant & 1 == 1;
-    let (s, c) = if swap { (cos_r, sin_r) } else { (sin_r, cos_r) };
-    let sin_sign = (quadrant & 2) << 62;
-    let cos_sign = ((quadrant + 1) & 2) << 62;
-    (f64::from_bits(s.to_bits() ^ sin_sign), f64::from_bits(c.to_bits() ^ cos_sign))
+    in_quadrant(quadrant, sin_r, cos_r)
 }
 
 /// Eight f64 lanes: one AVX-512 register, two AVX2 ones, four SSE2 ones.
@@ -98,19 +99,20 @@ pub type Lanes = [f64; crate::vecenv::LANES];
 /// polynomials' dependency chains).
 #[inline(always)]
 pub fn sin_cos_lanes<const N: usize>(x: &[f64; N]) -> ([f64; N], [f64; N]) {
-    let (mut s, mut c) = ([0.0; N], [0.0; N]);
-    for l in 0..N {
-        (s[l], c[l]) = sin_cos(x[l]);
-    }
-    (s, c)
+    each_lane(x, sin_cos)
 }
 
 /// [`sin_cos_fused`] of every lane (as [`sin_cos_lanes`]).
 #[inline(always)]
 pub fn sin_cos_fused_lanes<const N: usize>(x: &[f64; N]) -> ([f64; N], [f64; N]) {
+    each_lane(x, sin_cos_fused)
+}
+
+#[inline(always)]
+fn each_lane<const N: usize>(x: &[f64; N], f: impl Fn(f64) -> (f64, f64)) -> ([f64; N], [f64; N]) {
     let (mut s, mut c) = ([0.0; N], [0.0; N]);
     for l in 0..N {
-        (s[l], c[l]) = sin_cos_fused(x[l]);
+        (s[l], c[l]) = f(x[l]);
     }
     (s, c)
 }

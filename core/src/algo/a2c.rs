@@ -17,7 +17,7 @@
 //! decision are done during the next decision's flow substeps
 //! ([`Interleave`]), because nothing before the next critic forward reads
 //! the critic. One agent's substeps are a latency-bound chain (TGV: 100 RK4
-//! substeps, ~14 µs) that leaves the divider and most vector units idle,
+//! substeps, ~10 µs) that leaves the divider and most vector units idle,
 //! and Adam's square roots and divisions are what the critic's step is made
 //! of. Every operation and its order are unchanged; a checkpoint saves the
 //! critic with its pending step applied.
@@ -310,23 +310,23 @@ impl A2cLearner {
             }
             self.dist.sample(e, &mut self.rng_policy, &mut self.actions[i * dim..(i + 1) * dim]);
         }
-        if self.critic_pending {
-            self.critic_pending = false;
-            let mut work = CriticStep::new(
+        let pending = std::mem::take(&mut self.critic_pending).then(|| {
+            CriticStep::new(
                 &mut self.critic,
                 &mut self.ws_critic,
                 &mut self.grad_critic,
                 &mut self.critic_opt,
                 &self.cfg,
-            );
-            if self.interleave {
-                self.venv.step_with(&self.actions, &mut self.out, &mut work);
-            } else {
-                work.run_all();
+            )
+        });
+        match pending {
+            Some(mut work) if self.interleave => self.venv.step_with(&self.actions, &mut self.out, &mut work),
+            pending => {
+                if let Some(work) = pending {
+                    work.run_all();
+                }
                 self.venv.step(&self.actions, &mut self.out);
             }
-        } else {
-            self.venv.step(&self.actions, &mut self.out);
         }
         // The next observation: the one the episode ended in, for ended episodes.
         self.venv.observe(&mut self.next_obs);

@@ -64,7 +64,7 @@ pub trait Flow<const D: usize>: Send + Sync + Clone {
     /// [`Self::advance`], with `work` done in the same call: the bits of
     /// the agents are those of `advance`, and all of `work` is done when it
     /// returns. A flow whose substeps are one latency-bound chain (TGV with
-    /// one agent) runs a piece of `work` before each substep, so that work
+    /// one agent) runs a piece of `work` after each RK4 stage, so that work
     /// which does not depend on the flow fills the execution units the chain
     /// leaves idle; the default does all of it first.
     fn advance_with(&self, s: &mut Swarm<D>, substeps: usize, work: &mut dyn Interleave) {

@@ -126,10 +126,10 @@ fn sample_kernel(u0: f64, s: &mut Swarm<2>, agents: Range<usize>) {
 /// dependency chains (a sine polynomial is a dozen dependent operations, each
 /// RK4 stage needs the previous one) keep the vector units busy.
 ///
-/// `work` runs a piece before each substep of the first block, in the same
-/// instruction stream: it is independent of the chain, so the core executes
-/// it while the chain waits on its sines (a call per substep: one agent's
-/// substep is ~140 ns, the call a few).
+/// `work` runs a piece after each RK4 stage's velocity in the first block,
+/// in the same instruction stream: it is independent of the chain, so the
+/// core executes it while the chain waits on its sines (a call per stage:
+/// one agent's stage is ~25 ns, the call a few).
 #[inline(always)]
 fn advance_kernel<W: Interleave + ?Sized>(u0: f64, s: &mut Swarm<2>, substeps: usize, work: &mut W) {
     let len = s.padded_len();

@@ -642,13 +642,14 @@ impl Adam32 {
     /// it is not computed).
     pub fn step(&mut self, net: &mut Net, grad: &Buf, lr: f64, max_norm: f64) -> Option<f64> {
         let (c, norm) = self.begin(net, grad, lr, max_norm);
-        self.apply(net, grad, &c, 0..grad.len());
+        // SAFETY: begin checked the shapes; these are all the vectors.
+        unsafe { self.apply_vectors(net, grad, &c, 0, grad.len() / LANES) };
         norm
     }
 
     /// The first half of [`Self::step`]: count the step and fix its
-    /// constants (the clip needs the whole gradient). [`Self::apply`] then
-    /// updates the parameters, in one range or in several.
+    /// constants (the clip needs the whole gradient). [`Self::apply_vectors`]
+    /// then updates the parameters, in one pass or in several pieces.
     pub(crate) fn begin(&mut self, net: &Net, grad: &Buf, lr: f64, max_norm: f64) -> (AdamStep, Option<f64>) {
         assert!(grad.len() == net.params.len() && self.m.len() == grad.len(), "adam: shape mismatch");
         let norm = (max_norm < f64::INFINITY)
@@ -674,22 +675,10 @@ impl Adam32 {
         (c, norm)
     }
 
-    /// The update of [`Self::begin`]'s step on the parameters of `range`
-    /// (whole vectors: its ends are multiples of [`LANES`]). Each parameter
-    /// is updated alone, so the pieces give the bits of one pass.
-    pub(crate) fn apply(&mut self, net: &mut Net, grad: &Buf, c: &AdamStep, range: std::ops::Range<usize>) {
-        assert!(grad.len() == net.params.len() && self.m.len() == grad.len(), "adam: shape mismatch");
-        assert!(
-            range.start.is_multiple_of(LANES) && range.end.is_multiple_of(LANES) && range.end <= grad.len(),
-            "adam: bad range"
-        );
-        let (first, count) = (range.start / LANES, (range.end - range.start) / LANES);
-        // SAFETY: checked just above.
-        unsafe { self.apply_vectors(net, grad, c, first, count) }
-    }
-
-    /// [`Self::apply`] on the vectors `first .. first + count`, unchecked:
-    /// the lean form for a step taken in many small pieces.
+    /// The update of [`Self::begin`]'s step on the parameter vectors `first
+    /// .. first + count` (of [`LANES`] floats), unchecked: the lean form for a
+    /// step taken in many small pieces. Each parameter is updated alone, so
+    /// the pieces give the bits of one pass.
     ///
     /// # Safety
     /// `grad` must have the shape of `net`'s parameters and of this
