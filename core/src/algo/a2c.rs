@@ -321,12 +321,11 @@ impl A2cLearner {
         });
         match pending {
             Some(mut work) if self.interleave => self.venv.step_with(&self.actions, &mut self.out, &mut work),
-            pending => {
-                if let Some(work) = pending {
-                    work.run_all();
-                }
+            Some(work) => {
+                work.run_all();
                 self.venv.step(&self.actions, &mut self.out);
             }
+            None => self.venv.step(&self.actions, &mut self.out),
         }
         // The next observation: the one the episode ended in, for ended episodes.
         self.venv.observe(&mut self.next_obs);

@@ -36,12 +36,13 @@ impl Flow<2> for Tgv {
         [-self.u0 * cx * sz, self.u0 * sx * cz]
     }
 
-    fn velocity_gradient(&self, x: &[f64; 2], t: f64) -> ([f64; 2], Gradient<2>) {
+    fn velocity_gradient(&self, x: &[f64; 2], _t: f64) -> ([f64; 2], Gradient<2>) {
         let (sx, cx) = sin_cos_fused(x[0]);
         let (sz, cz) = sin_cos_fused(x[1]);
         let u = self.u0;
         let a = [[u * sx * sz, -u * cx * cz], [u * cx * cz, -u * sx * sz]];
-        (self.velocity(x, t), a)
+        // `velocity`'s products, on the sines already taken.
+        ([-u * cx * sz, u * sx * cz], a)
     }
 
     fn sample(&self, s: &mut Swarm<2>, agents: Range<usize>) {
