@@ -24,6 +24,7 @@ use rlflow_core::agent::Agent;
 use rlflow_core::env::{EnvName, Environment, IfMissing, Split};
 use rlflow_core::eval::{evaluate, EvalConfig};
 use rlflow_core::model::Model;
+use rlflow_core::nn::Adam;
 use rlflow_core::paths;
 use rlflow_core::rng::Rng;
 
@@ -73,8 +74,7 @@ fn main() {
     let n = start.len();
 
     let mut theta = start.clone();
-    let (mut m, mut v) = (vec![0.0; n], vec![0.0; n]);
-    let (b1, b2) = (0.9f64, 0.999f64);
+    let mut adam = Adam::new(n, 1e-8);
     let held_out = |p: &[f64]| score(&env, &model, p, 1000, 7);
     let (mut best, mut best_theta) = (held_out(&theta).0, theta.clone());
     println!("generation 0 held-out {best:.4}");
@@ -99,19 +99,13 @@ fn main() {
         for (r, &k) in order.iter().enumerate() {
             rank[k] = r as f64 / (fitness.len() - 1) as f64 - 0.5;
         }
-        let mut grad = vec![0.0; n];
+        // The estimate of the score's gradient, negated: Adam descends.
+        let mut descent = vec![0.0; n];
         for i in 0..pairs {
             let w = (rank[2 * i] - rank[2 * i + 1]) / (2.0 * pairs as f64 * sigma);
-            grad.iter_mut().zip(&eps[i * n..(i + 1) * n]).for_each(|(gr, e)| *gr += w * e);
+            descent.iter_mut().zip(&eps[i * n..(i + 1) * n]).for_each(|(d, e)| *d -= w * e);
         }
-        let t = g as i32;
-        for k in 0..n {
-            m[k] = b1 * m[k] + (1.0 - b1) * grad[k];
-            v[k] = b2 * v[k] + (1.0 - b2) * grad[k] * grad[k];
-            let mh = m[k] / (1.0 - b1.powi(t));
-            let vh = v[k] / (1.0 - b2.powi(t));
-            theta[k] += lr * mh / (vh.sqrt() + 1e-8);
-        }
+        adam.step(&mut theta, &descent, lr);
         let mean_f = fitness.iter().sum::<f64>() / fitness.len() as f64;
         let max_f = fitness.iter().cloned().fold(f64::MIN, f64::max);
         if g % 10 == 0 || g == generations {
