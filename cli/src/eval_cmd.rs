@@ -80,7 +80,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             "env": a.env.as_str(), "policy": name.to_string(), "tau": tau_field,
             "episodes": r.episodes, "mean": r.mean, "ci95": r.ci95, "seed": a.seed,
             "split": env.config.split.to_string(), "decision_interval": env.config.decision_interval,
-            "wall_s": wall_s,
+            "wall_s": wall_s, "host": crate::host::host_json(),
         });
         println!("{}", merged(doc, angle_doc));
     } else {

@@ -7,6 +7,7 @@ mod args;
 mod envs;
 mod eval_cmd;
 mod flow_cmd;
+mod host;
 mod plot;
 mod progress;
 mod service;

@@ -117,7 +117,13 @@ fn each_lane<const N: usize>(x: &[f64; N], f: impl Fn(f64) -> (f64, f64)) -> ([f
     (s, c)
 }
 
-/// Which instruction set [`crate::simd_fn!`] runs kernels with.
+/// Which instruction set the process's kernels run with: the flows'
+/// ([`crate::simd_fn!`]) and the networks' (`nn::simd::Isa`, derived from
+/// this one). This is the process's one piece of global state: the level is
+/// chosen once (the widest the CPU has, or narrower when `RLFLOW_SIMD` asks:
+/// `portable`, `avx2` or `avx512`), and tests may narrow it with
+/// [`limit_simd`]. Every level computes the same bits, so the choice is
+/// speed only.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum SimdLevel {
     Baseline = 0,
@@ -125,7 +131,21 @@ pub enum SimdLevel {
     Avx512 = 2,
 }
 
-static SIMD_LIMIT: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(SimdLevel::Avx512 as u8);
+impl SimdLevel {
+    /// The name reported in `--json` documents and benchmarks: `portable`,
+    /// `avx2` (AVX2 + FMA) or `avx512` (AVX-512 F/DQ + FMA).
+    pub fn name(self) -> &'static str {
+        match self {
+            SimdLevel::Baseline => "portable",
+            SimdLevel::Avx2 => "avx2",
+            SimdLevel::Avx512 => "avx512",
+        }
+    }
+}
+
+/// No limit read yet: [`simd_level`] reads `RLFLOW_SIMD` on first use.
+const LIMIT_UNSET: u8 = u8::MAX;
+static SIMD_LIMIT: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(LIMIT_UNSET);
 
 /// Use no wider instructions than `level` from now on, in the whole process
 /// (all levels give the same bits; tests use this to run every path on a
@@ -134,16 +154,39 @@ pub fn limit_simd(level: SimdLevel) {
     SIMD_LIMIT.store(level as u8, std::sync::atomic::Ordering::Relaxed);
 }
 
+/// The limit `RLFLOW_SIMD` asks for (none, or an unknown name: no limit).
+fn limit_from_env() -> u8 {
+    match std::env::var("RLFLOW_SIMD").ok().as_deref().map(str::trim) {
+        Some("portable") => SimdLevel::Baseline as u8,
+        Some("avx2") => SimdLevel::Avx2 as u8,
+        _ => SimdLevel::Avx512 as u8,
+    }
+}
+
 /// The widest level this CPU supports (the standard library caches the
-/// detection), within the limit set by [`limit_simd`].
+/// detection), within the limit set by `RLFLOW_SIMD` or [`limit_simd`].
 #[inline]
 pub fn simd_level() -> SimdLevel {
-    let limit = SIMD_LIMIT.load(std::sync::atomic::Ordering::Relaxed);
+    use std::sync::atomic::Ordering::Relaxed;
+    let mut limit = SIMD_LIMIT.load(Relaxed);
+    if limit == LIMIT_UNSET {
+        limit = limit_from_env();
+        // A concurrent `limit_simd` wins over the environment.
+        let _ = SIMD_LIMIT.compare_exchange(LIMIT_UNSET, limit, Relaxed, Relaxed);
+        limit = SIMD_LIMIT.load(Relaxed);
+    }
+    level_within(limit)
+}
+
+/// The widest level the CPU has at or below `limit`.
+#[inline]
+fn level_within(limit: u8) -> SimdLevel {
     #[cfg(target_arch = "x86_64")]
     {
         if limit >= SimdLevel::Avx512 as u8
             && std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512dq")
+            && std::arch::is_x86_feature_detected!("fma")
         {
             return SimdLevel::Avx512;
         }
@@ -156,6 +199,27 @@ pub fn simd_level() -> SimdLevel {
     }
     let _ = limit;
     SimdLevel::Baseline
+}
+
+/// The widest level this CPU has, whatever the limit (for tests that run
+/// every level the host has).
+pub fn widest_simd_level() -> SimdLevel {
+    level_within(SimdLevel::Avx512 as u8)
+}
+
+/// Vectors of [`crate::vecenv::LANES`] agents that a flow kernel steps
+/// together ([`crate::for_blocks`]): enough independent chains to hide the
+/// sines' latency, few enough that the block's variables stay in registers.
+/// AVX-512 has 32 registers of 8 lanes (4 vectors: 4 registers a variable);
+/// AVX2 has 16 of 4 lanes, where a vector is already two registers and 4
+/// vectors spill most of the RK4 state to the stack, so it takes 2. The
+/// block changes no bit (every lane is the same operations), only speed.
+#[inline]
+pub fn block_vectors() -> usize {
+    match simd_level() {
+        SimdLevel::Avx512 => 4,
+        SimdLevel::Avx2 | SimdLevel::Baseline => 1,
+    }
 }
 
 /// Define `fn $name(args) -> R` that runs the `#[inline(always)]` kernel

@@ -59,10 +59,18 @@ impl Protocol {
         }
     }
 
-    /// The best-agent rule of every run.
-    pub fn best(self) -> BestRule {
+    /// The best-agent rule of a run of `episodes` episodes: the moving
+    /// average's peak for `quick` (no evaluation cost); for `default` and
+    /// `paper` the paper's "highest performance at any point during
+    /// training" by periodic deterministic evaluations — every 10,000
+    /// episodes at the paper's budget, [`DEFAULT_EVALUATIONS`] times over a
+    /// default budget — of [`BestRule::EVAL_EPISODES`] episodes each.
+    pub fn best(self, episodes: u64) -> BestRule {
         match self {
-            Protocol::Quick | Protocol::Default => BestRule::CurvePeak,
+            Protocol::Quick => BestRule::CurvePeak,
+            Protocol::Default => {
+                BestRule::EvalPeak { every: (episodes / DEFAULT_EVALUATIONS).max(1), episodes: BestRule::EVAL_EPISODES }
+            }
             Protocol::Paper => BestRule::EvalPeak { every: BestRule::EVAL_EVERY, episodes: BestRule::EVAL_EPISODES },
         }
     }
@@ -86,7 +94,8 @@ impl Protocol {
 
     /// One cell under this protocol.
     pub fn cell(self, algo: Algo, env: EnvName, variant: Variant) -> Cell {
-        Cell { algo, env, variant, seeds: self.seeds(), episodes: self.episodes(algo, env), best: self.best() }
+        let episodes = self.episodes(algo, env);
+        Cell { algo, env, variant, seeds: self.seeds(), episodes, best: self.best(episodes) }
     }
 }
 
@@ -107,6 +116,11 @@ impl FromStr for Protocol {
         }
     }
 }
+
+/// Periodic evaluations of a `default` protocol run (its best agent is the
+/// best of them): 20, as the κ-rate and budget studies of docs/science.md
+/// ran (ABC every 1,000 of 20,000 episodes, TGV every 5,000 of 10⁵).
+pub const DEFAULT_EVALUATIONS: u64 = 20;
 
 /// The paper's budget: 10⁶ episodes per seed.
 pub const PAPER_EPISODES: u64 = 1_000_000;

@@ -270,7 +270,7 @@ impl TrainSpec {
         };
         let mut env = EnvConfig::preset(self.env);
         env.set_split(Split::Train);
-        let mut algo = AlgoConfig::preset(self.algo, self.env);
+        let mut algo = AlgoConfig::preset_for_budget(self.algo, self.env, budget);
         let (variant_overrides, variant_best) = self.variant.overrides(self.algo, self.env)?;
         let variant_pairs = variant_overrides.iter().map(|&(k, v)| (k, v));
         let user_pairs = self.overrides.iter().map(|(k, v)| (k.as_str(), v.as_str()));
@@ -438,16 +438,18 @@ impl TrainOptions {
 /// The default budget of (algorithm, environment), in episodes.
 ///
 /// The paper trains 10⁶ episodes and shows that PPO has converged after
-/// about 10⁵ (Fig. 4). These budgets reach the paper's PPO scores here (see
-/// BENCHMARKS.md, "Learning") at a fraction of that; QL and A2C get the same
-/// number of episodes, so the comparison between algorithms is fair. Pass
-/// `episodes` explicitly for the paper's 10⁶.
+/// about 10⁵ (Fig. 4). These budgets reach the paper's PPO scores here
+/// (docs/science.md, Table 3 and "How fast κ sharpens": they are the long
+/// anchors of `ppo::KAPPA_LR_ANCHORS`) at a fraction of that, a few
+/// CPU-minutes a seed; QL and A2C get the same number of episodes, so the
+/// comparison between algorithms is fair. Pass `episodes` explicitly for
+/// the paper's 10⁶.
 pub fn default_episodes(algo: Algo, env: EnvName) -> u64 {
     let _ = algo;
     match env {
-        EnvName::Tgv => 40_000,
-        EnvName::Abc => 5_000,
-        EnvName::Turb => 10_000,
+        EnvName::Tgv => 100_000,
+        EnvName::Abc => 20_000,
+        EnvName::Turb => 20_000,
     }
 }
 

@@ -86,15 +86,16 @@ pub const LANES: usize = 8;
 
 /// Run `$body` once per block of a padded batch of `$len` agents, with
 /// `$first` the block's first agent and `$n` its size as a constant (one to
-/// four vectors of [`LANES`]). The vectors are spread evenly over
-/// `⌈len / 4 LANES⌉` blocks, so that no block is a lone vector (one
-/// dependency chain, latency-bound) when the batch is not a multiple of four
-/// vectors: 100 agents go as 32 + 24 + 24 + 24, not 32 + 32 + 32 + 8.
+/// four vectors of [`LANES`], at most [`crate::fastmath::block_vectors`]).
+/// The vectors are spread evenly over the blocks, so that no block is a lone
+/// vector (one dependency chain, latency-bound) when the batch is not a
+/// multiple of the block: 100 agents go as 32 + 24 + 24 + 24, not 32 + 32 +
+/// 32 + 8 (AVX-512), or 16 + … + 16 + 8 + 8 … evenly (AVX2).
 #[macro_export]
 macro_rules! for_blocks {
     ($len:expr, |$first:ident, $n:ident| $body:expr) => {{
         let vectors = $len / $crate::vecenv::LANES;
-        let blocks = vectors.div_ceil(4);
+        let blocks = vectors.div_ceil($crate::fastmath::block_vectors());
         let mut $first = 0;
         for b in 0..blocks {
             let size = vectors / blocks + usize::from(b < vectors % blocks);

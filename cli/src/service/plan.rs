@@ -47,13 +47,26 @@ pub struct Plan {
     pub jobs: Vec<PlannedJob>,
     /// Projected CPU-hours of every job: training, periodic evaluations, final evaluation.
     pub cpu_hours: f64,
+    /// Where the throughput behind `cpu_hours` was measured: the constants
+    /// of `rlflow_core::protocol::decisions_per_cpu_second` (one AVX-512
+    /// host; an AVX2 core is slower, BENCHMARKS.md gives both).
+    pub rates: &'static str,
+    /// This machine (`cpu`, `simd`).
+    pub host: serde_json::Value,
 }
 
 impl Plan {
     /// Check `requests` as the server would (with its default options) and
     /// list their jobs.
     pub fn new(protocol: Option<Protocol>, requests: &[SubmitRequest]) -> Result<Plan> {
-        let mut plan = Plan { protocol, experiments: Vec::new(), jobs: Vec::new(), cpu_hours: 0.0 };
+        let mut plan = Plan {
+            protocol,
+            experiments: Vec::new(),
+            jobs: Vec::new(),
+            cpu_hours: 0.0,
+            rates: "constants measured on an AVX-512 host (rlflow_core::protocol)",
+            host: crate::host::host_json(),
+        };
         for r in requests {
             let sub = r.validate(&TrainOptions::default()).with_context(|| format!("{} {}", r.algo, r.env))?;
             let spec = &sub.spec;

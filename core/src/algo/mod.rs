@@ -174,7 +174,19 @@ pub enum AlgoConfig {
 }
 
 impl AlgoConfig {
-    /// The paper's preset for `algo` in `env`.
+    /// The paper's preset for `algo` in `env` for a run of `budget`
+    /// episodes: [`Self::preset`] with the hyperparameters that depend on
+    /// the budget set by their rule (PPO's κ rate, `ppo::kappa_lr_for`).
+    pub fn preset_for_budget(algo: Algo, env: EnvName, budget: u64) -> Self {
+        match algo {
+            Algo::Ppo => AlgoConfig::Ppo(PpoConfig::preset_for_budget(env, budget)),
+            _ => Self::preset(algo, env),
+        }
+    }
+
+    /// The paper's preset for `algo` in `env` (budget-dependent
+    /// hyperparameters at their short-budget values; see
+    /// [`Self::preset_for_budget`]).
     pub fn preset(algo: Algo, env: EnvName) -> Self {
         match algo {
             Algo::Ql => AlgoConfig::Ql(QlConfig::preset(env)),

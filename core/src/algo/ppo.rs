@@ -84,9 +84,11 @@ pub struct PpoConfig {
     /// authors' TGV number, docs/science.md §4).
     pub norm_samples: usize,
     /// Learning rate of the global log-concentration `s` (annealed with the
-    /// others). Default: 1e-3 in TGV and TURB, 2e-4 in ABC, whose short
-    /// segments give 50 times more updates per episode (not in the paper;
-    /// tuned here: faster sharpening stalls on a worse policy).
+    /// others). Not in the paper. Default: [`kappa_lr_for`] the run's
+    /// budget — how fast κ may sharpen depends on how long the run is (a
+    /// short run needs a fast rate to sharpen at all, a long one finds
+    /// better policies with a slow one); [`Self::preset`] alone holds the
+    /// short-budget rate.
     pub kappa_lr: f64,
 }
 
@@ -263,8 +265,14 @@ impl PpoConfig {
             norm_samples: 1_000_000,
             head: Head::Direction,
             kappa_init: 0.1,
-            kappa_lr: if env == EnvName::Abc { 2e-4 } else { 1e-3 },
+            kappa_lr: kappa_lr_for(env, 0),
         }
+    }
+
+    /// [`Self::preset`] for a run of `budget` episodes: the κ rate of
+    /// [`kappa_lr_for`].
+    pub fn preset_for_budget(env: EnvName, budget: u64) -> Self {
+        Self { kappa_lr: kappa_lr_for(env, budget), ..Self::preset(env) }
     }
 
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), SetError> {
@@ -397,6 +405,42 @@ pub struct PpoLearner {
     raw: Vec<f64>,
     eta: Vec<f64>,
     pub timing: Timing,
+}
+
+/// The κ learning rates measured best at given budgets, per environment:
+/// `(episodes, kappa_lr)`, budgets increasing (docs/science.md, "How fast κ
+/// sharpens", has the runs; seeds 0–9, deterministic evaluation of the
+/// best agent by periodic evaluation). The first anchor of each is the rate
+/// the presets were tuned to at the short budgets.
+pub const KAPPA_LR_ANCHORS: [(EnvName, [(u64, f64); 2]); 3] = [
+    // 40,000 episodes: 1e-3 tuned; 10⁵: 3e-4 over 1e-3 by +0.009 paired
+    // (10 seeds), and again at 10⁶ (+0.005).
+    (EnvName::Tgv, [(40_000, 1e-3), (100_000, 3e-4)]),
+    // 5,000: 2e-4 over 5e-5 and 1e-3; 20,000: 2e-5 over 5e-5 (+0.037
+    // paired) and 2e-4.
+    (EnvName::Abc, [(5_000, 2e-4), (20_000, 2e-5)]),
+    // 10,000: 1e-3 tuned; 20,000: 1e-4 over 1e-3 (+0.043 paired).
+    (EnvName::Turb, [(10_000, 1e-3), (20_000, 1e-4)]),
+];
+
+/// PPO's κ learning rate for a run of `budget` episodes in `env`: the
+/// measured best rate at the anchor budgets of [`KAPPA_LR_ANCHORS`],
+/// log–log interpolated between them and held constant outside them (a
+/// budget below the first anchor takes the short-budget rate, one above
+/// the last the long-budget rate). The rule is a function of the budget
+/// alone, so `quick`, `default` and `paper` each run the best-known rate
+/// without an override, and an explicit `kappa_lr` still replaces it.
+pub fn kappa_lr_for(env: EnvName, budget: u64) -> f64 {
+    let anchors = KAPPA_LR_ANCHORS.iter().find(|(e, _)| *e == env).map(|(_, a)| a).expect("every env has anchors");
+    let [(e0, r0), (e1, r1)] = *anchors;
+    if budget <= e0 {
+        return r0;
+    }
+    if budget >= e1 {
+        return r1;
+    }
+    let f = ((budget as f64).ln() - (e0 as f64).ln()) / ((e1 as f64).ln() - (e0 as f64).ln());
+    (r0.ln() + f * (r1.ln() - r0.ln())).exp()
 }
 
 /// Updates needed for a budget of `episodes` episodes of `decisions` decisions.
@@ -889,6 +933,42 @@ impl PpoLearner {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_kappa_rate_follows_its_anchors_and_an_override_wins() {
+        use crate::spec::TrainSpec;
+        for (env, [(e0, r0), (e1, r1)]) in KAPPA_LR_ANCHORS {
+            assert_eq!(kappa_lr_for(env, e0), r0);
+            assert_eq!(kappa_lr_for(env, e1), r1);
+            assert_eq!(kappa_lr_for(env, 1), r0, "below the first anchor: the short-budget rate");
+            assert_eq!(kappa_lr_for(env, 1_000_000), r1, "past the last anchor: the long-budget rate");
+            assert_eq!(PpoConfig::preset(env).kappa_lr, r0);
+            // Between the anchors: monotone, on the log-log line.
+            let mid = ((e0 as f64) * (e1 as f64)).sqrt() as u64;
+            let m = kappa_lr_for(env, mid);
+            assert!((m.ln() - 0.5 * (r0.ln() + r1.ln())).abs() < 1e-3, "{env:?} {m}");
+            let mut last = r0;
+            for b in (e0..=e1).step_by(((e1 - e0) / 50) as usize) {
+                let r = kappa_lr_for(env, b);
+                assert!(r <= last * (1.0 + 1e-12) && r.is_finite() && r > 0.0);
+                last = r;
+            }
+            // A spec takes the rate of its budget, and `kappa_lr` overrides it.
+            let rate = |episodes: u64, over: &[(&str, &str)]| {
+                let spec = TrainSpec {
+                    overrides: over.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
+                    ..TrainSpec::new(crate::algo::Algo::Ppo, env, 0, Some(episodes))
+                };
+                match spec.resolve().unwrap().algo {
+                    crate::algo::AlgoConfig::Ppo(c) => c.kappa_lr,
+                    _ => unreachable!(),
+                }
+            };
+            assert_eq!(rate(e0, &[]), r0);
+            assert_eq!(rate(1_000_000, &[]), r1);
+            assert_eq!(rate(1_000_000, &[("kappa_lr", "7e-4")]), 7e-4);
+        }
+    }
 
     #[test]
     fn head_gradients_match_finite_differences() {

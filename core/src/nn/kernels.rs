@@ -118,10 +118,47 @@ unsafe fn tile<V: V16, const MR: usize, const NR: usize>(
     }
 }
 
-/// Rows per tile for `nr` vectors: as many as the register budget allows.
+/// The tile `(rows, vectors)` for a product of `m` rows with `nv` vectors
+/// left to cover: the instruction set's [`V16::ACC_BUDGET`] shared out,
+/// unless its [`V16::TILE`] says otherwise. The tiling changes no bit (each
+/// element is the same chain whatever tile it falls in), only speed.
 #[inline(always)]
-fn rows_per_tile<V: V16>(nr: usize) -> usize {
-    (V::ACC_BUDGET / nr).clamp(1, MAX_ROWS)
+fn tile_shape<V: V16>(m: usize, nv: usize) -> (usize, usize) {
+    match V::TILE {
+        Tiling::Budget => {
+            // Many rows: tiles of at most 4 vectors (B's block is then 4
+            // vectors wide, stays in L1 across the rows, and tiles have 6
+            // rows to share each load of B); a few rows: as many vectors as
+            // fit, for more independent chains. (Measured at the critic's
+            // shapes; blocking K as well was slower.)
+            let max_vecs = V::ACC_BUDGET.min(if m >= 8 { 4 } else { MAX_VECS });
+            let nr = nv.min(max_vecs);
+            ((V::ACC_BUDGET / nr).clamp(1, MAX_ROWS), nr)
+        }
+        Tiling::Sixteen => {
+            // Sixteen registers of 8 lanes, two to a vector: 6 rows × 1
+            // vector is 12 accumulators, 2 registers for the row of B and 1
+            // for the broadcast (the classic 6 × 16 kernel), 12 independent
+            // chains for the two FMA pipes. Below 4 rows that is too few
+            // chains, so one row takes up to 7 vectors (14 accumulators, B
+            // read by the FMAs straight from memory). Every wider tile of
+            // several rows spills accumulators to the stack.
+            if m >= 4 {
+                (6, 1)
+            } else {
+                (1, nv.min(7))
+            }
+        }
+    }
+}
+
+/// How an instruction set shares its registers among a tile's accumulators.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Tiling {
+    /// `ACC_BUDGET` vectors of accumulators, shared as [`tile_shape`] says.
+    Budget,
+    /// Sixteen 8-lane registers (AVX2): see [`tile_shape`].
+    Sixteen,
 }
 
 /// `C (m × nv vectors) = Σ_{p < k} A(i, p) · B[p]`, then `epi`.
@@ -147,15 +184,9 @@ pub(crate) unsafe fn gemm<V: V16>(
     ldc: usize,
     epi: Epilogue,
 ) {
-    // Many rows: tiles of at most 4 vectors (B's block is then 4 vectors
-    // wide, stays in L1 across the rows, and tiles have 6 rows to share each
-    // load of B); a few rows: as many vectors as fit, for more independent
-    // chains. (Measured at the critic's shapes; blocking K as well was slower.)
-    let max_vecs = V::ACC_BUDGET.min(if m >= 8 { 4 } else { MAX_VECS });
     let mut v0 = 0;
     while v0 < nv {
-        let nr = (nv - v0).min(max_vecs);
-        let full = rows_per_tile::<V>(nr);
+        let (full, nr) = tile_shape::<V>(m, nv - v0);
         let mut i = 0;
         while i < m {
             let mr = (m - i).min(full);

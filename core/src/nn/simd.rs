@@ -3,7 +3,8 @@
 //! The fast networks ([`super::net`]) are written once against [`V16`] and
 //! compiled three times: for AVX-512 (one `zmm` register), for AVX2 + FMA
 //! (two `ymm` registers) and for any other target (a plain `[f32; 16]`).
-//! [`Isa::detect`] picks the widest the CPU has, once per process.
+//! [`Isa::detect`] follows the process's one SIMD choice
+//! ([`crate::fastmath::simd_level`]).
 //!
 //! The lane count is the same everywhere, and so is every operation: each
 //! lane is a sequence of correctly rounded IEEE operations (`fma` rounds once
@@ -27,6 +28,8 @@
 pub(crate) unsafe trait V16: Copy {
     /// How many vectors of accumulators a kernel tile may keep in registers.
     const ACC_BUDGET: usize;
+    /// How a product's tiles use the registers (see `kernels::tile_shape`).
+    const TILE: super::kernels::Tiling = super::kernels::Tiling::Budget;
 
     fn splat(x: f32) -> Self;
     /// # Safety
@@ -73,34 +76,24 @@ pub enum Isa {
 }
 
 impl Isa {
-    /// The widest instruction set this CPU runs, detected once.
-    ///
-    /// `RLFLOW_SIMD=portable|avx2|avx512` asks for a narrower one (for
-    /// benchmarks and checks; results do not change, only speed); a wider one
-    /// than the CPU has is refused and the detected one used instead.
+    /// The instruction set of the process's one SIMD choice
+    /// ([`crate::fastmath::simd_level`]: the widest the CPU has, within
+    /// `RLFLOW_SIMD` and any test's limit), so that flows and networks
+    /// always run at the same level.
     pub fn detect() -> Isa {
-        static ISA: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
-        *ISA.get_or_init(|| {
-            let best = Self::best();
-            match std::env::var("RLFLOW_SIMD").ok().as_deref().map(str::trim) {
-                Some("portable") => Isa::Portable,
-                Some("avx2") if best != Isa::Portable => Isa::Avx2,
-                _ => best,
-            }
-        })
+        match crate::fastmath::simd_level() {
+            crate::fastmath::SimdLevel::Avx512 => Isa::Avx512,
+            crate::fastmath::SimdLevel::Avx2 => Isa::Avx2,
+            crate::fastmath::SimdLevel::Baseline => Isa::Portable,
+        }
     }
 
     fn best() -> Isa {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
-                return Isa::Avx512;
-            }
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                return Isa::Avx2;
-            }
+        match crate::fastmath::widest_simd_level() {
+            crate::fastmath::SimdLevel::Avx512 => Isa::Avx512,
+            crate::fastmath::SimdLevel::Avx2 => Isa::Avx2,
+            crate::fastmath::SimdLevel::Baseline => Isa::Portable,
         }
-        Isa::Portable
     }
 
     /// Every instruction set this CPU runs (for tests that compare them).
@@ -389,6 +382,7 @@ mod x86 {
     // SAFETY: only called under `dispatch!`'s AVX2 arm (see the trait).
     unsafe impl V16 for Avx2 {
         const ACC_BUDGET: usize = 6;
+        const TILE: crate::nn::kernels::Tiling = crate::nn::kernels::Tiling::Sixteen;
 
         #[inline(always)]
         fn splat(x: f32) -> Self {
