@@ -11,7 +11,9 @@
 //! request is parsed into them once, at the edge ([`SubmitRequest::validate`]),
 //! and nothing after it parses a string again.
 
+mod bundle;
 pub mod de;
+pub mod host;
 mod submit;
 mod table;
 
@@ -22,6 +24,11 @@ use rlflow_core::sweep::{EarlyStop, Sweep};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
+pub use bundle::{
+    BaselineEntry, BaselineList, ImportExperiment, ImportJob, ImportRequest, ImportResponse, BUNDLE_FORMAT,
+    MAX_IMPORT_BYTES,
+};
+pub use host::Host;
 pub use submit::{
     ExperimentSpec, Invalid, OverrideValue, Overrides, Submission, SubmitRequest, SweepParamRequest, SweepRequest,
     MAX_OVERRIDES,
@@ -137,6 +144,19 @@ pub struct JobView {
     pub best_episode: Option<u64>,
     /// The worker slot holding a running job.
     pub worker: Option<String>,
+    /// A succeeded job's best curve score (the moving average at its peak).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best_curve_score: Option<f64>,
+    /// Episodes of the best agent's final deterministic evaluation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval_episodes: Option<u64>,
+    /// CPU seconds the run took (training and evaluations), when its worker
+    /// ran it alone and could measure it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu_s: Option<f64>,
+    /// The machine that ran it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub host: Option<Host>,
 }
 
 /// One experiment with its jobs (`GET /api/v1/experiments/{id}`).

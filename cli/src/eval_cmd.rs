@@ -13,7 +13,7 @@ use crate::envs::{self, EnvArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// naive, surf, surf-discrete or model:PATH (a saved model).
+    /// naive, surf, surf-discrete, model:PATH (a saved model) or zoo:ALGO/ENV[/seedN] (an agent of the results bundle).
     pub policy: String,
     /// TGV, ABC or TURB.
     #[arg(value_parser = crate::args::env_name)]
@@ -26,7 +26,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     pub seed: u64,
     /// Also the mean angle between this policy's direction and another's
-    /// (naive, surf, surf-discrete or model:PATH) over the states this one visits.
+    /// (naive, surf, surf-discrete, model:PATH or zoo:ALGO/ENV[/seedN]) over the states this one visits.
     #[arg(long, value_name = "POLICY")]
     pub angle_to: Option<String>,
     #[command(flatten)]
@@ -62,6 +62,10 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     if let Some(path) = a.policy.strip_prefix("model:") {
         return crate::train_cmd::eval_model(path, &a);
     }
+    if a.policy.starts_with("zoo:") {
+        let (path, _, _) = crate::service::bundle::zoo_model(&a.policy)?;
+        return crate::train_cmd::eval_model(&path.display().to_string(), &a);
+    }
     let name: BaselineName = a.policy.parse()?;
     // Baselines are judged on unseen flow, like the learners (docs/science.md §5).
     let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
@@ -80,7 +84,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             "env": a.env.as_str(), "policy": name.to_string(), "tau": tau_field,
             "episodes": r.episodes, "mean": r.mean, "ci95": r.ci95, "seed": a.seed,
             "split": env.config.split.to_string(), "decision_interval": env.config.decision_interval,
-            "wall_s": wall_s, "host": crate::host::host_json(),
+            "wall_s": wall_s, "host": rlflow_api::host::host_json(),
         });
         println!("{}", merged(doc, angle_doc));
     } else {

@@ -7,7 +7,6 @@ mod args;
 mod envs;
 mod eval_cmd;
 mod flow_cmd;
-mod host;
 mod plot;
 mod progress;
 mod service;
@@ -58,6 +57,12 @@ enum Command {
     /// The whole Table-3 grid of a protocol, on an embedded server with
     /// in-process workers (or on a running one with --server).
     Reproduce(service::ReproduceArgs),
+    /// Write finished experiments of a server to a results bundle directory.
+    Export(service::ExportArgs),
+    /// Load a results bundle into a server.
+    Import(service::ImportArgs),
+    /// The best agents of the committed results bundle (`zoo:ALGO/ENV`).
+    Zoo(service::ZooArgs),
 }
 
 fn main() {
@@ -88,6 +93,9 @@ fn main() {
         Command::Sweep(a) => service::sweep(a, &conn),
         Command::Table(a) => service::table(a, &conn),
         Command::Reproduce(a) => service::reproduce(a, &conn),
+        Command::Export(a) => service::export(a, &conn),
+        Command::Import(a) => service::import(a, &conn),
+        Command::Zoo(a) => service::zoo(a),
     };
     if let Err(e) = result {
         // `{:#}` joins anyhow's context chain on one line.

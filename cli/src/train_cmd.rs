@@ -130,8 +130,8 @@ pub fn train_cmd(a: TrainArgs) -> Result<()> {
             "overrides": a.set.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>(),
             "model": a.out.as_ref().map(|p| p.display().to_string()),
             "wall_s": wall_s,
-            "cpu_s": crate::host::process_cpu_seconds(),
-            "host": crate::host::host_json(),
+            "cpu_s": rlflow_api::host::process_cpu_seconds(),
+            "host": rlflow_api::host::host_json(),
         });
         if a.curve {
             doc["curve"] =
@@ -185,7 +185,7 @@ pub fn eval_model(path: &str, a: &crate::eval_cmd::EvalArgs) -> Result<()> {
             "env": a.env.as_str(), "policy": label, "algo": model.algo.as_str(), "tau": null,
             "episodes": r.episodes, "mean": r.mean, "ci95": r.ci95, "seed": a.seed,
             "split": env.config.split.to_string(), "decision_interval": env.config.decision_interval,
-            "wall_s": wall_s, "host": crate::host::host_json(),
+            "wall_s": wall_s, "host": rlflow_api::host::host_json(),
         });
         println!("{}", crate::eval_cmd::merged(doc, angle_doc));
     } else {

@@ -199,6 +199,9 @@ impl pb::queue_server::Queue for QueueService {
                         eval_ci95: s.eval_ci95,
                         eval_episodes: s.eval_episodes,
                         model: s.model.to_vec(),
+                        cpu_s: s.cpu_s.filter(|c| c.is_finite() && *c >= 0.0),
+                        host: (!s.host_cpu.is_empty() || !s.host_simd.is_empty())
+                            .then(|| rlflow_api::Host { cpu: s.host_cpu.clone(), simd: s.host_simd.clone() }),
                     };
                     q.succeed(lease, &r).await?;
                     tracing::info!(eval_mean = s.eval_mean, eval_ci95 = s.eval_ci95, "succeeded");

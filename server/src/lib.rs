@@ -18,6 +18,7 @@ pub mod dataset;
 pub mod db;
 pub mod events;
 pub mod grpc;
+pub mod import;
 pub mod openapi;
 pub mod queue;
 pub mod rest;

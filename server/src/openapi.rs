@@ -31,6 +31,8 @@ use crate::{events, rest};
         rest::jobs_model,
         rest::jobs_checkpoint,
         rest::table_get,
+        rest::baselines_list,
+        rest::import_create,
         rest::dataset_turb,
         events::events,
     ),

@@ -121,6 +121,10 @@ pub struct JobResult {
     pub eval_ci95: f64,
     pub eval_episodes: u64,
     pub model: Vec<u8>,
+    /// CPU seconds of the run, when measured.
+    pub cpu_s: Option<f64>,
+    /// The machine that ran it.
+    pub host: Option<rlflow_api::Host>,
 }
 
 /// A curve point as a worker reports it.
@@ -662,8 +666,9 @@ impl Queue {
         // Every test that finishes a job fails if they are not.)
         let changed = sqlx::query(
             "INSERT OR REPLACE INTO results (job_id, episodes, best_episode, best_curve_score, eval_mean,
-                                             eval_ci95, eval_episodes, model, created_at)
-             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9
+                                             eval_ci95, eval_episodes, model, created_at,
+                                             cpu_s, host_cpu, host_simd)
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?11, ?12, ?13
              WHERE EXISTS (SELECT 1 FROM jobs WHERE id = ?1 AND lease_token = ?10 AND state = 'running');
              UPDATE jobs SET state = 'succeeded', finished_at = ?9, episodes_done = MAX(episodes_done, ?2),
                              lease_expires_at = NULL, error = NULL
@@ -679,6 +684,9 @@ impl Queue {
         .bind(&r.model)
         .bind(now)
         .bind(lease.lease_token)
+        .bind(r.cpu_s.filter(|c| c.is_finite()))
+        .bind(r.host.as_ref().map(|h| h.cpu.as_str()))
+        .bind(r.host.as_ref().map(|h| h.simd.as_str()))
         .execute(&mut *tx)
         .await?
         .rows_affected();
@@ -951,7 +959,8 @@ impl Queue {
     ) -> Result<std::collections::HashMap<i64, Vec<JobView>>> {
         let rows = sqlx::query(
             "SELECT j.id, j.experiment_id, j.config, j.seed, j.state, j.episodes_done, j.attempts, j.max_attempts, j.error,
-                    r.eval_mean, r.eval_ci95, r.best_episode, j.worker_id
+                    r.eval_mean, r.eval_ci95, r.best_episode, j.worker_id,
+                    r.best_curve_score, r.eval_episodes, r.cpu_s, r.host_cpu, r.host_simd
              FROM jobs j LEFT JOIN results r ON r.job_id = j.id
              WHERE j.experiment_id BETWEEN ? AND ? ORDER BY j.experiment_id, j.config, j.seed",
         )
@@ -979,6 +988,13 @@ impl Queue {
                 eval_ci95: j.get("eval_ci95"),
                 best_episode: j.get::<Option<i64>, _>("best_episode").map(|n| n as u64),
                 worker: j.get("worker_id"),
+                best_curve_score: j.get("best_curve_score"),
+                eval_episodes: j.get::<Option<i64>, _>("eval_episodes").map(|n| n as u64),
+                cpu_s: j.get("cpu_s"),
+                host: match (j.get::<Option<String>, _>("host_cpu"), j.get::<Option<String>, _>("host_simd")) {
+                    (Some(cpu), Some(simd)) => Some(rlflow_api::Host { cpu, simd }),
+                    _ => None,
+                },
             });
         }
         Ok(out)
@@ -1225,6 +1241,153 @@ impl Queue {
         self.changed(ChangeKind::Baseline);
         Ok(())
     }
+}
+
+impl Queue {
+    /// Every cached baseline.
+    pub async fn baselines(&self) -> Result<Vec<rlflow_api::BaselineEntry>> {
+        let rows = sqlx::query(
+            "SELECT env, policy, tau, episodes, seed, mean, ci95 FROM baselines ORDER BY env, policy, episodes, seed",
+        )
+        .fetch_all(self.r())
+        .await?;
+        rows.into_iter()
+            .map(|r| {
+                let env: String = r.get("env");
+                let env = env.parse().map_err(|_| Error::Corrupt(format!("baseline of unknown env {env:?}")))?;
+                Ok(rlflow_api::BaselineEntry {
+                    env,
+                    policy: r.get("policy"),
+                    tau: r.get("tau"),
+                    episodes: r.get::<i64, _>("episodes") as u64,
+                    seed: r.get::<i64, _>("seed") as u64,
+                    mean: r.get("mean"),
+                    ci95: r.get("ci95"),
+                })
+            })
+            .collect()
+    }
+
+    /// Store finished experiments and baselines from a results bundle, all
+    /// or nothing: each experiment with its given jobs succeeded (curves,
+    /// results and models as given) and every other (configuration, seed)
+    /// of it queued. A baseline already cached is kept. `experiments` are
+    /// checked by the caller (`crate::import`).
+    pub async fn import(
+        &self,
+        experiments: &[(Submission, Vec<ImportedJob>)],
+        baselines: &[rlflow_api::BaselineEntry],
+    ) -> Result<(Vec<i64>, u64)> {
+        let now = now_ms();
+        let mut tx = self.w().begin().await?;
+        let mut ids = Vec::with_capacity(experiments.len());
+        for (sub, jobs) in experiments {
+            let e = &sub.spec;
+            let overrides = serde_json::to_string(&e.overrides).expect("pairs of strings serialise");
+            let experiment_id: i64 = sqlx::query_scalar(
+                "INSERT INTO experiments (algo, env, seeds, episodes, episodes_total, overrides,
+                                          curve_every, checkpoint_every, eval_episodes, created_at,
+                                          spec, variant, best)
+                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+            )
+            .bind(e.algo.as_str())
+            .bind(e.env.as_str())
+            .bind(e.seeds as i64)
+            .bind(e.episodes.map(|n| n as i64))
+            .bind(sub.budget as i64)
+            .bind(overrides)
+            .bind(e.options.curve_every as i64)
+            .bind(e.options.checkpoint_every as i64)
+            .bind(e.options.eval_episodes as i64)
+            .bind(now)
+            .bind(e.to_json())
+            .bind(e.variant.as_str())
+            .bind(sub.best.to_string())
+            .fetch_one(&mut *tx)
+            .await?;
+            for config in 0..e.n_configs() as u32 {
+                for seed in 0..e.seeds as u64 {
+                    let done = jobs.iter().find(|j| j.config == config && j.seed == seed);
+                    let id: i64 = sqlx::query_scalar(
+                        "INSERT INTO jobs (experiment_id, config, seed, max_attempts, created_at, state,
+                                           episodes_done, started_at, finished_at)
+                         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+                    )
+                    .bind(experiment_id)
+                    .bind(config as i64)
+                    .bind(seed as i64)
+                    .bind(self.max_attempts as i64)
+                    .bind(now)
+                    .bind(if done.is_some() { "succeeded" } else { "queued" })
+                    .bind(done.map_or(0, |j| j.result.episodes as i64))
+                    .bind(done.map(|_| now))
+                    .bind(done.map(|_| now))
+                    .fetch_one(&mut *tx)
+                    .await?;
+                    let Some(j) = done else { continue };
+                    let r = &j.result;
+                    sqlx::query(
+                        "INSERT INTO results (job_id, episodes, best_episode, best_curve_score, eval_mean,
+                                              eval_ci95, eval_episodes, model, created_at, cpu_s, host_cpu, host_simd)
+                         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    )
+                    .bind(id)
+                    .bind(r.episodes as i64)
+                    .bind(r.best_episode as i64)
+                    .bind(finite(r.best_curve_score))
+                    .bind(finite(r.eval_mean))
+                    .bind(finite(r.eval_ci95))
+                    .bind(r.eval_episodes as i64)
+                    .bind(&r.model)
+                    .bind(now)
+                    .bind(r.cpu_s.filter(|c| c.is_finite()))
+                    .bind(r.host.as_ref().map(|h| h.cpu.as_str()))
+                    .bind(r.host.as_ref().map(|h| h.simd.as_str()))
+                    .execute(&mut *tx)
+                    .await?;
+                    for chunk in j.curve.chunks(INSERT_CHUNK) {
+                        let mut q = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+                            "INSERT INTO curve_points (job_id, episode, score, eval) ",
+                        );
+                        q.push_values(chunk, |mut b, p| {
+                            b.push_bind(id).push_bind(p.episode as i64).push_bind(finite(p.score)).push_bind(p.eval);
+                        });
+                        q.build().execute(&mut *tx).await?;
+                    }
+                }
+            }
+            ids.push(experiment_id);
+        }
+        let mut stored = 0;
+        for b in baselines {
+            stored += sqlx::query(
+                "INSERT OR IGNORE INTO baselines (env, policy, tau, episodes, seed, mean, ci95) VALUES (?, ?, ?, ?, ?, ?, ?)",
+            )
+            .bind(b.env.as_str())
+            .bind(&b.policy)
+            .bind(b.tau)
+            .bind(b.episodes as i64)
+            .bind(b.seed as i64)
+            .bind(b.mean)
+            .bind(b.ci95)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+        }
+        tx.commit().await?;
+        self.available.notify_waiters();
+        self.changed(ChangeKind::Submitted);
+        Ok((ids, stored))
+    }
+}
+
+/// A succeeded job of an imported experiment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImportedJob {
+    pub config: u32,
+    pub seed: u64,
+    pub result: JobResult,
+    pub curve: Vec<CurvePoint>,
 }
 
 /// Curve points per INSERT statement (3 bound values each, well under

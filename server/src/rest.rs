@@ -19,8 +19,9 @@ use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use rlflow_api::{
-    CancelResponse, Curves, ErrorBody, ExperimentList, ExperimentListing, ExperimentPage, ExperimentView, Health,
-    JobView, PageQuery, RetryResponse, SubmitRequest, SubmitResponse, SweepResults, Table, TableQuery, MAX_PAGE,
+    BaselineList, CancelResponse, Curves, ErrorBody, ExperimentList, ExperimentListing, ExperimentPage, ExperimentView,
+    Health, ImportRequest, ImportResponse, JobView, PageQuery, RetryResponse, SubmitRequest, SubmitResponse,
+    SweepResults, Table, TableQuery, MAX_IMPORT_BYTES, MAX_PAGE,
 };
 use rlflow_core::spec::TrainOptions;
 
@@ -121,9 +122,10 @@ impl IntoResponse for ApiError {
     }
 }
 
-/// `Json` whose rejections answer in our JSON error shape.
+/// `Json` whose rejections answer in our JSON error shape, for bodies of at
+/// most `LIMIT` bytes ([`MAX_BODY_BYTES`] unless a route says otherwise).
 #[derive(Debug)]
-pub struct ApiJson<T>(pub T);
+pub struct ApiJson<T, const LIMIT: usize = MAX_BODY_BYTES>(pub T);
 
 /// How much of an oversize body is read and discarded before answering.
 ///
@@ -132,7 +134,7 @@ pub struct ApiJson<T>(pub T);
 /// message; draining (up to this cap) lets the answer arrive.
 const DRAIN_CAP_BYTES: usize = 16 * 1024 * 1024;
 
-impl<S: Send + Sync, T: serde::de::DeserializeOwned> FromRequest<S> for ApiJson<T> {
+impl<S: Send + Sync, T: serde::de::DeserializeOwned, const LIMIT: usize> FromRequest<S> for ApiJson<T, LIMIT> {
     type Rejection = ApiError;
     async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
         use tokio_stream::StreamExt;
@@ -143,14 +145,14 @@ impl<S: Send + Sync, T: serde::de::DeserializeOwned> FromRequest<S> for ApiJson<
         while let Some(chunk) = chunks.next().await {
             let chunk = chunk.map_err(|e| ApiError::BadRequest(format!("could not read the request body: {e}")))?;
             seen += chunk.len();
-            if seen <= MAX_BODY_BYTES {
+            if seen <= LIMIT {
                 kept.extend_from_slice(&chunk);
-            } else if seen > DRAIN_CAP_BYTES {
+            } else if seen > DRAIN_CAP_BYTES.max(LIMIT) {
                 break;
             }
         }
-        if seen > MAX_BODY_BYTES {
-            return Err(ApiError::BadRequest(format!("request body too large (at most {MAX_BODY_BYTES} bytes)")));
+        if seen > LIMIT {
+            return Err(ApiError::BadRequest(format!("request body too large (at most {LIMIT} bytes)")));
         }
         let req = Request::from_parts(parts, Body::from(kept));
         Ok(ApiJson(Json::<T>::from_request(req, state).await?.0))
@@ -189,6 +191,9 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/jobs/{id}/model", get(jobs_model))
         .route("/api/v1/jobs/{id}/checkpoint", get(jobs_checkpoint))
         .route("/api/v1/table", get(table_get))
+        .route("/api/v1/baselines", get(baselines_list))
+        // A bundle's experiment carries its models and curves: megabytes.
+        .route("/api/v1/import", post(import_create).layer(DefaultBodyLimit::max(MAX_IMPORT_BYTES)))
         .route("/api/v1/events", get(crate::events::events))
         .route("/api/v1/datasets/turb", get(dataset_turb))
         .fallback(not_found)
@@ -370,6 +375,37 @@ pub async fn jobs_retry(
     let experiment_id = st.queue.retry_job(id).await?;
     tracing::info!(job.id = id, experiment.id = experiment_id, "retried");
     Ok(Json(RetryResponse { job_id: id, experiment_id, state: rlflow_api::JobState::Queued }))
+}
+
+/// Import finished experiments and baselines from a results bundle
+/// (`rlflow-cli import`): each experiment is stored with the given jobs
+/// succeeded (their curves, results and models) and any other job of it
+/// queued; a baseline already cached is kept. All or nothing.
+#[utoipa::path(post, path = "/api/v1/import", tag = "experiments", security(("bearer" = [])),
+    request_body = ImportRequest,
+    responses(
+        (status = 201, description = "imported", body = ImportResponse),
+        (status = 400, description = "not JSON, or the body is too large", body = ErrorBody),
+        (status = 401, description = "no or wrong token", body = ErrorBody),
+        (status = 415, description = "not application/json", body = ErrorBody),
+        (status = 422, description = "an invalid bundle (the message names the bad value); nothing was stored", body = ErrorBody),
+    ))]
+pub async fn import_create(
+    _: Authorized,
+    State(st): State<AppState>,
+    ApiJson(body): ApiJson<ImportRequest, MAX_IMPORT_BYTES>,
+) -> Result<(StatusCode, Json<ImportResponse>), ApiError> {
+    let experiments = crate::import::check(&body)?;
+    let (experiment_ids, baselines) = st.queue.import(&experiments, &body.baselines).await?;
+    tracing::info!(experiments = ?experiment_ids, baselines, "imported a bundle");
+    Ok((StatusCode::CREATED, Json(ImportResponse { experiment_ids, baselines })))
+}
+
+/// Every cached Table-3 baseline (a results bundle carries them).
+#[utoipa::path(get, path = "/api/v1/baselines", tag = "table",
+    responses((status = 200, description = "the cached baselines", body = BaselineList)))]
+pub async fn baselines_list(State(st): State<AppState>) -> Result<Json<BaselineList>, ApiError> {
+    Ok(Json(BaselineList { baselines: st.queue.baselines().await? }))
 }
 
 /// One job.

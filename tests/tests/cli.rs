@@ -154,6 +154,25 @@ async fn reproduce_submits_a_protocol_to_a_running_server() {
     let doc = json(&run(c));
     let ids = doc["experiment_ids"].as_array().unwrap();
     assert_eq!(ids.len(), 9, "{doc}");
+    // Again: every cell is already there (submitted, or imported from a
+    // bundle), so nothing is queued twice.
+    let mut c = in_home(&cli(), dir.path());
+    c.args([
+        "--server",
+        &url,
+        "--token",
+        TOKEN,
+        "reproduce",
+        "--protocol",
+        "paper",
+        "--seeds",
+        "1",
+        "--no-wait",
+        "--json",
+    ]);
+    let again = json(&run(c));
+    assert_eq!(again["submitted"].as_array().map(Vec::len), Some(0), "{again}");
+    assert_eq!(again["experiment_ids"], doc["experiment_ids"], "{again}");
     let mut c = in_home(&cli(), dir.path());
     c.args(["--server", &url, "status", &ids[0].to_string(), "--json"]);
     let e = json(&run(c));

@@ -50,6 +50,9 @@ impl IntoWire for TrainOutcome {
             eval_ci95: o.eval_ci95,
             eval_episodes: o.eval_episodes as u64,
             model: o.model.into(),
+            cpu_s: None,
+            host_cpu: String::new(),
+            host_simd: String::new(),
         }
     }
 }

@@ -315,6 +315,36 @@ async fn report(ctx: &Ctx, client: &mut Client, lease: pb::Lease, outcome: pb::r
     }
 }
 
+/// A job's CPU time: the process's CPU clock from its start to its end,
+/// kept only when the run started from its first episode in this attempt
+/// (a resumed run's earlier attempts ran elsewhere) and no other job of the
+/// process started or ran in between (with several slots busy, the clock
+/// cannot tell whose time it was).
+struct Alone {
+    started_jobs: u64,
+    was_alone: bool,
+    cpu0: Option<f64>,
+}
+
+impl Alone {
+    fn start(ctx: &Ctx, resumed: bool) -> Alone {
+        let started_jobs = ctx.jobs_started.fetch_add(1, Ordering::SeqCst) + 1;
+        let was_alone = ctx.jobs_running.fetch_add(1, Ordering::SeqCst) == 0 && !resumed;
+        Alone { started_jobs, was_alone, cpu0: rlflow_api::host::process_cpu_seconds() }
+    }
+
+    /// The job's CPU seconds, if it ran alone.
+    fn finish(self, ctx: &Ctx) -> Option<f64> {
+        let cpu1 = rlflow_api::host::process_cpu_seconds();
+        ctx.jobs_running.fetch_sub(1, Ordering::SeqCst);
+        let alone = self.was_alone && ctx.jobs_started.load(Ordering::SeqCst) == self.started_jobs;
+        match (alone, self.cpu0, cpu1) {
+            (true, Some(a), Some(b)) if b >= a => Some(b - a),
+            _ => None,
+        }
+    }
+}
+
 fn failure(message: String, retryable: bool) -> pb::report_request::Outcome {
     pb::report_request::Outcome::Failure(pb::Failure { message, retryable })
 }
@@ -366,6 +396,7 @@ async fn run_inner(ctx: Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb
         })
     };
     let started = Instant::now();
+    let alone = Alone::start(&ctx, resume.is_some());
     let trained = {
         let control = control.clone();
         let span = tracing::Span::current();
@@ -381,11 +412,25 @@ async fn run_inner(ctx: Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb
     let _ = hb.await;
     let _ = stopper.await;
     let wall_s = started.elapsed().as_secs_f64();
+    let cpu_s = alone.finish(&ctx);
 
     let outcome = match trained {
         Ok(Ok(o)) if !o.stopped && uploaded.is_ok() => {
-            tracing::info!(episodes = o.episodes, eval_mean = o.eval_mean, eval_ci95 = o.eval_ci95, wall_s, "finished");
-            pb::report_request::Outcome::Success(o.into_wire())
+            tracing::info!(
+                episodes = o.episodes,
+                eval_mean = o.eval_mean,
+                eval_ci95 = o.eval_ci95,
+                wall_s,
+                cpu_s,
+                "finished"
+            );
+            let host = rlflow_api::Host::this();
+            pb::report_request::Outcome::Success(pb::Success {
+                cpu_s,
+                host_cpu: host.cpu,
+                host_simd: host.simd,
+                ..o.into_wire()
+            })
         }
         Ok(Err(TrainError::Config(m))) => failure(format!("bad spec: {m}"), false),
         Ok(Err(TrainError::Checkpoint(m))) => failure(format!("bad checkpoint: {m}"), false),

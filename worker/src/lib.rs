@@ -112,6 +112,11 @@ pub fn client(server: &str, token: &str) -> Result<Client, WorkerError> {
 pub struct Ctx {
     pub cfg: WorkerConfig,
     pub shutdown: CancellationToken,
+    /// Jobs started in this process so far, and running now: a job's CPU
+    /// time is the process's, so it is reported only when no other job ran
+    /// beside it (`job::Alone`).
+    pub jobs_started: std::sync::atomic::AtomicU64,
+    pub jobs_running: std::sync::atomic::AtomicUsize,
 }
 
 async fn slot(ctx: Arc<Ctx>, mut client: Client, index: usize) -> Result<(), WorkerError> {
@@ -152,7 +157,7 @@ async fn slot(ctx: Arc<Ctx>, mut client: Client, index: usize) -> Result<(), Wor
 pub async fn run(cfg: WorkerConfig, shutdown: CancellationToken) -> anyhow::Result<()> {
     let client = client(&cfg.server, &cfg.token)?;
     tracing::info!(server = %cfg.server, slots = cfg.slots, worker = %cfg.worker_id, "worker started");
-    let ctx = Arc::new(Ctx { cfg, shutdown });
+    let ctx = Arc::new(Ctx { cfg, shutdown, jobs_started: Default::default(), jobs_running: Default::default() });
     let slots: Vec<_> = (0..ctx.cfg.slots).map(|i| tokio::spawn(slot(ctx.clone(), client.clone(), i))).collect();
     let mut first_error = None;
     for s in slots {

@@ -12,8 +12,13 @@ pub struct NamedPolicy {
 }
 
 /// `naive`, `surf`, `surf-discrete` (τ from `tau`, default the env's τ*) or
-/// `model:PATH` (a trained model file).
+/// `model:PATH` (a trained model file) or `zoo:ALGO/ENV[/seedN]` (an agent
+/// of the results bundle).
 pub fn parse(spec: &str, cfg: &EnvConfig, tau: Option<f64>) -> Result<NamedPolicy> {
+    if spec.starts_with("zoo:") {
+        let (path, _, _) = crate::service::bundle::zoo_model(spec)?;
+        return parse(&format!("model:{}", path.display()), cfg, tau);
+    }
     if let Some(path) = spec.strip_prefix("model:") {
         let bytes = std::fs::read(path).with_context(|| format!("cannot read model {path:?}"))?;
         let model = Model::from_bytes(&bytes).with_context(|| format!("model {path:?}"))?;

@@ -45,6 +45,20 @@ impl Client {
         self.answer(r, &format!("GET {path}")).await
     }
 
+    /// The raw body of a GET (a saved model, a checkpoint).
+    pub async fn get_bytes(&self, path: &str) -> Result<Vec<u8>> {
+        let r = self.http.get(self.url(path)).send().await.with_context(|| format!("cannot reach {}", self.base))?;
+        let status = r.status();
+        let bytes = r.bytes().await.with_context(|| format!("GET {path}: cannot read the answer"))?;
+        if !status.is_success() {
+            let msg = serde_json::from_slice::<rlflow_api::ErrorBody>(&bytes)
+                .map(|e| e.error)
+                .unwrap_or_else(|_| status.to_string());
+            bail!("GET {path}: {msg} ({})", status.as_u16());
+        }
+        Ok(bytes.to_vec())
+    }
+
     /// Every experiment, oldest first, read a page at a time (the largest
     /// page the server gives), so that no answer grows with the database.
     pub async fn experiments(&self) -> Result<Vec<rlflow_api::ExperimentView>> {

@@ -1,6 +1,7 @@
 //! The service commands: `submit`, `status`, `watch`, `cancel`, `sweep`, `table`
 //! (clients of a server's REST API) and `reproduce` (an embedded server).
 
+pub mod bundle;
 pub mod client;
 pub mod commands;
 pub mod plan;
@@ -9,6 +10,7 @@ pub mod smoke;
 pub mod sweep;
 pub mod table;
 
+pub use bundle::{export, import, zoo, ExportArgs, ImportArgs, ZooArgs};
 pub use commands::{cancel, retry, status, submit, watch, CancelArgs, RetryArgs, StatusArgs, SubmitArgs, WatchArgs};
 pub use reproduce::{reproduce, ReproduceArgs};
 pub use sweep::{sweep, SweepArgs};

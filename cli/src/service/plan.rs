@@ -65,7 +65,7 @@ impl Plan {
             jobs: Vec::new(),
             cpu_hours: 0.0,
             rates: "constants measured on an AVX-512 host (rlflow_core::protocol)",
-            host: crate::host::host_json(),
+            host: rlflow_api::host::host_json(),
         };
         for r in requests {
             let sub = r.validate(&TrainOptions::default()).with_context(|| format!("{} {}", r.algo, r.env))?;

@@ -144,14 +144,55 @@ async fn wait_and_table(client: &Client, ids: &[i64], variant: Variant) -> Resul
     client.get(&format!("/api/v1/table?variant={variant}")).await
 }
 
+/// The experiment of `existing` that already runs `r` (the same cell,
+/// variant, budget, rule, overrides and evaluation, at least as many seeds,
+/// no sweep): a cell imported from a results bundle or submitted before is
+/// never run twice.
+fn already_there(existing: &[ExperimentView], r: &SubmitRequest) -> Option<i64> {
+    let sub = r.validate(&rlflow_core::spec::TrainOptions::default()).ok()?;
+    existing
+        .iter()
+        .find(|e| {
+            e.algo == sub.spec.algo
+                && e.env == sub.spec.env
+                && e.variant == sub.spec.variant
+                && e.episodes == sub.budget
+                && e.best == sub.best
+                && e.overrides == sub.spec.overrides
+                && e.sweep.is_none()
+                && sub.spec.sweep.is_none()
+                && e.seeds >= sub.spec.seeds
+                && e.options.eval_episodes == sub.spec.options.eval_episodes
+        })
+        .map(|e| e.experiment_id)
+}
+
 /// The grid on a running server; `None` with --no-wait.
 async fn remote(a: &ReproduceArgs, conn: &Conn, requests: &[SubmitRequest]) -> Result<Option<Table>> {
     let client = Client::new(conn);
-    let ids = submit_all(&client, requests).await.with_context(|| format!("submitting to {}", conn.server))?;
-    eprintln!("submitted {} experiments to {}", ids.len(), conn.server);
+    let existing = client.experiments().await.with_context(|| format!("listing the experiments of {}", conn.server))?;
+    let mut skipped = Vec::new();
+    let mut todo = Vec::new();
+    for r in requests {
+        match already_there(&existing, r) {
+            Some(id) => {
+                eprintln!("{} {}: already there as experiment {id}", r.algo, r.env);
+                skipped.push(id);
+            }
+            None => todo.push(r.clone()),
+        }
+    }
+    let submitted = submit_all(&client, &todo).await.with_context(|| format!("submitting to {}", conn.server))?;
+    eprintln!("submitted {} experiments to {} ({} already there)", submitted.len(), conn.server, skipped.len());
+    let ids: Vec<i64> = skipped.iter().chain(&submitted).copied().collect();
     if a.no_wait {
         if a.json {
-            println!("{}", serde_json::json!({ "server": conn.server, "experiment_ids": ids }));
+            println!(
+                "{}",
+                serde_json::json!({
+                    "server": conn.server, "experiment_ids": ids, "submitted": submitted, "already_there": skipped,
+                })
+            );
         } else {
             println!("{}", ids.iter().map(i64::to_string).collect::<Vec<_>>().join(" "));
         }

@@ -40,6 +40,9 @@ pub struct TableArgs {
     /// Print the JSON document instead.
     #[arg(long)]
     pub json: bool,
+    /// Table 3 of a results bundle directory (`export`) instead of a server.
+    #[arg(long, value_name = "BUNDLE")]
+    pub from: Option<std::path::PathBuf>,
 }
 
 /// `1.62 ± 0.01`, or `—` for an empty cell.
@@ -193,7 +196,10 @@ pub fn render(t: &Table, format: Format) -> String {
 
 pub fn table(a: TableArgs, conn: &Conn) -> Result<()> {
     block_on(async {
-        let t: Table = Client::new(conn).get(&format!("/api/v1/table?variant={}", a.variant)).await?;
+        let t: Table = match &a.from {
+            Some(dir) => super::bundle::table_from(dir, a.variant).await?,
+            None => Client::new(conn).get(&format!("/api/v1/table?variant={}", a.variant)).await?,
+        };
         if a.json {
             println!("{}", serde_json::to_string(&t)?);
         } else {

@@ -254,6 +254,8 @@ fn result() -> JobResult {
         eval_ci95: 0.02,
         eval_episodes: 10,
         model: b"model".to_vec(),
+        cpu_s: None,
+        host: None,
     }
 }
 

@@ -229,6 +229,8 @@ async fn the_table_has_every_env_and_column_with_baselines_computed_by_the_serve
         eval_ci95: 0.01,
         eval_episodes: 100,
         model: vec![1, 2, 3],
+        cpu_s: Some(2.5),
+        host: None,
     };
     st.queue.succeed(l, &r).await.unwrap();
     let (s, t) = send(&st, "GET", "/api/v1/table", None, None).await;

@@ -1,8 +1,26 @@
 //! What machine a measurement ran on, and how much CPU it took: the `host`
-//! object (`cpu`, `simd`) and `cpu_s` of the `--json` documents, so that
-//! every speed figure names its CPU and SIMD level.
+//! object (`cpu`, `simd`) of the `--json` documents and of each job's result,
+//! so that every speed figure names its CPU and SIMD level, and the process
+//! CPU time behind each `cpu_s`.
 
-use serde_json::{json, Value};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+/// A machine as a measurement names it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct Host {
+    /// The CPU's model name (`unknown` where the system does not say).
+    pub cpu: String,
+    /// The process's SIMD level: `portable`, `avx2` (AVX2 + FMA) or `avx512`.
+    pub simd: String,
+}
+
+impl Host {
+    /// This machine and process.
+    pub fn this() -> Host {
+        Host { cpu: cpu_model(), simd: rlflow_core::fastmath::simd_level().name().to_string() }
+    }
+}
 
 /// The CPU's model name (Linux: `/proc/cpuinfo`), or `"unknown"`.
 pub fn cpu_model() -> String {
@@ -18,10 +36,9 @@ pub fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown".to_string())
 }
 
-/// `{"cpu": MODEL, "simd": LEVEL}`: the process's one SIMD level
-/// (`rlflow_core::fastmath::simd_level`, `portable`, `avx2` or `avx512`).
-pub fn host_json() -> Value {
-    json!({"cpu": cpu_model(), "simd": rlflow_core::fastmath::simd_level().name()})
+/// [`Host::this`] as JSON.
+pub fn host_json() -> serde_json::Value {
+    serde_json::to_value(Host::this()).expect("a host serialises")
 }
 
 /// User + system CPU seconds of this process so far (Linux:
