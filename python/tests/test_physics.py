@@ -151,3 +151,54 @@ def test_saved_models_evaluate_as_the_cli_evaluates_them(cli, repo, tmp_path):
         doc = cli("eval", f"model:{path}", "TGV", "--episodes", "200", "--seed", "4")
         r = rlflow.evaluate("TGV", model, 200, 4)
         assert abs(r.mean - doc["mean"]) <= 1e-12 and abs(r.ci95 - doc["ci95"]) <= 1e-12
+
+
+def test_the_zoo_loads_a_bundles_best_agent_as_the_cli_names_it(cli, tmp_path, monkeypatch):
+    # A bundle of two QL seeds, written by hand in the format `rlflow-cli
+    # export` writes, read by both the CLI (`zoo:`) and rlflow.zoo.
+    import hashlib
+    import json
+
+    cell = tmp_path / "bundle" / "ql-TGV-paper-300"
+    cell.mkdir(parents=True)
+    jobs = []
+    for seed in (0, 1):
+        model = cell / f"seed{seed}.model.json"
+        cli("train", "ql", "TGV", "--episodes", "300", "--seed", str(seed), "--eval-episodes", "50", "--out", str(model))
+        r = rlflow.evaluate("TGV", rlflow.load_model(model), 50, 0)
+        curve = cell / f"seed{seed}.curve.csv"
+        curve.write_text("episode,score,eval\n300,1.0,\n")
+        jobs.append({
+            "config": 0, "seed": seed, "episodes": 300, "best_episode": 300, "best_curve_score": 1.0,
+            "eval_mean": r.mean, "eval_ci95": r.ci95, "eval_episodes": 50, "cpu_s": None, "host": None,
+            "model": f"ql-TGV-paper-300/seed{seed}.model.json",
+            "model_sha256": hashlib.sha256(model.read_bytes()).hexdigest(),
+            "curve": f"ql-TGV-paper-300/seed{seed}.curve.csv",
+            "curve_sha256": hashlib.sha256(curve.read_bytes()).hexdigest(), "curve_points": 1,
+        })
+    spec = {"algo": "ql", "env": "TGV", "seeds": 2, "episodes": 300, "overrides": [], "variant": "paper",
+            "best": {"rule": "curve_peak"},
+            "options": {"curve_every": 100, "checkpoint_every": 1000, "eval_episodes": 50, "compare_rules": False}}
+    manifest = {"format": 1, "written_by": "test", "baselines": [],
+                "experiments": [{"spec": spec, "dir": "ql-TGV-paper-300", "resolved": None, "jobs": jobs}]}
+    (tmp_path / "bundle" / "bundle.json").write_text(json.dumps(manifest))
+    monkeypatch.setenv("RLFLOW_ZOO", str(tmp_path / "bundle"))
+
+    best = max(jobs, key=lambda j: j["eval_mean"])
+    [agent] = rlflow.zoo.agents()
+    assert (agent.algo, agent.env, agent.seed) == ("ql", "TGV", best["seed"])
+    policy = rlflow.zoo.load("ql", "TGV")
+    mine = rlflow.evaluate("TGV", policy, 200, 4)
+    doc = cli("eval", "zoo:ql/TGV", "TGV", "--episodes", "200", "--seed", "4")
+    assert abs(mine.mean - doc["mean"]) <= 1e-12
+    other = rlflow.zoo.load("ql", "TGV", seed=1 - best["seed"])
+    doc = cli("eval", f"zoo:ql/TGV/seed{1 - best['seed']}", "TGV", "--episodes", "200", "--seed", "4")
+    assert abs(rlflow.evaluate("TGV", other, 200, 4).mean - doc["mean"]) <= 1e-12
+    with pytest.raises(KeyError, match="no ppo ABC agent"):
+        rlflow.zoo.load("ppo", "ABC")
+    with pytest.raises(KeyError, match="no seed 7"):
+        rlflow.zoo.load("ql", "TGV", seed=7)
+    model_file = tmp_path / "bundle" / best["model"]
+    model_file.write_bytes(model_file.read_bytes().replace(b"{", b"{ ", 1))
+    with pytest.raises(ValueError, match="sha256"):
+        rlflow.zoo.load("ql", "TGV")

@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from . import policies
+from . import policies, zoo
 from ._rlflow import DATA_DIR_ENV
 from ._rlflow import data_dir as _data_dir
 from ._rlflow import dataset_path as _dataset_path
@@ -43,6 +43,7 @@ __all__ = [
     "policies",
     "turb_dataset_path",
     "trajectory",
+    "zoo",
 ]
 
 __version__ = "0.1.0"
