@@ -60,11 +60,11 @@ pub fn merged(mut doc: serde_json::Value, extra: serde_json::Value) -> serde_jso
 
 pub fn eval(a: EvalArgs) -> Result<()> {
     if let Some(path) = a.policy.strip_prefix("model:") {
-        return crate::train_cmd::eval_model(path, &a);
+        return crate::train_cmd::eval_model(path, None, &a);
     }
     if a.policy.starts_with("zoo:") {
         let (path, _, _) = crate::service::bundle::zoo_model(&a.policy)?;
-        return crate::train_cmd::eval_model(&path.display().to_string(), &a);
+        return crate::train_cmd::eval_model(&path.display().to_string(), Some(&a.policy), &a);
     }
     let name: BaselineName = a.policy.parse()?;
     // Baselines are judged on unseen flow, like the learners (docs/science.md §5).

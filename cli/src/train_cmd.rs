@@ -156,8 +156,9 @@ pub fn train_cmd(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
-/// `eval model:PATH ENV`: the deterministic policy of a saved model.
-pub fn eval_model(path: &str, a: &crate::eval_cmd::EvalArgs) -> Result<()> {
+/// `eval model:PATH ENV` (or a `zoo:` name, `label`, that resolved to
+/// PATH): the deterministic policy of a saved model.
+pub fn eval_model(path: &str, label: Option<&str>, a: &crate::eval_cmd::EvalArgs) -> Result<()> {
     use rlflow_core::env::Split;
     use rlflow_core::eval::{evaluate, EvalConfig};
     let bytes = std::fs::read(path).with_context(|| format!("cannot read model {path:?}"))?;
@@ -179,7 +180,7 @@ pub fn eval_model(path: &str, a: &crate::eval_cmd::EvalArgs) -> Result<()> {
         evaluate(&env, policy.as_ref(), &EvalConfig { episodes: a.episodes, seed: a.seed, ..EvalConfig::default() });
     let wall_s = started.elapsed().as_secs_f64();
     let (angle_doc, angle_text) = crate::eval_cmd::angle_report(a, &env, policy.as_ref())?;
-    let label = format!("model:{path}");
+    let label = label.map_or_else(|| format!("model:{path}"), str::to_string);
     if a.json {
         let doc = json!({
             "env": a.env.as_str(), "policy": label, "algo": model.algo.as_str(), "tau": null,

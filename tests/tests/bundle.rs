@@ -196,3 +196,26 @@ fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// The repository's own bundle (docs/results): its Table 3 needs no server
+/// and no training, and its agents load by name from inside the checkout.
+#[test]
+fn the_committed_bundle_gives_its_table_and_its_agents() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let mut c = cli_cmd("http://127.0.0.1:9");
+    c.args(["table", "--json", "--from"]).arg(repo.join("docs/results"));
+    let t = json(&run(c));
+    let tgv = t["rows"].as_array().unwrap().iter().find(|r| r["env"] == "TGV").unwrap();
+    let ppo = &tgv["ppo"];
+    assert_eq!((ppo["seeds"].as_u64(), ppo["episodes"].as_u64()), (Some(10), Some(1_000_000)), "{ppo}");
+    assert_eq!(ppo["best_rule"]["rule"], "eval_peak", "{ppo}");
+    let best = ppo["mean"].as_f64().unwrap();
+    assert!((1.61..1.64).contains(&best), "{ppo}");
+    assert!(tgv["surf"]["mean"].as_f64().is_some(), "the bundle carries the baselines: {tgv}");
+    // From inside the checkout, with no RLFLOW_ZOO: the best seed by name.
+    let mut c = cli_cmd("http://127.0.0.1:9");
+    c.current_dir(repo).args(["eval", "zoo:ppo/TGV", "TGV", "--episodes", "100", "--json"]);
+    let doc = json(&run(c));
+    assert_eq!(doc["policy"], "zoo:ppo/TGV");
+    assert!(doc["mean"].as_f64().unwrap() > 1.4, "{doc}");
+}

@@ -462,7 +462,7 @@ pub fn zoo_cells(m: &Manifest) -> BTreeMap<(String, String), &BundledExperiment>
 /// command runs in (looked for from the current directory up, then from the
 /// executable's directory up).
 pub fn zoo_dir() -> Result<PathBuf> {
-    if let Some(d) = std::env::var_os("RLFLOW_ZOO") {
+    if let Some(d) = std::env::var_os("RLFLOW_ZOO").filter(|d| !d.is_empty()) {
         return Ok(PathBuf::from(d));
     }
     let mut starts = vec![std::env::current_dir()?];
