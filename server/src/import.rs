@@ -8,7 +8,7 @@
 
 use rlflow_api::{ExperimentSpec, ImportRequest, BUNDLE_FORMAT};
 use rlflow_core::model::Model;
-use rlflow_core::spec::MAX_EVAL_EPISODES;
+use rlflow_core::spec::{MAX_EVAL_EPISODES, MAX_SEED};
 
 use crate::queue::{CurvePoint, ImportedJob, JobResult};
 use crate::rest::ApiError;
@@ -30,10 +30,11 @@ pub fn check(req: &ImportRequest) -> Result<Vec<(rlflow_api::Submission, Vec<Imp
             && b.ci95.is_finite()
             && b.ci95 >= 0.0
             && b.tau.is_none_or(f64::is_finite)
-            && (1..=MAX_EVAL_EPISODES as u64).contains(&b.episodes);
+            && (1..=MAX_EVAL_EPISODES as u64).contains(&b.episodes)
+            && b.seed <= MAX_SEED;
         if !ok {
             return Err(ApiError::Invalid(format!(
-                "baseline {i} ({} {}) is not valid (expected policy naive, surf or surf-discrete, finite mean and ci95 ≥ 0, episodes in [1, {MAX_EVAL_EPISODES}])",
+                "baseline {i} ({} {}) is not valid (expected policy naive, surf or surf-discrete, finite mean and ci95 ≥ 0, episodes in [1, {MAX_EVAL_EPISODES}], seed ≤ {MAX_SEED})",
                 b.env, b.policy
             )));
         }
