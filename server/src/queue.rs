@@ -259,29 +259,8 @@ impl Queue {
     pub async fn submit(&self, sub: &Submission) -> Result<(i64, Vec<i64>)> {
         let now = now_ms();
         let e = &sub.spec;
-        let overrides = serde_json::to_string(&e.overrides).expect("pairs of strings serialise");
         let mut tx = self.w().begin().await?;
-        let experiment_id: i64 = sqlx::query_scalar(
-            "INSERT INTO experiments (algo, env, seeds, episodes, episodes_total, overrides,
-                                      curve_every, checkpoint_every, eval_episodes, created_at,
-                                      spec, variant, best)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
-        )
-        .bind(e.algo.as_str())
-        .bind(e.env.as_str())
-        .bind(e.seeds as i64)
-        .bind(e.episodes.map(|n| n as i64))
-        .bind(sub.budget as i64)
-        .bind(overrides)
-        .bind(e.options.curve_every as i64)
-        .bind(e.options.checkpoint_every as i64)
-        .bind(e.options.eval_episodes as i64)
-        .bind(now)
-        .bind(e.to_json())
-        .bind(e.variant.as_str())
-        .bind(sub.best.to_string())
-        .fetch_one(&mut *tx)
-        .await?;
+        let experiment_id = insert_experiment(&mut tx, sub, now).await?;
         let mut job_ids = Vec::with_capacity(e.n_configs() * e.seeds as usize);
         let early_stop = e.sweep.as_ref().and_then(|s| s.early_stop.as_ref());
         let pause_at = early_stop.map(|es| es.rungs[0] as i64);
@@ -1283,28 +1262,7 @@ impl Queue {
         let mut ids = Vec::with_capacity(experiments.len());
         for (sub, jobs) in experiments {
             let e = &sub.spec;
-            let overrides = serde_json::to_string(&e.overrides).expect("pairs of strings serialise");
-            let experiment_id: i64 = sqlx::query_scalar(
-                "INSERT INTO experiments (algo, env, seeds, episodes, episodes_total, overrides,
-                                          curve_every, checkpoint_every, eval_episodes, created_at,
-                                          spec, variant, best)
-                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
-            )
-            .bind(e.algo.as_str())
-            .bind(e.env.as_str())
-            .bind(e.seeds as i64)
-            .bind(e.episodes.map(|n| n as i64))
-            .bind(sub.budget as i64)
-            .bind(overrides)
-            .bind(e.options.curve_every as i64)
-            .bind(e.options.checkpoint_every as i64)
-            .bind(e.options.eval_episodes as i64)
-            .bind(now)
-            .bind(e.to_json())
-            .bind(e.variant.as_str())
-            .bind(sub.best.to_string())
-            .fetch_one(&mut *tx)
-            .await?;
+            let experiment_id = insert_experiment(&mut tx, sub, now).await?;
             for config in 0..e.n_configs() as u32 {
                 for seed in 0..e.seeds as u64 {
                     let done = jobs.iter().find(|j| j.config == config && j.seed == seed);
@@ -1379,6 +1337,34 @@ impl Queue {
         self.changed(ChangeKind::Submitted);
         Ok((ids, stored))
     }
+}
+
+/// The `experiments` row of a checked submission (a submitted experiment's
+/// and an imported one's alike); its id.
+async fn insert_experiment(tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>, sub: &Submission, now: i64) -> Result<i64> {
+    let e = &sub.spec;
+    let overrides = serde_json::to_string(&e.overrides).expect("pairs of strings serialise");
+    Ok(sqlx::query_scalar(
+        "INSERT INTO experiments (algo, env, seeds, episodes, episodes_total, overrides,
+                                  curve_every, checkpoint_every, eval_episodes, created_at,
+                                  spec, variant, best)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(e.algo.as_str())
+    .bind(e.env.as_str())
+    .bind(e.seeds as i64)
+    .bind(e.episodes.map(|n| n as i64))
+    .bind(sub.budget as i64)
+    .bind(overrides)
+    .bind(e.options.curve_every as i64)
+    .bind(e.options.checkpoint_every as i64)
+    .bind(e.options.eval_episodes as i64)
+    .bind(now)
+    .bind(e.to_json())
+    .bind(e.variant.as_str())
+    .bind(sub.best.to_string())
+    .fetch_one(&mut **tx)
+    .await?)
 }
 
 /// A succeeded job of an imported experiment.

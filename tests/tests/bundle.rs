@@ -5,10 +5,10 @@
 //! evaluated by `zoo:` name.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::Duration;
 
-use rlflow_e2e::{cli, start_server, start_worker, wait_for};
+use rlflow_e2e::{cli, json, run, start_server, start_worker, wait_for};
 use serde_json::Value;
 
 const TOKEN: &str = "bundle-test-token-42";
@@ -17,22 +17,6 @@ fn cli_cmd(url: &str) -> Command {
     let mut c = Command::new(cli());
     c.args(["--server", url, "--token", TOKEN]).env_remove("RLFLOW_ZOO");
     c
-}
-
-fn run(mut c: Command) -> Output {
-    let out = c.output().expect("cannot run rlflow-cli");
-    assert!(
-        out.status.success(),
-        "{c:?} failed ({}):\n{}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn json(out: &Output) -> Value {
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("not one JSON document ({e}): {:?}", out.stdout))
 }
 
 fn fails(mut c: Command, want: &str) {

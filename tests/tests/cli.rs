@@ -3,11 +3,10 @@
 //! run, and the paper protocol's plan.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-use rlflow_e2e::{cli, spawn_server};
-use serde_json::Value;
+use rlflow_e2e::{cli, json, run, spawn_server};
 
 const TOKEN: &str = "cli-test-token-0123";
 
@@ -17,22 +16,6 @@ fn in_home(program: &Path, home: &Path) -> Command {
     let mut c = Command::new(program);
     c.env("HOME", home).env("XDG_DATA_HOME", home.join("share")).env_remove("RLFLOW_DATA_DIR");
     c
-}
-
-fn run(mut c: Command) -> Output {
-    let out = c.output().expect("cannot run rlflow-cli");
-    assert!(
-        out.status.success(),
-        "{c:?} failed ({}):\n{}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn json(out: &Output) -> Value {
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("not one JSON document ({e}): {:?}", out.stdout))
 }
 
 /// `rlflow-cli flow generate turb` and then `rlflow-server` with no
