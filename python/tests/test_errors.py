@@ -106,7 +106,9 @@ def test_a_policy_that_raises_inside_evaluate_raises_out_of_it():
     with pytest.raises(RuntimeError, match="policy exploded"):
         rlflow.evaluate("TGV", broken, 100)
 
-    with pytest.raises(ValueError, match=r"directions of shape \(64, 3\) for 64 observations: expected \(64, 2\)"):
+    # The evaluator's threads take batches of different sizes (64 and 36 of
+    # 100 episodes); whichever fails first is the error raised.
+    with pytest.raises(ValueError, match=r"directions of shape \((\d+), 3\) for \1 observations: expected \(\1, 2\)"):
         rlflow.evaluate("TGV", lambda obs: np.zeros((len(obs), 3)), 100)
     with pytest.raises(ValueError, match=r"returned NaN for component 1 of direction 0"):
         rlflow.evaluate("TGV", lambda obs: np.column_stack([np.zeros(len(obs)), np.full(len(obs), np.nan)]), 100)
