@@ -41,18 +41,22 @@ pub fn host_json() -> serde_json::Value {
     serde_json::to_value(Host::this()).expect("a host serialises")
 }
 
-/// User + system CPU seconds of this process so far (Linux:
-/// `/proc/self/stat`, in clock ticks of 1/100 s), or `None` elsewhere.
+/// User + system CPU seconds of this process so far, all its threads
+/// (`clock_gettime(CLOCK_PROCESS_CPUTIME_ID)`, nanosecond resolution: a
+/// calibration of a fraction of a second needs better than the 10 ms ticks
+/// of `/proc/self/stat`), or `None` where the system has no such clock.
+#[cfg(unix)]
 pub fn process_cpu_seconds() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // The command name (field 2) is in parentheses and may hold spaces:
-    // fields are counted after its closing parenthesis.
-    let rest = &stat[stat.rfind(')')? + 1..];
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    // Fields 14 and 15 (utime, stime) are the 12th and 13th after field 2.
-    let utime: f64 = fields.get(11)?.parse().ok()?;
-    let stime: f64 = fields.get(12)?.parse().ok()?;
-    Some((utime + stime) / 100.0)
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec for the call's duration.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    (rc == 0).then_some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+}
+
+/// No process CPU clock on this platform.
+#[cfg(not(unix))]
+pub fn process_cpu_seconds() -> Option<f64> {
+    None
 }
 
 #[cfg(test)]

@@ -9,8 +9,9 @@
 //!   episodes ([`BestRule::EvalPeak`]), judged on 4000 deterministic episodes
 //!   (TURB: on the test split).
 //!
-//! [`cpu_hours`] projects a plan's cost from the learners' measured
-//! throughput ([`decisions_per_cpu_second`]).
+//! [`cpu_hours`] projects a plan's cost from the learners' throughput:
+//! [`Rates`] measured on the host that asks (the CLI's calibration), and
+//! the reference constants ([`decisions_per_cpu_second`]) where none was.
 
 use std::fmt;
 use std::str::FromStr;
@@ -147,9 +148,9 @@ impl Cell {
     }
 
     /// Projected CPU-hours of all its seeds (training, periodic evaluations
-    /// and the final evaluation), from [`decisions_per_cpu_second`].
-    pub fn cpu_hours(&self) -> f64 {
-        self.seeds as f64 * cpu_hours(&self.spec(0), DEFAULT_EVAL_EPISODES)
+    /// and the final evaluation) at `rates`.
+    pub fn cpu_hours(&self, rates: &Rates) -> f64 {
+        self.seeds as f64 * cpu_hours(&self.spec(0), DEFAULT_EVAL_EPISODES, rates)
     }
 }
 
@@ -196,29 +197,83 @@ pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
     }
 }
 
+/// Throughput of one (algorithm, environment, variant) on its preset (no
+/// overrides), in decisions per CPU-second, as a host measured it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CellRate {
+    pub algo: Algo,
+    pub env: EnvName,
+    pub variant: Variant,
+    /// Training: rollout and updates, one thread.
+    pub train: f64,
+    /// The deterministic evaluator with this learner's agent (all threads' CPU).
+    pub eval: f64,
+}
+
+/// The throughput a projection uses: the cells measured on this host, and
+/// the reference constants ([`decisions_per_cpu_second`]) for the others.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Rates {
+    pub cells: Vec<CellRate>,
+}
+
+impl Rates {
+    /// No measurement: the reference constants everywhere.
+    pub fn reference() -> Rates {
+        Rates::default()
+    }
+
+    /// The measured rate of a cell, if there is one.
+    pub fn measured(&self, algo: Algo, env: EnvName, variant: Variant) -> Option<&CellRate> {
+        self.cells.iter().find(|c| (c.algo, c.env, c.variant) == (algo, env, variant))
+    }
+
+    /// Record (or replace) a cell's measurement.
+    pub fn insert(&mut self, rate: CellRate) {
+        self.cells.retain(|c| (c.algo, c.env, c.variant) != (rate.algo, rate.env, rate.variant));
+        self.cells.push(rate);
+    }
+
+    /// Training and evaluation decisions per CPU-second for `spec`'s cell,
+    /// measured here or the reference constants.
+    pub fn of(&self, spec: &TrainSpec) -> (f64, f64) {
+        if let Some(c) = self.measured(spec.algo, spec.env, spec.variant) {
+            return (c.train, c.eval);
+        }
+        let train = match (spec.algo, spec.env, spec.variant) {
+            // The authors' TURB PPO, 1000 environments × 100 steps (minibatches
+            // of 20,000 rows, the agents' stencils spread over the record): the
+            // difference of timed `rlflow-cli train ppo TURB --variant authors
+            // --eval-episodes 1` runs of 2000 and 6000 episodes (24.7 s of user
+            // CPU for 2·10⁶ decisions, 2026-12-15); the preset measured the same
+            // way gives 198,000, the bench's 188,000.
+            (Algo::Ppo, EnvName::Turb, Variant::Authors) => 81_000.0,
+            _ => decisions_per_cpu_second(Some(spec.algo), spec.env),
+        };
+        (train, decisions_per_cpu_second(None, spec.env))
+    }
+}
+
 /// Projected CPU-hours of one run of `spec` followed by an evaluation of
 /// `eval_episodes` episodes: its decisions (with the spec's own decision
-/// interval) over the measured throughput, plus its periodic evaluations.
-/// A spec that does not resolve costs nothing (it would be refused).
-pub fn cpu_hours(spec: &TrainSpec, eval_episodes: usize) -> f64 {
+/// interval) over the throughput of its cell in `rates`, plus its periodic
+/// evaluations. A spec that does not resolve costs nothing (it would be refused).
+pub fn cpu_hours(spec: &TrainSpec, eval_episodes: usize, rates: &Rates) -> f64 {
     let Ok(r) = spec.resolve() else { return 0.0 };
     let decisions = r.env.decisions as f64;
-    // The figures are per decision of the preset (and for its numbers of
-    // agents); a coarser decision interval than the preset's costs its extra
-    // substeps of flow on top.
-    let preset = crate::env::EnvConfig::preset(spec.env);
-    let substeps_ratio = r.env.substeps() as f64 * decisions / (preset.substeps() as f64 * preset.decisions as f64);
-    let learner = match (spec.algo, spec.env, spec.variant) {
-        // The authors' TURB PPO, 1000 environments × 100 steps (minibatches
-        // of 20,000 rows, the agents' stencils spread over the record): the
-        // difference of timed `rlflow-cli train ppo TURB --variant authors
-        // --eval-episodes 1` runs of 2000 and 6000 episodes (24.7 s of user
-        // CPU for 2·10⁶ decisions, 2026-12-15); the preset measured the same
-        // way gives 198,000, the bench's 188,000.
-        (Algo::Ppo, EnvName::Turb, Variant::Authors) => 81_000.0,
-        _ => decisions_per_cpu_second(Some(spec.algo), spec.env),
+    // A rate is per decision of the cell's preset (its variant, no
+    // overrides; the reference constants: the paper's preset); a coarser
+    // decision interval costs its extra substeps of flow on top.
+    let base = if rates.measured(spec.algo, spec.env, spec.variant).is_some() {
+        TrainSpec { variant: spec.variant, ..TrainSpec::new(spec.algo, spec.env, 0, None) }
+            .resolve()
+            .map(|b| b.env)
+            .unwrap_or_else(|_| crate::env::EnvConfig::preset(spec.env))
+    } else {
+        crate::env::EnvConfig::preset(spec.env)
     };
-    let eval = decisions_per_cpu_second(None, spec.env);
+    let substeps_ratio = r.env.substeps() as f64 * decisions / (base.substeps() as f64 * base.decisions as f64);
+    let (learner, eval) = rates.of(spec);
     let train_s = r.budget as f64 * decisions / learner * substeps_ratio.max(1.0);
     let periodic = match r.best {
         BestRule::EvalPeak { every, episodes } => (r.budget / every) as f64 * episodes as f64,
@@ -228,9 +283,9 @@ pub fn cpu_hours(spec: &TrainSpec, eval_episodes: usize) -> f64 {
     (train_s + eval_s) / 3600.0
 }
 
-/// The whole plan's projected CPU-hours.
-pub fn plan_cpu_hours(cells: &[Cell]) -> f64 {
-    cells.iter().map(Cell::cpu_hours).sum()
+/// The whole plan's projected CPU-hours at `rates`.
+pub fn plan_cpu_hours(cells: &[Cell], rates: &Rates) -> f64 {
+    cells.iter().map(|c| c.cpu_hours(rates)).sum()
 }
 
 #[cfg(test)]
@@ -262,16 +317,47 @@ mod tests {
 
     #[test]
     fn cost_grows_with_the_budget_and_the_decisions() {
+        let r = &Rates::reference();
         let base = TrainSpec::new(Algo::Ppo, EnvName::Tgv, 0, Some(1000));
         let double = TrainSpec::new(Algo::Ppo, EnvName::Tgv, 0, Some(2000));
-        let (a, b) = (cpu_hours(&base, 0), cpu_hours(&double, 0));
+        let (a, b) = (cpu_hours(&base, 0, r), cpu_hours(&double, 0, r));
         assert!(a > 0.0 && (b / a - 2.0).abs() < 1e-12, "{a} {b}");
         // A decision every 0.1 in TGV: ten times the decisions, the same flow.
         let fine = TrainSpec { overrides: vec![("decision_interval".into(), "0.1".into())], ..base.clone() };
-        assert!((cpu_hours(&fine, 0) / a - 10.0).abs() < 1e-9);
+        assert!((cpu_hours(&fine, 0, r) / a - 10.0).abs() < 1e-9);
         // Periodic evaluations cost on top.
         let ev = TrainSpec { best: Some(BestRule::EvalPeak { every: 100, episodes: 100 }), ..base.clone() };
-        assert!(cpu_hours(&ev, 0) > a);
-        assert!(plan_cpu_hours(&Protocol::Paper.grid()) > plan_cpu_hours(&Protocol::Quick.grid()));
+        assert!(cpu_hours(&ev, 0, r) > a);
+        assert!(plan_cpu_hours(&Protocol::Paper.grid(), r) > plan_cpu_hours(&Protocol::Quick.grid(), r));
+    }
+
+    #[test]
+    fn a_measured_rate_replaces_the_reference_for_its_cell_only() {
+        let reference = Rates::reference();
+        let train = decisions_per_cpu_second(Some(Algo::Ppo), EnvName::Tgv);
+        let eval = decisions_per_cpu_second(None, EnvName::Tgv);
+        let mut half = Rates::reference();
+        half.insert(CellRate {
+            algo: Algo::Ppo,
+            env: EnvName::Tgv,
+            variant: Variant::Paper,
+            train: train / 2.0,
+            eval: eval / 2.0,
+        });
+        let spec = TrainSpec {
+            best: Some(BestRule::EvalPeak { every: 100, episodes: 100 }),
+            ..TrainSpec::new(Algo::Ppo, EnvName::Tgv, 0, Some(1000))
+        };
+        let (a, b) = (cpu_hours(&spec, 4000, &reference), cpu_hours(&spec, 4000, &half));
+        assert!((b / a - 2.0).abs() < 1e-12, "{a} {b}");
+        // Another cell, and the same cell of another variant, keep the constants.
+        let abc = TrainSpec::new(Algo::Ppo, EnvName::Abc, 0, Some(1000));
+        assert_eq!(cpu_hours(&abc, 0, &reference), cpu_hours(&abc, 0, &half));
+        let authors = TrainSpec { variant: Variant::Authors, ..TrainSpec::new(Algo::Ql, EnvName::Tgv, 0, Some(1000)) };
+        assert_eq!(cpu_hours(&authors, 0, &reference), cpu_hours(&authors, 0, &half));
+        // A second measurement of a cell replaces the first.
+        half.insert(CellRate { algo: Algo::Ppo, env: EnvName::Tgv, variant: Variant::Paper, train, eval });
+        assert_eq!(half.cells.len(), 1);
+        assert!((cpu_hours(&spec, 4000, &half) / a - 1.0).abs() < 1e-12);
     }
 }

@@ -99,6 +99,31 @@ fn the_paper_protocol_plans_ninety_jobs() {
     let total = doc["cpu_hours"].as_f64().unwrap();
     let cells: f64 = doc["experiments"].as_array().unwrap().iter().map(|e| e["cpu_hours"].as_f64().unwrap()).sum();
     assert!(total > 1.0 && (total - cells).abs() < 1e-9 * total, "{total} vs cells {cells}");
+    // The rates were measured here, TURB's excepted: this home has no TURB
+    // record, and a dry run does not spend minutes generating one.
+    for e in doc["experiments"].as_array().unwrap() {
+        let expected = if e["env"] == "TURB" { "reference" } else { "measured" };
+        assert_eq!(e["rates"], expected, "{e}");
+        assert!(e["train_decisions_per_cpu_s"].as_f64().unwrap() > 0.0, "{e}");
+        assert!(e["eval_decisions_per_cpu_s"].as_f64().unwrap() > 0.0, "{e}");
+    }
+    let words = doc["rates"].as_str().unwrap();
+    assert!(words.contains("measured on this host") && words.contains("no TURB record"), "{words}");
+    let cache = home.path().join("share/rlflow/calibration.json");
+    let cached: serde_json::Value = serde_json::from_slice(&std::fs::read(&cache).unwrap()).unwrap();
+    assert_eq!(cached["rates"]["cells"].as_array().unwrap().len(), 6, "{cached}");
+    // A second plan reads the cache (no calibration) and projects the same.
+    let mut c = in_home(&cli(), home.path());
+    c.args(["reproduce", "--protocol", "paper", "--dry-run", "--json"]);
+    let out = c.output().unwrap();
+    assert!(out.status.success());
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("calibrating"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(json(&out)["cpu_hours"], doc["cpu_hours"]);
+    // The reference constants, when asked for.
+    let mut c = in_home(&cli(), home.path());
+    c.args(["reproduce", "--protocol", "paper", "--dry-run", "--json", "--reference-rates"]);
+    let reference = json(&run(c));
+    assert!(reference["experiments"].as_array().unwrap().iter().all(|e| e["rates"] == "reference"), "{reference}");
     // And one cell of it through `submit`, without a server.
     let mut c = in_home(&cli(), home.path());
     c.args(["submit", "ppo", "TURB", "--protocol", "paper", "--dry-run", "--json"]);

@@ -87,8 +87,15 @@ pub struct SubmitArgs {
     #[arg(long)]
     pub compare_rules: bool,
     /// Print the planned jobs and their projected CPU-hours; submit nothing.
+    /// The projection uses this host's throughput, measured in a few
+    /// seconds and cached in the data directory (RLFLOW_DATA_DIR, else the
+    /// per-user data directory).
     #[arg(long)]
     pub dry_run: bool,
+    /// With --dry-run: project from the reference constants instead of
+    /// measuring this host.
+    #[arg(long, requires = "dry_run")]
+    pub reference_rates: bool,
     #[arg(long)]
     pub json: bool,
 }
@@ -134,7 +141,7 @@ pub fn submit_request(a: &SubmitArgs) -> Result<SubmitRequest> {
 pub fn submit(a: SubmitArgs, conn: &Conn) -> Result<()> {
     let request = submit_request(&a)?;
     if a.dry_run {
-        let plan = Plan::new(a.protocol, &[request])?;
+        let plan = Plan::projected(a.protocol, &[request], &rlflow_core::paths::data_dir(None), a.reference_rates)?;
         return plan.print(a.json);
     }
     block_on(async {

@@ -2,6 +2,7 @@
 //! (clients of a server's REST API) and `reproduce` (an embedded server).
 
 pub mod bundle;
+pub mod calibrate;
 pub mod client;
 pub mod commands;
 pub mod plan;

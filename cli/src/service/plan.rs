@@ -1,14 +1,23 @@
 //! What a `submit` or `reproduce` would run, without running it
 //! (`--dry-run`): every job with its budget and rule, and the projected
-//! CPU-hours from the learners' measured throughput (`core::protocol`).
+//! CPU-hours from the learners' throughput on this host (`calibrate`), or
+//! from the reference constants (`core::protocol`) where it was not measured.
+
+use std::path::Path;
 
 use anyhow::{Context, Result};
 use rlflow_api::SubmitRequest;
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
-use rlflow_core::protocol::{cpu_hours, Protocol};
-use rlflow_core::spec::{BestRule, TrainOptions, Variant};
+use rlflow_core::protocol::{cpu_hours, Protocol, Rates};
+use rlflow_core::spec::{BestRule, TrainOptions, TrainSpec, Variant};
 use serde::Serialize;
+
+use super::calibrate::{calibrate, CellKey};
+
+/// What `rates` says of the reference constants.
+const REFERENCE: &str =
+    "the reference constants (rlflow_core::protocol::decisions_per_cpu_second, measured on one AVX-512 host)";
 
 /// One planned run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -37,6 +46,12 @@ pub struct PlannedExperiment {
     pub eval_episodes: usize,
     /// Projected CPU-hours of all its seeds.
     pub cpu_hours: f64,
+    /// Whose throughput: `measured` on this host, or `reference` (the constants).
+    pub rates: &'static str,
+    /// The rates behind `cpu_hours`, decisions per CPU-second: training
+    /// (one thread) and the deterministic evaluator.
+    pub train_decisions_per_cpu_s: f64,
+    pub eval_decisions_per_cpu_s: f64,
 }
 
 /// The whole plan (`--dry-run --json`).
@@ -47,24 +62,64 @@ pub struct Plan {
     pub jobs: Vec<PlannedJob>,
     /// Projected CPU-hours of every job: training, periodic evaluations, final evaluation.
     pub cpu_hours: f64,
-    /// Where the throughput behind `cpu_hours` was measured: the constants
-    /// of `rlflow_core::protocol::decisions_per_cpu_second` (one AVX-512
-    /// host; an AVX2 core is slower, BENCHMARKS.md gives both).
-    pub rates: &'static str,
+    /// Where the throughput behind `cpu_hours` was measured, in words: on
+    /// this host (the calibration and its cache file), or the constants of
+    /// `rlflow_core::protocol::decisions_per_cpu_second` (one AVX-512 host).
+    pub rates: String,
     /// This machine (`cpu`, `simd`).
     pub host: serde_json::Value,
 }
 
 impl Plan {
-    /// Check `requests` as the server would (with its default options) and
-    /// list their jobs.
+    /// The (algorithm, environment, variant) cells of `requests`, each
+    /// checked as the server would (with its default options).
+    pub fn cells(requests: &[SubmitRequest]) -> Result<Vec<CellKey>> {
+        let mut cells = Vec::new();
+        for r in requests {
+            let sub = r.validate(&TrainOptions::default()).with_context(|| format!("{} {}", r.algo, r.env))?;
+            let key = (sub.spec.algo, sub.spec.env, sub.spec.variant);
+            if !cells.contains(&key) {
+                cells.push(key);
+            }
+        }
+        Ok(cells)
+    }
+
+    /// `requests`' plan at the reference rates (no measurement).
     pub fn new(protocol: Option<Protocol>, requests: &[SubmitRequest]) -> Result<Plan> {
+        Plan::at(protocol, requests, &Rates::reference(), REFERENCE.to_string())
+    }
+
+    /// `requests`' plan projected from this host's rates (calibrated, or
+    /// read from the cache in `data_dir`), or from the reference constants
+    /// with `reference`.
+    pub fn projected(
+        protocol: Option<Protocol>,
+        requests: &[SubmitRequest],
+        data_dir: &Path,
+        reference: bool,
+    ) -> Result<Plan> {
+        if reference {
+            return Plan::new(protocol, requests);
+        }
+        let cal = calibrate(data_dir, &Plan::cells(requests)?)?;
+        let mut words =
+            format!("measured on this host ({}, {}), cached in {}", cal.host.cpu, cal.host.simd, cal.path.display());
+        for ((algo, env, variant), why) in &cal.unmeasured {
+            words.push_str(&format!("; {algo} {env} ({variant}) at the reference constants: {why}"));
+        }
+        Plan::at(protocol, requests, &cal.rates, words)
+    }
+
+    /// Check `requests` as the server would (with its default options) and
+    /// list their jobs, projected at `rates`.
+    fn at(protocol: Option<Protocol>, requests: &[SubmitRequest], rates: &Rates, words: String) -> Result<Plan> {
         let mut plan = Plan {
             protocol,
             experiments: Vec::new(),
             jobs: Vec::new(),
             cpu_hours: 0.0,
-            rates: "constants measured on an AVX-512 host (rlflow_core::protocol)",
+            rates: words,
             host: rlflow_api::host::host_json(),
         };
         for r in requests {
@@ -74,7 +129,7 @@ impl Plan {
             let mut hours = 0.0;
             for config in 0..spec.n_configs() {
                 for seed in 0..spec.seeds as u64 {
-                    hours += cpu_hours(&spec.train_spec(config, seed), eval_episodes);
+                    hours += cpu_hours(&spec.train_spec(config, seed), eval_episodes, rates);
                     plan.jobs.push(PlannedJob {
                         env: spec.env,
                         algo: spec.algo,
@@ -87,6 +142,10 @@ impl Plan {
                 }
             }
             plan.cpu_hours += hours;
+            let base = TrainSpec { variant: spec.variant, ..TrainSpec::new(spec.algo, spec.env, 0, None) };
+            let (train, eval) = rates.of(&base);
+            let measured =
+                if rates.measured(spec.algo, spec.env, spec.variant).is_some() { "measured" } else { "reference" };
             plan.experiments.push(PlannedExperiment {
                 env: spec.env,
                 algo: spec.algo,
@@ -97,6 +156,9 @@ impl Plan {
                 best: sub.best,
                 eval_episodes,
                 cpu_hours: hours,
+                rates: measured,
+                train_decisions_per_cpu_s: train,
+                eval_decisions_per_cpu_s: eval,
             });
         }
         Ok(plan)
@@ -111,11 +173,22 @@ impl Plan {
         for e in &self.experiments {
             let configs = if e.configs > 1 { format!("{} configurations × ", e.configs) } else { String::new() };
             println!(
-                "{} {} ({} variant): {configs}{} seeds × {} episodes, best agent by {}, evaluated on {} episodes — {:.2} CPU-hours",
-                e.algo, e.env, e.variant, e.seeds, e.episodes, e.best, e.eval_episodes, e.cpu_hours
+                "{} {} ({} variant): {configs}{} seeds × {} episodes, best agent by {}, evaluated on {} episodes — {:.2} CPU-hours ({} rates: {:.0} training, {:.0} evaluation decisions per CPU-second)",
+                e.algo,
+                e.env,
+                e.variant,
+                e.seeds,
+                e.episodes,
+                e.best,
+                e.eval_episodes,
+                e.cpu_hours,
+                e.rates,
+                e.train_decisions_per_cpu_s,
+                e.eval_decisions_per_cpu_s
             );
         }
         println!("{} jobs, {:.1} CPU-hours projected (nothing submitted)", self.jobs.len(), self.cpu_hours);
+        println!("rates {}", self.rates);
         Ok(())
     }
 }

@@ -44,8 +44,14 @@ pub struct ReproduceArgs {
     #[arg(long, value_parser = crate::args::best_rule)]
     pub best: Option<BestRule>,
     /// Print the planned jobs and their projected CPU-hours; run nothing.
+    /// The projection uses this host's throughput, measured in a few
+    /// seconds and cached in the data directory.
     #[arg(long)]
     pub dry_run: bool,
+    /// With --dry-run: project from the reference constants instead of
+    /// measuring this host.
+    #[arg(long, requires = "dry_run")]
+    pub reference_rates: bool,
     /// With --server: submit, print the experiment ids and return.
     #[arg(long)]
     pub no_wait: bool,
@@ -79,7 +85,8 @@ pub fn reproduce(a: ReproduceArgs, conn: &Conn) -> Result<()> {
     let seeds = a.seeds.map(|n| u32::try_from(n).unwrap_or(u32::MAX));
     let requests = plan::grid(protocol, a.variant, seeds, a.best);
     if a.dry_run {
-        return Plan::new(Some(protocol), &requests)?.print(a.json);
+        let dir = rlflow_core::paths::data_dir(a.data_dir.as_deref());
+        return Plan::projected(Some(protocol), &requests, &dir, a.reference_rates)?.print(a.json);
     }
     // Refuse a bad grid here rather than half-way through submitting it.
     Plan::new(Some(protocol), &requests)?;
