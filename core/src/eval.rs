@@ -43,17 +43,43 @@ pub struct EvalResult {
 
 /// Score `policy` in `env` over `cfg.episodes` episodes.
 pub fn evaluate(env: &Environment, policy: &dyn Policy, cfg: &EvalConfig) -> EvalResult {
+    evaluate_until(env, policy, cfg, &|| false).expect("an evaluation that is never stopped finishes")
+}
+
+/// Batches of episodes run between two looks at the stop flag, per thread:
+/// a look every two batches' time (TURB: about 0.3 s of CPU), so a cancel
+/// or a shutdown is honoured within a second even in an evaluation of 10⁶
+/// episodes.
+const BATCHES_PER_LOOK: usize = 2;
+
+/// [`evaluate`], asking `stop` (on the calling thread) between rounds of
+/// batches; `None` when it said stop. The batches, and so the scores, are
+/// the same as [`evaluate`]'s whatever the number of threads.
+pub fn evaluate_until(
+    env: &Environment,
+    policy: &dyn Policy,
+    cfg: &EvalConfig,
+    stop: &dyn Fn() -> bool,
+) -> Option<EvalResult> {
     assert!(cfg.episodes > 0 && cfg.batch > 0, "evaluate needs episodes > 0 and batch > 0");
     let starts: Vec<usize> = (0..cfg.episodes).step_by(cfg.batch).collect();
-    let scores: Vec<f64> = starts
-        .par_iter()
-        .flat_map_iter(|&first| {
-            let n = cfg.batch.min(cfg.episodes - first);
-            run_batch(env, policy, cfg.seed, first, n, |_, _| {})
-        })
-        .collect();
+    let round = rayon::current_num_threads().max(1) * BATCHES_PER_LOOK;
+    let mut scores: Vec<f64> = Vec::with_capacity(cfg.episodes);
+    for chunk in starts.chunks(round) {
+        if stop() {
+            return None;
+        }
+        let part: Vec<f64> = chunk
+            .par_iter()
+            .flat_map_iter(|&first| {
+                let n = cfg.batch.min(cfg.episodes - first);
+                run_batch(env, policy, cfg.seed, first, n, |_, _| {})
+            })
+            .collect();
+        scores.extend(part);
+    }
     let MeanCi { mean, ci95, .. } = mean_ci(&scores);
-    EvalResult { mean, ci95, episodes: cfg.episodes, scores }
+    Some(EvalResult { mean, ci95, episodes: cfg.episodes, scores })
 }
 
 /// The angle (degrees) between `other`'s direction and `policy`'s, averaged
@@ -135,6 +161,35 @@ mod tests {
 
     fn tgv() -> Environment {
         Environment::analytic(EnvConfig::preset(EnvName::Tgv)).unwrap()
+    }
+
+    #[test]
+    fn a_stopped_evaluation_ends_between_batches_and_an_unstopped_one_is_evaluate() {
+        let env = tgv();
+        let cfg = EvalConfig { episodes: 300, seed: 5, batch: 16 };
+        let full = evaluate(&env, &Naive, &cfg);
+        let asked = std::cell::Cell::new(0);
+        let never = evaluate_until(&env, &Naive, &cfg, &|| {
+            asked.set(asked.get() + 1);
+            false
+        })
+        .unwrap();
+        assert_eq!(never, full);
+        assert!(asked.get() >= 2, "asked {} times", asked.get());
+        // Whatever the number of threads (the round of batches between looks
+        // follows it), the same batches and the same scores.
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            assert_eq!(pool.install(|| evaluate_until(&env, &Naive, &cfg, &|| false)).unwrap(), full);
+        }
+        // Told to stop after its first look: no result.
+        let looks = std::cell::Cell::new(0);
+        let stopped = evaluate_until(&env, &Naive, &cfg, &|| {
+            looks.set(looks.get() + 1);
+            looks.get() > 1
+        });
+        assert!(stopped.is_none());
+        assert_eq!(looks.get(), 2);
     }
 
     #[test]

@@ -16,7 +16,7 @@ use std::fmt;
 use crate::agent::Agent;
 use crate::algo::Learner;
 use crate::env::{Environment, Split};
-use crate::eval::{evaluate, EvalConfig};
+use crate::eval::{evaluate_until, EvalConfig};
 use crate::model::Model;
 use crate::rng;
 pub use crate::spec::{BestRule, ResolvedSpec, TrainOptions, TrainSpec, CURVE_WINDOW};
@@ -203,11 +203,17 @@ struct CheckpointDoc {
 
 /// The deterministic score of `agent` on `episodes` training-split episodes
 /// of `env`, always from the same starts (drawn from `seed`), so that two
-/// agents of a run are compared on the same episodes.
-fn train_split_score(env: &Environment, agent: &Agent, episodes: usize, seed: u64) -> f64 {
+/// agents of a run are compared on the same episodes. `None`: `stop` said stop.
+fn train_split_score(
+    env: &Environment,
+    agent: &Agent,
+    episodes: usize,
+    seed: u64,
+    stop: &dyn Fn() -> bool,
+) -> Option<f64> {
     let policy = agent.policy(env.config.dim());
     let cfg = EvalConfig { episodes, seed: rng::mix64(seed ^ rng::purpose::BEST_AGENT), ..EvalConfig::default() };
-    evaluate(env, policy.as_ref(), &cfg).mean
+    evaluate_until(env, policy.as_ref(), &cfg, stop).map(|r| r.mean)
 }
 
 /// Train `spec` in the flow of `env` (whose config must be `spec`'s
@@ -299,7 +305,13 @@ where
             if (learner.at_boundary() && tracker.episodes_done >= tracker.next_eval) || end {
                 let episode = tracker.episodes_done;
                 let agent = learner.agent();
-                let score = train_split_score(&train_env, &agent, episodes, seed);
+                // A cancel or shutdown during the evaluation stops the run at
+                // once; the evaluation is redone by whoever resumes it.
+                let Some(score) = train_split_score(&train_env, &agent, episodes, seed, &|| sink.stop_requested())
+                else {
+                    stopped = true;
+                    break;
+                };
                 tracker.eval_curve.push(CurvePoint { episode, score, eval: None });
                 tracker.pending_eval = Some(score);
                 offer(&mut tracker.best_eval, score, episode, || agent);
@@ -366,21 +378,21 @@ where
     let mut test_cfg = spec.env.clone();
     test_cfg.set_split(Split::Test);
     let test_env = Environment { config: test_cfg, flow: env.flow.clone() };
+    // The final evaluations look at the stop flag too: a cancel or a
+    // shutdown during one stops the run as promptly as during training.
+    let stop = || sink.stop_requested();
     let judge = |agent: &Agent| {
         let policy = agent.policy(spec.env.dim());
-        evaluate(
-            &test_env,
-            policy.as_ref(),
-            &EvalConfig { episodes: opts.eval_episodes, seed, ..EvalConfig::default() },
-        )
+        let cfg = EvalConfig { episodes: opts.eval_episodes, seed, ..EvalConfig::default() };
+        evaluate_until(&test_env, policy.as_ref(), &cfg, &stop)
     };
-    let (eval_mean, eval_ci95, eval_episodes) = if stopped || opts.eval_episodes == 0 {
-        // A stopped run is being cancelled or preempted: answer at once.
-        (f64::NAN, f64::NAN, 0)
-    } else {
-        let r = judge(&best.agent);
-        (r.mean, r.ci95, r.episodes)
-    };
+    let (mut eval_mean, mut eval_ci95, mut eval_episodes) = (f64::NAN, f64::NAN, 0);
+    if !stopped && opts.eval_episodes > 0 {
+        match judge(&best.agent) {
+            Some(r) => (eval_mean, eval_ci95, eval_episodes) = (r.mean, r.ci95, r.episodes),
+            None => stopped = true,
+        }
+    }
     let mut rules = Vec::new();
     if opts.compare_rules && !stopped && opts.eval_episodes > 0 {
         for (rule, b) in &candidates {
@@ -388,11 +400,21 @@ where
             let (mean, ci95) = if b.episode == best.episode {
                 (eval_mean, eval_ci95)
             } else {
-                let r = judge(&b.agent);
-                (r.mean, r.ci95)
+                match judge(&b.agent) {
+                    Some(r) => (r.mean, r.ci95),
+                    None => {
+                        stopped = true;
+                        break;
+                    }
+                }
             };
             rules.push(RuleScore { rule: *rule, episode: b.episode, eval_mean: mean, eval_ci95: ci95 });
         }
+    }
+    if stopped {
+        // A stopped run is being cancelled or preempted: no score, no rules.
+        (eval_mean, eval_ci95, eval_episodes) = (f64::NAN, f64::NAN, 0);
+        rules.clear();
     }
     Ok(TrainOutcome {
         episodes: tracker.episodes_done,
@@ -526,8 +548,8 @@ mod tests {
         assert!(ev.rules.is_empty());
         // Re-evaluating the kept agent on the same starts gives the same score.
         let model = Model::from_bytes(&ev.model).unwrap();
-        let again = train_split_score(&tgv(), &model.agent, 24, base.seed);
-        assert_eq!(again, top.score);
+        let again = train_split_score(&tgv(), &model.agent, 24, base.seed, &|| false);
+        assert_eq!(again, Some(top.score));
         // The learning itself does not depend on the rule: the same curve, with
         // one more point for each evaluation that fell between two of its
         // points, and every evaluation carried by exactly one point.
@@ -611,6 +633,64 @@ mod tests {
         }
     }
 
+    /// A sink that asks to stop once `after` curve points have gone out
+    /// (with the budget's last point, the run is in its final evaluation),
+    /// or once `deadline` has passed.
+    struct StopWhen {
+        points: usize,
+        after: usize,
+        deadline: Option<std::time::Instant>,
+        asked_while_stopping: std::cell::Cell<u32>,
+    }
+    impl StopWhen {
+        fn new(after: usize, deadline: Option<std::time::Instant>) -> Self {
+            Self { points: 0, after, deadline, asked_while_stopping: Default::default() }
+        }
+    }
+    impl TrainSink for StopWhen {
+        type Error = String;
+        fn curve_point(&mut self, _: CurvePoint) -> Result<bool, String> {
+            self.points += 1;
+            Ok(true)
+        }
+        fn checkpoint(&mut self, _: Checkpoint) -> Result<bool, String> {
+            Ok(true)
+        }
+        fn stop_requested(&self) -> bool {
+            let stop = self.points >= self.after || self.deadline.is_some_and(|d| std::time::Instant::now() >= d);
+            if stop {
+                self.asked_while_stopping.set(self.asked_while_stopping.get() + 1);
+            }
+            stop
+        }
+    }
+
+    #[test]
+    fn a_stop_request_during_an_evaluation_stops_it() {
+        use std::time::{Duration, Instant};
+        // The final evaluation: 10⁶ episodes (minutes) after 240 of training;
+        // the stop comes with the budget's one curve point.
+        let opts = TrainOptions { curve_every: 1000, eval_episodes: 1_000_000, ..opts() };
+        let mut sink = StopWhen::new(1, None);
+        let t = Instant::now();
+        let out = train(&small(Algo::Ppo).resolve().unwrap(), &tgv(), None, &opts, &mut sink).unwrap();
+        assert!(out.stopped && out.episodes == 240 && out.eval_episodes == 0, "{out:?}");
+        assert!(out.eval_mean.is_nan() && out.rules.is_empty());
+        assert!(sink.asked_while_stopping.get() >= 1, "the evaluation asked");
+        assert!(t.elapsed() < Duration::from_secs(30), "stopped in {:?}", t.elapsed());
+        // An eval_peak evaluation of 10⁵ episodes (seconds), the first after
+        // 60 episodes of training (milliseconds): half a second in, the run
+        // is inside it, and stops there.
+        let spec = TrainSpec { best: Some(BestRule::EvalPeak { every: 60, episodes: 100_000 }), ..small(Algo::Ppo) };
+        let opts = TrainOptions { curve_every: 1000, eval_episodes: 64, ..opts };
+        let t = Instant::now();
+        let mut sink = StopWhen::new(usize::MAX, Some(t + Duration::from_millis(500)));
+        let out = train(&spec.resolve().unwrap(), &tgv(), None, &opts, &mut sink).unwrap();
+        assert!(out.stopped && out.eval_curve.is_empty() && out.eval_episodes == 0, "{out:?}");
+        assert!((60..240).contains(&out.episodes), "{out:?}");
+        assert!(t.elapsed() < Duration::from_secs(3), "stopped in {:?}", t.elapsed());
+    }
+
     #[test]
     fn results_do_not_depend_on_the_number_of_threads() {
         let go = |threads: usize| {
@@ -683,7 +763,8 @@ mod tests {
             ..TrainOptions::default()
         };
         let out = train(&s, &env, None, &o, &mut VecSink::default()).unwrap();
-        let naive = evaluate(&env, &crate::policy::Naive, &EvalConfig { episodes: 500, seed: 1, batch: 64 });
+        let naive =
+            crate::eval::evaluate(&env, &crate::policy::Naive, &EvalConfig { episodes: 500, seed: 1, batch: 64 });
         assert!(
             out.eval_mean > naive.mean + 0.15 && out.eval_mean - out.eval_ci95 > naive.mean + naive.ci95,
             "PPO {} ± {} vs naive {} ± {}",

@@ -43,6 +43,11 @@ use crate::queue::Queue;
 
 /// Default lease: a job not renewed within this goes back to the queue.
 pub const DEFAULT_LEASE_TTL: Duration = Duration::from_secs(30);
+/// Bounds of a lease's time to live: below 100 ms a heartbeat (every third
+/// of it) cannot keep up; above a week nothing is gained, and a lease's
+/// expiry must stay far inside SQLite's 64-bit milliseconds and tokio's timers.
+pub const MIN_LEASE_TTL: Duration = Duration::from_millis(100);
+pub const MAX_LEASE_TTL: Duration = Duration::from_secs(7 * 24 * 3600);
 /// Default leases per job before it fails.
 pub const DEFAULT_MAX_ATTEMPTS: u32 = 3;
 /// Default address: loopback only (a container passes `--listen 0.0.0.0:7878`).
@@ -132,6 +137,13 @@ where
 /// Open the database, bind, and serve in the background.
 pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
     use anyhow::Context;
+    anyhow::ensure!(
+        (MIN_LEASE_TTL..=MAX_LEASE_TTL).contains(&cfg.lease_ttl),
+        "invalid lease TTL {} ms (expected {} to {} ms)",
+        cfg.lease_ttl.as_millis(),
+        MIN_LEASE_TTL.as_millis(),
+        MAX_LEASE_TTL.as_millis()
+    );
     std::fs::create_dir_all(&cfg.data_dir)
         .with_context(|| format!("cannot create data dir {}", cfg.data_dir.display()))?;
     let db_path = cfg.db_file.clone().unwrap_or_else(|| cfg.data_dir.join("rlflow.sqlite"));

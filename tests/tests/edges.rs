@@ -183,3 +183,31 @@ async fn a_grpc_submit_with_only_curve_every_takes_the_other_defaults() {
         "{e}"
     );
 }
+
+/// Durations and counts given to the server are bounded where they are
+/// read: a lease TTL past 2⁶³ ms once wrapped negative and expired every
+/// lease at once.
+#[test]
+fn the_server_refuses_unbounded_durations_and_counts_naming_the_range() {
+    let (server, _) = binaries();
+    let dir = tempfile::tempdir().unwrap();
+    for (flag, value, range) in [
+        ("--lease-ttl-ms", "9223372036854776808", "100..=604800000"),
+        ("--lease-ttl-ms", "604800001", "100..=604800000"),
+        ("--lease-ttl-ms", "99", "100..=604800000"),
+        ("--max-attempts", "4294967295", "1..=1000"),
+        ("--curve-every", "1000000001", "1..=1000000000"),
+        ("--eval-episodes", "10000001", "1..=10000000"),
+    ] {
+        let out = Command::new(&server)
+            .args(["--listen", "127.0.0.1:0", "--workers", "0", flag, value, "--data-dir"])
+            .arg(dir.path())
+            .env("RLFLOW_TOKEN", "e2e-edges-token-long-enough")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag} {value}: {err}");
+        assert!(err.contains(flag) && err.contains(value) && err.contains(range), "{flag} {value}: {err}");
+    }
+    assert!(!dir.path().join("rlflow.sqlite").exists(), "nothing was created");
+}

@@ -1,11 +1,14 @@
 //! End-to-end: cancel and SIGTERM stop a job within a second, whatever its
-//! budget, curve period or episode length, and the slot takes the next job.
+//! budget, curve period or episode length, and whether it is training or
+//! evaluating, and the slot takes the next job.
 //!
 //! The jobs here write no curve point and no checkpoint before the end of
-//! their budget (`curve_every` is larger than it), and one of them has
-//! episodes of 10⁵ decisions (10⁷ RK4 steps, the most allowed): only a
-//! stop checked inside the learner's loop,
-//! heard from a held heartbeat, can end them in time.
+//! their budget (`curve_every` is larger than it); one of them has episodes
+//! of 10⁵ decisions (10⁷ RK4 steps, the most allowed), one is in its final
+//! evaluation of 2·10⁶ episodes, one spends nearly all its time in
+//! `eval_peak` evaluations of 10⁵ episodes: only a stop checked inside the
+//! learner's loop and between the evaluator's batches, heard from a held
+//! heartbeat, can end them in time.
 
 use std::time::{Duration, Instant};
 
@@ -36,6 +39,24 @@ fn endless(overrides: &[&str]) -> Value {
            "overrides": overrides})
 }
 
+/// The rounds of each test: training with ordinary episodes, then with
+/// episodes of 10⁵ decisions (none ends here); 300 episodes of training and
+/// then a final evaluation of 2·10⁶ episodes (minutes); an `eval_peak` rule
+/// that evaluates 10⁵ episodes (seconds) after every 200 of training (a
+/// fraction of a second).
+fn rounds() -> Vec<(&'static str, Value)> {
+    let final_eval = json!({"algo": "ppo", "env": "TGV", "seeds": 1, "episodes": 300,
+           "curve_every": 1_000_000_000, "checkpoint_every": 1_000_000_000, "eval_episodes": 2_000_000});
+    let mut eval_peak = endless(&[]);
+    eval_peak["best"] = json!({"rule": "eval_peak", "every": 200, "episodes": 100_000});
+    vec![
+        ("training", endless(&[])),
+        ("training, long episodes", endless(&["decisions=100000"])),
+        ("final evaluation", final_eval),
+        ("eval_peak evaluation", eval_peak),
+    ]
+}
+
 async fn state(http: &reqwest::Client, url: &str, job: i64) -> String {
     get(http, &format!("{url}/api/v1/jobs/{job}"))
         .await
@@ -62,9 +83,8 @@ async fn cancel_stops_a_running_job_within_a_second_and_the_slot_takes_the_next(
     let http = reqwest::Client::new();
     let worker = start_worker(dir.path(), &url, TOKEN, 1, "w");
 
-    // Ordinary episodes, then episodes of 10⁵ decisions (none ends here).
-    for (round, overrides) in [vec![], vec!["decisions=100000"]].into_iter().enumerate() {
-        let (exp, job) = submit(&http, &url, endless(&overrides)).await;
+    for (round, body) in rounds() {
+        let (exp, job) = submit(&http, &url, body).await;
         until_running(&http, &url, job, Duration::from_secs(60)).await;
         let (_, next) = submit(&http, &url, endless(&[])).await;
         // Let it train well into its first episodes.
@@ -106,9 +126,9 @@ async fn sigterm_stops_a_worker_within_a_second_and_gives_its_job_back() {
     let (_server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &extra);
     let http = reqwest::Client::new();
 
-    for (round, overrides) in [vec![], vec!["decisions=100000"]].into_iter().enumerate() {
-        let (_, job) = submit(&http, &url, endless(&overrides)).await;
-        let mut w = start_worker(dir.path(), &url, TOKEN, 1, &format!("w{round}"));
+    for (i, (round, body)) in rounds().into_iter().enumerate() {
+        let (_, job) = submit(&http, &url, body).await;
+        let mut w = start_worker(dir.path(), &url, TOKEN, 1, &format!("w{i}"));
         until_running(&http, &url, job, Duration::from_secs(60)).await;
         tokio::time::sleep(Duration::from_secs(2)).await;
 

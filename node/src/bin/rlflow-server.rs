@@ -7,9 +7,13 @@ use std::time::Duration;
 
 use clap::Parser;
 use rlflow_core::spec::TrainOptions;
-use rlflow_core::spec::{DEFAULT_CHECKPOINT_EVERY, DEFAULT_CURVE_EVERY, DEFAULT_EVAL_EPISODES};
+use rlflow_core::spec::{
+    DEFAULT_CHECKPOINT_EVERY, DEFAULT_CURVE_EVERY, DEFAULT_EVAL_EPISODES, MAX_EPISODES, MAX_EVAL_EPISODES,
+};
 use rlflow_server::auth::TokenSource;
-use rlflow_server::{ServerConfig, DEFAULT_LEASE_TTL, DEFAULT_LISTEN, DEFAULT_MAX_ATTEMPTS};
+use rlflow_server::{
+    ServerConfig, DEFAULT_LEASE_TTL, DEFAULT_LISTEN, DEFAULT_MAX_ATTEMPTS, MAX_LEASE_TTL, MIN_LEASE_TTL,
+};
 
 /// REST + gRPC server over an SQLite experiment queue.
 #[derive(Debug, Parser)]
@@ -25,23 +29,25 @@ struct Args {
     /// In-process job slots (default: the number of cores; 0 for none).
     #[arg(long)]
     workers: Option<usize>,
-    /// A lease not renewed within this many milliseconds goes back to the queue.
-    #[arg(long, default_value_t = DEFAULT_LEASE_TTL.as_millis() as u64, value_parser = clap::value_parser!(u64).range(100..))]
+    /// A lease not renewed within this many milliseconds goes back to the
+    /// queue (100 to 604800000: a week).
+    #[arg(long, default_value_t = DEFAULT_LEASE_TTL.as_millis() as u64,
+          value_parser = clap::value_parser!(u64).range(MIN_LEASE_TTL.as_millis() as u64..=MAX_LEASE_TTL.as_millis() as u64))]
     lease_ttl_ms: u64,
     /// Leases per job before it fails.
-    #[arg(long, default_value_t = DEFAULT_MAX_ATTEMPTS, value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, default_value_t = DEFAULT_MAX_ATTEMPTS, value_parser = clap::value_parser!(u32).range(1..=1000))]
     max_attempts: u32,
     /// Default episodes between curve points, for experiments that do not say.
-    #[arg(long, default_value_t = DEFAULT_CURVE_EVERY, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = DEFAULT_CURVE_EVERY, value_parser = clap::value_parser!(u64).range(1..=MAX_EPISODES))]
     curve_every: u64,
     /// Default episodes between checkpoints.
-    #[arg(long, default_value_t = DEFAULT_CHECKPOINT_EVERY, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = DEFAULT_CHECKPOINT_EVERY, value_parser = clap::value_parser!(u64).range(1..=MAX_EPISODES))]
     checkpoint_every: u64,
     /// Default episodes to evaluate a best agent.
-    #[arg(long, default_value_t = DEFAULT_EVAL_EPISODES as u64, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = DEFAULT_EVAL_EPISODES as u64, value_parser = clap::value_parser!(u64).range(1..=MAX_EVAL_EPISODES as u64))]
     eval_episodes: u64,
     /// Episodes for each baseline of Table 3.
-    #[arg(long, default_value_t = DEFAULT_EVAL_EPISODES as u64, value_parser = clap::value_parser!(u64).range(2..))]
+    #[arg(long, default_value_t = DEFAULT_EVAL_EPISODES as u64, value_parser = clap::value_parser!(u64).range(2..=MAX_EVAL_EPISODES as u64))]
     baseline_episodes: u64,
 }
 
