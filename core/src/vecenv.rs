@@ -315,13 +315,30 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnv<D, F> {
         let n = self.swarm.n;
         assert_eq!(actions.len(), n * D, "action buffer of the wrong length");
         for (i, p) in actions.chunks_exact(D).enumerate() {
-            let norm = p.iter().map(|c| c * c).sum::<f64>().sqrt();
-            // A zero or non-finite direction means "do not swim" rather than NaN.
-            // (Not `0 × p`: that is NaN for a non-finite component.)
-            let finite = norm.is_finite();
-            let scale = if norm > 0.0 && finite { self.config.speed / norm } else { 0.0 };
+            let squares = p.iter().map(|c| c * c).sum::<f64>();
+            if squares.is_finite() && squares >= f64::MIN_POSITIVE {
+                let scale = self.config.speed / squares.sqrt();
+                for d in 0..D {
+                    self.swarm.swim[d][i] = scale * p[d];
+                }
+                continue;
+            }
+            // The squares overflowed (a finite component past ~1e154) or
+            // fell below the normal range (all components under ~1e-154):
+            // the direction is still defined, so scale it by its largest
+            // component first. Only a zero or non-finite direction means
+            // "do not swim" (not NaN; and not `0 × p`, NaN for a non-finite
+            // component).
+            let largest = p.iter().fold(0.0_f64, |m, c| m.max(c.abs()));
+            if !largest.is_finite() || largest == 0.0 || p.iter().any(|c| c.is_nan()) {
+                for d in 0..D {
+                    self.swarm.swim[d][i] = 0.0;
+                }
+                continue;
+            }
+            let norm = p.iter().map(|c| (c / largest) * (c / largest)).sum::<f64>().sqrt();
             for d in 0..D {
-                self.swarm.swim[d][i] = if finite { scale * p[d] } else { 0.0 };
+                self.swarm.swim[d][i] = self.config.speed * (p[d] / largest) / norm;
             }
         }
         self.z_before.copy_from_slice(&self.swarm.x[D - 1][..n]);
@@ -575,6 +592,37 @@ mod tests {
         b.step(&[0.0; 9], &mut out_b);
         assert_eq!(out_a.rewards, out_b.rewards);
         assert!(out_a.rewards.iter().all(|r| r.is_finite()));
+    }
+
+    #[test]
+    fn a_finite_direction_past_the_range_of_its_squares_still_swims_that_way() {
+        // [1e308, 1e308] and [1e-320, 0] are finite, non-zero directions:
+        // they swim as [1, 1] and [1, 0] do, not as "do not swim".
+        let env = Environment::analytic(EnvConfig::preset(EnvName::Tgv)).unwrap();
+        for (extreme, plain) in [
+            ([1e308, 1e308, -1e200, 3e200, 1e-320, 0.0], [1.0, 1.0, -1.0, 3.0, 1.0, 0.0]),
+            ([1e-160, -2e-160, 5e-324, 5e-324, -1e160, 1e-10], [1.0, -2.0, 1.0, 1.0, -1.0, 0.0]),
+        ] {
+            let (mut a, mut b, mut still) = (
+                env.vec_env(3, AutoReset::Off, 5),
+                env.vec_env(3, AutoReset::Off, 5),
+                env.vec_env(3, AutoReset::Off, 5),
+            );
+            let (mut out_a, mut out_b, mut out_c) =
+                (StepOutput::default(), StepOutput::default(), StepOutput::default());
+            a.step(&extreme, &mut out_a);
+            b.step(&plain, &mut out_b);
+            still.step(&[0.0; 6], &mut out_c);
+            for i in 0..3 {
+                assert!(
+                    (out_a.rewards[i] - out_b.rewards[i]).abs() < 1e-12,
+                    "{extreme:?} {:?} {:?}",
+                    out_a.rewards,
+                    out_b.rewards
+                );
+                assert!(out_a.rewards[i] != out_c.rewards[i], "{extreme:?}: agent {i} did not swim");
+            }
+        }
     }
 
     #[test]

@@ -29,6 +29,11 @@ pub const MIN_CHUNK: usize = 64;
 /// multiples of 2^40).
 pub const MAX_EPISODE: u64 = 1 << 40;
 
+/// Most environments of one vector env (a 2²⁰-agent batch holds a few
+/// hundred MB of state; more would ask the allocator for more than a
+/// machine has, which aborts the interpreter instead of raising).
+pub const MAX_NUM_ENVS: usize = 1 << 20;
+
 /// What an agent does after the decision that ends its episode (Gymnasium's
 /// `AutoresetMode`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -237,6 +237,57 @@ impl EnvHandle {
         }
     }
 
+    /// The vorticity normal to the x–z plane (the plane of "up"), on the
+    /// grid `xs × zs` at flow time `t`, as a `(len(zs), len(xs))` float64
+    /// array (row 0 at the lowest z): `∂w/∂x − ∂u/∂z`, in 3D on the slice
+    /// `y`. For rendering; at most 2²⁰ points.
+    #[pyo3(signature = (t, xs, zs, y=0.0))]
+    fn vorticity_slice<'py>(
+        &self,
+        py: Python<'py>,
+        t: f64,
+        xs: Vec<f64>,
+        zs: Vec<f64>,
+        y: f64,
+    ) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
+        use numpy::{PyArray1, PyArrayMethods};
+        use rlflow_core::flow::Flow;
+        if xs.len().saturating_mul(zs.len()) > 1 << 20 {
+            return Err(PyValueError::new_err(format!(
+                "a grid of {} × {} points: expected at most 2^20",
+                xs.len(),
+                zs.len()
+            )));
+        }
+        if !(t.is_finite() && y.is_finite() && xs.iter().chain(&zs).all(|v| v.is_finite())) {
+            return Err(PyValueError::new_err("t, y and every grid coordinate must be finite"));
+        }
+        let flow = &self.env.flow;
+        let w: Vec<f64> = py.detach(|| {
+            let mut w = Vec::with_capacity(xs.len() * zs.len());
+            for &z in &zs {
+                for &x in &xs {
+                    w.push(match flow {
+                        FlowKind::Tgv(f) => {
+                            let (_, a) = f.velocity_gradient(&[x, z], t);
+                            a[1][0] - a[0][1]
+                        }
+                        FlowKind::Turb(f) => {
+                            let (_, a) = f.velocity_gradient(&[x, z], t);
+                            a[1][0] - a[0][1]
+                        }
+                        FlowKind::Abc(f) => {
+                            let (_, a) = f.velocity_gradient(&[x, y, z], t);
+                            a[2][0] - a[0][2]
+                        }
+                    });
+                }
+            }
+            w
+        });
+        PyArray1::from_vec(py, w).reshape([zs.len(), xs.len()])
+    }
+
     /// The whole configuration as JSON (the `env` object of a saved model).
     fn config_json(&self) -> String {
         serde_json::to_string(&self.env.config).expect("an EnvConfig serialises")

@@ -5,7 +5,8 @@ use numpy::{PyArray1, PyArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use rlflow_core::eval::{evaluate as core_evaluate, start_episode, EvalConfig};
+use rlflow_core::eval::{evaluate_until, start_episode, EvalConfig};
+use rlflow_core::spec::MAX_EVAL_EPISODES;
 use rlflow_core::vecenv::{AutoReset, StepOutput};
 
 use crate::batch::MAX_EPISODE;
@@ -15,6 +16,8 @@ use crate::policies::Resolved;
 /// Score `policy` over `episodes` episodes of `env` exactly as
 /// `rlflow-cli eval` does: episode `k` starts from the evaluator's stream
 /// `(seed, k)`, batches run on every core. Returns `(mean, ci95, scores)`.
+/// Ctrl-C (or any signal handler that raises) stops it between rounds of
+/// batches and raises here.
 #[pyfunction]
 pub fn evaluate<'py>(
     py: Python<'py>,
@@ -23,14 +26,32 @@ pub fn evaluate<'py>(
     episodes: usize,
     seed: u64,
 ) -> PyResult<(f64, f64, Bound<'py, PyArray1<f64>>)> {
-    if episodes == 0 {
-        return Err(PyValueError::new_err("episodes = 0: expected at least 1"));
+    if !(1..=MAX_EVAL_EPISODES).contains(&episodes) {
+        return Err(PyValueError::new_err(format!(
+            "episodes = {episodes}: expected an integer in [1, {MAX_EVAL_EPISODES}]"
+        )));
     }
     let resolved = Resolved::of(policy, &env.env.config)?;
     let cfg = EvalConfig { episodes, seed, ..EvalConfig::default() };
     let p = resolved.policy();
-    let r = py.detach(|| core_evaluate(&env.env, p, &cfg));
+    let interrupted: std::sync::Mutex<Option<PyErr>> = std::sync::Mutex::new(None);
+    // Asked on this thread between rounds of batches: the interpreter's
+    // signal handlers run only on its main thread, and only when asked.
+    let stop = || match Python::attach(|py| py.check_signals()) {
+        Ok(()) => false,
+        Err(e) => {
+            if let Ok(mut slot) = interrupted.lock() {
+                slot.get_or_insert(e);
+            }
+            true
+        }
+    };
+    let r = py.detach(|| evaluate_until(&env.env, p, &cfg, &stop));
     resolved.finish()?;
+    if let Some(e) = interrupted.into_inner().ok().flatten() {
+        return Err(e);
+    }
+    let r = r.ok_or_else(|| PyValueError::new_err("the evaluation stopped without a reason"))?;
     Ok((r.mean, r.ci95, PyArray1::from_vec(py, r.scores)))
 }
 

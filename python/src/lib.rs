@@ -39,6 +39,8 @@ fn _rlflow(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(dataset_path, m)?)?;
     m.add_function(wrap_pyfunction!(write_test_turb_record, m)?)?;
     m.add("DATA_DIR_ENV", rlflow_core::paths::DATA_DIR_ENV)?;
+    m.add("MAX_EVAL_EPISODES", rlflow_core::spec::MAX_EVAL_EPISODES)?;
+    m.add("MAX_NUM_ENVS", batch::MAX_NUM_ENVS)?;
     Ok(())
 }
 

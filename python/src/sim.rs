@@ -10,7 +10,7 @@ use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 
-use crate::batch::{Autoreset, Batch, BatchError, Transition};
+use crate::batch::{Autoreset, Batch, BatchError, Transition, MAX_NUM_ENVS};
 use crate::envs::EnvHandle;
 
 /// `num_envs` agents of one environment, stepped together in Rust.
@@ -45,8 +45,10 @@ impl Simulator {
     /// `disabled` (a finished agent must be reset before it steps again).
     #[new]
     fn new(env: &EnvHandle, num_envs: usize, autoreset: &str) -> PyResult<Self> {
-        if num_envs == 0 {
-            return Err(PyValueError::new_err("num_envs = 0: expected at least 1"));
+        if !(1..=MAX_NUM_ENVS).contains(&num_envs) {
+            return Err(PyValueError::new_err(format!(
+                "num_envs = {num_envs}: expected an integer in [1, {MAX_NUM_ENVS}]"
+            )));
         }
         let mode = match autoreset {
             "next_step" => Autoreset::NextStep,

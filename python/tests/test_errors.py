@@ -25,6 +25,10 @@ import rlflow
         (lambda: rlflow.make("TGV", v=True), TypeError, r"override v=True"),
         (lambda: rlflow.make("TGV", v=[1, 2]), TypeError, r"override v=\[1, 2\]"),
         (lambda: rlflow.make_vec("TGV", 0), ValueError, r"num_envs=0"),
+        # Sizes no machine holds are refused, not handed to the allocator
+        # (which aborts the interpreter).
+        (lambda: rlflow.make_vec("TGV", 10**12), ValueError, r"num_envs=1000000000000: expected an integer in \[1, 1048576\]"),
+        (lambda: rlflow.make_vec("TGV", 2**70), ValueError, r"num_envs=1180591620717411303424"),
         (lambda: rlflow.make_vec("TGV", 2, autoreset_mode="sometimes"), ValueError, r"autoreset_mode='sometimes'"),
         (lambda: rlflow.make("TGV").reset(seed=-1), ValueError, r"seed=-1"),
         (lambda: rlflow.make("TGV").reset(seed=2**64), ValueError, r"seed=18446744073709551616"),
@@ -40,6 +44,12 @@ import rlflow
         (lambda: rlflow.policies.naive()(np.zeros((2, 2, 2))), ValueError, r"shape \(2, 2, 2\)"),
         (lambda: rlflow.policies.surfing(2.0)([np.nan, 0.0]), ValueError, r"component 0 is NaN"),
         (lambda: rlflow.evaluate("TGV", rlflow.policies.naive(), 0), ValueError, r"episodes=0"),
+        (
+            lambda: rlflow.evaluate("TGV", rlflow.policies.naive(), 10**15),
+            ValueError,
+            r"episodes=1000000000000000: expected an integer in \[1, 10000000\]",
+        ),
+        (lambda: rlflow.evaluate("TGV", rlflow.policies.naive(), 2**40), ValueError, r"episodes=1099511627776"),
         (lambda: rlflow.evaluate("TGV", 42), TypeError, r"policy 42"),
         (
             lambda: rlflow.evaluate("ABC", rlflow.policies.surfing(1.0, env="TGV"), 10),
@@ -112,3 +122,50 @@ def test_a_policy_that_raises_inside_evaluate_raises_out_of_it():
         rlflow.evaluate("TGV", lambda obs: np.zeros((len(obs), 3)), 100)
     with pytest.raises(ValueError, match=r"returned NaN for component 1 of direction 0"):
         rlflow.evaluate("TGV", lambda obs: np.column_stack([np.zeros(len(obs)), np.full(len(obs), np.nan)]), 100)
+
+
+@pytest.mark.parametrize(
+    ("extreme", "plain"),
+    [([1e308, 1e308], [1.0, 1.0]), ([1e-320, 0.0], [1.0, 0.0]), ([-1e-160, 3e-160], [-1.0, 3.0])],
+)
+def test_finite_actions_past_the_range_of_their_squares_swim_their_way(extreme, plain):
+    # Their squares overflow or underflow, but the direction is defined:
+    # they swim as the plain vector does, not as "do not swim".
+    rewards = []
+    for action in (extreme, plain, [0.0, 0.0]):
+        env = rlflow.make("TGV")
+        env.reset(seed=3)
+        rewards.append(env.step(np.array(action))[1])
+    assert rewards[0] == pytest.approx(rewards[1], abs=1e-12)
+    assert rewards[0] != rewards[2]
+
+
+def test_ctrl_c_stops_a_long_evaluation_with_a_native_policy():
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = (
+        "import rlflow, sys\n"
+        "print('started', flush=True)\n"
+        "try:\n"
+        "    rlflow.evaluate('TGV', rlflow.policies.naive(), 10**7)\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted', flush=True)\n"
+        "    sys.exit(7)\n"
+    )
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert p.stdout is not None
+    assert p.stdout.readline().strip() == "started"
+    time.sleep(1.5)
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    try:
+        rc = p.wait(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    took = time.monotonic() - t0
+    assert rc == 7 and "interrupted" in p.stdout.read(), rc
+    assert took < 5, f"Ctrl-C took {took:.1f} s"

@@ -1,6 +1,6 @@
 """Type stubs of the native module `rlflow._rlflow` (python/src/*.rs)."""
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from os import PathLike
 from pathlib import Path
 from typing import Any, Literal, final
@@ -22,9 +22,13 @@ __all__ = [
     "dataset_path",
     "write_test_turb_record",
     "DATA_DIR_ENV",
+    "MAX_EVAL_EPISODES",
+    "MAX_NUM_ENVS",
 ]
 
 DATA_DIR_ENV: str
+MAX_EVAL_EPISODES: int
+MAX_NUM_ENVS: int
 
 def data_dir(explicit: str | PathLike[str] | None = None) -> Path: ...
 def dataset_path(data_dir: str | PathLike[str]) -> Path: ...
@@ -64,6 +68,9 @@ class EnvHandle:
     def tau_star(self) -> float: ...
     @property
     def dataset(self) -> Path | None: ...
+    def vorticity_slice(
+        self, t: float, xs: Sequence[float], zs: Sequence[float], y: float = 0.0
+    ) -> _F64: ...
     def config_json(self) -> str: ...
 
 @final

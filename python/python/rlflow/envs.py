@@ -12,6 +12,12 @@ Episodes end only at their time limit, which is a truncation
 (`terminated` is always False); the final info holds the episode's score
 `Z/(vT)`.
 
+Rendering: `render_mode="rgb_array"` makes `render()` return a frame (one
+period of the flow's x–z plane around the swimmer, coloured by vorticity,
+with its trajectory and swimming direction; see `rlflow._render`);
+`"human"` shows the frames in a matplotlib window as the episode runs. A
+vector env's `render()` gives one frame per sub-environment.
+
 Seeding: `reset(seed=s)` starts episode 0 of seed `s`, and every later
 `reset()` the next episode of that seed; episode `k` of seed `s` is exactly
 the evaluator's episode `k` of seed `s` (`rlflow.evaluate`, `rlflow-cli
@@ -32,7 +38,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from . import _rlflow
+from . import _render, _rlflow
 from ._common import PathLike, Progress, as_directions, check_seed, env_handle, print_progress
 
 #: Environment names, as the CLI and the server spell them.
@@ -74,7 +80,7 @@ class FlowEnv(gym.Env[np.ndarray, np.ndarray]):
     there on first use with progress lines passed to `progress`.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": _render.RENDER_MODES, "render_fps": _render.RENDER_FPS}
 
     def __init__(
         self,
@@ -85,8 +91,12 @@ class FlowEnv(gym.Env[np.ndarray, np.ndarray]):
         render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError(f"render_mode={render_mode!r}: rlflow environments do not render")
+        self.render_mode = _render.check_render_mode(render_mode)
+        # Kept only when rendering: the positions since the reset and the
+        # last swimming direction.
+        self._trail: list[np.ndarray] = []
+        self._direction: np.ndarray | None = None
+        self._window: _render.HumanWindow | None = None
         self.handle = env_handle(env, overrides, data_dir, progress)
         self._sim = _rlflow.Simulator(self.handle, 1, "disabled")
         self.observation_space, self.action_space = _spaces(self.handle)
@@ -118,16 +128,57 @@ class FlowEnv(gym.Env[np.ndarray, np.ndarray]):
             episode = check_seed(options["episode"], "episode")
         obs, episodes = self._sim.reset([self._seed], [episode])
         self._episode = int(episodes[0])
+        if self.render_mode is not None:
+            self._trail, self._direction = [self.position.copy()], None
+            if self.render_mode == "human":
+                self._show()
         return obs[0], {"episode_index": self._episode}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Swim one decision along `action` (a direction: only `a/|a|`
+        counts; the zero vector does not swim). Returns `(observation,
+        reward, terminated, truncated, info)`: the reward is the
+        z-displacement over the decision, `terminated` is always False, and
+        `truncated` is True at the episode's time limit, when `info["score"]`
+        holds the episode's score `Z/(vT)`."""
         a = as_directions(action, (self.handle.dim,), "action")
         obs, rewards, truncated, scores, _, _, _ = self._sim.step(a.reshape(1, -1))
         info: dict[str, Any] = {}
         done = bool(truncated[0])
         if done:
             info["score"] = float(scores[0])
+        if self.render_mode is not None:
+            self._trail.append(self.position.copy())
+            self._direction = a.copy()
+            if self.render_mode == "human":
+                self._show()
         return obs[0], float(rewards[0]), False, done, info
+
+    def render(self) -> np.ndarray | None:
+        """With `render_mode="rgb_array"`, the current frame as a
+        `(384, 384, 3)` uint8 array; with `"human"`, frames are shown as the
+        episode runs and this returns None; without a render mode, None."""
+        if self.render_mode == "rgb_array":
+            return self._frame()
+        if self.render_mode == "human":
+            self._show()
+        return None
+
+    def _frame(self) -> np.ndarray:
+        if not self._trail:
+            raise gym.error.ResetNeeded("render() before reset()")
+        return _render.frame(self.handle, self._trail, self.time, self._direction)
+
+    def _show(self) -> None:
+        if self._window is None:
+            self._window = _render.HumanWindow(f"rlflow {self.name}")
+        self._window.show(self._frame())
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
+        super().close()
 
     @property
     def seed_value(self) -> int | None:
@@ -187,10 +238,16 @@ class FlowVecEnv(VectorEnv):
         render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError(f"render_mode={render_mode!r}: rlflow environments do not render")
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs={num_envs!r}: expected an integer ≥ 1")
+        self.render_mode = _render.check_render_mode(render_mode)
+        self._trails: list[list[np.ndarray]] = []
+        self._directions: list[np.ndarray | None] = []
+        self._window: _render.HumanWindow | None = None
+        if (
+            isinstance(num_envs, bool)
+            or not isinstance(num_envs, (int, np.integer))
+            or not 1 <= num_envs <= _rlflow.MAX_NUM_ENVS
+        ):
+            raise ValueError(f"num_envs={num_envs!r}: expected an integer in [1, {_rlflow.MAX_NUM_ENVS}]")
         mode = _autoreset_mode(autoreset_mode)
         self.handle = env_handle(env, overrides, data_dir, progress)
         self.num_envs = int(num_envs)
@@ -200,7 +257,11 @@ class FlowVecEnv(VectorEnv):
         self.single_observation_space, self.single_action_space = _spaces(self.handle)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.metadata = {"autoreset_mode": mode, "render_modes": []}
+        self.metadata = {
+            "autoreset_mode": mode,
+            "render_modes": _render.RENDER_MODES,
+            "render_fps": _render.RENDER_FPS,
+        }
         self._mode = mode
         self._seeds: list[int] | None = None
         self._episodes = np.zeros(self.num_envs, dtype=np.int64)
@@ -246,13 +307,33 @@ class FlowVecEnv(VectorEnv):
         self._seeds = seeds
         self._episodes = eps.astype(np.int64)
         mask = np.ones(n, dtype=np.bool_)
+        if self.render_mode is not None:
+            self._trails = [[p.copy()] for p in self.positions]
+            self._directions = [None] * n
+            if self.render_mode == "human":
+                self._show()
         return obs, {"episode_index": self._episodes.copy(), "_episode_index": mask}
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Swim every sub-environment one decision along its row of
+        `actions` (`(num_envs, dim)` directions). Returns `(observations,
+        rewards, terminated, truncated, infos)` as Gymnasium's vector API
+        defines them: `terminated` is always False, `truncated` marks the
+        episodes that reached their time limit (their scores `Z/(vT)` in
+        the infos), and sub-environments reset by the autoreset mode."""
         n = self.num_envs
         a = as_directions(actions, (n, self.handle.dim), "actions")
         obs, rewards, truncated, scores, started, eps, final_obs = self._sim.step(a)
         self._episodes = eps.astype(np.int64)
+        if self.render_mode is not None:
+            for i, p in enumerate(self.positions):
+                if started[i]:
+                    self._trails[i], self._directions[i] = [p.copy()], None
+                else:
+                    self._trails[i].append(p.copy())
+                    self._directions[i] = a[i].copy()
+            if self.render_mode == "human":
+                self._show()
         infos: dict[str, Any] = {}
         ended = truncated.any()
         if final_obs is not None and ended:
@@ -268,6 +349,31 @@ class FlowVecEnv(VectorEnv):
             infos["episode_index"] = np.where(started, self._episodes, 0)
             infos["_episode_index"] = started
         return obs, rewards, np.zeros(n, dtype=np.bool_), truncated, infos
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """With `render_mode="rgb_array"`, one frame per sub-environment
+        (each as `FlowEnv.render` gives it); with `"human"`, sub-environment
+        0 is shown as the episodes run and this returns None."""
+        if self.render_mode == "rgb_array":
+            return tuple(self._frame(i) for i in range(self.num_envs))
+        if self.render_mode == "human":
+            self._show()
+        return None
+
+    def _frame(self, i: int) -> np.ndarray:
+        if not self._trails:
+            raise gym.error.ResetNeeded("render() before reset()")
+        return _render.frame(self.handle, self._trails[i], float(self.times[i]), self._directions[i])
+
+    def _show(self) -> None:
+        if self._window is None:
+            self._window = _render.HumanWindow(f"rlflow {self.name} (sub-environment 0)")
+        self._window.show(self._frame(0))
+
+    def close_extras(self, **kwargs: Any) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
 
     @property
     def positions(self) -> np.ndarray:

@@ -86,8 +86,12 @@ def evaluate(
     entirely in Rust on every core; a Python policy is called once per batch
     of 64 episodes and decision.
     """
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
-        raise ValueError(f"episodes={episodes!r}: expected an integer ≥ 1")
+    if (
+        isinstance(episodes, bool)
+        or not isinstance(episodes, (int, np.integer))
+        or not 1 <= episodes <= _rlflow.MAX_EVAL_EPISODES
+    ):
+        raise ValueError(f"episodes={episodes!r}: expected an integer in [1, {_rlflow.MAX_EVAL_EPISODES}]")
     handle = _eval_handle(env, overrides, data_dir, progress)
     seed = check_seed(seed)
     mean, ci95, scores = _rlflow.evaluate(handle, _batch_callable(policy), int(episodes), seed)
