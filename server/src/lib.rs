@@ -189,7 +189,7 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
                 tokio::select! {
                     _ = stop.cancelled() => break,
                     _ = tick.tick() => {
-                        if let Err(e) = queue.requeue_expired(queue::now_ms()).await {
+                        if let Err(e) = queue.reaper_tick().await {
                             tracing::error!(error = %e, "reaper failed");
                         }
                     }

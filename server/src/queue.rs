@@ -17,7 +17,7 @@
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use rlflow_api::{
     Change, ChangeKind, ExperimentSpec, ExperimentState, ExperimentView, JobCurve, JobState, JobView, Submission,
@@ -170,11 +170,22 @@ pub struct Queue {
     changes: Arc<watch::Sender<Change>>,
     /// Bumped by every cancellation: held heartbeats wake on it.
     cancels: Arc<watch::Sender<u64>>,
-    /// No lease is reaped before this (ms since the epoch): one TTL after the
+    /// No lease is reaped before this (queue-clock ms): one TTL after the
     /// queue opened, so that workers whose leases expired while the server
-    /// was down can come back and renew them. A server outage is not a
-    /// worker's failure and costs no attempt.
-    grace_until: i64,
+    /// was down can come back and renew them, and one TTL after the server
+    /// is found to have stood still (a SIGSTOP, a VM pause, a stalled disk:
+    /// [`Self::reaper_tick`]), for the same reason. A server outage or
+    /// stall is not a worker's failure and costs no attempt.
+    grace_until: Arc<AtomicI64>,
+    /// The queue's clock: wall-clock milliseconds when the queue opened plus
+    /// the monotonic time since. Leases are timed on it, so a step of the
+    /// wall clock (NTP, a VM restored from a snapshot) neither expires nor
+    /// prolongs them; across restarts it starts again from the wall clock,
+    /// which the restart grace covers.
+    opened: Instant,
+    opened_wall_ms: i64,
+    /// Queue-clock ms of the reaper's last tick (`i64::MIN`: no reaper runs).
+    last_tick: Arc<AtomicI64>,
     /// No running job's lease expires before this (ms since the epoch): the
     /// earliest expiry seen by the last scan, lowered by every lease granted
     /// since. Heartbeats only push expiries later, so it never overstates;
@@ -200,7 +211,10 @@ impl Queue {
             available: Arc::new(Notify::new()),
             changes: Arc::new(changes),
             cancels: Arc::new(watch::channel(0).0),
-            grace_until: now_ms() + lease_ttl.as_millis() as i64,
+            grace_until: Arc::new(AtomicI64::new(now_ms() + lease_ttl.as_millis() as i64)),
+            opened: Instant::now(),
+            opened_wall_ms: now_ms(),
+            last_tick: Arc::new(AtomicI64::new(i64::MIN)),
             no_expiry_before: Arc::new(AtomicI64::new(i64::MIN)),
             specs: Arc::new(Mutex::new(HashMap::new())),
         }
@@ -235,6 +249,44 @@ impl Queue {
 
     pub fn lease_ttl(&self) -> Duration {
         self.lease_ttl
+    }
+
+    /// The queue's clock (ms): see [`Queue`]'s `opened`.
+    pub fn clock(&self) -> i64 {
+        self.opened_wall_ms.saturating_add(self.opened.elapsed().as_millis() as i64)
+    }
+
+    /// A gap between the reaper's ticks longer than this means the server
+    /// stood still (ticks come every quarter TTL).
+    fn stall_gap(&self) -> i64 {
+        self.lease_ttl.as_millis() as i64 / 2
+    }
+
+    /// Note a stall if the reaper's last tick is too long ago: nothing is
+    /// reaped for one TTL from `now`, so that the heartbeats held up by the
+    /// stall arrive and renew their leases first.
+    fn note_stall(&self, now: i64) {
+        let last = self.last_tick.load(Ordering::SeqCst);
+        if last != i64::MIN && now - last > self.stall_gap() {
+            let until = now + self.lease_ttl.as_millis() as i64;
+            if self.grace_until.fetch_max(until, Ordering::SeqCst) < until {
+                tracing::warn!(
+                    stood_still_ms = now - last,
+                    grace_ms = self.lease_ttl.as_millis() as u64,
+                    "the server stood still: leases get one TTL to be renewed before any is reaped"
+                );
+            }
+        }
+    }
+
+    /// The reaper's tick (every quarter TTL): requeue expired leases,
+    /// after checking that the server did not stand still since the last
+    /// tick. Returns how many leases were reaped.
+    pub async fn reaper_tick(&self) -> Result<u64> {
+        let now = self.clock();
+        self.note_stall(now);
+        self.last_tick.store(now, Ordering::SeqCst);
+        self.requeue_expired(now).await
     }
 
     fn w(&self) -> &SqlitePool {
@@ -320,7 +372,10 @@ impl Queue {
     /// the caller announces the result with [`Self::announce_requeued`]
     /// once it is committed.
     async fn requeue_expired_in(&self, conn: &mut sqlx::SqliteConnection, now: i64) -> Result<u64> {
-        if now < self.grace_until {
+        // A lease request may come before the reaper's first tick after a
+        // stall: it checks for one too.
+        self.note_stall(self.clock());
+        if now < self.grace_until.load(Ordering::SeqCst) {
             return Ok(0);
         }
         let n = sqlx::query(
@@ -368,7 +423,7 @@ impl Queue {
     }
 
     async fn lease_one(&self, worker_id: &str) -> Result<Option<LeasedJob>> {
-        let now = now_ms();
+        let now = self.clock();
         let expires = now + self.lease_ttl.as_millis() as i64;
         // The writer connection, held until the claim is made: grants and the
         // expiry watermark change only under it.
@@ -486,7 +541,7 @@ impl Queue {
 
     /// Extend a lease; says whether the job was cancelled meanwhile.
     pub async fn heartbeat(&self, lease: Lease, episodes_done: u64) -> Result<Heartbeat> {
-        let expires = now_ms() + self.lease_ttl.as_millis() as i64;
+        let expires = self.clock() + self.lease_ttl.as_millis() as i64;
         let mut conn = self.w().acquire().await?;
         let n = sqlx::query(
             "UPDATE jobs SET lease_expires_at = ?, episodes_done = MAX(episodes_done, ?)

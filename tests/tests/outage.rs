@@ -1,5 +1,6 @@
 //! End-to-end: a server outage longer than the lease TTL costs no attempt,
-//! and `rlflow-cli retry` requeues a cancelled job from its checkpoint.
+//! nor does a server that stood still (SIGSTOP) for longer than it, and
+//! `rlflow-cli retry` requeues a cancelled job from its checkpoint.
 
 use std::process::Command;
 use std::time::Duration;
@@ -67,6 +68,64 @@ async fn a_server_outage_longer_than_the_lease_costs_no_attempt() {
     assert_eq!((done["state"].as_str(), done["attempts"].as_u64()), (Some("succeeded"), Some(1)), "{done}");
     let want: Vec<u64> = (1..=BUDGET / 100).map(|k| k * 100).collect();
     assert_eq!(episodes(&http, &url, id).await, want);
+}
+
+/// SIGSTOP the server for three TTLs mid-job (a VM pause, a stalled disk),
+/// then SIGCONT: the reaper sees that it stood still and gives the held-up
+/// heartbeats a TTL before reaping anything, so with one attempt allowed the
+/// job still succeeds, and its curve and score equal those of the same job
+/// run without the stall.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_server_that_stood_still_reaps_no_lease() {
+    let dir = tempfile::tempdir().unwrap();
+    let ttl = TTL_MS.to_string();
+    let extra = ["--lease-ttl-ms", &ttl, "--max-attempts", "1", "--baseline-episodes", "64"];
+    let (server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &extra);
+    let http = reqwest::Client::new();
+    let stalled = submit(&http, &url).await;
+    let _w = start_worker(dir.path(), &url, TOKEN, 1, "w");
+    wait_for("progress past a checkpoint", Duration::from_secs(120), || async {
+        (job(&http, &url, stalled).await?["episodes_done"].as_u64()? >= 700).then_some(())
+    })
+    .await;
+
+    server.signal("STOP");
+    tokio::time::sleep(Duration::from_millis(3 * TTL_MS)).await;
+    server.signal("CONT");
+
+    let finished = |id: i64| {
+        let http = &http;
+        let url = &url;
+        async move {
+            wait_for("the job to end", Duration::from_secs(300), || async {
+                let j = job(http, url, id).await?;
+                j["state"].as_str().is_some_and(|s| s != "running" && s != "queued").then_some(j)
+            })
+            .await
+        }
+    };
+    let a = finished(stalled).await;
+    assert_eq!((a["state"].as_str(), a["attempts"].as_u64()), (Some("succeeded"), Some(1)), "{a}");
+    let log = server.log_text();
+    assert!(log.contains("the server stood still"), "the stall was noticed:\n{log}");
+    assert!(!log.contains("leases expired"), "no lease was reaped:\n{log}");
+
+    // The same job again, without a stall: the same curve and score.
+    let calm = submit(&http, &url).await;
+    let b = finished(calm).await;
+    assert_eq!(b["state"].as_str(), Some("succeeded"), "{b}");
+    assert_eq!(a["eval_mean"], b["eval_mean"]);
+    let curve = |id: i64| {
+        let http = &http;
+        let url = &url;
+        async move {
+            let j = job(http, url, id).await.unwrap();
+            get(http, &format!("{url}/api/v1/experiments/{}/curves", j["experiment_id"])).await.unwrap()["jobs"][0]
+                ["points"]
+                .clone()
+        }
+    };
+    assert_eq!(curve(stalled).await, curve(calm).await);
 }
 
 /// A cancelled job, retried with `rlflow-cli retry`, resumes from its
