@@ -354,7 +354,7 @@ async fn a_lease_that_expired_while_the_server_was_down_gets_one_ttl_to_come_bac
     tokio::time::sleep(Duration::from_millis(5)).await;
     assert_eq!(q.heartbeat(lease, 10).await.unwrap(), Heartbeat::Alive);
     // Once the grace is over, the lease nobody renewed is reaped: its one attempt is gone.
-    assert_eq!(q.requeue_expired(q.grace_until).await.unwrap(), 1);
+    assert_eq!(q.requeue_expired(q.grace_until.load(Ordering::SeqCst)).await.unwrap(), 1);
     let failed = q.job(other.job_id).await.unwrap();
     assert_eq!(failed.state, JobState::Failed);
     assert_eq!(q.job(lease.job_id).await.unwrap().state, JobState::Running);
@@ -668,4 +668,38 @@ async fn early_stopping_by_eval_waits_for_an_evaluation_past_the_rung_and_ranks_
     assert_eq!(config_of(&l), 0);
     q.record_points(l.lease, &[eval(&l, 650)]).await.unwrap();
     assert_eq!(q.heartbeat(l.lease, 650).await.unwrap(), Heartbeat::Alive);
+}
+
+#[tokio::test]
+async fn a_reaper_tick_after_the_server_stood_still_gives_leases_one_ttl() {
+    let dir = tempfile::tempdir().unwrap();
+    // Ticks every eighth of a second: a loaded machine's hiccups stay well
+    // inside the half-TTL gap that means a stall.
+    let ttl = Duration::from_secs(1);
+    let q = Queue::new(Db::open(&dir.path().join("q.sqlite")).await.unwrap(), ttl, 1);
+    q.submit(&experiment(1)).await.unwrap();
+    // Past the restart grace, with the reaper ticking.
+    tokio::time::sleep(ttl + Duration::from_millis(20)).await;
+    assert_eq!(q.reaper_tick().await.unwrap(), 0);
+    let lease = q.lease("a").await.unwrap().unwrap().lease;
+    // The server stands still for three TTLs: no tick, no heartbeat.
+    tokio::time::sleep(3 * ttl).await;
+    // The first tick after it sees the gap: the lease is not reaped, and its
+    // worker's held-up heartbeat renews it.
+    assert_eq!(q.reaper_tick().await.unwrap(), 0);
+    assert_eq!(q.job(lease.job_id).await.unwrap().state, JobState::Running);
+    assert_eq!(q.heartbeat(lease, 5).await.unwrap(), Heartbeat::Alive);
+    // Nothing is reaped within that grace; a lease nobody renews is reaped
+    // once it is over and the lease has expired, ticks being regular again.
+    let end = q.grace_until.load(Ordering::SeqCst);
+    while q.clock() < end {
+        assert_eq!(q.job(lease.job_id).await.unwrap().state, JobState::Running);
+        q.reaper_tick().await.unwrap();
+        tokio::time::sleep(ttl / 8).await;
+    }
+    for _ in 0..12 {
+        tokio::time::sleep(ttl / 8).await;
+        q.reaper_tick().await.unwrap();
+    }
+    assert_eq!(q.job(lease.job_id).await.unwrap().state, JobState::Failed);
 }
