@@ -199,7 +199,7 @@ fn the_server_refuses_unbounded_durations_and_counts_naming_the_range() {
         ("--curve-every", "1000000001", "1..=1000000000"),
         ("--eval-episodes", "10000001", "1..=10000000"),
     ] {
-        let out = Command::new(&server)
+        let out = Command::new(server)
             .args(["--listen", "127.0.0.1:0", "--workers", "0", flag, value, "--data-dir"])
             .arg(dir.path())
             .env("RLFLOW_TOKEN", "e2e-edges-token-long-enough")
