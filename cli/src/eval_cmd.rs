@@ -2,7 +2,7 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use rlflow_core::env::{EnvName, Environment, Split};
 use rlflow_core::eval::{evaluate, mean_angle, EvalConfig};
 use rlflow_core::policy::{baseline, BaselineName, Policy, Surfing};
@@ -60,11 +60,11 @@ pub fn merged(mut doc: serde_json::Value, extra: serde_json::Value) -> serde_jso
 
 pub fn eval(a: EvalArgs) -> Result<()> {
     if let Some(path) = a.policy.strip_prefix("model:") {
-        return crate::train_cmd::eval_model(path, None, &a);
+        return eval_model(path, None, &a);
     }
     if a.policy.starts_with("zoo:") {
         let (path, _, _) = crate::service::bundle::zoo_model(&a.policy)?;
-        return crate::train_cmd::eval_model(&path.display().to_string(), Some(&a.policy), &a);
+        return eval_model(&path.display().to_string(), Some(&a.policy), &a);
     }
     let name: BaselineName = a.policy.parse()?;
     // Baselines are judged on unseen flow, like the learners (docs/science.md §5).
@@ -175,6 +175,46 @@ pub fn sweep_tau(a: SweepArgs) -> Result<()> {
                 println!("τ* = {} on the grid; Z/(vT) = {:.3} ± {:.3}", points[best].0, points[best].1, points[best].2)
             }
         }
+    }
+    Ok(())
+}
+
+/// `eval model:PATH ENV` (or a `zoo:` name, `label`, that resolved to
+/// PATH): the deterministic policy of a saved model.
+pub fn eval_model(path: &str, label: Option<&str>, a: &EvalArgs) -> Result<()> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read model {path:?}"))?;
+    let model = rlflow_core::model::Model::from_bytes(&bytes).with_context(|| format!("cannot load model {path:?}"))?;
+    if model.env.name != a.env {
+        anyhow::bail!("model {path:?} was trained on {}, not {}", model.env.name, a.env);
+    }
+    // Judged on unseen flow, like the baselines (docs/science.md §5); the model fixes
+    // what the agent observes.
+    let cfg = envs::env_config(a.env, &a.env_args, Split::Test)?;
+    cfg.validate_scored()?;
+    if cfg.observable != model.env.observable {
+        anyhow::bail!("model {path:?} observes {}, not {}", model.env.observable, cfg.observable);
+    }
+    let env = envs::build_in(cfg, a.env_args.data_dir.as_deref())?;
+    let policy = model.policy();
+    let started = Instant::now();
+    let r =
+        evaluate(&env, policy.as_ref(), &EvalConfig { episodes: a.episodes, seed: a.seed, ..EvalConfig::default() });
+    let wall_s = started.elapsed().as_secs_f64();
+    let (angle_doc, angle_text) = angle_report(a, &env, policy.as_ref())?;
+    let label = label.map_or_else(|| format!("model:{path}"), str::to_string);
+    if a.json {
+        let doc = json!({
+            "env": a.env.as_str(), "policy": label, "algo": model.algo.as_str(), "tau": null,
+            "episodes": r.episodes, "mean": r.mean, "ci95": r.ci95, "seed": a.seed,
+            "split": env.config.split.to_string(), "decision_interval": env.config.decision_interval,
+            "wall_s": wall_s, "host": rlflow_api::host::host_json(),
+        });
+        println!("{}", merged(doc, angle_doc));
+    } else {
+        println!(
+            "{label} ({}) {}: Z/(vT) = {:.3} ± {:.3}  ({} episodes, seed {}, {:.2} s){angle_text}",
+            model.algo, a.env, r.mean, r.ci95, r.episodes, a.seed, wall_s
+        );
     }
     Ok(())
 }

@@ -196,6 +196,19 @@ fn the_committed_bundle_gives_its_table_and_its_agents() {
     let best = ppo["mean"].as_f64().unwrap();
     assert!((1.61..1.64).contains(&best), "{ppo}");
     assert!(tgv["surf"]["mean"].as_f64().is_some(), "the bundle carries the baselines: {tgv}");
+    // docs/science.md shows the bundle's table exactly as the command prints it.
+    let mut c = cli_cmd("http://127.0.0.1:9");
+    c.args(["table", "--from"]).arg(repo.join("docs/results"));
+    let printed = String::from_utf8(run(c).stdout).unwrap();
+    let science = std::fs::read_to_string(repo.join("docs/science.md")).unwrap();
+    let (begin, end) = ("<!-- table --from docs/results: begin -->\n", "<!-- table --from docs/results: end -->");
+    let start = science.find(begin).expect("the bundle's block in docs/science.md") + begin.len();
+    let stop = science[start..].find(end).expect("the end of the bundle's block") + start;
+    assert_eq!(
+        science[start..stop].trim(),
+        printed.trim(),
+        "docs/science.md's bundle table is stale: paste `rlflow-cli table --from docs/results` between its markers"
+    );
     // From inside the checkout, with no RLFLOW_ZOO: the best seed by name.
     let mut c = cli_cmd("http://127.0.0.1:9");
     c.current_dir(repo).args(["eval", "zoo:ppo/TGV", "TGV", "--episodes", "100", "--json"]);
