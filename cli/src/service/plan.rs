@@ -188,7 +188,7 @@ impl Plan {
             );
         }
         println!("{} jobs, {:.1} CPU-hours projected (nothing submitted)", self.jobs.len(), self.cpu_hours);
-        println!("rates {}", self.rates);
+        println!("rates: {}", self.rates);
         Ok(())
     }
 }
