@@ -33,6 +33,16 @@ pub fn positive_usize(s: &str) -> Result<usize, String> {
     }
 }
 
+/// A seed: `[0, MAX_SEED]` (the largest a server stores).
+pub fn seed(s: &str) -> Result<u64, String> {
+    let max = rlflow_core::spec::MAX_SEED;
+    match s.trim().parse::<i128>() {
+        Ok(n) if n >= 0 && n <= max as i128 => Ok(n as u64),
+        Ok(n) => Err(format!("{n} is not allowed (expected an integer in [0, {max}])")),
+        Err(_) => Err(format!("{s:?} is not an integer (expected an integer in [0, {max}])")),
+    }
+}
+
 /// Episodes of one evaluation: `[1, MAX_EVAL_EPISODES]`.
 pub fn eval_episodes(s: &str) -> Result<usize, String> {
     let max = rlflow_core::spec::MAX_EVAL_EPISODES;

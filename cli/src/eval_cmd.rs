@@ -23,7 +23,7 @@ pub struct EvalArgs {
     pub tau: Option<f64>,
     #[arg(long, default_value_t = DEFAULT_EVAL_EPISODES, allow_negative_numbers = true, value_parser = crate::args::eval_episodes)]
     pub episodes: usize,
-    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = crate::args::seed)]
     pub seed: u64,
     /// Also the mean angle between this policy's direction and another's
     /// (naive, surf, surf-discrete, model:PATH or zoo:ALGO/ENV[/seedN]) over the states this one visits.
@@ -107,7 +107,7 @@ pub struct SweepArgs {
     pub taus: crate::args::TauList,
     #[arg(long, default_value = "2000", allow_negative_numbers = true, value_parser = crate::args::eval_episodes)]
     pub episodes: usize,
-    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = crate::args::seed)]
     pub seed: u64,
     #[command(flatten)]
     pub env_args: EnvArgs,

@@ -20,7 +20,7 @@ pub struct TrainArgs {
     /// TGV, ABC or TURB.
     #[arg(value_parser = crate::args::env_name)]
     pub env: EnvName,
-    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = crate::args::seed)]
     pub seed: u64,
     /// Training budget in episodes (default: the preset's budget for ALGO and ENV).
     #[arg(long, value_parser = crate::args::positive_usize)]

@@ -46,12 +46,23 @@ impl Token {
         &self.0
     }
 
-    /// Whether an `Authorization` header value carries this token.
+    /// Whether an `Authorization` header value is exactly `Bearer TOKEN`
+    /// (the scheme in any case, as HTTP defines it; one space, nothing
+    /// around the token: a header that differs from it in any byte is refused).
     pub fn accepts_header(&self, header: Option<&str>) -> bool {
-        match header.and_then(|h| h.strip_prefix("Bearer ")) {
-            Some(given) => constant_time_eq(given.trim().as_bytes(), self.0.as_bytes()),
+        let token = header.and_then(|h| h.get(..7).filter(|s| s.eq_ignore_ascii_case("bearer ")).map(|_| &h[7..]));
+        match token {
+            Some(given) => constant_time_eq(given.as_bytes(), self.0.as_bytes()),
             None => false,
         }
+    }
+
+    /// Whether a request's `Authorization` headers (each `None` when not
+    /// text) are exactly one that carries this token: of two headers,
+    /// neither is chosen.
+    pub fn accepts_headers<'a>(&self, mut headers: impl Iterator<Item = Option<&'a str>>) -> bool {
+        let first = headers.next();
+        headers.next().is_none() && first.is_some_and(|h| self.accepts_header(h))
     }
 
     /// `given` if set, else the token in `data_dir/token`, created when
@@ -122,7 +133,24 @@ mod tests {
     fn only_the_exact_bearer_token_is_accepted() {
         let t = Token::new("s3cret");
         assert!(t.accepts_header(Some("Bearer s3cret")));
-        for h in [None, Some("s3cret"), Some("Bearer s3cre"), Some("Bearer s3cret2"), Some("Basic s3cret")] {
+        assert!(t.accepts_header(Some("bearer s3cret")), "the scheme is case-insensitive");
+        assert!(t.accepts_headers([Some("Bearer s3cret")].into_iter()));
+        // Two headers, even both right, or one right and one wrong: refused.
+        assert!(!t.accepts_headers([Some("Bearer s3cret"), Some("Bearer s3cret")].into_iter()));
+        assert!(!t.accepts_headers([Some("Bearer s3cret"), Some("Bearer wrong")].into_iter()));
+        assert!(!t.accepts_headers([Some("Bearer wrong"), Some("Bearer s3cret")].into_iter()));
+        assert!(!t.accepts_headers(std::iter::empty()));
+        assert!(!t.accepts_headers([None].into_iter()));
+        for h in [
+            None,
+            Some("s3cret"),
+            Some("Bearer s3cre"),
+            Some("Bearer s3cret2"),
+            Some("Basic s3cret"),
+            Some("Bearer  s3cret"),
+            Some("Bearer s3cret "),
+            Some(" Bearer s3cret"),
+        ] {
             assert!(!t.accepts_header(h), "{h:?}");
         }
     }

@@ -60,8 +60,8 @@ fn lease_of(lease: Option<pb::Lease>) -> Result<Lease, Status> {
 /// Reject calls without `authorization: Bearer TOKEN`.
 pub fn interceptor(token: Arc<Token>) -> impl tonic::service::Interceptor + Clone {
     move |req: Request<()>| {
-        let given = req.metadata().get("authorization").and_then(|v| v.to_str().ok());
-        if token.accepts_header(given) {
+        let given = req.metadata().get_all("authorization").iter().map(|v| v.to_str().ok());
+        if token.accepts_headers(given) {
             Ok(req)
         } else {
             Err(Status::unauthenticated("missing or wrong bearer token"))

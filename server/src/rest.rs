@@ -166,8 +166,8 @@ pub struct Authorized;
 impl FromRequestParts<AppState> for Authorized {
     type Rejection = ApiError;
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
-        let header = parts.headers.get(header::AUTHORIZATION).and_then(|v| v.to_str().ok());
-        if state.token.accepts_header(header) {
+        let headers = parts.headers.get_all(header::AUTHORIZATION).iter().map(|v| v.to_str().ok());
+        if state.token.accepts_headers(headers) {
             Ok(Authorized)
         } else {
             Err(ApiError::Unauthorized)

@@ -36,6 +36,12 @@ fn the_cli_refuses_unbounded_numbers_at_once_naming_value_and_range() {
         (&["eval", "surf", "TGV", "--episodes", "100000000000"], &["100000000000", "[1, 10000000]"]),
         (&["train", "ppo", "TGV", "--set", "actor_lr=1e300"], &["actor_lr", "expected"]),
         (&["train", "ppo", "TGV", "--set", "n_envs=100000", "--set", "rollout=100"], &["10000000 samples", "at most"]),
+        (&["train", "ppo", "TGV", "--seed", "-1"], &["-1 is not allowed", "[0, 9223372036854775807]"]),
+        (
+            &["eval", "naive", "TGV", "--seed", "9223372036854775808"],
+            &["9223372036854775808", "[0, 9223372036854775807]"],
+        ),
+        (&["eval", "naive", "TGV", "--seed", "x1"], &["\"x1\" is not an integer"]),
     ] {
         let (_, err) = cli_fails(args);
         for w in want {
@@ -55,6 +61,17 @@ fn clap_errors_keep_their_whole_message() {
     let (code, err) = cli_fails(&["eval"]);
     assert_eq!(code, 2);
     assert!(err.contains("<POLICY>") && err.contains("<ENV>"), "names the missing arguments: {err}");
+    assert!(err.contains("(usage: rlflow-cli eval ") && err.contains("<POLICY> <ENV>; --help for more)"), "{err}");
+    // Each on one line, as docs/contract.md promises.
+    for args in [
+        &["table", "--format", "html"][..],
+        &["eval", "surf", "TGV", "--seed", "-1"],
+        &["eval"],
+        &["eval", "naive", "TGV", "--bogus"],
+    ] {
+        let (code, err) = cli_fails(args);
+        assert_eq!((code, err.trim().lines().count()), (2, 1), "{args:?}: {err}");
+    }
 }
 
 #[test]

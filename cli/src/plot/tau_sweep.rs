@@ -22,7 +22,7 @@ pub struct TauSweepArgs {
     /// Episodes per τ.
     #[arg(long, default_value = "1000", value_parser = crate::args::positive_usize)]
     pub episodes: usize,
-    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = crate::args::seed)]
     pub seed: u64,
     #[command(flatten)]
     pub env_args: EnvArgs,

@@ -59,7 +59,7 @@ pub struct SubmitArgs {
     #[arg(long, value_parser = crate::args::positive_usize)]
     pub sample: Option<usize>,
     /// Seed of the random search's draws (default 0).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = crate::args::seed)]
     pub sweep_seed: Option<u64>,
     /// Stop weak configurations early at these episode counts (synchronous
     /// successive halving: at each rung, keep the best 1/eta by the mean

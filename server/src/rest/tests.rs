@@ -92,6 +92,24 @@ async fn writes_need_the_token() {
     let (s, _) = send(&st, "POST", "/api/v1/experiments", Some("{not json"), None).await;
     assert_eq!(s, StatusCode::UNAUTHORIZED);
     assert!(st.queue.experiments().await.unwrap().is_empty());
+    // The right token twice, or beside a wrong one, or with extra spaces: refused.
+    let good = format!("Bearer {}", st.token.secret());
+    for headers in [
+        vec![good.clone(), good.clone()],
+        vec!["Bearer wrong".to_string(), good.clone()],
+        vec![good.clone(), "Bearer wrong".to_string()],
+        vec![format!("Bearer  {}", st.token.secret())],
+        vec![format!("{good} ")],
+    ] {
+        let mut req = Request::builder().method("POST").uri("/api/v1/experiments");
+        for h in &headers {
+            req = req.header(header::AUTHORIZATION, h);
+        }
+        let req = req.header(header::CONTENT_TYPE, "application/json").body(Body::from(body)).unwrap();
+        let resp = app(st.clone()).oneshot(req).await.unwrap();
+        assert_eq!(resp.status(), StatusCode::UNAUTHORIZED, "{headers:?}");
+    }
+    assert!(st.queue.experiments().await.unwrap().is_empty());
 }
 
 #[tokio::test]
