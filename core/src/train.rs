@@ -56,6 +56,11 @@ pub trait TrainSink {
     fn stop_requested(&self) -> bool {
         false
     }
+    /// Told after every decision at which the learner is between updates
+    /// (PPO: after an update; the others: every decision), with the
+    /// episodes finished so far: a meter that times whole update cycles
+    /// uses it. Default: nothing.
+    fn boundary(&mut self, _episodes_done: u64) {}
 }
 
 /// A sink that keeps everything in memory (tests, the CLI).
@@ -295,6 +300,9 @@ where
         learner.step(&mut finished);
         for &s in &finished {
             tracker.push(s);
+        }
+        if learner.at_boundary() {
+            sink.boundary(tracker.episodes_done);
         }
         if let BestRule::EvalPeak { every, episodes } = spec.best {
             // Evaluated where the learner can hand over a consistent agent

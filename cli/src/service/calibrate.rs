@@ -22,9 +22,11 @@ use serde::{Deserialize, Serialize};
 pub const CALIBRATION_FILE: &str = "calibration.json";
 const FORMAT: &str = "rlflow-calibration";
 const VERSION: u32 = 1;
-/// CPU-seconds of training timed per cell, after a warm-up of a quarter of
-/// it (the first update, SAC's random warm-up transitions).
-const TRAIN_WINDOW_S: f64 = 0.6;
+/// CPU-seconds of training timed per cell (at least: the window runs from
+/// one update boundary to another, so it holds whole rollout-and-update
+/// cycles), after a warm-up of a quarter of it (the first update, SAC's
+/// random warm-up transitions).
+const TRAIN_WINDOW_S: f64 = 1.0;
 /// At least this many CPU-seconds of evaluation per cell (episodes doubled until then).
 const EVAL_WINDOW_S: f64 = 0.3;
 
@@ -145,33 +147,50 @@ pub fn calibrate(data_dir: &Path, cells: &[CellKey]) -> Result<Calibration> {
     Ok(cal)
 }
 
-/// Times training by its curve points (one per finished episode): the
-/// decisions between the first point after the warm-up and the first
-/// point a window later, over the CPU time between them.
+/// Times training between update boundaries: the episodes finished
+/// between the first boundary after the warm-up and the first boundary a
+/// window later, over the CPU time between them. (Timed between curve
+/// points instead, a window of PPO's rollouts could end before the update
+/// they pay for: PPO ABC measured 92k decisions per CPU-second that way,
+/// 70k in steady state.)
 struct Meter {
     warm_until: f64,
     first: Option<(f64, u64)>,
     last: Option<(f64, u64)>,
+    done: bool,
+    /// Episodes at the last boundary looked at: the clock (a system call)
+    /// is read only at boundaries where an episode has finished since, not
+    /// at every decision of the learners that are always at one.
+    seen: u64,
 }
 
 impl TrainSink for Meter {
     type Error = std::convert::Infallible;
-    fn curve_point(&mut self, p: CurvePoint) -> Result<bool, Self::Error> {
-        let t = process_cpu_seconds().unwrap_or(0.0);
-        match self.first {
-            None if t >= self.warm_until => self.first = Some((t, p.episode)),
-            None => {}
-            Some((t0, _)) => {
-                self.last = Some((t, p.episode));
-                if t - t0 >= TRAIN_WINDOW_S {
-                    return Ok(false);
-                }
-            }
-        }
-        Ok(true)
+    fn curve_point(&mut self, _: CurvePoint) -> Result<bool, Self::Error> {
+        Ok(!self.done)
     }
     fn checkpoint(&mut self, _: Checkpoint) -> Result<bool, Self::Error> {
         Ok(true)
+    }
+    fn stop_requested(&self) -> bool {
+        self.done
+    }
+    fn boundary(&mut self, episodes_done: u64) {
+        if episodes_done == self.seen {
+            return;
+        }
+        self.seen = episodes_done;
+        let t = process_cpu_seconds().unwrap_or(0.0);
+        match self.first {
+            None if t >= self.warm_until => self.first = Some((t, episodes_done)),
+            None => {}
+            Some((t0, e0)) => {
+                if t - t0 >= TRAIN_WINDOW_S && episodes_done > e0 {
+                    self.last = Some((t, episodes_done));
+                    self.done = true;
+                }
+            }
+        }
     }
 }
 
@@ -199,13 +218,13 @@ fn measure(key: CellKey, environment: &Environment) -> Result<CellRate> {
     let resolved = cell_spec(key).resolve()?;
     let decisions = resolved.env.decisions as f64;
     let opts = TrainOptions {
-        curve_every: 1,
+        curve_every: rlflow_core::spec::MAX_EPISODES,
         checkpoint_every: rlflow_core::spec::MAX_EPISODES,
         eval_episodes: 0,
         compare_rules: false,
     };
     let start = process_cpu_seconds().unwrap_or(0.0);
-    let mut meter = Meter { warm_until: start + TRAIN_WINDOW_S / 4.0, first: None, last: None };
+    let mut meter = Meter { warm_until: start + TRAIN_WINDOW_S / 4.0, first: None, last: None, done: false, seen: 0 };
     let outcome = train(&resolved, environment, None, &opts, &mut meter).map_err(|e| anyhow::anyhow!("{e}"))?;
     let (Some((t0, e0)), Some((t1, e1))) = (meter.first, meter.last) else {
         anyhow::bail!("its default budget ended before a measurement window");
