@@ -184,12 +184,11 @@ impl TrainSink for Meter {
         match self.first {
             None if t >= self.warm_until => self.first = Some((t, episodes_done)),
             None => {}
-            Some((t0, e0)) => {
-                if t - t0 >= TRAIN_WINDOW_S && episodes_done > e0 {
-                    self.last = Some((t, episodes_done));
-                    self.done = true;
-                }
+            Some((t0, e0)) if t - t0 >= TRAIN_WINDOW_S && episodes_done > e0 => {
+                self.last = Some((t, episodes_done));
+                self.done = true;
             }
+            Some(_) => {}
         }
     }
 }
