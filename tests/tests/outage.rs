@@ -30,6 +30,15 @@ async fn job(http: &reqwest::Client, url: &str, id: i64) -> Option<Value> {
     get(http, &format!("{url}/api/v1/jobs/{id}")).await
 }
 
+/// Wait (up to 5 min) for job `id` to end; its view.
+async fn finished(http: &reqwest::Client, url: &str, id: i64) -> Value {
+    wait_for("the job to end", Duration::from_secs(300), || async {
+        let j = job(http, url, id).await?;
+        j["state"].as_str().is_some_and(|s| s != "running" && s != "queued").then_some(j)
+    })
+    .await
+}
+
 async fn episodes(http: &reqwest::Client, url: &str, job_id: i64) -> Vec<u64> {
     let j = job(http, url, job_id).await.unwrap();
     let c = get(http, &format!("{url}/api/v1/experiments/{}/curves", j["experiment_id"])).await.unwrap();
@@ -60,11 +69,7 @@ async fn a_server_outage_longer_than_the_lease_costs_no_attempt() {
     let (_server, url2) = start_server(&data, &format!("127.0.0.1:{port}"), TOKEN, &extra);
     assert_eq!(url2, url);
 
-    let done = wait_for("the job to end", Duration::from_secs(300), || async {
-        let j = job(&http, &url, id).await?;
-        j["state"].as_str().is_some_and(|s| s != "running" && s != "queued").then_some(j)
-    })
-    .await;
+    let done = finished(&http, &url, id).await;
     assert_eq!((done["state"].as_str(), done["attempts"].as_u64()), (Some("succeeded"), Some(1)), "{done}");
     let want: Vec<u64> = (1..=BUDGET / 100).map(|k| k * 100).collect();
     assert_eq!(episodes(&http, &url, id).await, want);
@@ -93,18 +98,7 @@ async fn a_server_that_stood_still_reaps_no_lease() {
     tokio::time::sleep(Duration::from_millis(3 * TTL_MS)).await;
     server.signal("CONT");
 
-    let finished = |id: i64| {
-        let http = &http;
-        let url = &url;
-        async move {
-            wait_for("the job to end", Duration::from_secs(300), || async {
-                let j = job(http, url, id).await?;
-                j["state"].as_str().is_some_and(|s| s != "running" && s != "queued").then_some(j)
-            })
-            .await
-        }
-    };
-    let a = finished(stalled).await;
+    let a = finished(&http, &url, stalled).await;
     assert_eq!((a["state"].as_str(), a["attempts"].as_u64()), (Some("succeeded"), Some(1)), "{a}");
     let log = server.log_text();
     assert!(log.contains("the server stood still"), "the stall was noticed:\n{log}");
@@ -112,7 +106,7 @@ async fn a_server_that_stood_still_reaps_no_lease() {
 
     // The same job again, without a stall: the same curve and score.
     let calm = submit(&http, &url).await;
-    let b = finished(calm).await;
+    let b = finished(&http, &url, calm).await;
     assert_eq!(b["state"].as_str(), Some("succeeded"), "{b}");
     assert_eq!(a["eval_mean"], b["eval_mean"]);
     let curve = |id: i64| {

@@ -3,7 +3,7 @@
 //! ranked table of `rlflow-cli sweep`, the same sweep run twice giving the
 //! same configurations and curves, a cancelled sweep, and bad sweep specs.
 
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::Duration;
 
 use rlflow_e2e::{cli, start_server, start_worker, wait_for};
@@ -20,19 +20,15 @@ async fn get(http: &reqwest::Client, url: &str) -> Option<Value> {
     r.json().await.ok()
 }
 
-fn cli_at(url: &str, args: &[&str]) -> Output {
-    Command::new(cli()).args(["--server", url, "--token", TOKEN]).args(args).output().expect("cannot run rlflow-cli")
+fn cli_at(url: &str, args: &[&str]) -> Command {
+    let mut c = Command::new(cli());
+    c.args(["--server", url, "--token", TOKEN]).args(args);
+    c
 }
 
-fn ok(out: Output) -> String {
-    assert!(
-        out.status.success(),
-        "rlflow-cli failed ({}):\n{}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
+/// Its stdout, once it succeeded (else a panic with its output).
+fn ok(c: Command) -> String {
+    String::from_utf8(rlflow_e2e::run(c).stdout).unwrap()
 }
 
 /// The sweep's arguments: 2 clip values × 2 actor learning rates × 2 seeds.
@@ -267,7 +263,7 @@ async fn bad_sweep_specs_are_refused_and_a_random_search_is_reproducible() {
     ] {
         let mut a = vec!["submit", "ppo", "TGV", "--seeds", "2"];
         a.extend(&args);
-        let out = cli_at(&url, &a);
+        let out = cli_at(&url, &a).output().expect("cannot run rlflow-cli");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success() && err.contains(want), "{a:?}: {err}");
     }
