@@ -23,8 +23,12 @@ mkdir -p "$out"
 build() {
     local src=$1 dest=$2
     mkdir -p "$dest"
-    (cd "$src" && CARGO_TARGET_DIR=$root/target cargo bench -p rlflow-core --bench core_bench --bench turb_bench \
-        --no-run --message-format=json 2>/dev/null; CARGO_TARGET_DIR=$root/target cargo build --release \
+    # turb_bench moved from rlflow-core to rlflow-flow when core was split.
+    local turb=rlflow-core
+    [ -f "$src/flow/benches/turb_bench.rs" ] && turb=rlflow-flow
+    (cd "$src" && CARGO_TARGET_DIR=$root/target cargo bench -p rlflow-core --bench core_bench \
+        --no-run --message-format=json 2>/dev/null; CARGO_TARGET_DIR=$root/target cargo bench -p $turb \
+        --bench turb_bench --no-run --message-format=json 2>/dev/null; CARGO_TARGET_DIR=$root/target cargo build --release \
         -p rlflow-cli --message-format=json 2>/dev/null) |
         python3 -c '
 import json, shutil, sys

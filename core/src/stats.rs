@@ -47,6 +47,11 @@ pub fn iqm(xs: &[f64]) -> f64 {
     mid.iter().sum::<f64>() / mid.len() as f64
 }
 
+/// Bootstrap resamples of every IQM interval the service reports (Table 3,
+/// sweeps): 2000, enough that the interval's ends move by well under its
+/// width from one seed of the resampling to another.
+pub const BOOTSTRAP_RESAMPLES: usize = 2000;
+
 /// 95% percentile interval of the IQM under the stratified bootstrap: each
 /// of `resamples` resamples draws, within every stratum, as many runs as it
 /// has, with replacement, and pools them. `None` without data.

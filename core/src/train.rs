@@ -643,16 +643,19 @@ mod tests {
 
     /// A sink that asks to stop once `after` curve points have gone out
     /// (with the budget's last point, the run is in its final evaluation),
-    /// or once `deadline` has passed.
+    /// or from the update boundary at which `boundary_at` episodes are done:
+    /// the loop asks nothing between that boundary and the periodic
+    /// evaluation it starts, so the first question is the evaluation's.
     struct StopWhen {
         points: usize,
         after: usize,
-        deadline: Option<std::time::Instant>,
+        boundary_at: Option<u64>,
+        past_boundary: bool,
         asked_while_stopping: std::cell::Cell<u32>,
     }
     impl StopWhen {
-        fn new(after: usize, deadline: Option<std::time::Instant>) -> Self {
-            Self { points: 0, after, deadline, asked_while_stopping: Default::default() }
+        fn new(after: usize, boundary_at: Option<u64>) -> Self {
+            Self { points: 0, after, boundary_at, past_boundary: false, asked_while_stopping: Default::default() }
         }
     }
     impl TrainSink for StopWhen {
@@ -664,8 +667,11 @@ mod tests {
         fn checkpoint(&mut self, _: Checkpoint) -> Result<bool, String> {
             Ok(true)
         }
+        fn boundary(&mut self, episodes_done: u64) {
+            self.past_boundary |= self.boundary_at.is_some_and(|b| episodes_done >= b);
+        }
         fn stop_requested(&self) -> bool {
-            let stop = self.points >= self.after || self.deadline.is_some_and(|d| std::time::Instant::now() >= d);
+            let stop = self.points >= self.after || self.past_boundary;
             if stop {
                 self.asked_while_stopping.set(self.asked_while_stopping.get() + 1);
             }
@@ -687,16 +693,15 @@ mod tests {
         assert!(sink.asked_while_stopping.get() >= 1, "the evaluation asked");
         assert!(t.elapsed() < Duration::from_secs(30), "stopped in {:?}", t.elapsed());
         // An eval_peak evaluation of 10⁵ episodes (seconds), the first after
-        // 60 episodes of training (milliseconds): half a second in, the run
-        // is inside it, and stops there.
+        // 60 episodes of training: the stop is asked first inside it (no
+        // clock involved), and the run ends there, before its first point.
         let spec = TrainSpec { best: Some(BestRule::EvalPeak { every: 60, episodes: 100_000 }), ..small(Algo::Ppo) };
         let opts = TrainOptions { curve_every: 1000, eval_episodes: 64, ..opts };
-        let t = Instant::now();
-        let mut sink = StopWhen::new(usize::MAX, Some(t + Duration::from_millis(500)));
+        let mut sink = StopWhen::new(usize::MAX, Some(60));
         let out = train(&spec.resolve().unwrap(), &tgv(), None, &opts, &mut sink).unwrap();
         assert!(out.stopped && out.eval_curve.is_empty() && out.eval_episodes == 0, "{out:?}");
         assert!((60..240).contains(&out.episodes), "{out:?}");
-        assert!(t.elapsed() < Duration::from_secs(3), "stopped in {:?}", t.elapsed());
+        assert!(sink.asked_while_stopping.get() >= 1, "the evaluation asked");
     }
 
     #[test]

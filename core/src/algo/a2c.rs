@@ -27,8 +27,8 @@ use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT
 use crate::dist::Directions;
 use crate::env::{EnvName, Environment};
 use crate::flow::Interleave;
-use crate::nn::kernels::AdamStep;
 use crate::nn::net::{write_row, Workspace, LANES};
+use crate::nn::AdamStep;
 use crate::nn::{Adam, Adam32, Buf, LastLayerInit, Mlp, Net};
 use crate::normalise::{sample_observations, Normaliser};
 use crate::rng::{self, Rng};

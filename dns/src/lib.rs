@@ -1,0 +1,9 @@
+//! rlflow-dns: the pseudo-spectral direct numerical simulation of forced 2D
+//! turbulence ([`dns`]) and the memory-mappable frame dataset it writes
+//! ([`dataset`]), from which the TURB environment interpolates its flow.
+//!
+//! A crate of its own because it is the slowest code to test and the one a
+//! learner never touches: a change to a learner rebuilds none of it.
+
+pub mod dataset;
+pub mod dns;

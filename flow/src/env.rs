@@ -1,0 +1,660 @@
+//! Environments: a flow plus the agent's parameters (the presets of docs/science.md §2).
+//!
+//! An [`EnvConfig`] is plain data (speed, time step, decision interval, episode
+//! length, observable, start times); every field can be overridden by name
+//! with [`EnvConfig::set`]. An [`Environment`] joins a validated config to its
+//! flow; [`crate::vecenv`] makes batched simulators from it.
+
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+use crate::flow::{Abc, Gradient, Tgv, TurbFlow};
+
+/// Errors in environment names, parameters and overrides.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum EnvError {
+    #[error("unknown env {0:?} (expected TGV, ABC or TURB)")]
+    UnknownEnv(String),
+    #[error("unknown env parameter {0:?} (expected one of: {1})")]
+    UnknownKey(String, &'static str),
+    #[error("invalid value {value:?} for {key}: {why}")]
+    BadValue { key: String, value: String, why: String },
+    #[error("unknown observable {0:?} (expected pair, triple, vorticity or gradient)")]
+    UnknownObservable(String),
+    #[error("observable {observable} does not exist in {dim}D")]
+    ObservableDim { observable: Observable, dim: usize },
+    #[error("the {0} flow is not available: {1}")]
+    FlowUnavailable(EnvName, String),
+}
+
+/// The three environments of the paper.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "UPPERCASE")]
+pub enum EnvName {
+    Tgv,
+    Abc,
+    Turb,
+}
+
+impl EnvName {
+    pub const ALL: [EnvName; 3] = [EnvName::Tgv, EnvName::Abc, EnvName::Turb];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EnvName::Tgv => "TGV",
+            EnvName::Abc => "ABC",
+            EnvName::Turb => "TURB",
+        }
+    }
+
+    /// Spatial dimension: the agent's position and its swimming direction.
+    pub fn dim(self) -> usize {
+        match self {
+            EnvName::Tgv | EnvName::Turb => 2,
+            EnvName::Abc => 3,
+        }
+    }
+
+    /// The optimal surfing parameter τ* of the paper (Fig. 5).
+    pub fn tau_star(self) -> f64 {
+        match self {
+            EnvName::Tgv => 2.0,
+            EnvName::Abc => 0.72,
+            EnvName::Turb => 0.23,
+        }
+    }
+}
+
+impl fmt::Display for EnvName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for EnvName {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<Self, EnvError> {
+        match s.to_ascii_uppercase().as_str() {
+            "TGV" => Ok(EnvName::Tgv),
+            "ABC" => Ok(EnvName::Abc),
+            "TURB" => Ok(EnvName::Turb),
+            _ => Err(EnvError::UnknownEnv(s.to_string())),
+        }
+    }
+}
+
+/// What the agent senses: a function of the local velocity gradient `A`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Observable {
+    /// 2D `(∂x u_x, ∂z u_x)`: all of `A` in TGV, where `∂x u_z = −∂z u_x`.
+    Pair,
+    /// 2D `(∂x u_x, ∂x u_z, ∂z u_x)`: all of `A` in an incompressible 2D flow.
+    Triple,
+    /// 3D vorticity `(ω_x, ω_y, ω_z)`, i.e. the antisymmetric part of `A`.
+    Vorticity,
+    /// Every component of `A`, row-major.
+    Gradient,
+}
+
+impl fmt::Display for Observable {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Observable::Pair => "pair",
+            Observable::Triple => "triple",
+            Observable::Vorticity => "vorticity",
+            Observable::Gradient => "gradient",
+        })
+    }
+}
+
+impl FromStr for Observable {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<Self, EnvError> {
+        match s.to_ascii_lowercase().as_str() {
+            "pair" => Ok(Observable::Pair),
+            "triple" => Ok(Observable::Triple),
+            "vorticity" => Ok(Observable::Vorticity),
+            "gradient" => Ok(Observable::Gradient),
+            _ => Err(EnvError::UnknownObservable(s.to_string())),
+        }
+    }
+}
+
+impl Observable {
+    /// Number of components in dimension `dim`.
+    pub fn len(self, dim: usize) -> usize {
+        match self {
+            Observable::Pair => 2,
+            Observable::Triple => 3,
+            Observable::Vorticity => 3,
+            Observable::Gradient => dim * dim,
+        }
+    }
+
+    /// Whether this observable is defined in dimension `dim`.
+    pub fn fits(self, dim: usize) -> bool {
+        match self {
+            Observable::Pair | Observable::Triple => dim == 2,
+            Observable::Vorticity => dim == 3,
+            Observable::Gradient => true,
+        }
+    }
+
+    /// The observation for gradient `a`, written into `out` (length [`Self::len`]).
+    #[inline]
+    pub fn compute<const D: usize>(self, a: &Gradient<D>, out: &mut [f64]) {
+        match self {
+            Observable::Pair => {
+                out[0] = a[0][0];
+                out[1] = a[0][1];
+            }
+            Observable::Triple => {
+                out[0] = a[0][0];
+                out[1] = a[1][0];
+                out[2] = a[0][1];
+            }
+            Observable::Vorticity => {
+                out[0] = a[2][1] - a[1][2];
+                out[1] = a[0][2] - a[2][0];
+                out[2] = a[1][0] - a[0][1];
+            }
+            Observable::Gradient => {
+                for i in 0..D {
+                    out[i * D..(i + 1) * D].copy_from_slice(&a[i]);
+                }
+            }
+        }
+    }
+
+    /// The matrix `G` that this observation stands for (row-major, `dim × dim`):
+    /// the surfing policy's input. `Pair` and `Triple` rebuild the full gradient
+    /// (using TGV's symmetry and incompressibility), `Vorticity` its
+    /// antisymmetric part `½(A − Aᵀ)`.
+    pub fn matrix(self, obs: &[f64], dim: usize) -> Vec<f64> {
+        match self {
+            Observable::Pair => vec![obs[0], obs[1], -obs[1], -obs[0]],
+            Observable::Triple => vec![obs[0], obs[2], obs[1], -obs[0]],
+            Observable::Vorticity => {
+                let (wx, wy, wz) = (0.5 * obs[0], 0.5 * obs[1], 0.5 * obs[2]);
+                vec![0.0, -wz, wy, wz, 0.0, -wx, -wy, wx, 0.0]
+            }
+            Observable::Gradient => obs[..dim * dim].to_vec(),
+        }
+    }
+}
+
+/// Which part of an unsteady flow's record an episode may start in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Test,
+}
+
+impl FromStr for Split {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<Self, EnvError> {
+        match s.to_ascii_lowercase().as_str() {
+            "train" => Ok(Split::Train),
+            "test" => Ok(Split::Test),
+            _ => Err(EnvError::BadValue { key: "split".into(), value: s.into(), why: "expected train or test".into() }),
+        }
+    }
+}
+
+impl fmt::Display for Split {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Split::Train => "train",
+            Split::Test => "test",
+        })
+    }
+}
+
+/// Episode start times: uniform over `first, first + step, …, last`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StartTimes {
+    pub first: f64,
+    pub last: f64,
+    pub step: f64,
+}
+
+impl StartTimes {
+    /// Every episode starts at `t = 0` (steady flows).
+    pub const ZERO: StartTimes = StartTimes { first: 0.0, last: 0.0, step: 1.0 };
+
+    /// Number of distinct start times.
+    pub fn count(&self) -> u64 {
+        ((self.last - self.first) / self.step).round() as u64 + 1
+    }
+
+    pub fn time(&self, k: u64) -> f64 {
+        self.first + k as f64 * self.step
+    }
+}
+
+/// Everything that defines an environment except the flow's data.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EnvConfig {
+    pub name: EnvName,
+    /// Swimming speed `v`.
+    pub speed: f64,
+    /// RK4 time step. Default 0.01 in every env (docs/science.md §2).
+    pub dt: f64,
+    /// Time between two decisions: a positive multiple of `dt`.
+    pub decision_interval: f64,
+    /// Decisions per episode; the episode lasts `T = decisions × decision_interval`.
+    pub decisions: usize,
+    pub observable: Observable,
+    /// For an unsteady flow: which part of the record episodes start in.
+    pub split: Split,
+    pub start: StartTimes,
+}
+
+/// Largest swimming speed: 400 times the paper's TGV speed; beyond it the
+/// flow no longer matters and positions lose their precision.
+pub const MAX_SPEED: f64 = 100.0;
+/// Smallest speed a scored run may have: the score `Z/(vT)` divides by `v`.
+pub const MIN_SCORED_SPEED: f64 = 1e-3;
+/// Bounds of the RK4 time step (the paper's is 0.01).
+pub const MIN_DT: f64 = 1e-6;
+pub const MAX_DT: f64 = 1.0;
+/// Longest decision interval (the paper's longest is 1, in TGV).
+pub const MAX_DECISION_INTERVAL: f64 = 100.0;
+/// Most decisions in an episode (the paper's most is 500, in TURB).
+pub const MAX_DECISIONS: usize = 1_000_000;
+/// Most RK4 steps in one episode (`decisions × substeps`; the paper's most is
+/// 4000, in TGV): bounds the time an episode takes.
+pub const MAX_EPISODE_STEPS: u64 = 10_000_000;
+
+/// Keys accepted by [`EnvConfig::set`].
+pub const ENV_KEYS: &str = "v, dt, decision_interval, decisions, observable, split";
+
+pub use crate::flow::turb::TURB_FRAME_DT;
+
+impl EnvConfig {
+    /// The paper's preset for `name` (docs/science.md §2).
+    pub fn preset(name: EnvName) -> Self {
+        match name {
+            EnvName::Tgv => EnvConfig {
+                name,
+                speed: 0.25,
+                dt: 0.01,
+                decision_interval: 1.0,
+                decisions: 40,
+                observable: Observable::Pair,
+                split: Split::Train,
+                start: StartTimes::ZERO,
+            },
+            EnvName::Abc => EnvConfig {
+                name,
+                speed: 1.5,
+                dt: 0.01,
+                decision_interval: 0.1,
+                decisions: 200,
+                observable: Observable::Vorticity,
+                split: Split::Train,
+                start: StartTimes::ZERO,
+            },
+            EnvName::Turb => {
+                let mut c = EnvConfig {
+                    name,
+                    speed: 2.0,
+                    dt: 0.01,
+                    decision_interval: 0.01,
+                    decisions: 500,
+                    observable: Observable::Triple,
+                    split: Split::Train,
+                    start: StartTimes::ZERO,
+                };
+                c.set_split(Split::Train);
+                c
+            }
+        }
+    }
+
+    /// Choose the train or test part of an unsteady record (docs/science.md §6: frames
+    /// [0, 3500] start training episodes, [4000, 4500] test episodes).
+    pub fn set_split(&mut self, split: Split) {
+        self.split = split;
+        if self.name == EnvName::Turb {
+            let (first, last) = match split {
+                Split::Train => (0.0, 3500.0),
+                Split::Test => (4000.0, 4500.0),
+            };
+            self.start = StartTimes { first: first * TURB_FRAME_DT, last: last * TURB_FRAME_DT, step: TURB_FRAME_DT };
+        }
+    }
+
+    pub fn dim(&self) -> usize {
+        self.name.dim()
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.observable.len(self.dim())
+    }
+
+    /// Duration of an episode, `T`.
+    pub fn episode_time(&self) -> f64 {
+        self.decisions as f64 * self.decision_interval
+    }
+
+    /// RK4 substeps per decision (valid after [`Self::validate`]).
+    pub fn substeps(&self) -> usize {
+        (self.decision_interval / self.dt).round() as usize
+    }
+
+    /// Override one parameter by name, validating the value.
+    pub fn set(&mut self, key: &str, value: &str) -> Result<(), EnvError> {
+        let bad = |why: &str| EnvError::BadValue { key: key.into(), value: value.into(), why: why.into() };
+        let number = || -> Result<f64, EnvError> {
+            let x: f64 = value.trim().parse().map_err(|_| bad("not a number (expected a finite number)"))?;
+            if x.is_finite() {
+                Ok(x)
+            } else {
+                Err(bad("expected a finite number"))
+            }
+        };
+        let multiple = |d: f64, dt: f64| {
+            let k = (d / dt).round();
+            k >= 1.0 && (d / dt - k).abs() <= 1e-9 * (d / dt)
+        };
+        let in_range = |lo: f64, hi: f64| -> Result<f64, EnvError> {
+            let x = number()?;
+            if (lo..=hi).contains(&x) {
+                Ok(x)
+            } else {
+                Err(bad(&format!("expected a number in [{lo}, {hi}]")))
+            }
+        };
+        match key {
+            "v" | "speed" => self.speed = in_range(0.0, MAX_SPEED)?,
+            "dt" => {
+                let dt = in_range(MIN_DT, MAX_DT)?;
+                if !multiple(self.decision_interval, dt) {
+                    return Err(bad(&format!(
+                        "expected a dt in [{MIN_DT}, {MAX_DT}] that divides the decision interval {}",
+                        self.decision_interval
+                    )));
+                }
+                self.dt = dt;
+            }
+            "decision_interval" => {
+                // Keep the episode duration T: a finer decision interval means
+                // more decisions per episode, not a shorter episode.
+                let d = number()?;
+                if !(d > 0.0 && d <= MAX_DECISION_INTERVAL) {
+                    return Err(bad(&format!("expected a number in (0, {MAX_DECISION_INTERVAL}]")));
+                }
+                if !multiple(d, self.dt) {
+                    return Err(bad(&format!(
+                        "expected a multiple of dt = {} in (0, {MAX_DECISION_INTERVAL}]",
+                        self.dt
+                    )));
+                }
+                let t = self.episode_time();
+                if !multiple(t, d) {
+                    return Err(bad(&format!("expected a divisor of the episode duration T = {t}")));
+                }
+                let n = (t / d).round();
+                if n > MAX_DECISIONS as f64 {
+                    return Err(bad(&format!(
+                        "T = {t} would take {n} decisions of {d} (at most {MAX_DECISIONS} are allowed)"
+                    )));
+                }
+                self.decision_interval = d;
+                self.decisions = n as usize;
+            }
+            "decisions" => {
+                let expected = format!("expected an integer in [1, {MAX_DECISIONS}]");
+                let n: u64 = value.trim().parse().map_err(|_| bad(&expected))?;
+                if !(1..=MAX_DECISIONS as u64).contains(&n) {
+                    return Err(bad(&expected));
+                }
+                self.decisions = n as usize;
+            }
+            "observable" => {
+                let o: Observable = value.parse()?;
+                if !o.fits(self.dim()) {
+                    return Err(EnvError::ObservableDim { observable: o, dim: self.dim() });
+                }
+                self.observable = o;
+            }
+            "split" => self.set_split(value.parse()?),
+            _ => return Err(EnvError::UnknownKey(key.into(), ENV_KEYS)),
+        }
+        self.validate()
+    }
+
+    /// [`Self::validate`], and a speed the score `Z/(vT)` can divide by:
+    /// what every run that reports a score (training, evaluation) needs.
+    pub fn validate_scored(&self) -> Result<(), EnvError> {
+        self.validate()?;
+        if self.speed < MIN_SCORED_SPEED {
+            return Err(EnvError::BadValue {
+                key: "v".into(),
+                value: self.speed.to_string(),
+                why: format!("a scored run needs v in [{MIN_SCORED_SPEED}, {MAX_SPEED}] (the score is Z/(vT))"),
+            });
+        }
+        Ok(())
+    }
+
+    /// Check the whole config: every number within its limits (the constants
+    /// above), a decision interval that is a whole number of time steps, an
+    /// observable of the right dimension.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        let bad = |key: &str, value: f64, why: &str| EnvError::BadValue {
+            key: key.into(),
+            value: value.to_string(),
+            why: why.into(),
+        };
+        if !(0.0..=MAX_SPEED).contains(&self.speed) {
+            return Err(bad("v", self.speed, &format!("expected a number in [0, {MAX_SPEED}]")));
+        }
+        if !(MIN_DT..=MAX_DT).contains(&self.dt) {
+            return Err(bad("dt", self.dt, &format!("expected a number in [{MIN_DT}, {MAX_DT}]")));
+        }
+        if !(self.decision_interval > 0.0 && self.decision_interval <= MAX_DECISION_INTERVAL) {
+            return Err(bad(
+                "decision_interval",
+                self.decision_interval,
+                &format!("expected a number in (0, {MAX_DECISION_INTERVAL}]"),
+            ));
+        }
+        let ratio = self.decision_interval / self.dt;
+        let k = ratio.round();
+        if !(self.decision_interval.is_finite() && k >= 1.0 && (ratio - k).abs() <= 1e-9 * ratio) {
+            return Err(bad(
+                "decision_interval",
+                self.decision_interval,
+                &format!("expected a multiple of dt = {} in (0, {MAX_DECISION_INTERVAL}]", self.dt),
+            ));
+        }
+        if !(1..=MAX_DECISIONS).contains(&self.decisions) {
+            return Err(bad(
+                "decisions",
+                self.decisions as f64,
+                &format!("expected an integer in [1, {MAX_DECISIONS}]"),
+            ));
+        }
+        let steps = k * self.decisions as f64;
+        if steps > MAX_EPISODE_STEPS as f64 {
+            return Err(EnvError::BadValue {
+                key: "decisions".into(),
+                value: self.decisions.to_string(),
+                why: format!(
+                    "{} decisions of {k} RK4 steps make {steps} steps per episode (at most {MAX_EPISODE_STEPS})",
+                    self.decisions
+                ),
+            });
+        }
+        if !self.observable.fits(self.dim()) {
+            return Err(EnvError::ObservableDim { observable: self.observable, dim: self.dim() });
+        }
+        Ok(())
+    }
+}
+
+/// What [`Environment::open`] does when TURB's record is not in the data directory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IfMissing {
+    /// Generate it (minutes of simulation; progress is reported).
+    Generate,
+    /// Refuse, saying how to make it (for answers that must come quickly).
+    Fail,
+}
+
+/// The flow behind an environment.
+#[derive(Debug, Clone)]
+pub enum FlowKind {
+    Tgv(Tgv),
+    Abc(Abc),
+    /// The recorded turbulence; cheap to clone (it shares one mmap).
+    Turb(TurbFlow),
+}
+
+/// A validated config joined to its flow.
+#[derive(Debug, Clone)]
+pub struct Environment {
+    pub config: EnvConfig,
+    pub flow: FlowKind,
+}
+
+impl Environment {
+    /// An environment over an analytic flow (TGV or ABC) with the paper's
+    /// flow parameters.
+    pub fn analytic(config: EnvConfig) -> Result<Self, EnvError> {
+        config.validate()?;
+        let flow = match config.name {
+            EnvName::Tgv => FlowKind::Tgv(Tgv::default()),
+            EnvName::Abc => FlowKind::Abc(Abc::default()),
+            EnvName::Turb => {
+                return Err(EnvError::FlowUnavailable(
+                    EnvName::Turb,
+                    "TURB needs its dataset; build it with the turb module".into(),
+                ))
+            }
+        };
+        Ok(Self { config, flow })
+    }
+
+    /// The environment of `config` with its flow loaded: TGV and ABC are
+    /// analytic; TURB opens the default record in `data_dir` (see
+    /// [`crate::paths`]), generating it first when it is missing and
+    /// `if_missing` allows, with `progress` told how it goes. Every binary
+    /// builds its environments through this one constructor.
+    pub fn open(
+        config: EnvConfig,
+        data_dir: &Path,
+        if_missing: IfMissing,
+        progress: &mut dyn FnMut(&crate::flow::turb::GenProgress),
+    ) -> Result<Self, EnvError> {
+        if config.name != EnvName::Turb {
+            return Self::analytic(config);
+        }
+        let ds = crate::flow::turb::TurbDatasetConfig::default();
+        let path = data_dir.join(ds.file_name());
+        if if_missing == IfMissing::Fail && !path.exists() {
+            return Err(EnvError::FlowUnavailable(
+                EnvName::Turb,
+                format!("no TURB record at {} (make it with `rlflow-cli flow generate turb`)", path.display()),
+            ));
+        }
+        let flow = crate::flow::turb::ensure_dataset_with(data_dir, &ds, progress)
+            .map_err(|e| EnvError::FlowUnavailable(EnvName::Turb, e.to_string()))?;
+        Self::turb(config, flow)
+    }
+
+    /// The TURB environment over a loaded dataset (see
+    /// [`crate::flow::turb::ensure_dataset`]). Every episode of `config`'s
+    /// split must lie inside the record.
+    pub fn turb(config: EnvConfig, flow: TurbFlow) -> Result<Self, EnvError> {
+        config.validate()?;
+        if config.name != EnvName::Turb {
+            return Err(EnvError::FlowUnavailable(config.name, "a TURB dataset serves only the TURB env".into()));
+        }
+        let end = config.start.last + config.episode_time();
+        if end > flow.duration() + 1e-9 {
+            return Err(EnvError::FlowUnavailable(
+                EnvName::Turb,
+                format!("episodes run to t = {end} but the record ends at t = {}", flow.duration()),
+            ));
+        }
+        Ok(Self { config, flow: FlowKind::Turb(flow) })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_hold_the_papers_numbers() {
+        let t = EnvConfig::preset(EnvName::Tgv);
+        assert_eq!((t.speed, t.dt, t.substeps(), t.decisions, t.episode_time()), (0.25, 0.01, 100, 40, 40.0));
+        let a = EnvConfig::preset(EnvName::Abc);
+        assert_eq!((a.speed, a.substeps(), a.decisions), (1.5, 10, 200));
+        assert!((a.episode_time() - 20.0).abs() < 1e-12);
+        let u = EnvConfig::preset(EnvName::Turb);
+        assert_eq!((u.speed, u.substeps(), u.decisions, u.obs_dim()), (2.0, 1, 500, 3));
+        assert_eq!(u.start.count(), 3501);
+        for n in EnvName::ALL {
+            EnvConfig::preset(n).validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn names_parse_in_any_case_and_bad_ones_are_named() {
+        assert_eq!("tgv".parse::<EnvName>(), Ok(EnvName::Tgv));
+        assert_eq!("Turb".parse::<EnvName>(), Ok(EnvName::Turb));
+        let e = "TGW".parse::<EnvName>().unwrap_err().to_string();
+        assert_eq!(e, r#"unknown env "TGW" (expected TGV, ABC or TURB)"#);
+    }
+
+    #[test]
+    fn overrides_are_validated() {
+        let mut c = EnvConfig::preset(EnvName::Tgv);
+        c.set("decision_interval", "0.1").unwrap();
+        assert_eq!((c.substeps(), c.decisions), (10, 400));
+        assert!((c.episode_time() - 40.0).abs() < 1e-9);
+        for (k, v) in [
+            ("decision_interval", "0.015"),
+            ("decision_interval", "0.3"),
+            ("decision_interval", "0"),
+            ("dt", "NaN"),
+            ("v", "-1"),
+            ("decisions", "0"),
+            ("observable", "vorticity"),
+        ] {
+            let mut c = EnvConfig::preset(EnvName::Tgv);
+            let e = c.set(k, v).unwrap_err().to_string();
+            assert!(e.contains(v) || e.contains("vorticity"), "{e}");
+        }
+        assert!(matches!(c.set("speeed", "1"), Err(EnvError::UnknownKey(..))));
+    }
+
+    #[test]
+    fn observable_matrix_inverts_compute() {
+        // A TGV-shaped gradient and a general incompressible 2D one.
+        let a2: Gradient<2> = [[0.3, -0.2], [0.2, -0.3]];
+        let mut o = [0.0; 2];
+        Observable::Pair.compute(&a2, &mut o);
+        assert_eq!(Observable::Pair.matrix(&o, 2), vec![0.3, -0.2, 0.2, -0.3]);
+        let b2: Gradient<2> = [[0.3, -0.7], [0.1, -0.3]];
+        let mut o3 = [0.0; 3];
+        Observable::Triple.compute(&b2, &mut o3);
+        assert_eq!(Observable::Triple.matrix(&o3, 2), vec![0.3, -0.7, 0.1, -0.3]);
+        let a3: Gradient<3> = [[0.0, 1.0, 2.0], [3.0, 0.0, 4.0], [5.0, 6.0, 0.0]];
+        Observable::Vorticity.compute(&a3, &mut o3);
+        let w = Observable::Vorticity.matrix(&o3, 3);
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!((w[i * 3 + j] - 0.5 * (a3[i][j] - a3[j][i])).abs() < 1e-15);
+            }
+        }
+    }
+}
