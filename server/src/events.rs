@@ -32,7 +32,7 @@ use axum::extract::State;
 use axum::response::sse::{Event, KeepAlive, KeepAliveStream, Sse};
 use tokio_stream::wrappers::ReceiverStream;
 
-use crate::rest::AppState;
+use crate::http::AppState;
 use rlflow_api::Change;
 
 /// The shortest time between two events to one client.

@@ -1,5 +1,7 @@
-//! The gRPC services: the worker protocol (`Queue`) and a client API
-//! (`Experiments`), both over the queue, both behind the bearer token.
+//! The gRPC service: the worker protocol (`Queue`), behind the bearer token.
+//! Users' clients (the CLI, the dashboard, scripts) speak REST: one API for
+//! them, whose document is generated from the types that validate it; gRPC
+//! is the workers' queue only.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -9,9 +11,7 @@ use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status};
 use tracing::Instrument;
 
-use rlflow_api::{OverrideValue, Overrides, SubmitRequest, SweepParamRequest, SweepRequest};
-use rlflow_core::spec::{SpecError, TrainOptions};
-use rlflow_core::sweep::{EarlyStop, Range, RungScore};
+use rlflow_core::spec::TrainOptions;
 
 use crate::auth::Token;
 use crate::queue::{self, CurvePoint, JobResult, Lease, Queue};
@@ -220,120 +220,5 @@ impl pb::queue_server::Queue for QueueService {
         }
         .instrument(span)
         .await
-    }
-}
-
-#[derive(Debug, Clone)]
-pub struct ExperimentsService(pub GrpcState);
-
-fn experiment_pb(e: rlflow_api::ExperimentView) -> pb::Experiment {
-    pb::Experiment {
-        experiment_id: e.experiment_id,
-        algo: e.algo.to_string(),
-        env: e.env.to_string(),
-        variant: e.variant.to_string(),
-        best: e.best.to_string(),
-        episodes: e.episodes,
-        seeds: e.seeds,
-        configs: e
-            .configs
-            .iter()
-            .map(|c| pb::Configuration {
-                overrides: c.iter().map(|(k, v)| pb::Override { key: k.clone(), value: v.clone() }).collect(),
-            })
-            .collect(),
-        jobs: e
-            .jobs
-            .into_iter()
-            .map(|j| pb::JobStatus {
-                id: j.id,
-                seed: j.seed,
-                state: j.state.to_string(),
-                episodes_done: j.episodes_done,
-                episodes_total: j.episodes_total,
-                attempts: j.attempts,
-                eval_mean: j.eval_mean,
-                eval_ci95: j.eval_ci95,
-                error: j.error,
-                config: j.config,
-            })
-            .collect(),
-    }
-}
-
-/// The REST body's sweep from the wire's (checked with the rest of the
-/// submission by `SubmitRequest::validate`; only the rung score's name is
-/// read here).
-fn sweep_request(s: pb::Sweep) -> Result<SweepRequest, Status> {
-    let early_stop = match s.early_stop {
-        None => None,
-        Some(e) => {
-            let score = match e.score.as_str() {
-                "" => RungScore::Curve,
-                name => name.parse().map_err(|e: SpecError| Status::invalid_argument(e.to_string()))?,
-            };
-            Some(EarlyStop { rungs: e.rungs, eta: e.eta, score })
-        }
-    };
-    Ok(SweepRequest {
-        params: s
-            .params
-            .into_iter()
-            .map(|p| SweepParamRequest {
-                key: p.key,
-                values: (!p.values.is_empty()).then(|| p.values.into_iter().map(OverrideValue::String).collect()),
-                range: p.range.map(|r| Range { lo: r.lo, hi: r.hi, log: r.log, integer: r.integer }),
-            })
-            .collect(),
-        sample: s.sample.map(i64::from),
-        seed: s.seed.map(|n| i64::try_from(n).unwrap_or(i64::MAX)),
-        early_stop,
-    })
-}
-
-#[tonic::async_trait]
-impl pb::experiments_server::Experiments for ExperimentsService {
-    async fn submit(&self, req: Request<pb::SubmitRequest>) -> Result<Response<pb::SubmitResponse>, Status> {
-        let r = req.into_inner();
-        let bad = |e: String| Status::invalid_argument(e);
-        let to_i64 = |n: u64| i64::try_from(n).unwrap_or(i64::MAX);
-        // The edge: names parse here, once, as in the REST API.
-        let s = SubmitRequest {
-            episodes: r.episodes.map(to_i64),
-            overrides: Some(Overrides::List(r.overrides.iter().map(|o| format!("{}={}", o.key, o.value)).collect())),
-            variant: r.variant.as_deref().map(str::parse).transpose().map_err(|e: SpecError| bad(e.to_string()))?,
-            best: r.best.as_deref().map(str::parse).transpose().map_err(|e: SpecError| bad(e.to_string()))?,
-            // proto3 sends an unset number as 0: in `options`, 0 is unset.
-            curve_every: r.curve_every.or(r.options.map(|o| o.curve_every).filter(|&n| n > 0)).map(to_i64),
-            checkpoint_every: r
-                .checkpoint_every
-                .or(r.options.map(|o| o.checkpoint_every).filter(|&n| n > 0))
-                .map(to_i64),
-            eval_episodes: r.eval_episodes.or(r.options.map(|o| o.eval_episodes).filter(|&n| n > 0)).map(to_i64),
-            compare_rules: r.compare_rules.or(r.options.map(|o| o.compare_rules).filter(|&b| b)),
-            sweep: r.sweep.map(sweep_request).transpose()?,
-            ..SubmitRequest::new(
-                r.algo.parse().map_err(|e: rlflow_core::algo::UnknownAlgo| bad(e.to_string()))?,
-                r.env.parse().map_err(|e: rlflow_core::env::EnvError| bad(e.to_string()))?,
-                0,
-            )
-        };
-        let s = SubmitRequest { seeds: r.seeds as i64, ..s };
-        let sub = s.validate(&self.0.defaults).map_err(|e| Status::invalid_argument(e.0))?;
-        let (experiment_id, job_ids) = self.0.queue.submit(&sub).await?;
-        tracing::info!(experiment.id = experiment_id, algo = %sub.spec.algo, env = %sub.spec.env, seeds = sub.spec.seeds, "submitted");
-        Ok(Response::new(pb::SubmitResponse { experiment_id, job_ids }))
-    }
-
-    async fn get(&self, req: Request<pb::GetExperimentRequest>) -> Result<Response<pb::Experiment>, Status> {
-        let e = self.0.queue.experiment(req.into_inner().experiment_id).await?;
-        Ok(Response::new(experiment_pb(e)))
-    }
-
-    async fn cancel(&self, req: Request<pb::CancelRequest>) -> Result<Response<pb::CancelResponse>, Status> {
-        let id = req.into_inner().experiment_id;
-        let n = self.0.queue.cancel_experiment(id).await?;
-        tracing::info!(experiment.id = id, jobs = n, "cancelled");
-        Ok(Response::new(pb::CancelResponse { cancelled_jobs: n as u32 }))
     }
 }

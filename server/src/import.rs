@@ -10,8 +10,8 @@ use rlflow_api::{ExperimentSpec, ImportRequest, BUNDLE_FORMAT};
 use rlflow_core::model::Model;
 use rlflow_core::spec::{MAX_EVAL_EPISODES, MAX_SEED};
 
+use crate::http::ApiError;
 use crate::queue::{CurvePoint, ImportedJob, JobResult};
-use crate::rest::ApiError;
 
 /// The policies whose baselines Table 3 caches.
 const BASELINE_POLICIES: [&str; 3] = ["naive", "surf", "surf-discrete"];

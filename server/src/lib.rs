@@ -1,8 +1,8 @@
 //! rlflow-server: the experiment queue behind REST and gRPC, on one port.
 //!
 //! [`start`] opens (and migrates) the SQLite database in the data directory,
-//! binds one TCP listener and serves both the REST API ([`rest::app`]) and the
-//! gRPC services ([`grpc`]) through one axum router (HTTP/1.1 and HTTP/2 on the
+//! binds one TCP listener and serves both the REST API ([`router::app`]) and the
+//! gRPC queue ([`grpc`]) through one axum router (HTTP/1.1 and HTTP/2 on the
 //! same port: gRPC requests are routed by their `/rlflow.v1.*` paths). A
 //! reaper task returns expired leases to the queue.
 //!
@@ -18,10 +18,11 @@ pub mod dataset;
 pub mod db;
 pub mod events;
 pub mod grpc;
+pub mod http;
 pub mod import;
-pub mod openapi;
 pub mod queue;
 pub mod rest;
+pub mod router;
 pub mod sweep;
 pub mod table;
 
@@ -153,7 +154,7 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
     let token = Arc::new(token);
     let stop_server = CancellationToken::new();
 
-    let state = rest::AppState {
+    let state = http::AppState {
         queue: queue.clone(),
         token: token.clone(),
         defaults: cfg.defaults.clone(),
@@ -164,15 +165,11 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
     let grpc_state =
         grpc::GrpcState { queue: queue.clone(), defaults: cfg.defaults.clone(), closing: stop_server.clone() };
     let queue_svc = tonic::service::interceptor::InterceptedService::new(
-        pb::queue_server::QueueServer::new(grpc::QueueService(grpc_state.clone()))
+        pb::queue_server::QueueServer::new(grpc::QueueService(grpc_state))
             .max_decoding_message_size(grpc::MAX_MESSAGE_BYTES),
         grpc::interceptor(token.clone()),
     );
-    let experiments_svc = tonic::service::interceptor::InterceptedService::new(
-        pb::experiments_server::ExperimentsServer::new(grpc::ExperimentsService(grpc_state)),
-        grpc::interceptor(token.clone()),
-    );
-    let app = grpc_route(grpc_route(rest::app(state), queue_svc), experiments_svc);
+    let app = grpc_route(router::app(state), queue_svc);
 
     let listener =
         tokio::net::TcpListener::bind(cfg.listen).await.with_context(|| format!("cannot listen on {}", cfg.listen))?;

@@ -1,209 +1,25 @@
 //! The REST API (JSON under `/api/v1`, see docs/contract.md) and the dashboard.
 //!
-//! [`app`] builds the router from an [`AppState`], so tests drive it with
-//! `oneshot` and no port. Every handler takes and returns the types of the
-//! `rlflow-api` crate, and carries a `#[utoipa::path]` that documents its
-//! statuses: the OpenAPI document ([`crate::openapi`]) is generated from
-//! them. Errors become responses in one place ([`ApiError`]): bad input
-//! answers 400/422 with `{"error": message}`, and database details never
-//! leave the log.
-
-use std::path::PathBuf;
-use std::sync::Arc;
+//! Every handler takes and returns the types of the `rlflow-api` crate, and
+//! carries a `#[utoipa::path]` that documents its statuses; [`routes`] lists
+//! them once, and [`crate::router`] builds both the router and the OpenAPI
+//! document from that list. Errors become responses in one place
+//! ([`ApiError`]): bad input answers 400/422 with `{"error": message}`, and
+//! database details never leave the log.
 
 use axum::body::Body;
-use axum::extract::rejection::{JsonRejection, QueryRejection};
-use axum::extract::{DefaultBodyLimit, FromRequest, FromRequestParts, Path, Query, Request, State};
-use axum::http::{header, request::Parts, StatusCode};
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{Path, Query, State};
+use axum::http::{header, StatusCode};
 use axum::response::{Html, IntoResponse, Response};
-use axum::routing::{get, post};
-use axum::{Json, Router};
+use axum::Json;
 use rlflow_api::{
     BaselineList, CancelResponse, Curves, ErrorBody, ExperimentList, ExperimentListing, ExperimentPage, ExperimentView,
     Health, ImportRequest, ImportResponse, JobView, PageQuery, RetryResponse, SubmitRequest, SubmitResponse,
     SweepResults, Table, TableQuery, MAX_IMPORT_BYTES, MAX_PAGE,
 };
-use rlflow_core::spec::TrainOptions;
 
-use crate::auth::Token;
-use crate::queue::{self, Queue};
-use crate::table::Tables;
-
-/// Largest JSON body accepted.
-pub const MAX_BODY_BYTES: usize = 64 * 1024;
-
-/// What every handler can reach.
-#[derive(Debug, Clone)]
-pub struct AppState {
-    pub queue: Queue,
-    pub token: Arc<Token>,
-    /// Reporting options of experiments that do not set them.
-    pub defaults: TrainOptions,
-    pub tables: Tables,
-    pub data_dir: PathBuf,
-    /// Cancelled when the server shuts down: ends the event streams.
-    pub shutdown: tokio_util::sync::CancellationToken,
-}
-
-/// Every way a request can fail.
-#[derive(Debug, thiserror::Error)]
-pub enum ApiError {
-    #[error("missing or wrong bearer token")]
-    Unauthorized,
-    #[error("{0}")]
-    BadRequest(String),
-    #[error("{0}")]
-    Invalid(String),
-    #[error("{message}")]
-    Rejected { status: StatusCode, message: String },
-    #[error("{0} not found")]
-    NotFound(String),
-    #[error(transparent)]
-    Queue(queue::Error),
-    #[error("internal error")]
-    Internal(String),
-}
-
-impl From<queue::Error> for ApiError {
-    fn from(e: queue::Error) -> Self {
-        match e {
-            queue::Error::NotFound(what) => ApiError::NotFound(what),
-            queue::Error::Invalid(why) => ApiError::Invalid(why),
-            e => ApiError::Queue(e),
-        }
-    }
-}
-
-impl From<JsonRejection> for ApiError {
-    fn from(r: JsonRejection) -> Self {
-        // docs/contract.md: a malformed or invalid body answers 400 or 422, so an
-        // oversize body is a 400 that says why, rather than a bare 413.
-        match r.status() {
-            StatusCode::PAYLOAD_TOO_LARGE => ApiError::Rejected {
-                status: StatusCode::BAD_REQUEST,
-                message: format!("request body too large (at most {MAX_BODY_BYTES} bytes)"),
-            },
-            status => ApiError::Rejected { status, message: r.body_text() },
-        }
-    }
-}
-
-impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        let status = match &self {
-            ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
-            ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
-            ApiError::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            ApiError::Rejected { status, .. } => *status,
-            ApiError::NotFound(_) => StatusCode::NOT_FOUND,
-            ApiError::Queue(queue::Error::LeaseLost { .. } | queue::Error::Cancelled(_)) => StatusCode::CONFLICT,
-            ApiError::Queue(_) | ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
-        };
-        let message = match &self {
-            ApiError::Queue(queue::Error::Db(e)) => {
-                tracing::error!(error = %e, "database error");
-                "internal error".to_string()
-            }
-            ApiError::Queue(e @ queue::Error::Corrupt(_)) => {
-                tracing::error!(error = %e, "database error");
-                "internal error".to_string()
-            }
-            ApiError::Internal(e) => {
-                tracing::error!(error = %e, "internal error");
-                "internal error".to_string()
-            }
-            e => e.to_string(),
-        };
-        let mut resp = (status, Json(ErrorBody { error: message })).into_response();
-        if status == StatusCode::UNAUTHORIZED {
-            resp.headers_mut().insert(header::WWW_AUTHENTICATE, header::HeaderValue::from_static("Bearer"));
-        }
-        resp
-    }
-}
-
-/// `Json` whose rejections answer in our JSON error shape, for bodies of at
-/// most `LIMIT` bytes ([`MAX_BODY_BYTES`] unless a route says otherwise).
-#[derive(Debug)]
-pub struct ApiJson<T, const LIMIT: usize = MAX_BODY_BYTES>(pub T);
-
-/// How much of an oversize body is read and discarded before answering.
-///
-/// A server that answers and closes while the client is still sending makes
-/// the client fail with a broken pipe instead of reading the 400 and its
-/// message; draining (up to this cap) lets the answer arrive.
-const DRAIN_CAP_BYTES: usize = 16 * 1024 * 1024;
-
-impl<S: Send + Sync, T: serde::de::DeserializeOwned, const LIMIT: usize> FromRequest<S> for ApiJson<T, LIMIT> {
-    type Rejection = ApiError;
-    async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
-        use tokio_stream::StreamExt;
-        let (parts, body) = req.into_parts();
-        let mut chunks = body.into_data_stream();
-        let mut kept = Vec::new();
-        let mut seen = 0usize;
-        while let Some(chunk) = chunks.next().await {
-            let chunk = chunk.map_err(|e| ApiError::BadRequest(format!("could not read the request body: {e}")))?;
-            seen += chunk.len();
-            if seen <= LIMIT {
-                kept.extend_from_slice(&chunk);
-            } else if seen > DRAIN_CAP_BYTES.max(LIMIT) {
-                break;
-            }
-        }
-        if seen > LIMIT {
-            return Err(ApiError::BadRequest(format!("request body too large (at most {LIMIT} bytes)")));
-        }
-        let req = Request::from_parts(parts, Body::from(kept));
-        Ok(ApiJson(Json::<T>::from_request(req, state).await?.0))
-    }
-}
-
-/// Proof that the request carried the token; extracted before any body.
-#[derive(Debug)]
-pub struct Authorized;
-
-impl FromRequestParts<AppState> for Authorized {
-    type Rejection = ApiError;
-    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
-        let headers = parts.headers.get_all(header::AUTHORIZATION).iter().map(|v| v.to_str().ok());
-        if state.token.accepts_headers(headers) {
-            Ok(Authorized)
-        } else {
-            Err(ApiError::Unauthorized)
-        }
-    }
-}
-
-/// The REST router (the gRPC services are added beside it in `lib.rs`).
-pub fn app(state: AppState) -> Router {
-    Router::new()
-        .route("/", get(dashboard))
-        .route("/api/v1/health", get(health))
-        .route("/api/v1/openapi.json", get(openapi))
-        .route("/api/v1/experiments", get(experiments_list).post(experiments_create))
-        .route("/api/v1/experiments/{id}", get(experiments_get))
-        .route("/api/v1/experiments/{id}/curves", get(experiments_curves))
-        .route("/api/v1/experiments/{id}/sweep", get(experiments_sweep))
-        .route("/api/v1/experiments/{id}/cancel", post(experiments_cancel))
-        .route("/api/v1/jobs/{id}", get(jobs_get))
-        .route("/api/v1/jobs/{id}/retry", post(jobs_retry))
-        .route("/api/v1/jobs/{id}/model", get(jobs_model))
-        .route("/api/v1/jobs/{id}/checkpoint", get(jobs_checkpoint))
-        .route("/api/v1/table", get(table_get))
-        .route("/api/v1/baselines", get(baselines_list))
-        // A bundle's experiment carries its models and curves: megabytes.
-        .route("/api/v1/import", post(import_create).layer(DefaultBodyLimit::max(MAX_IMPORT_BYTES)))
-        .route("/api/v1/events", get(crate::events::events))
-        .route("/api/v1/datasets/turb", get(dataset_turb))
-        .fallback(not_found)
-        .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
-        .with_state(state)
-}
-
-async fn not_found(req: Request) -> ApiError {
-    ApiError::NotFound(format!("path {}", req.uri().path()))
-}
+use crate::http::{ApiError, ApiJson, AppState, Authorized};
 
 /// The dashboard: one self-contained page over this API.
 #[utoipa::path(get, path = "/", tag = "dashboard",
@@ -216,13 +32,6 @@ pub async fn dashboard() -> Html<&'static str> {
 #[utoipa::path(get, path = "/api/v1/health", responses((status = 200, description = "the server is up", body = Health)))]
 pub async fn health() -> Json<Health> {
     Json(Health { status: "ok".into() })
-}
-
-/// This document.
-#[utoipa::path(get, path = "/api/v1/openapi.json",
-    responses((status = 200, description = "the OpenAPI 3.1 document of this API", body = Object)))]
-pub async fn openapi() -> Json<serde_json::Value> {
-    Json(crate::openapi::document())
 }
 
 fn parse_id(what: &str, raw: &str) -> Result<i64, ApiError> {

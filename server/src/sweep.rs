@@ -13,7 +13,7 @@
 use rlflow_api::{ConfigResult, ExperimentSpec, ExperimentView, JobState, SweepResults};
 use rlflow_core::stats::{iqm, stratified_bootstrap_iqm};
 
-use crate::table::BOOTSTRAP_RESAMPLES;
+use rlflow_core::stats::BOOTSTRAP_RESAMPLES;
 
 /// An early-stopping decision as the queue stores it: `(rung, config,
 /// episodes, score, kept)`.

@@ -26,12 +26,9 @@ use rlflow_core::env::{EnvConfig, EnvName, Environment, IfMissing, Split};
 use rlflow_core::eval::{evaluate, EvalConfig};
 use rlflow_core::policy::{baseline, BaselineName};
 use rlflow_core::spec::Variant;
-use rlflow_core::stats::{iqm, normalize, spread, stratified_bootstrap_iqm};
+use rlflow_core::stats::{iqm, normalize, spread, stratified_bootstrap_iqm, BOOTSTRAP_RESAMPLES};
 
 use crate::queue::{self, BaselineScore, Queue};
-
-/// Bootstrap resamples for the IQM intervals.
-pub const BOOTSTRAP_RESAMPLES: usize = 2000;
 
 /// A learned cell from the succeeded runs of one experiment.
 pub fn learned_cell(

@@ -162,45 +162,6 @@ async fn the_worker_protocol_refuses_bad_curve_points_and_accepts_re_sends() {
     assert_eq!(record(&mut client, lease2, &[300, 400, 500]).await.unwrap(), 3);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_grpc_submit_with_only_curve_every_takes_the_other_defaults() {
-    let dir = tempfile::tempdir().unwrap();
-    let (_server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &["--baseline-episodes", "64"]);
-    let channel = tonic::transport::Endpoint::from_shared(url.clone()).unwrap().connect().await.unwrap();
-    let auth = rlflow_worker::Auth::new(TOKEN).unwrap();
-    let mut client = pb::experiments_client::ExperimentsClient::with_interceptor(channel, auth);
-    let req = pb::SubmitRequest {
-        algo: "ppo".into(),
-        env: "TGV".into(),
-        seeds: 1,
-        episodes: Some(1000),
-        options: Some(pb::TrainOptions { curve_every: 50, ..Default::default() }),
-        ..Default::default()
-    };
-    let id = client.submit(req).await.expect("accepted").into_inner().experiment_id;
-    let e = get(&reqwest::Client::new(), &format!("{url}/api/v1/experiments/{id}")).await;
-    let o = &e["options"];
-    assert_eq!((o["curve_every"].as_u64(), o["checkpoint_every"].as_u64()), (Some(50), Some(5000)), "{e}");
-    assert_eq!(o["eval_episodes"].as_u64(), Some(4000), "{e}");
-    // The fields with presence win over `options`.
-    let req = pb::SubmitRequest {
-        algo: "ppo".into(),
-        env: "TGV".into(),
-        seeds: 1,
-        options: Some(pb::TrainOptions { curve_every: 50, ..Default::default() }),
-        curve_every: Some(20),
-        eval_episodes: Some(7),
-        ..Default::default()
-    };
-    let id = client.submit(req).await.expect("accepted").into_inner().experiment_id;
-    let e = get(&reqwest::Client::new(), &format!("{url}/api/v1/experiments/{id}")).await;
-    assert_eq!(
-        (e["options"]["curve_every"].as_u64(), e["options"]["eval_episodes"].as_u64()),
-        (Some(20), Some(7)),
-        "{e}"
-    );
-}
-
 /// Durations and counts given to the server are bounded where they are
 /// read: a lease TTL past 2⁶³ ms once wrapped negative and expired every
 /// lease at once.

@@ -7,7 +7,6 @@ use std::process::Command;
 use std::time::Duration;
 
 use rlflow_e2e::{cli, start_server, start_worker, wait_for};
-use rlflow_proto as pb;
 use serde_json::{json, Value};
 
 const TOKEN: &str = "sweep-test-token-0123";
@@ -429,47 +428,4 @@ async fn early_stopping_by_eval_ranks_on_the_evaluations_the_curves_carry() {
         assert_eq!(j["state"], "cancelled", "{j}");
         assert!(j["error"].as_str().unwrap().contains("mean eval score"), "{j}");
     }
-}
-
-/// The gRPC `Experiments` service takes the same typed sweep as REST, checks
-/// it the same way, and shows each job's configuration.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_sweep_over_grpc_is_checked_and_expanded_like_one_over_rest() {
-    let dir = tempfile::tempdir().unwrap();
-    let (_server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &[]);
-    let channel = tonic::transport::Endpoint::from_shared(url.clone()).unwrap().connect().await.unwrap();
-    let auth = rlflow_worker::Auth::new(TOKEN).unwrap();
-    let mut client = pb::experiments_client::ExperimentsClient::with_interceptor(channel, auth);
-    let param = |key: &str, values: &[&str]| pb::SweepParam {
-        key: key.into(),
-        values: values.iter().map(|v| v.to_string()).collect(),
-        range: None,
-    };
-    let req = |params: Vec<pb::SweepParam>| pb::SubmitRequest {
-        algo: "ppo".into(),
-        env: "TGV".into(),
-        seeds: 2,
-        episodes: Some(1000),
-        sweep: Some(pb::Sweep { params, ..Default::default() }),
-        ..Default::default()
-    };
-    let r = client.submit(req(vec![param("clip", &["0.1", "0.2"]), param("gamma", &["0.9", "0.99"])])).await;
-    let r = r.expect("accepted").into_inner();
-    assert_eq!(r.job_ids.len(), 8);
-    let e = client.get(pb::GetExperimentRequest { experiment_id: r.experiment_id }).await.unwrap().into_inner();
-    assert_eq!(e.configs.len(), 4);
-    assert_eq!((e.configs[3].overrides[1].key.as_str(), e.configs[3].overrides[1].value.as_str()), ("gamma", "0.99"));
-    assert_eq!(e.jobs.iter().map(|j| (j.config, j.seed)).collect::<Vec<_>>()[6], (3, 0));
-    let rest = get(&reqwest::Client::new(), &format!("{url}/api/v1/experiments/{}", r.experiment_id)).await.unwrap();
-    assert_eq!(rest["configs"][3], json!([["clip", "0.2"], ["gamma", "0.99"]]));
-    let bad = client.submit(req(vec![param("gamma", &["0.9", "1.5"])])).await.unwrap_err();
-    assert_eq!(bad.code(), tonic::Code::InvalidArgument);
-    assert!(bad.message().contains("sweep configuration 1 (gamma=1.5)"), "{}", bad.message());
-    let ranged = pb::SweepParam {
-        key: "gamma".into(),
-        values: vec![],
-        range: Some(pb::SweepRange { lo: 0.9, hi: 0.99, ..Default::default() }),
-    };
-    let bad = client.submit(req(vec![ranged])).await.unwrap_err();
-    assert!(bad.message().contains("a range needs a random search"), "{}", bad.message());
 }

@@ -219,7 +219,7 @@ mod tests {
             preset_rank: configs.iter().find(|c| c.preset).map(|c| c.rank),
             episodes_spent: 200,
             configs,
-            bootstrap_resamples: 2000,
+            bootstrap_resamples: rlflow_core::stats::BOOTSTRAP_RESAMPLES,
             early_stop: None,
         }
     }

@@ -7,10 +7,18 @@ use axum::http::{header, Request, StatusCode};
 use serde_json::{json, Value};
 use tower::ServiceExt;
 
+use std::sync::Arc;
+
 use super::*;
+use crate::auth::Token;
 use crate::db::Db;
+use crate::http::MAX_BODY_BYTES;
+use crate::queue::{self, Queue};
+use crate::router::app;
+use crate::table::Tables;
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
+use rlflow_core::spec::TrainOptions;
 
 const TOKEN: &str = "test-token";
 
