@@ -81,6 +81,25 @@ def test_a_python_callable_policy_is_evaluated_like_the_native_one():
     assert (native.mean, native.ci95) == (wrapped.mean, wrapped.ci95)
 
 
+def test_a_policy_that_keeps_its_batch_on_itself_is_called_one_batch_at_a_time():
+    # SB3's policies keep the action distribution of the batch in flight on
+    # the policy object, and torch releases the GIL: evaluated from several
+    # threads at once, two batches swapped actions (or shapes). This one
+    # does the same, and sleeps (releasing the GIL) between the two.
+    import time
+
+    class KeepsItsBatch:
+        def predict(self, obs, deterministic=True):
+            self.batch = obs
+            time.sleep(0.0005)
+            return np.tile([0.0, 1.0], (len(self.batch), 1)), None
+
+    # 2000 episodes: batches of 64 and a last one of 16, on the evaluator's threads.
+    racy = rlflow.evaluate("TGV", KeepsItsBatch(), 2000, seed=4)
+    naive = rlflow.evaluate("TGV", policies.naive(env="TGV"), 2000, seed=4)
+    np.testing.assert_array_equal(racy.scores, naive.scores)
+
+
 def test_surfing_is_expm_of_the_observed_gradient():
     # An independent check of the formula p ∝ expm(τ G)ᵀ ẑ: Taylor series in numpy.
     def expm(m: np.ndarray) -> np.ndarray:

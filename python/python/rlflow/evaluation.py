@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -36,7 +37,14 @@ class EvalResult:
 def _batch_callable(policy: Any) -> Any:
     """A baseline or a model as is; anything else as `f(obs (n, obs_dim)) ->
     (n, dim)` float64: a callable, or an object with `predict` (such as a
-    Stable-Baselines3 model, asked for its deterministic action)."""
+    Stable-Baselines3 model, asked for its deterministic action).
+
+    The evaluator's threads call a Python policy one at a time. The GIL alone
+    does not serialise them: native code inside the policy (torch) releases
+    it, and a policy may keep the batch in flight on itself — SB3's keeps
+    its action distribution on the policy object, so two batches evaluated
+    at once could swap their actions. Stepping the swimmers stays parallel.
+    """
     if isinstance(policy, (_rlflow.Baseline, _rlflow.Model)):
         return policy
     if callable(policy):
@@ -46,12 +54,14 @@ def _batch_callable(policy: Any) -> Any:
             return policy.predict(obs, deterministic=True)
     else:
         raise TypeError(f"policy {policy!r} is neither callable nor has a predict method")
+    one_at_a_time = threading.Lock()
 
     def batch(obs: np.ndarray) -> np.ndarray:
-        out = fn(obs)
-        if isinstance(out, tuple):  # (actions, state), as SB3's predict answers
-            out = out[0]
-        return np.ascontiguousarray(out, dtype=np.float64)
+        with one_at_a_time:
+            out = fn(obs)
+            if isinstance(out, tuple):  # (actions, state), as SB3's predict answers
+                out = out[0]
+            return np.ascontiguousarray(out, dtype=np.float64)
 
     return batch
 
