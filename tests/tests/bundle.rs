@@ -215,4 +215,13 @@ fn the_committed_bundle_gives_its_table_and_its_agents() {
     let doc = json(&run(c));
     assert_eq!(doc["policy"], "zoo:ppo/TGV");
     assert!(doc["mean"].as_f64().unwrap() > 1.4, "{doc}");
+    // Fig. 4 from the bundle: every seed of every cell it holds.
+    let out = tempfile::tempdir().unwrap();
+    let mut c = cli_cmd("http://127.0.0.1:9");
+    c.args(["plot", "curves", "--format", "svg", "--bundle"]).arg(repo.join("docs/results"));
+    c.arg("-o").arg(out.path().join("fig4"));
+    let said = String::from_utf8(run(c).stderr).unwrap();
+    assert!(said.contains("TGV PPO: 10 seeds"), "{said}");
+    let svg = std::fs::read_to_string(out.path().join("fig4.svg")).unwrap();
+    assert!(svg.contains("TGV") && svg.contains("PPO (10 seeds)"), "the figure names its cells");
 }

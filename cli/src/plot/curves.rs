@@ -34,6 +34,11 @@ pub struct CurvesArgs {
     /// Algorithm of --from files that do not say it (ql, a2c, ppo).
     #[arg(long)]
     pub algo: Option<String>,
+    /// A results bundle (`rlflow-cli export --out DIR`, such as docs/results):
+    /// every experiment in it, each job's curve as exported (checked against
+    /// the manifest's sha256s).
+    #[arg(long, value_name = "DIR")]
+    pub bundle: Option<PathBuf>,
     #[command(flatten)]
     pub out: OutArgs,
 }
@@ -77,10 +82,26 @@ struct Cell {
 }
 
 pub fn run(a: CurvesArgs, server: &str) -> Result<()> {
-    if a.experiments.is_empty() && a.from.is_empty() {
-        bail!("nothing to plot: give experiment ids or --from FILE.json");
+    if a.experiments.is_empty() && a.from.is_empty() && a.bundle.is_none() {
+        bail!("nothing to plot: give experiment ids, --from FILE.json or --bundle DIR");
     }
     let mut cells: BTreeMap<(EnvName, AlgoKey), Cell> = BTreeMap::new();
+    if let Some(dir) = &a.bundle {
+        let m = crate::service::bundle::read(dir)?;
+        for e in &m.experiments {
+            let cell = cells.entry((e.spec.env, AlgoKey::new(&e.spec.algo.to_string()))).or_default();
+            for j in &e.jobs {
+                let text = std::fs::read_to_string(dir.join(&j.curve))
+                    .with_context(|| format!("cannot read {}", dir.join(&j.curve).display()))?;
+                let points = crate::service::bundle::read_curve_csv(&text)
+                    .with_context(|| format!("curve {}", j.curve))?
+                    .into_iter()
+                    .filter_map(|p| p.score.map(|score| Point { episode: p.episode as f64, score }))
+                    .collect();
+                cell.jobs.push(JobCurve { job_id: serde_json::Value::from(e.dir.clone()), seed: j.seed, points });
+            }
+        }
+    }
     for path in &a.from {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let doc: CurvesDoc =

@@ -137,7 +137,8 @@ fn curve_csv(points: &[CurvePoint]) -> String {
     out
 }
 
-fn read_curve_csv(text: &str) -> Result<Vec<CurvePoint>> {
+/// A bundle's `seedS.curve.csv` (its header checked, every number parsed).
+pub fn read_curve_csv(text: &str) -> Result<Vec<CurvePoint>> {
     let mut lines = text.lines();
     if lines.next() != Some("episode,score,eval") {
         bail!("not a curve file (expected the header episode,score,eval)");
