@@ -125,7 +125,9 @@ pub struct SubmitRequest {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SweepRequest {
-    /// The swept parameters, in order (the grid varies the first slowest).
+    /// The swept parameters, in order (the grid varies the first slowest):
+    /// 1 to `MAX_SWEEP_PARAMS` (16).
+    #[schema(min_items = 1, max_items = 16)]
     pub params: Vec<SweepParamRequest>,
     /// Random search: draw this many configurations; without it, the grid.
     #[serde(default, deserialize_with = "de::opt_int", skip_serializing_if = "Option::is_none")]

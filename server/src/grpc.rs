@@ -35,7 +35,7 @@ pub struct GrpcState {
 impl From<queue::Error> for Status {
     fn from(e: queue::Error) -> Self {
         match e {
-            queue::Error::LeaseLost { .. } => Status::failed_precondition(e.to_string()),
+            queue::Error::LeaseLost { .. } | queue::Error::Conflict(_) => Status::failed_precondition(e.to_string()),
             queue::Error::Cancelled(_) => Status::aborted(e.to_string()),
             queue::Error::NotFound(_) => Status::not_found(e.to_string()),
             queue::Error::Invalid(_) => Status::invalid_argument(e.to_string()),

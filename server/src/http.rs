@@ -50,6 +50,9 @@ pub enum ApiError {
     Rejected { status: StatusCode, message: String },
     #[error("{0} not found")]
     NotFound(String),
+    /// A limit of the server is reached (503): try again later.
+    #[error("{0}")]
+    Unavailable(String),
     #[error(transparent)]
     Queue(queue::Error),
     #[error("internal error")]
@@ -88,7 +91,10 @@ impl IntoResponse for ApiError {
             ApiError::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::Rejected { status, .. } => *status,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
-            ApiError::Queue(queue::Error::LeaseLost { .. } | queue::Error::Cancelled(_)) => StatusCode::CONFLICT,
+            ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::Queue(
+                queue::Error::LeaseLost { .. } | queue::Error::Cancelled(_) | queue::Error::Conflict(_),
+            ) => StatusCode::CONFLICT,
             ApiError::Queue(_) | ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         };
         let message = match &self {

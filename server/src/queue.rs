@@ -49,6 +49,11 @@ pub enum Error {
     /// going back): refused, with what is allowed.
     #[error("{0}")]
     Invalid(String),
+    /// A request the item's current state does not allow (retrying a job
+    /// that has not failed): a 409, not a 422, since the same request may
+    /// succeed later.
+    #[error("{0}")]
+    Conflict(String),
     /// A stored row that does not read back (a damaged or foreign database).
     #[error("corrupt row: {0}")]
     Corrupt(String),
@@ -962,7 +967,7 @@ impl Queue {
             .await?;
         let (experiment_id, state) = row.ok_or_else(|| Error::NotFound(format!("job {job_id}")))?;
         if state != "failed" && state != "cancelled" {
-            return Err(Error::Invalid(format!(
+            return Err(Error::Conflict(format!(
                 "job {job_id} is {state}; only a failed or cancelled job can be retried"
             )));
         }

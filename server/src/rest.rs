@@ -173,7 +173,7 @@ pub async fn experiments_cancel(
         (status = 400, description = "the id is not an integer", body = ErrorBody),
         (status = 401, description = "no or wrong token", body = ErrorBody),
         (status = 404, description = "no such job", body = ErrorBody),
-        (status = 422, description = "the job is not failed or cancelled", body = ErrorBody),
+        (status = 409, description = "the job is not failed or cancelled", body = ErrorBody),
     ))]
 pub async fn jobs_retry(
     _: Authorized,

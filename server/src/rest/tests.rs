@@ -491,3 +491,22 @@ async fn a_sweep_is_submitted_ranked_and_its_bad_specs_refused() {
     let (s, _) = send(&st, "GET", "/api/v1/experiments/99/sweep", None, None).await;
     assert_eq!(s, StatusCode::NOT_FOUND);
 }
+
+#[tokio::test]
+async fn a_state_conflict_is_a_409_and_an_empty_sweep_is_refused_by_the_schema_too() {
+    let (_d, st) = state().await;
+    let (s, v) = submit(&st, r#"{"algo":"ppo","env":"TGV","seeds":1,"episodes":10}"#).await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let job = v["jobs"][0].as_i64().unwrap();
+    // A queued job cannot be retried now, but may be once it has failed.
+    let (s, v) = send(&st, "POST", &format!("/api/v1/jobs/{job}/retry"), None, Some(TOKEN)).await;
+    assert_eq!(s, StatusCode::CONFLICT, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("only a failed or cancelled job"), "{v}");
+    // The document says what the server accepts: a sweep has 1 to 16 parameters.
+    let doc = crate::router::document();
+    let params = &doc["components"]["schemas"]["SweepRequest"]["properties"]["params"];
+    assert_eq!((params["minItems"].as_u64(), params["maxItems"].as_u64()), (Some(1), Some(16)), "{params}");
+    assert_eq!(params["maxItems"].as_u64(), Some(rlflow_core::spec::MAX_SWEEP_PARAMS as u64));
+    let (s, v) = submit(&st, r#"{"algo":"ppo","env":"TGV","seeds":1,"sweep":{"params":[]}}"#).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+}
