@@ -12,7 +12,10 @@ use rlflow_core::spec::{
 };
 use rlflow_server::auth::TokenSource;
 use rlflow_server::{
-    ServerConfig, DEFAULT_LEASE_TTL, DEFAULT_LISTEN, DEFAULT_MAX_ATTEMPTS, MAX_LEASE_TTL, MIN_LEASE_TTL,
+    ServerConfig, DEFAULT_HEADER_READ_TIMEOUT, DEFAULT_IDLE_TIMEOUT, DEFAULT_LEASE_TTL, DEFAULT_LISTEN,
+    DEFAULT_MAX_ATTEMPTS, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_SSE_STREAMS, MAX_HEADER_READ_TIMEOUT, MAX_IDLE_TIMEOUT,
+    MAX_LEASE_TTL, MAX_MAX_CONNECTIONS, MAX_MAX_SSE_STREAMS, MIN_HEADER_READ_TIMEOUT, MIN_IDLE_TIMEOUT, MIN_LEASE_TTL,
+    MIN_MAX_CONNECTIONS, MIN_MAX_SSE_STREAMS,
 };
 
 /// REST + gRPC server over an SQLite experiment queue.
@@ -49,6 +52,27 @@ struct Args {
     /// Episodes for each baseline of Table 3.
     #[arg(long, default_value_t = DEFAULT_EVAL_EPISODES as u64, value_parser = clap::value_parser!(u64).range(2..=MAX_EVAL_EPISODES as u64))]
     baseline_episodes: u64,
+    /// Open connections at most (16 to 1048576; lowered to fit the
+    /// file-descriptor limit). While at it, new connections wait in the
+    /// listen backlog until others close.
+    #[arg(long, default_value_t = DEFAULT_MAX_CONNECTIONS as u64,
+          value_parser = clap::value_parser!(u64).range(MIN_MAX_CONNECTIONS as u64..=MAX_MAX_CONNECTIONS as u64))]
+    max_connections: u64,
+    /// An HTTP/1 client that has not sent a request's headers within this
+    /// many milliseconds is disconnected (100 to 600000).
+    #[arg(long, default_value_t = DEFAULT_HEADER_READ_TIMEOUT.as_millis() as u64,
+          value_parser = clap::value_parser!(u64).range(MIN_HEADER_READ_TIMEOUT.as_millis() as u64..=MAX_HEADER_READ_TIMEOUT.as_millis() as u64))]
+    header_timeout_ms: u64,
+    /// A connection on which nothing is read, written or handled for this
+    /// many milliseconds is closed (1000 to 86400000: a day).
+    #[arg(long, default_value_t = DEFAULT_IDLE_TIMEOUT.as_millis() as u64,
+          value_parser = clap::value_parser!(u64).range(MIN_IDLE_TIMEOUT.as_millis() as u64..=MAX_IDLE_TIMEOUT.as_millis() as u64))]
+    idle_timeout_ms: u64,
+    /// Open event streams (GET /api/v1/events) at most (1 to 65536); past
+    /// it they are answered 503.
+    #[arg(long, default_value_t = DEFAULT_MAX_SSE_STREAMS as u64,
+          value_parser = clap::value_parser!(u64).range(MIN_MAX_SSE_STREAMS as u64..=MAX_MAX_SSE_STREAMS as u64))]
+    max_sse_streams: u64,
 }
 
 #[tokio::main]
@@ -75,6 +99,10 @@ async fn main() -> anyhow::Result<()> {
         compare_rules: false,
     };
     cfg.baseline_episodes = a.baseline_episodes;
+    cfg.max_connections = a.max_connections as usize;
+    cfg.header_read_timeout = Duration::from_millis(a.header_timeout_ms);
+    cfg.idle_timeout = Duration::from_millis(a.idle_timeout_ms);
+    cfg.max_sse_streams = a.max_sse_streams as usize;
     let node = rlflow_node::start(cfg, a.workers.unwrap_or(cores)).await?;
     match &node.server.token_source {
         TokenSource::Given => tracing::info!("token from RLFLOW_TOKEN"),
