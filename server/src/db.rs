@@ -27,9 +27,44 @@ pub struct Db {
     pub read: SqlitePool,
 }
 
+/// Mode of the database and its WAL and shared-memory files: the owner's
+/// only. They hold every model, checkpoint and curve; SQLite gives the WAL
+/// and shared-memory files the mode of the database file.
+#[cfg(unix)]
+pub const FILE_MODE: u32 = 0o600;
+
+/// Create the database file with [`FILE_MODE`], or take group and other
+/// access away from an existing one (and from its WAL and shared-memory
+/// files, which an older build created 0644).
+fn restrict(path: &Path) -> std::io::Result<()> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+        match std::fs::OpenOptions::new().write(true).create_new(true).mode(FILE_MODE).open(path) {
+            Ok(_) => return Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(e),
+        }
+        for suffix in ["", "-wal", "-shm"] {
+            let mut name = path.as_os_str().to_owned();
+            name.push(suffix);
+            let file = Path::new(&name);
+            let Ok(meta) = std::fs::metadata(file) else { continue };
+            if meta.permissions().mode() & 0o077 != 0 {
+                std::fs::set_permissions(file, std::fs::Permissions::from_mode(FILE_MODE))?;
+                tracing::info!(file = %file.display(), "database file made readable by its owner only (0600)");
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = path;
+    Ok(())
+}
+
 impl Db {
-    /// Open (creating if needed) and migrate the database at `path`.
+    /// Open (creating if needed, mode 0600) and migrate the database at `path`.
     pub async fn open(path: &Path) -> Result<Self, sqlx::Error> {
+        restrict(path)?;
         let options = SqliteConnectOptions::from_str("sqlite:")?
             .filename(path)
             .create_if_missing(true)
@@ -50,5 +85,34 @@ impl Db {
         MIGRATOR.run(&write).await?;
         let read = SqlitePoolOptions::new().max_connections(4).test_before_acquire(false).connect_with(options).await?;
         Ok(Self { write, read })
+    }
+}
+
+#[cfg(all(test, unix))]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+
+    use super::*;
+
+    fn mode(p: &Path) -> u32 {
+        std::fs::metadata(p).unwrap().permissions().mode() & 0o777
+    }
+
+    #[tokio::test]
+    async fn the_database_and_its_wal_are_the_owners_only() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.sqlite");
+        let db = Db::open(&path).await.unwrap();
+        sqlx::query("CREATE TABLE t (x INTEGER)").execute(&db.write).await.unwrap();
+        for file in [path.clone(), dir.path().join("r.sqlite-wal"), dir.path().join("r.sqlite-shm")] {
+            assert_eq!(mode(&file), FILE_MODE, "{}", file.display());
+        }
+        drop(db);
+        // A database an older build left readable by all is restricted on open.
+        let old = dir.path().join("old.sqlite");
+        std::fs::write(&old, "").unwrap();
+        std::fs::set_permissions(&old, std::fs::Permissions::from_mode(0o644)).unwrap();
+        Db::open(&old).await.unwrap();
+        assert_eq!(mode(&old), FILE_MODE);
     }
 }
