@@ -51,8 +51,16 @@ fn restrict(path: &Path) -> std::io::Result<()> {
             let file = Path::new(&name);
             let Ok(meta) = std::fs::metadata(file) else { continue };
             if meta.permissions().mode() & 0o077 != 0 {
-                std::fs::set_permissions(file, std::fs::Permissions::from_mode(FILE_MODE))?;
-                tracing::info!(file = %file.display(), "database file made readable by its owner only (0600)");
+                // A file this process may not chmod (another owner's volume)
+                // is still served: said, not refused.
+                match std::fs::set_permissions(file, std::fs::Permissions::from_mode(FILE_MODE)) {
+                    Ok(()) => {
+                        tracing::info!(file = %file.display(), "database file made readable by its owner only (0600)")
+                    }
+                    Err(e) => {
+                        tracing::warn!(file = %file.display(), error = %e, "database file is readable by others and could not be restricted")
+                    }
+                }
             }
         }
     }
