@@ -16,6 +16,7 @@ pub mod de;
 pub mod host;
 mod submit;
 mod table;
+pub mod usage;
 
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;

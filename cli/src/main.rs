@@ -65,21 +65,6 @@ enum Command {
     Zoo(service::ZooArgs),
 }
 
-/// clap's multi-line error as one line: its first paragraph (the error and
-/// what is allowed) with its lines joined, then the usage in parentheses.
-fn one_line_clap_error(text: &str) -> String {
-    let paragraphs: Vec<String> = text
-        .split("\n\n")
-        .map(|p| p.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join(" "))
-        .filter(|p| !p.is_empty())
-        .collect();
-    let mut line = paragraphs.first().cloned().unwrap_or_else(|| "error: bad arguments".into());
-    if let Some(usage) = paragraphs.iter().find_map(|p| p.strip_prefix("Usage: ")) {
-        line.push_str(&format!(" (usage: {usage}; --help for more)"));
-    }
-    line
-}
-
 fn main() {
     let parsed = Cli::command().try_get_matches().and_then(|m| {
         let given = m.value_source("server") == Some(clap::parser::ValueSource::CommandLine);
@@ -97,7 +82,7 @@ fn main() {
             // clap's message on one line, as docs/contract.md promises: the
             // bad value or the missing argument by name, what is allowed,
             // the usage (exit status 2).
-            eprintln!("{}", one_line_clap_error(&e.render().to_string()));
+            eprintln!("{}", rlflow_api::usage::one_line(&e.render().to_string()));
             std::process::exit(2);
         }
     };

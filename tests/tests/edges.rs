@@ -167,8 +167,14 @@ async fn the_worker_protocol_refuses_bad_curve_points_and_accepts_re_sends() {
 /// lease at once.
 #[test]
 fn the_server_refuses_unbounded_durations_and_counts_naming_the_range() {
-    let (server, _) = binaries();
+    let (server, worker) = binaries();
     let dir = tempfile::tempdir().unwrap();
+    // The worker's errors are one line too.
+    let out = Command::new(worker).args(["--server", "http://127.0.0.1:9", "--slots", "many"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("--slots") && err.contains("many"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
     for (flag, value, range) in [
         ("--lease-ttl-ms", "9223372036854776808", "100..=604800000"),
         ("--lease-ttl-ms", "604800001", "100..=604800000"),
@@ -186,6 +192,7 @@ fn the_server_refuses_unbounded_durations_and_counts_naming_the_range() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{flag} {value}: {err}");
         assert!(err.contains(flag) && err.contains(value) && err.contains(range), "{flag} {value}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "one line, as docs/contract.md promises: {err}");
     }
     assert!(!dir.path().join("rlflow.sqlite").exists(), "nothing was created");
 }

@@ -84,7 +84,14 @@ async fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    let a = Args::parse();
+    let a = Args::try_parse().unwrap_or_else(|e| {
+        if !e.use_stderr() {
+            e.exit(); // --help, --version
+        }
+        // One line, as docs/contract.md promises (exit status 2).
+        eprintln!("{}", rlflow_api::usage::one_line(&e.render().to_string()));
+        std::process::exit(2)
+    });
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let data_dir = rlflow_core::paths::data_dir(a.data_dir.as_deref());
     tracing::info!(data_dir = %data_dir.display(), "data directory");

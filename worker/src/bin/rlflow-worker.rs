@@ -31,7 +31,14 @@ async fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    let a = Args::parse();
+    let a = Args::try_parse().unwrap_or_else(|e| {
+        if !e.use_stderr() {
+            e.exit(); // --help, --version
+        }
+        // One line, as docs/contract.md promises (exit status 2).
+        eprintln!("{}", rlflow_api::usage::one_line(&e.render().to_string()));
+        std::process::exit(2)
+    });
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let slots = a.slots.map_or(cores, |n| n as usize);
     let mut cfg = rlflow_worker::WorkerConfig::new(a.server, a.token, slots);
