@@ -167,6 +167,48 @@ async fn a_bundle_round_trips_and_a_damaged_one_changes_nothing() {
     let mut c = cli_cmd(&url_a);
     c.env("RLFLOW_ZOO", &bundle).args(["eval", "zoo:a2c/ABC", "ABC"]);
     fails(c, "has no a2c ABC agent");
+
+    // Exporting the imported copy again adds nothing: the same cell's seeds
+    // are already there, with the same models.
+    let mut c = cli_cmd(&url_b);
+    c.args(["export", &new_id.to_string(), "--out"]).arg(&bundle).arg("--json");
+    assert_eq!(json(&run(c))["experiments"], 1, "the same cell is one entry");
+    let again: Value = serde_json::from_slice(&std::fs::read(bundle.join("bundle.json")).unwrap()).unwrap();
+    assert_eq!(again["experiments"], manifest["experiments"]);
+
+    // A cell split over two machines: a bundle holding seed 0 only, imported
+    // into a third server, queues seed 1; a worker there runs it, and its
+    // export joins the cell's entry with the agent the first server trained.
+    let partial = dir.path().join("partial");
+    copy_dir(&bundle, &partial);
+    let mut half = manifest.clone();
+    let seed1 = half["experiments"][0]["jobs"].as_array_mut().unwrap().remove(1);
+    assert_eq!(seed1["seed"], 1);
+    std::fs::write(partial.join("bundle.json"), serde_json::to_string_pretty(&half).unwrap()).unwrap();
+    let (_c, url_c) = start_server(&dir.path().join("c"), "127.0.0.1:0", TOKEN, &["--baseline-episodes", "32"]);
+    let mut c = cli_cmd(&url_c);
+    c.args(["import"]).arg(&partial).arg("--json");
+    let id_c = json(&run(c))["experiment_ids"][0].as_i64().unwrap();
+    let e = experiment(&url_c, id_c).await;
+    let states: Vec<&str> = e["jobs"].as_array().unwrap().iter().map(|j| j["state"].as_str().unwrap()).collect();
+    assert_eq!(states, ["succeeded", "queued"], "{e}");
+    let _w3 = start_worker(dir.path(), &url_c, TOKEN, 1, "w3");
+    wait_for("seed 1 to succeed on the third server", Duration::from_secs(240), || async {
+        let e = experiment(&url_c, id_c).await;
+        e["jobs"].as_array().unwrap().iter().all(|j| j["state"] == "succeeded").then_some(())
+    })
+    .await;
+    let mut c = cli_cmd(&url_c);
+    c.args(["export", &id_c.to_string(), "--out"]).arg(&partial).arg("--json");
+    assert_eq!(json(&run(c))["experiments"], 1, "{partial:?}");
+    let whole: Value = serde_json::from_slice(&std::fs::read(partial.join("bundle.json")).unwrap()).unwrap();
+    let jobs_now = whole["experiments"][0]["jobs"].as_array().unwrap();
+    assert_eq!(jobs_now.len(), 2, "{whole}");
+    assert_eq!(jobs_now[1]["model_sha256"], seed1["model_sha256"], "the same seed trains the same agent anywhere");
+    assert_eq!(jobs_now[1]["eval_mean"], seed1["eval_mean"]);
+    let mut c = cli_cmd("http://127.0.0.1:9");
+    c.args(["table", "--json", "--from"]).arg(&partial);
+    assert_eq!(cells(&json(&run(c))), cells(&table_a), "the joined cell is the cell run in one place");
 }
 
 fn copy_dir(from: &Path, to: &Path) {

@@ -94,7 +94,8 @@ pub struct ExportArgs {
     /// The experiments to export (their succeeded jobs).
     #[arg(required = true)]
     pub ids: Vec<i64>,
-    /// The bundle directory (created; an existing bundle there is added to).
+    /// The bundle directory (created; an existing bundle there is added to,
+    /// and the seeds of a cell it holds already join that cell).
     #[arg(long)]
     pub out: PathBuf,
     #[arg(long)]
@@ -283,16 +284,43 @@ pub fn export(a: ExportArgs, conn: &Conn) -> Result<()> {
             let e: ExperimentView = client.get(&format!("/api/v1/experiments/{id}")).await?;
             let spec = spec_of(&e);
             let curves: Curves = client.get(&format!("/api/v1/experiments/{id}/curves")).await?;
-            let mut dir = format!("{}-{}-{}-{}", e.algo, e.env, e.variant, e.episodes);
-            let mut k = 2;
-            while m.experiments.iter().any(|x| x.dir == dir) {
-                dir = format!("{}-{}-{}-{}-{k}", e.algo, e.env, e.variant, e.episodes);
-                k += 1;
-            }
+            let resolved = resolved_of(&spec);
+            // The same cell exported before (some of its seeds, from this
+            // server or another): its seeds are added to that entry, so a
+            // cell run over several machines or days is one experiment.
+            let earlier = m.experiments.iter().position(|x| x.spec == spec && x.resolved == resolved);
+            let dir = match earlier {
+                Some(i) => m.experiments[i].dir.clone(),
+                None => {
+                    let mut dir = format!("{}-{}-{}-{}", e.algo, e.env, e.variant, e.episodes);
+                    let mut k = 2;
+                    while m.experiments.iter().any(|x| x.dir == dir) {
+                        dir = format!("{}-{}-{}-{}-{k}", e.algo, e.env, e.variant, e.episodes);
+                        k += 1;
+                    }
+                    dir
+                }
+            };
             std::fs::create_dir_all(a.out.join(&dir))?;
             let mut jobs = Vec::new();
+            let before: &[BundledJob] = earlier.map_or(&[], |i| &m.experiments[i].jobs);
             for j in e.jobs.iter().filter(|j| j.state == JobState::Succeeded) {
                 let model = client.get_bytes(&format!("/api/v1/jobs/{}/model", j.id)).await?;
+                if let Some(b) = before.iter().find(|b| (b.config, b.seed) == (j.config, j.seed)) {
+                    // Runs are reproducible: the same seed of the same cell
+                    // gives the same agent, so a different one is refused
+                    // rather than replacing what the bundle holds.
+                    if b.model_sha256 != sha256_hex(&model) {
+                        bail!(
+                            "{dir}: config {} seed {} is in the bundle with a different model \
+                             (sha256 {}); remove it from {MANIFEST} to replace it",
+                            j.config,
+                            j.seed,
+                            b.model_sha256
+                        );
+                    }
+                    continue;
+                }
                 let points = curves.jobs.iter().find(|c| c.job_id == j.id).map(|c| c.points.as_slice()).unwrap_or(&[]);
                 let stem = if spec.n_configs() > 1 {
                     format!("{dir}/config{}-seed{}", j.config, j.seed)
@@ -324,8 +352,15 @@ pub fn export(a: ExportArgs, conn: &Conn) -> Result<()> {
                     curve_points: points.len(),
                 });
             }
-            eprintln!("experiment {id}: {} {} ({} succeeded jobs) → {dir}", e.algo, e.env, jobs.len());
-            m.experiments.push(BundledExperiment { resolved: resolved_of(&spec), spec, dir, jobs });
+            eprintln!("experiment {id}: {} {} ({} succeeded jobs new) → {dir}", e.algo, e.env, jobs.len());
+            match earlier {
+                Some(i) => {
+                    let x = &mut m.experiments[i];
+                    x.jobs.extend(jobs);
+                    x.jobs.sort_by_key(|j| (j.config, j.seed));
+                }
+                None => m.experiments.push(BundledExperiment { resolved, spec, dir, jobs }),
+            }
         }
         let baselines: BaselineList = client.get("/api/v1/baselines").await?;
         for b in baselines.baselines {
