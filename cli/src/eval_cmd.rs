@@ -15,7 +15,7 @@ use crate::envs::{self, EnvArgs};
 pub struct EvalArgs {
     /// naive, surf, surf-discrete, model:PATH (a saved model) or zoo:ALGO/ENV[/seedN] (an agent of the results bundle).
     pub policy: String,
-    /// TGV, ABC or TURB.
+    /// The environment: TGV, ABC, TURB (the paper's) or another of `rlflow-cli flow list`.
     #[arg(value_parser = crate::args::env_name)]
     pub env: EnvName,
     /// Surfing parameter τ (default: the env's τ*).
@@ -99,7 +99,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
 
 #[derive(Debug, clap::Args)]
 pub struct SweepArgs {
-    /// TGV, ABC or TURB.
+    /// The environment: TGV, ABC, TURB (the paper's) or another of `rlflow-cli flow list`.
     #[arg(value_parser = crate::args::env_name)]
     pub env: EnvName,
     /// Comma-separated τ values.

@@ -1,4 +1,5 @@
-//! `flow generate|stats|verify turb`: the TURB dataset, made, described and checked.
+//! `flow list`: the environments and their flows; `flow generate|stats|verify
+//! turb`: the TURB dataset, made, described and checked.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -16,12 +17,22 @@ pub struct FlowArgs {
 
 #[derive(Debug, clap::Subcommand)]
 pub enum FlowCommand {
+    /// The environments: name, dimension, preset, τ* of surfing, and where
+    /// their learners' hyperparameters come from.
+    List(ListArgs),
     /// Simulate the flow and write its dataset (reused if already there).
     Generate(GenerateArgs),
     /// Statistics of the dataset: u_rms, ω_rms, τ_ω, interpolation error.
     Stats(FlowOpts),
     /// Check the whole dataset's sha256 (slow: reads every byte).
     Verify(FlowOpts),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ListArgs {
+    /// Print one JSON document instead of text.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -85,8 +96,39 @@ pub fn data_dir(flag: Option<&Path>) -> PathBuf {
     rlflow_core::paths::data_dir(flag)
 }
 
+fn list(a: ListArgs) -> Result<()> {
+    use rlflow_core::env::{EnvConfig, EnvName};
+    let rows: Vec<serde_json::Value> = EnvName::ALL
+        .into_iter()
+        .map(|e| {
+            let c = EnvConfig::preset(e);
+            json!({
+                "env": e, "dim": e.dim(), "paper": e.is_paper(), "about": e.about(),
+                "v": c.speed, "dt": c.dt, "decision_interval": c.decision_interval, "decisions": c.decisions,
+                "observable": c.observable, "start_times": c.start.count(), "tau_star": e.tau_star(),
+                "learners_from": e.learners().env(),
+            })
+        })
+        .collect();
+    if a.json {
+        println!("{}", json!({ "envs": rows }));
+        return Ok(());
+    }
+    for (e, r) in EnvName::ALL.into_iter().zip(&rows) {
+        let c = EnvConfig::preset(e);
+        let from = if e.is_paper() { String::new() } else { format!(", learners as {}", e.learners().env()) };
+        println!("{:<5} {}D  {}", e.as_str(), e.dim(), e.about());
+        println!(
+            "      v = {}, {} decisions of {} (dt {}), observable {}, τ* = {}{from}",
+            c.speed, c.decisions, c.decision_interval, c.dt, c.observable, r["tau_star"]
+        );
+    }
+    Ok(())
+}
+
 pub fn run(a: FlowArgs) -> Result<()> {
     match a.command {
+        FlowCommand::List(a) => list(a),
         FlowCommand::Generate(g) => generate(g),
         FlowCommand::Stats(o) => stats(o),
         FlowCommand::Verify(o) => verify(o),

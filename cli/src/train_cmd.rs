@@ -17,7 +17,7 @@ pub struct TrainArgs {
     /// ql, a2c, ppo, gsurf (surfing with a learnt τ*(G)) or sac.
     #[arg(value_parser = algo_name)]
     pub algo: Algo,
-    /// TGV, ABC or TURB.
+    /// The environment: TGV, ABC, TURB (the paper's) or another of `rlflow-cli flow list`.
     #[arg(value_parser = crate::args::env_name)]
     pub env: EnvName,
     #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = crate::args::seed)]

@@ -29,7 +29,7 @@ fn check_refused(args: &[&str], expect: &[&str]) {
 
 #[test]
 fn bad_arguments_get_one_line_errors() {
-    check_refused(&["eval", "surf", "TGW"], &["\"TGW\"", "TGV, ABC or TURB"]);
+    check_refused(&["eval", "surf", "TGW"], &["\"TGW\"", "TGV, ABC, TURB"]);
     check_refused(&["eval", "surff", "TGV"], &["\"surff\"", "naive, surf, surf-discrete"]);
     check_refused(&["eval", "naive", "TGV", "--episodes", "0"], &["0", "[1, 10000000]"]);
     check_refused(&["eval", "naive", "TGV", "--episodes", "-3"], &["-3", "[1, 10000000]"]);

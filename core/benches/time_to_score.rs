@@ -32,7 +32,7 @@ fn target(env: EnvName) -> f64 {
     match env {
         EnvName::Tgv => 1.55,
         EnvName::Abc => 2.20,
-        EnvName::Turb => panic!("no target in TURB"),
+        other => panic!("no target in {other}"),
     }
 }
 

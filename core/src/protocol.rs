@@ -17,7 +17,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use crate::algo::Algo;
-use crate::env::EnvName;
+use crate::env::{EnvName, PaperEnv};
 use crate::spec::{default_episodes, quick_episodes, BestRule, SpecError, TrainSpec, Variant, DEFAULT_EVAL_EPISODES};
 
 /// A named protocol.
@@ -85,7 +85,7 @@ impl Protocol {
     /// protocol (SAC, not in the paper, is submitted on its own).
     pub fn grid(self) -> Vec<Cell> {
         let mut cells = Vec::new();
-        for env in EnvName::ALL {
+        for env in EnvName::PAPER {
             for algo in Algo::PAPER {
                 cells.push(self.cell(algo, env, Variant::Paper));
             }
@@ -168,32 +168,34 @@ impl Cell {
 /// (TGV 300, ABC 300 episodes): its updates of 256-row minibatches (one per
 /// ten decisions in TGV, one per decision in ABC) cost far more than the flow.
 pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
-    match (algo, env) {
-        (Some(Algo::Ppo), EnvName::Tgv) => 235_000.0,
-        (Some(Algo::Ppo), EnvName::Abc) => 112_000.0,
-        (Some(Algo::Ppo), EnvName::Turb) => 188_000.0,
+    // Another environment takes the rates of the paper environment its
+    // learners come from: an estimate, which a calibration on the host replaces.
+    match (algo, env.learners()) {
+        (Some(Algo::Ppo), PaperEnv::Tgv) => 235_000.0,
+        (Some(Algo::Ppo), PaperEnv::Abc) => 112_000.0,
+        (Some(Algo::Ppo), PaperEnv::Turb) => 188_000.0,
         // PPO's rates times the ratio of timed `rlflow-cli train ppo|gsurf
         // ENV --eval-episodes 1` runs less their start-up (user CPU, the two
         // side by side; TGV 20,000, ABC 3000, TURB 1500 episodes): the
         // surfing direction costs 7% in TGV, 9% in ABC, 3% in TURB.
-        (Some(Algo::Gsurf), EnvName::Tgv) => 151_000.0,
-        (Some(Algo::Gsurf), EnvName::Abc) => 103_000.0,
-        (Some(Algo::Gsurf), EnvName::Turb) => 182_000.0,
-        (Some(Algo::A2c), EnvName::Tgv) => 52_000.0,
-        (Some(Algo::A2c), EnvName::Abc) => 84_000.0,
-        (Some(Algo::A2c), EnvName::Turb) => 64_000.0,
-        (Some(Algo::Ql), EnvName::Tgv) => 98_000.0,
-        (Some(Algo::Ql), EnvName::Abc) => 476_000.0,
-        (Some(Algo::Ql), EnvName::Turb) => 405_000.0,
-        (Some(Algo::Sac), EnvName::Tgv) => 10_500.0,
-        (Some(Algo::Sac), EnvName::Abc) => 684.0,
+        (Some(Algo::Gsurf), PaperEnv::Tgv) => 151_000.0,
+        (Some(Algo::Gsurf), PaperEnv::Abc) => 103_000.0,
+        (Some(Algo::Gsurf), PaperEnv::Turb) => 182_000.0,
+        (Some(Algo::A2c), PaperEnv::Tgv) => 52_000.0,
+        (Some(Algo::A2c), PaperEnv::Abc) => 84_000.0,
+        (Some(Algo::A2c), PaperEnv::Turb) => 64_000.0,
+        (Some(Algo::Ql), PaperEnv::Tgv) => 98_000.0,
+        (Some(Algo::Ql), PaperEnv::Abc) => 476_000.0,
+        (Some(Algo::Ql), PaperEnv::Turb) => 405_000.0,
+        (Some(Algo::Sac), PaperEnv::Tgv) => 10_500.0,
+        (Some(Algo::Sac), PaperEnv::Abc) => 684.0,
         // Not measured (it needs the TURB record); SAC's updates, one per
         // transition as in ABC, not the flow, set its pace: ABC's figure.
-        (Some(Algo::Sac), EnvName::Turb) => 684.0,
+        (Some(Algo::Sac), PaperEnv::Turb) => 684.0,
         // The evaluator: the deterministic policy and the flow, no learning.
-        (None, EnvName::Tgv) => 220_000.0,
-        (None, EnvName::Abc) => 1_000_000.0,
-        (None, EnvName::Turb) => 250_000.0,
+        (None, PaperEnv::Tgv) => 220_000.0,
+        (None, PaperEnv::Abc) => 1_000_000.0,
+        (None, PaperEnv::Turb) => 250_000.0,
     }
 }
 

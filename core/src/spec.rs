@@ -16,7 +16,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use crate::algo::{Algo, AlgoConfig, SetError};
-use crate::env::{EnvConfig, EnvName, Split};
+use crate::env::{EnvConfig, EnvName, PaperEnv, Split};
 
 /// Why a spec, a rule, a variant or options were refused: a message that
 /// names the bad value and what is allowed.
@@ -446,10 +446,10 @@ impl TrainOptions {
 /// the paper's 10⁶.
 pub fn default_episodes(algo: Algo, env: EnvName) -> u64 {
     let _ = algo;
-    match env {
-        EnvName::Tgv => 100_000,
-        EnvName::Abc => 20_000,
-        EnvName::Turb => 20_000,
+    match env.learners() {
+        PaperEnv::Tgv => 100_000,
+        PaperEnv::Abc => 20_000,
+        PaperEnv::Turb => 20_000,
     }
 }
 
@@ -457,10 +457,10 @@ pub fn default_episodes(algo: Algo, env: EnvName) -> u64 {
 /// long enough that PPO already stands above QL and A2C.
 pub fn quick_episodes(algo: Algo, env: EnvName) -> u64 {
     let _ = algo;
-    match env {
-        EnvName::Tgv => 8_000,
-        EnvName::Abc => 3_000,
-        EnvName::Turb => 2_000,
+    match env.learners() {
+        PaperEnv::Tgv => 8_000,
+        PaperEnv::Abc => 3_000,
+        PaperEnv::Turb => 2_000,
     }
 }
 

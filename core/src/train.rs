@@ -744,7 +744,19 @@ mod tests {
     #[test]
     fn presets_hold_the_papers_numbers() {
         use crate::algo::AlgoConfig;
+        // Another environment borrows its learners' hyperparameters whole.
         for env in EnvName::ALL {
+            for algo in [Algo::Ppo, Algo::A2c, Algo::Ql] {
+                for budget in [1000, 30_000, 1_000_000] {
+                    assert_eq!(
+                        AlgoConfig::preset_for_budget(algo, env, budget),
+                        AlgoConfig::preset_for_budget(algo, env.learners().env(), budget),
+                        "{algo} {env} at {budget} episodes"
+                    );
+                }
+            }
+        }
+        for env in EnvName::PAPER {
             let AlgoConfig::Ppo(p) = AlgoConfig::preset(Algo::Ppo, env) else { unreachable!() };
             assert_eq!((p.actor_lr, p.critic_lr, p.gamma, p.gae_lambda), (1e-4, 1e-3, 0.99, 1.0));
             assert_eq!((p.minibatches, p.epochs, p.clip, p.ent_coef, p.target_kl), (5, 4, 0.1, 0.0, 0.02));

@@ -9,12 +9,12 @@ use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
 
-use crate::flow::{Abc, Gradient, Tgv, TurbFlow};
+use crate::flow::{Abc, Flow, Gradient, Tgv, TurbFlow};
 
 /// Errors in environment names, parameters and overrides.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum EnvError {
-    #[error("unknown env {0:?} (expected TGV, ABC or TURB)")]
+    #[error("unknown env {0:?} (expected {list})", list = EnvName::expected())]
     UnknownEnv(String),
     #[error("unknown env parameter {0:?} (expected one of: {1})")]
     UnknownKey(String, &'static str),
@@ -28,41 +28,194 @@ pub enum EnvError {
     FlowUnavailable(EnvName, String),
 }
 
-/// The three environments of the paper.
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "UPPERCASE")]
-pub enum EnvName {
+/// What an environment needs of its flow beyond [`Flow`]: the preset and the
+/// facts that the baselines and the learners read. Each flow implements it
+/// in its own module of [`crate::flow`], next to its physics.
+pub trait EnvFlow<const D: usize>: Flow<D> + 'static {
+    /// One line for listings: the flow and its parameters.
+    const ABOUT: &'static str;
+    /// The preset's agent parameters.
+    const PRESET: Preset;
+    /// The surfing baseline's τ* (the paper's Fig. 5 for its flows;
+    /// `rlflow-cli sweep-tau` measures it for a new one).
+    const TAU_STAR: f64;
+    /// The paper environment whose learner hyperparameters (batch shapes,
+    /// discount factors, κ rates, default budgets) this one takes.
+    const LEARNERS: PaperEnv;
+
+    /// Start times of the episodes of each split; a steady flow starts every
+    /// episode at `t = 0`.
+    fn starts(split: Split) -> StartTimes {
+        let _ = split;
+        StartTimes::ZERO
+    }
+
+    /// The flow with its preset parameters when it needs no data; `None` for
+    /// a flow built from a record ([`Environment::open`] loads it).
+    fn analytic() -> Option<Self>;
+}
+
+/// The agent parameters of a preset (an [`EnvConfig`] without its name,
+/// split and start times).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Preset {
+    pub speed: f64,
+    pub dt: f64,
+    pub decision_interval: f64,
+    pub decisions: usize,
+    pub observable: Observable,
+}
+
+/// Something to do with an environment's flow whatever its type and
+/// dimension ([`FlowKind::visit`]): make a batch of agents over it, sample
+/// it for a picture.
+pub trait FlowVisitor {
+    type Out;
+    fn visit<const D: usize, F: EnvFlow<D>>(self, flow: &F) -> Self::Out;
+}
+
+/// The paper's three environments. Every environment borrows its learners'
+/// hyperparameters from one of them ([`EnvFlow::LEARNERS`]) until it is
+/// tuned on its own, so a learner's presets are written for these three only.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum PaperEnv {
     Tgv,
     Abc,
     Turb,
 }
 
+impl PaperEnv {
+    pub const ALL: [PaperEnv; 3] = [PaperEnv::Tgv, PaperEnv::Abc, PaperEnv::Turb];
+
+    pub const fn env(self) -> EnvName {
+        match self {
+            PaperEnv::Tgv => EnvName::Tgv,
+            PaperEnv::Abc => EnvName::Abc,
+            PaperEnv::Turb => EnvName::Turb,
+        }
+    }
+}
+
+/// The registry: every environment as one line, `Variant = "NAME", flow
+/// type, dimension`. It makes [`EnvName`] (with its name, dimension, τ* and
+/// preset), [`FlowKind`] and [`FlowKind::visit`]; the flow type implements
+/// [`Flow`] and [`EnvFlow`] in its module of [`crate::flow`].
+macro_rules! environments {
+    ($($variant:ident = $name:literal, $flow:ty, $dim:literal;)*) => {
+        /// An environment's name: the paper's three (TGV, ABC, TURB), then the others.
+        #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+        #[serde(rename_all = "UPPERCASE")]
+        pub enum EnvName {
+            $($variant,)*
+        }
+
+        impl EnvName {
+            /// Every environment, in registry order.
+            pub const ALL: [EnvName; [$($name),*].len()] = [$(EnvName::$variant),*];
+
+            pub fn as_str(self) -> &'static str {
+                match self {
+                    $(EnvName::$variant => $name,)*
+                }
+            }
+
+            /// Spatial dimension: the agent's position and its swimming direction.
+            pub fn dim(self) -> usize {
+                match self {
+                    $(EnvName::$variant => $dim,)*
+                }
+            }
+
+            /// The surfing baseline's τ* ([`EnvFlow::TAU_STAR`]).
+            pub fn tau_star(self) -> f64 {
+                match self {
+                    $(EnvName::$variant => <$flow as EnvFlow<$dim>>::TAU_STAR,)*
+                }
+            }
+
+            /// The paper environment whose learner hyperparameters this one takes.
+            pub fn learners(self) -> PaperEnv {
+                match self {
+                    $(EnvName::$variant => <$flow as EnvFlow<$dim>>::LEARNERS,)*
+                }
+            }
+
+            /// One line about the flow ([`EnvFlow::ABOUT`]).
+            pub fn about(self) -> &'static str {
+                match self {
+                    $(EnvName::$variant => <$flow as EnvFlow<$dim>>::ABOUT,)*
+                }
+            }
+
+            fn preset_parts(self) -> Preset {
+                match self {
+                    $(EnvName::$variant => <$flow as EnvFlow<$dim>>::PRESET,)*
+                }
+            }
+
+            fn starts(self, split: Split) -> StartTimes {
+                match self {
+                    $(EnvName::$variant => <$flow as EnvFlow<$dim>>::starts(split),)*
+                }
+            }
+
+            fn analytic_flow(self) -> Option<FlowKind> {
+                match self {
+                    $(EnvName::$variant => <$flow as EnvFlow<$dim>>::analytic().map(FlowKind::$variant),)*
+                }
+            }
+        }
+
+        impl FromStr for EnvName {
+            type Err = EnvError;
+            fn from_str(s: &str) -> Result<Self, EnvError> {
+                EnvName::ALL
+                    .into_iter()
+                    .find(|e| e.as_str().eq_ignore_ascii_case(s))
+                    .ok_or_else(|| EnvError::UnknownEnv(s.to_string()))
+            }
+        }
+
+        /// The flow behind an environment (TURB's is cheap to clone: it
+        /// shares one mmap of its record).
+        #[derive(Debug, Clone)]
+        pub enum FlowKind {
+            $($variant($flow),)*
+        }
+
+        impl FlowKind {
+            /// Run `v` on the flow, with its type and dimension known.
+            pub fn visit<V: FlowVisitor>(&self, v: V) -> V::Out {
+                match self {
+                    $(FlowKind::$variant(f) => v.visit::<$dim, $flow>(f),)*
+                }
+            }
+        }
+    };
+}
+
+environments! {
+    Tgv = "TGV", Tgv, 2;
+    Abc = "ABC", Abc, 3;
+    Turb = "TURB", TurbFlow, 2;
+}
+
 impl EnvName {
-    pub const ALL: [EnvName; 3] = [EnvName::Tgv, EnvName::Abc, EnvName::Turb];
+    /// The environments of the paper's Table 3.
+    pub const PAPER: [EnvName; 3] = [PaperEnv::Tgv.env(), PaperEnv::Abc.env(), PaperEnv::Turb.env()];
 
-    pub fn as_str(self) -> &'static str {
-        match self {
-            EnvName::Tgv => "TGV",
-            EnvName::Abc => "ABC",
-            EnvName::Turb => "TURB",
-        }
+    /// Whether this is one of the paper's environments.
+    pub fn is_paper(self) -> bool {
+        Self::PAPER.contains(&self)
     }
 
-    /// Spatial dimension: the agent's position and its swimming direction.
-    pub fn dim(self) -> usize {
-        match self {
-            EnvName::Tgv | EnvName::Turb => 2,
-            EnvName::Abc => 3,
-        }
-    }
-
-    /// The optimal surfing parameter τ* of the paper (Fig. 5).
-    pub fn tau_star(self) -> f64 {
-        match self {
-            EnvName::Tgv => 2.0,
-            EnvName::Abc => 0.72,
-            EnvName::Turb => 0.23,
+    /// The names, as an error message lists them ("TGV, ABC or TURB").
+    pub fn expected() -> String {
+        let names: Vec<&str> = Self::ALL.iter().map(|e| e.as_str()).collect();
+        match names.split_last() {
+            Some((last, rest)) if !rest.is_empty() => format!("{} or {last}", rest.join(", ")),
+            _ => names.concat(),
         }
     }
 }
@@ -70,18 +223,6 @@ impl EnvName {
 impl fmt::Display for EnvName {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.as_str())
-    }
-}
-
-impl FromStr for EnvName {
-    type Err = EnvError;
-    fn from_str(s: &str) -> Result<Self, EnvError> {
-        match s.to_ascii_uppercase().as_str() {
-            "TGV" => Ok(EnvName::Tgv),
-            "ABC" => Ok(EnvName::Abc),
-            "TURB" => Ok(EnvName::Turb),
-            _ => Err(EnvError::UnknownEnv(s.to_string())),
-        }
     }
 }
 
@@ -276,57 +417,30 @@ pub const ENV_KEYS: &str = "v, dt, decision_interval, decisions, observable, spl
 pub use crate::flow::turb::TURB_FRAME_DT;
 
 impl EnvConfig {
-    /// The paper's preset for `name` (docs/science.md §2).
+    /// The preset for `name` ([`EnvFlow::PRESET`]; the paper's are in
+    /// docs/science.md §2), starting in the training split.
     pub fn preset(name: EnvName) -> Self {
-        match name {
-            EnvName::Tgv => EnvConfig {
-                name,
-                speed: 0.25,
-                dt: 0.01,
-                decision_interval: 1.0,
-                decisions: 40,
-                observable: Observable::Pair,
-                split: Split::Train,
-                start: StartTimes::ZERO,
-            },
-            EnvName::Abc => EnvConfig {
-                name,
-                speed: 1.5,
-                dt: 0.01,
-                decision_interval: 0.1,
-                decisions: 200,
-                observable: Observable::Vorticity,
-                split: Split::Train,
-                start: StartTimes::ZERO,
-            },
-            EnvName::Turb => {
-                let mut c = EnvConfig {
-                    name,
-                    speed: 2.0,
-                    dt: 0.01,
-                    decision_interval: 0.01,
-                    decisions: 500,
-                    observable: Observable::Triple,
-                    split: Split::Train,
-                    start: StartTimes::ZERO,
-                };
-                c.set_split(Split::Train);
-                c
-            }
-        }
+        let p = name.preset_parts();
+        let mut c = EnvConfig {
+            name,
+            speed: p.speed,
+            dt: p.dt,
+            decision_interval: p.decision_interval,
+            decisions: p.decisions,
+            observable: p.observable,
+            split: Split::Train,
+            start: StartTimes::ZERO,
+        };
+        c.set_split(Split::Train);
+        c
     }
 
-    /// Choose the train or test part of an unsteady record (docs/science.md §6: frames
+    /// Choose the part of an unsteady flow that episodes start in
+    /// ([`EnvFlow::starts`]; TURB's record, docs/science.md §6: frames
     /// [0, 3500] start training episodes, [4000, 4500] test episodes).
     pub fn set_split(&mut self, split: Split) {
         self.split = split;
-        if self.name == EnvName::Turb {
-            let (first, last) = match split {
-                Split::Train => (0.0, 3500.0),
-                Split::Test => (4000.0, 4500.0),
-            };
-            self.start = StartTimes { first: first * TURB_FRAME_DT, last: last * TURB_FRAME_DT, step: TURB_FRAME_DT };
-        }
+        self.start = self.name.starts(split);
     }
 
     pub fn dim(&self) -> usize {
@@ -508,13 +622,40 @@ pub enum IfMissing {
     Fail,
 }
 
-/// The flow behind an environment.
-#[derive(Debug, Clone)]
-pub enum FlowKind {
-    Tgv(Tgv),
-    Abc(Abc),
-    /// The recorded turbulence; cheap to clone (it shares one mmap).
-    Turb(TurbFlow),
+/// A flow's velocity and row-major gradient `A[i][j] = ∂u_i/∂x_j` at
+/// `(x, t)`, for code that does not know its dimension (pictures, bindings):
+/// `x` has the flow's dimension.
+pub type DynSampler = Box<dyn Fn(&[f64], f64) -> (Vec<f64>, Vec<f64>) + Send + Sync>;
+
+impl FlowKind {
+    /// The flow's dimension.
+    pub fn dim(&self) -> usize {
+        struct Dim;
+        impl FlowVisitor for Dim {
+            type Out = usize;
+            fn visit<const D: usize, F: EnvFlow<D>>(self, _: &F) -> usize {
+                D
+            }
+        }
+        self.visit(Dim)
+    }
+
+    /// A [`DynSampler`] of a copy of the flow (TURB's shares its record).
+    pub fn sampler(&self) -> DynSampler {
+        struct Make;
+        impl FlowVisitor for Make {
+            type Out = DynSampler;
+            fn visit<const D: usize, F: EnvFlow<D>>(self, flow: &F) -> DynSampler {
+                let f = flow.clone();
+                Box::new(move |x, t| {
+                    let x: [f64; D] = std::array::from_fn(|d| x[d]);
+                    let (u, a) = f.velocity_gradient(&x, t);
+                    (u.to_vec(), a.iter().flatten().copied().collect())
+                })
+            }
+        }
+        self.visit(Make)
+    }
 }
 
 /// A validated config joined to its flow.
@@ -525,20 +666,14 @@ pub struct Environment {
 }
 
 impl Environment {
-    /// An environment over an analytic flow (TGV or ABC) with the paper's
-    /// flow parameters.
+    /// An environment over a flow that needs no data (every one but
+    /// TURB), with its preset flow parameters.
     pub fn analytic(config: EnvConfig) -> Result<Self, EnvError> {
         config.validate()?;
-        let flow = match config.name {
-            EnvName::Tgv => FlowKind::Tgv(Tgv::default()),
-            EnvName::Abc => FlowKind::Abc(Abc::default()),
-            EnvName::Turb => {
-                return Err(EnvError::FlowUnavailable(
-                    EnvName::Turb,
-                    "TURB needs its dataset; build it with the turb module".into(),
-                ))
-            }
-        };
+        let name = config.name;
+        let flow = name.analytic_flow().ok_or_else(|| {
+            EnvError::FlowUnavailable(name, format!("{name} needs its dataset; build it with the turb module"))
+        })?;
         Ok(Self { config, flow })
     }
 
@@ -612,7 +747,8 @@ mod tests {
         assert_eq!("tgv".parse::<EnvName>(), Ok(EnvName::Tgv));
         assert_eq!("Turb".parse::<EnvName>(), Ok(EnvName::Turb));
         let e = "TGW".parse::<EnvName>().unwrap_err().to_string();
-        assert_eq!(e, r#"unknown env "TGW" (expected TGV, ABC or TURB)"#);
+        assert!(e.starts_with(r#"unknown env "TGW" (expected TGV, ABC, TURB"#), "{e}");
+        assert!(EnvName::ALL.iter().all(|n| e.contains(n.as_str())), "every name is listed: {e}");
     }
 
     #[test]

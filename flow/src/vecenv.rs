@@ -14,7 +14,7 @@
 
 use rand::Rng as _;
 
-use crate::env::{EnvConfig, Environment, FlowKind};
+use crate::env::{EnvConfig, EnvFlow, Environment, FlowVisitor};
 use crate::flow::{Flow, Interleave, PERIOD};
 use rlflow_num::rng::{self, Rng};
 
@@ -303,11 +303,19 @@ impl Environment {
     /// A batch of `n` simulated agents. With [`AutoReset::On`] a finished
     /// episode restarts at once from a random start drawn from `seed`'s stream.
     pub fn vec_env(&self, n: usize, reset: AutoReset, seed: u64) -> Box<dyn VecEnvironment> {
-        match &self.flow {
-            FlowKind::Tgv(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), *f, n, reset, seed)),
-            FlowKind::Abc(f) => Box::new(VecEnv::<3, _>::new(self.config.clone(), *f, n, reset, seed)),
-            FlowKind::Turb(f) => Box::new(VecEnv::<2, _>::new(self.config.clone(), f.clone(), n, reset, seed)),
+        struct Make<'a> {
+            config: &'a EnvConfig,
+            n: usize,
+            reset: AutoReset,
+            seed: u64,
         }
+        impl FlowVisitor for Make<'_> {
+            type Out = Box<dyn VecEnvironment>;
+            fn visit<const D: usize, F: EnvFlow<D>>(self, flow: &F) -> Self::Out {
+                Box::new(VecEnv::<D, F>::new(self.config.clone(), flow.clone(), self.n, self.reset, self.seed))
+            }
+        }
+        self.flow.visit(Make { config: &self.config, n, reset, seed })
     }
 }
 

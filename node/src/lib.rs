@@ -7,8 +7,13 @@
 //! both start through it; [`Node::shutdown`] stops the workers first (they
 //! give their jobs back), then the listener.
 
-use rlflow_server::{RunningServer, ServerConfig};
+use rlflow_server::RunningServer;
 use rlflow_worker::WorkerConfig;
+
+/// What a program that embeds a node configures and waits on: the server's
+/// settings and the signal that ends it. Re-exported so that such a program
+/// (`rlflow-cli reproduce`) depends on this crate, not on the server's.
+pub use rlflow_server::{shutdown_signal, ServerConfig};
 use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
 

@@ -251,7 +251,6 @@ impl EnvHandle {
         y: f64,
     ) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
         use numpy::{PyArray1, PyArrayMethods};
-        use rlflow_core::flow::Flow;
         if xs.len().saturating_mul(zs.len()) > 1 << 20 {
             return Err(PyValueError::new_err(format!(
                 "a grid of {} × {} points: expected at most 2^20",
@@ -262,25 +261,15 @@ impl EnvHandle {
         if !(t.is_finite() && y.is_finite() && xs.iter().chain(&zs).all(|v| v.is_finite())) {
             return Err(PyValueError::new_err("t, y and every grid coordinate must be finite"));
         }
-        let flow = &self.env.flow;
+        let (dim, sample) = (self.env.flow.dim(), self.env.flow.sampler());
         let w: Vec<f64> = py.detach(|| {
             let mut w = Vec::with_capacity(xs.len() * zs.len());
             for &z in &zs {
                 for &x in &xs {
-                    w.push(match flow {
-                        FlowKind::Tgv(f) => {
-                            let (_, a) = f.velocity_gradient(&[x, z], t);
-                            a[1][0] - a[0][1]
-                        }
-                        FlowKind::Turb(f) => {
-                            let (_, a) = f.velocity_gradient(&[x, z], t);
-                            a[1][0] - a[0][1]
-                        }
-                        FlowKind::Abc(f) => {
-                            let (_, a) = f.velocity_gradient(&[x, y, z], t);
-                            a[2][0] - a[0][2]
-                        }
-                    });
+                    // (x, z) in 2D; (x, y, z) in 3D, where "up" is the third axis.
+                    let (_, a) = if dim == 2 { sample(&[x, z], t) } else { sample(&[x, y, z], t) };
+                    let (up, across) = (dim - 1, 0);
+                    w.push(a[up * dim + across] - a[across * dim + up]);
                 }
             }
             w

@@ -38,6 +38,7 @@ fn _rlflow(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(data_dir, m)?)?;
     m.add_function(wrap_pyfunction!(dataset_path, m)?)?;
     m.add_function(wrap_pyfunction!(write_test_turb_record, m)?)?;
+    m.add("ENV_NAMES", rlflow_core::env::EnvName::ALL.map(|e| e.as_str()).to_vec())?;
     m.add("DATA_DIR_ENV", rlflow_core::paths::DATA_DIR_ENV)?;
     m.add("MAX_EVAL_EPISODES", rlflow_core::spec::MAX_EVAL_EPISODES)?;
     m.add("MAX_NUM_ENVS", batch::MAX_NUM_ENVS)?;

@@ -11,7 +11,7 @@ import rlflow
 @pytest.mark.parametrize(
     ("call", "error", "pattern"),
     [
-        (lambda: rlflow.make("TGW"), ValueError, r'unknown env "TGW" \(expected TGV, ABC or TURB\)'),
+        (lambda: rlflow.make("TGW"), ValueError, r'unknown env "TGW" \(expected TGV, ABC, TURB'),
         (lambda: rlflow.make_vec("XYZ", 4), ValueError, r'unknown env "XYZ"'),
         (lambda: rlflow.make(3), TypeError, r"env=3"),
         (lambda: rlflow.make("TGV", speeed=1), ValueError, r'unknown env parameter "speeed" \(expected one of: v, dt'),

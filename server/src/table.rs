@@ -138,6 +138,14 @@ impl Tables {
         let mut rows = Vec::new();
         let mut strata: std::collections::BTreeMap<Algo, Vec<Vec<f64>>> = Default::default();
         for env in EnvName::ALL {
+            // The paper's rows always; another environment's once it has runs.
+            let mut runs_of = Vec::with_capacity(Algo::ALL.len());
+            for algo in Algo::ALL {
+                runs_of.push(queue.latest_scores(env, algo, variant).await?);
+            }
+            if !env.is_paper() && runs_of.iter().all(Vec::is_empty) {
+                continue;
+            }
             let base = |b: Result<BaselineScore, String>| match b {
                 Ok(b) => Cell { mean: Some(b.mean), ci95: Some(b.ci95), tau: b.tau, ..Cell::default() },
                 Err(why) => Cell { note: Some(why), ..Cell::default() },
@@ -151,11 +159,13 @@ impl Tables {
                 c
             };
             let mut learned = Vec::new();
-            for algo in Algo::ALL {
-                let runs = queue.latest_scores(env, algo, variant).await?;
+            for (algo, runs) in Algo::ALL.into_iter().zip(&runs_of) {
                 let normalized: Vec<f64> = runs.iter().filter_map(|r| normalize(r.eval_mean, n, s)).collect();
-                strata.entry(algo).or_default().push(normalized);
-                learned.push(learned_cell(&runs, variant, n, s, env as u64 * 10 + algo as u64));
+                // The aggregate is over the paper's environments, as the paper's is.
+                if env.is_paper() {
+                    strata.entry(algo).or_default().push(normalized);
+                }
+                learned.push(learned_cell(runs, variant, n, s, env as u64 * 10 + algo as u64));
             }
             let mut learned = learned.into_iter();
             rows.push(Row {

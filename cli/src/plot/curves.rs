@@ -68,13 +68,6 @@ pub struct Point {
     pub score: f64,
 }
 
-/// The fields of an experiment (`GET /api/v1/experiments/{id}`) that name its cell.
-#[derive(Debug, Deserialize)]
-struct ExperimentDoc {
-    env: String,
-    algo: String,
-}
-
 /// All the seeds of one (env, algorithm) cell.
 #[derive(Debug, Default)]
 struct Cell {
@@ -122,19 +115,23 @@ pub fn run(a: CurvesArgs, server: &str) -> Result<()> {
         let fetched = crate::service::block_on(async {
             let mut out = Vec::new();
             for id in &a.experiments {
-                let exp: serde_json::Value = client.get(&format!("/api/v1/experiments/{id}")).await?;
-                let curves: serde_json::Value = client.get(&format!("/api/v1/experiments/{id}/curves")).await?;
-                out.push((id.clone(), exp, curves));
+                let exp: rlflow_api::ExperimentView = client.get(&format!("/api/v1/experiments/{id}")).await?;
+                let curves: rlflow_api::Curves = client.get(&format!("/api/v1/experiments/{id}/curves")).await?;
+                out.push((exp, curves));
             }
             Ok(out)
         })?;
-        for (id, exp, curves) in fetched {
-            let exp: ExperimentDoc =
-                serde_json::from_value(exp).with_context(|| format!("experiment {id}: unexpected answer"))?;
-            let doc: CurvesDoc = serde_json::from_value(curves)
-                .with_context(|| format!("curves of experiment {id}: unexpected answer"))?;
-            let env = crate::args::env_name(&exp.env).map_err(anyhow::Error::msg)?;
-            cells.entry((env, AlgoKey::new(&exp.algo))).or_default().jobs.extend(doc.jobs);
+        for (exp, curves) in fetched {
+            let jobs = curves.jobs.into_iter().map(|j| JobCurve {
+                job_id: serde_json::Value::from(j.job_id),
+                seed: j.seed,
+                points: j
+                    .points
+                    .iter()
+                    .filter_map(|p| p.score.map(|score| Point { episode: p.episode as f64, score }))
+                    .collect(),
+            });
+            cells.entry((exp.env, AlgoKey::new(&exp.algo.to_string()))).or_default().jobs.extend(jobs);
         }
     }
     // Jobs that have not reported a point yet (queued, cancelled early) draw nothing.

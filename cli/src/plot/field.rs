@@ -1,49 +1,19 @@
 //! The flow as a picture needs it: velocity, gradient, vorticity and stream
 //! function at any point, for whichever flow an environment holds.
 
-use anyhow::{bail, Result};
-use rlflow_core::env::{Environment, FlowKind};
-use rlflow_core::flow::{Flow, PERIOD};
-
-/// `(u, A)` at `(x, t)`, the gradient row-major.
-type Sampler = Box<dyn Fn(&[f64], f64) -> (Vec<f64>, Vec<f64>) + Sync>;
+use anyhow::Result;
+use rlflow_core::env::{DynSampler, Environment};
+use rlflow_core::flow::PERIOD;
 
 /// A flow behind an environment, seen without its dimension in the type.
 pub struct FlowView {
     pub dim: usize,
-    sample: Sampler,
+    sample: DynSampler,
 }
 
 impl FlowView {
     pub fn of(env: &Environment) -> Result<Self> {
-        #[allow(unreachable_patterns)]
-        let view = match &env.flow {
-            FlowKind::Tgv(f) => Self::new2(*f),
-            FlowKind::Abc(f) => Self::new3(*f),
-            FlowKind::Turb(f) => Self::new2(f.clone()),
-            _ => bail!("plotting the {} flow is not supported yet", env.config.name),
-        };
-        Ok(view)
-    }
-
-    fn new2<F: Flow<2> + 'static>(f: F) -> Self {
-        Self {
-            dim: 2,
-            sample: Box::new(move |x, t| {
-                let (u, a) = f.velocity_gradient(&[x[0], x[1]], t);
-                (u.to_vec(), a.iter().flatten().copied().collect())
-            }),
-        }
-    }
-
-    fn new3<F: Flow<3> + 'static>(f: F) -> Self {
-        Self {
-            dim: 3,
-            sample: Box::new(move |x, t| {
-                let (u, a) = f.velocity_gradient(&[x[0], x[1], x[2]], t);
-                (u.to_vec(), a.iter().flatten().copied().collect())
-            }),
-        }
+        Ok(Self { dim: env.flow.dim(), sample: env.flow.sampler() })
     }
 
     /// Velocity and row-major gradient `A[i][j] = ∂u_i/∂x_j` at `(x, t)`.

@@ -19,7 +19,7 @@ use crate::envs::{self, EnvArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct PolicyMapArgs {
-    /// TGV, ABC or TURB.
+    /// The environment: TGV, ABC, TURB (the paper's) or another of `rlflow-cli flow list`.
     #[arg(value_parser = crate::args::env_name)]
     pub env: EnvName,
     /// Policies, each a panel: surf, surf-discrete, naive, model:PATH.

@@ -423,7 +423,7 @@ pub fn import(a: ImportArgs, conn: &Conn) -> Result<()> {
 pub async fn table_from(dir: &Path, variant: rlflow_core::spec::Variant) -> Result<Table> {
     let m = read(dir)?;
     let tmp = tempfile::tempdir()?;
-    let mut cfg = rlflow_server::ServerConfig::new("127.0.0.1:0".parse()?, tmp.path().to_path_buf());
+    let mut cfg = rlflow_node::ServerConfig::new("127.0.0.1:0".parse()?, tmp.path().to_path_buf());
     cfg.token = Some("embedded-bundle-table-token".into());
     // The bundle's baselines are found under their own episode count; a
     // bundle without them gets none computed (the embedded server has no

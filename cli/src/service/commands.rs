@@ -28,7 +28,7 @@ pub struct SubmitArgs {
     /// ql, a2c, ppo or sac.
     #[arg(value_parser = algo_name)]
     pub algo: Algo,
-    /// TGV, ABC or TURB.
+    /// The environment: TGV, ABC, TURB (the paper's) or another of `rlflow-cli flow list`.
     #[arg(value_parser = crate::args::env_name)]
     pub env: EnvName,
     /// Number of seeds, one job each (default: the protocol's; needed without one).

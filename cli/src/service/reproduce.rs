@@ -18,7 +18,7 @@ use rlflow_api::{ExperimentView, JobState, SubmitRequest, SubmitResponse, Table}
 use rlflow_core::env::{EnvConfig, EnvName, Environment, IfMissing};
 use rlflow_core::protocol::Protocol;
 use rlflow_core::spec::{BestRule, Variant};
-use rlflow_server::ServerConfig;
+use rlflow_node::ServerConfig;
 
 use super::client::Client;
 use super::plan::{self, Plan};
@@ -252,7 +252,7 @@ async fn embedded(a: &ReproduceArgs, protocol: Protocol, requests: &[SubmitReque
     };
     let result = tokio::select! {
         r = run => r,
-        _ = rlflow_server::shutdown_signal() => Err(anyhow::anyhow!("interrupted; run the same command again to go on")),
+        _ = rlflow_node::shutdown_signal() => Err(anyhow::anyhow!("interrupted; run the same command again to go on")),
     };
     node.shutdown().await?;
     result

@@ -13,9 +13,9 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use rlflow_api::{Curves, ExperimentView, JobState, Overrides, SubmitRequest, SubmitResponse, Table};
 use rlflow_core::algo::Algo;
-use rlflow_core::env::EnvName;
+use rlflow_core::env::{EnvName, PaperEnv};
 use rlflow_core::flow::turb;
-use rlflow_server::ServerConfig;
+use rlflow_node::ServerConfig;
 use serde::Serialize;
 
 use super::client::Client;
@@ -31,10 +31,10 @@ const BASELINE_EPISODES: u64 = 200;
 
 /// A tiny budget per environment (a TURB episode is 500 decisions, TGV's 40).
 fn episodes(env: EnvName) -> i64 {
-    match env {
-        EnvName::Tgv => 200,
-        EnvName::Abc => 60,
-        EnvName::Turb => 40,
+    match env.learners() {
+        PaperEnv::Tgv => 200,
+        PaperEnv::Abc => 60,
+        PaperEnv::Turb => 40,
     }
 }
 
@@ -61,7 +61,7 @@ pub struct SmokeReport {
 /// The submissions: every (env, algorithm), two seeds, tiny budgets.
 pub fn requests() -> Vec<SubmitRequest> {
     let mut out = Vec::new();
-    for env in EnvName::ALL {
+    for env in EnvName::PAPER {
         for algo in Algo::ALL {
             let mut r = SubmitRequest::new(algo, env, SEEDS);
             r.episodes = Some(episodes(env));
@@ -127,8 +127,8 @@ pub fn check_curves(e: &ExperimentView, c: &Curves) -> Result<()> {
 
 /// Every cell of Table 3 has its number; learned cells their seeds' spread.
 pub fn check_table(t: &Table) -> Result<()> {
-    if t.rows.len() != EnvName::ALL.len() {
-        bail!("{} rows instead of {}", t.rows.len(), EnvName::ALL.len());
+    if t.rows.len() != EnvName::PAPER.len() {
+        bail!("{} rows instead of {}", t.rows.len(), EnvName::PAPER.len());
     }
     for r in &t.rows {
         for column in rlflow_api::COLUMNS {
@@ -297,7 +297,7 @@ mod tests {
         };
         Table {
             variant: Variant::Paper,
-            rows: EnvName::ALL.map(row).to_vec(),
+            rows: EnvName::PAPER.map(row).to_vec(),
             aggregate: Default::default(),
             baseline_episodes: 10,
             bootstrap_resamples: 10,
@@ -307,7 +307,7 @@ mod tests {
     #[test]
     fn the_requests_cover_every_cell_and_are_valid() {
         let r = requests();
-        assert_eq!(r.len(), EnvName::ALL.len() * Algo::ALL.len());
+        assert_eq!(r.len(), EnvName::PAPER.len() * Algo::ALL.len());
         for s in &r {
             s.validate(&TrainOptions::default()).unwrap();
         }

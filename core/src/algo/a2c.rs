@@ -25,7 +25,7 @@
 use crate::agent::Agent;
 use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
 use crate::dist::Directions;
-use crate::env::{EnvName, Environment};
+use crate::env::{EnvName, Environment, PaperEnv};
 use crate::flow::Interleave;
 use crate::nn::net::{write_row, Workspace, LANES};
 use crate::nn::AdamStep;
@@ -65,7 +65,7 @@ impl A2cConfig {
         Self {
             actor_lr: 1e-6,
             critic_lr: 1e-4,
-            gamma: if env == EnvName::Tgv { 0.95 } else { 0.99 },
+            gamma: if env.learners() == PaperEnv::Tgv { 0.95 } else { 0.99 },
             n_envs: 1,
             max_grad_norm: f64::INFINITY,
             adam_eps: 1e-8,

@@ -28,7 +28,7 @@ use crate::agent::Agent;
 use crate::algo::gae::{gae, Segment};
 use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
 use crate::dist::{gaussian, Directions, NormTerms};
-use crate::env::{EnvName, Environment, Observable};
+use crate::env::{EnvName, Environment, Observable, PaperEnv};
 use crate::nn::net::{write_row, Workspace};
 use crate::nn::{Adam, Adam32, Buf, LastLayerInit, Mlp, Net};
 use crate::normalise::{sample_observations, Normaliser};
@@ -240,10 +240,10 @@ impl PpoConfig {
     ];
 
     pub fn preset(env: EnvName) -> Self {
-        let (n_envs, rollout) = match env {
-            EnvName::Tgv => (100, 10),
-            EnvName::Abc => (10, 10),
-            EnvName::Turb => (10, 100),
+        let (n_envs, rollout) = match env.learners() {
+            PaperEnv::Tgv => (100, 10),
+            PaperEnv::Abc => (10, 10),
+            PaperEnv::Turb => (10, 100),
         };
         Self {
             actor_lr: 1e-4,
@@ -412,15 +412,15 @@ pub struct PpoLearner {
 /// sharpens", has the runs; seeds 0–9, deterministic evaluation of the
 /// best agent by periodic evaluation). The first anchor of each is the rate
 /// the presets were tuned to at the short budgets.
-pub const KAPPA_LR_ANCHORS: [(EnvName, [(u64, f64); 2]); 3] = [
+pub const KAPPA_LR_ANCHORS: [(PaperEnv, [(u64, f64); 2]); 3] = [
     // 40,000 episodes: 1e-3 tuned; 10⁵: 3e-4 over 1e-3 by +0.009 paired
     // (10 seeds), and again at 10⁶ (+0.005).
-    (EnvName::Tgv, [(40_000, 1e-3), (100_000, 3e-4)]),
+    (PaperEnv::Tgv, [(40_000, 1e-3), (100_000, 3e-4)]),
     // 5,000: 2e-4 over 5e-5 and 1e-3; 20,000: 2e-5 over 5e-5 (+0.037
     // paired) and 2e-4.
-    (EnvName::Abc, [(5_000, 2e-4), (20_000, 2e-5)]),
+    (PaperEnv::Abc, [(5_000, 2e-4), (20_000, 2e-5)]),
     // 10,000: 1e-3 tuned; 20,000: 1e-4 over 1e-3 (+0.043 paired).
-    (EnvName::Turb, [(10_000, 1e-3), (20_000, 1e-4)]),
+    (PaperEnv::Turb, [(10_000, 1e-3), (20_000, 1e-4)]),
 ];
 
 /// PPO's κ learning rate for a run of `budget` episodes in `env`: the
@@ -431,7 +431,9 @@ pub const KAPPA_LR_ANCHORS: [(EnvName, [(u64, f64); 2]); 3] = [
 /// alone, so `quick`, `default` and `paper` each run the best-known rate
 /// without an override, and an explicit `kappa_lr` still replaces it.
 pub fn kappa_lr_for(env: EnvName, budget: u64) -> f64 {
-    let anchors = KAPPA_LR_ANCHORS.iter().find(|(e, _)| *e == env).map(|(_, a)| a).expect("every env has anchors");
+    let paper = env.learners();
+    let anchors =
+        KAPPA_LR_ANCHORS.iter().find(|(e, _)| *e == paper).map(|(_, a)| a).expect("every paper env has anchors");
     let [(e0, r0), (e1, r1)] = *anchors;
     if budget <= e0 {
         return r0;
@@ -937,7 +939,8 @@ mod tests {
     #[test]
     fn the_kappa_rate_follows_its_anchors_and_an_override_wins() {
         use crate::spec::TrainSpec;
-        for (env, [(e0, r0), (e1, r1)]) in KAPPA_LR_ANCHORS {
+        for (paper, [(e0, r0), (e1, r1)]) in KAPPA_LR_ANCHORS {
+            let env = paper.env();
             assert_eq!(kappa_lr_for(env, e0), r0);
             assert_eq!(kappa_lr_for(env, e1), r1);
             assert_eq!(kappa_lr_for(env, 1), r0, "below the first anchor: the short-budget rate");

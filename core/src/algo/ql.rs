@@ -14,7 +14,7 @@ use rand::Rng as _;
 
 use crate::agent::{axis_action, Agent};
 use crate::algo::{parse, SetError};
-use crate::env::{EnvName, Environment};
+use crate::env::{EnvName, Environment, PaperEnv};
 use crate::normalise::{sample_observations, tercile_state, terciles};
 use crate::rng::{self, Rng};
 use crate::vecenv::{AutoReset, StepOutput, VecEnvState, VecEnvironment};
@@ -50,7 +50,7 @@ impl QlConfig {
             epsilon: 0.1,
             epsilon_decay: Decay::Linear,
             lr_decay: Decay::Linear,
-            gamma: if env == EnvName::Turb { 0.99 } else { 0.95 },
+            gamma: if env.learners() == PaperEnv::Turb { 0.99 } else { 0.95 },
             q_init: 20.0,
             n_envs: 1,
             norm_samples: 1_000_000,

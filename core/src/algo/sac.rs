@@ -35,7 +35,7 @@ use rand::Rng as _;
 use crate::agent::Agent;
 use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN};
 use crate::dist::projected::{self, Draw};
-use crate::env::{EnvName, Environment};
+use crate::env::{EnvName, Environment, PaperEnv};
 use crate::nn::net::Workspace;
 use crate::nn::{Adam, Adam32, Buf, LastLayerInit, Mlp, Net};
 use crate::normalise::{sample_observations, Normaliser};
@@ -130,7 +130,7 @@ impl SacConfig {
             batch: 256,
             buffer: 100_000,
             n_envs: 10,
-            updates_per_step: if env == EnvName::Tgv { 1 } else { 10 },
+            updates_per_step: if env.learners() == PaperEnv::Tgv { 1 } else { 10 },
             warmup: 2000,
             alpha_init: 0.01,
             target_entropy: -(env.dim() as f64),

@@ -6,6 +6,7 @@ use std::ops::Range;
 
 use super::Swarm;
 use super::{Flow, Gradient};
+use crate::env::{EnvFlow, Observable, PaperEnv, Preset};
 use rlflow_num::fastmath::LANES;
 use rlflow_num::fastmath::{sin_cos, sin_cos_lanes, Lanes};
 
@@ -34,6 +35,18 @@ impl Abc {
         let u = [a * sz + c * cy, b * sx + a * cz, c * sy + b * cx];
         let g = [[0.0, -c * sy, a * cz], [b * cx, 0.0, -a * sz], [-b * sx, c * cy, 0.0]];
         (u, g)
+    }
+}
+
+impl EnvFlow<3> for Abc {
+    const ABOUT: &'static str = "steady Arnold–Beltrami–Childress flow, A = √3, B = √2, C = 1 (the paper's ABC)";
+    const PRESET: Preset =
+        Preset { speed: 1.5, dt: 0.01, decision_interval: 0.1, decisions: 200, observable: Observable::Vorticity };
+    const TAU_STAR: f64 = 0.72;
+    const LEARNERS: PaperEnv = PaperEnv::Abc;
+
+    fn analytic() -> Option<Self> {
+        Some(Self::default())
     }
 }
 

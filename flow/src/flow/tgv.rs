@@ -6,6 +6,7 @@ use std::ops::Range;
 
 use super::Swarm;
 use super::{Flow, Gradient, Interleave};
+use crate::env::{EnvFlow, Observable, PaperEnv, Preset};
 use rlflow_num::fastmath::LANES;
 use rlflow_num::fastmath::{sin_cos_fused, sin_cos_fused_lanes, Lanes};
 
@@ -26,6 +27,18 @@ impl Tgv {
     /// The stream function `ψ = U cos x cos z`; tracers keep its value.
     pub fn stream_function(&self, x: &[f64; 2]) -> f64 {
         self.u0 * x[0].cos() * x[1].cos()
+    }
+}
+
+impl EnvFlow<2> for Tgv {
+    const ABOUT: &'static str = "steady Taylor–Green vortices, U = 0.5 (the paper's TGV)";
+    const PRESET: Preset =
+        Preset { speed: 0.25, dt: 0.01, decision_interval: 1.0, decisions: 40, observable: Observable::Pair };
+    const TAU_STAR: f64 = 2.0;
+    const LEARNERS: PaperEnv = PaperEnv::Tgv;
+
+    fn analytic() -> Option<Self> {
+        Some(Self::default())
     }
 }
 

@@ -40,6 +40,7 @@ use std::ops::Range;
 
 use super::Swarm;
 use super::{wrap, Flow, Gradient, PERIOD};
+use crate::env::{EnvFlow, Observable, PaperEnv, Preset, Split, StartTimes};
 use rlflow_dns::dataset::{self, DatasetError, Header, Probe, Writer, FIELDS, FORMAT_VERSION};
 use rlflow_dns::dns::{Diagnostics, Dns, DnsConfig};
 use rlflow_num::fastmath::LANES;
@@ -614,6 +615,29 @@ fn lagrange_weights<const D: usize>(s: f64) -> [[f64; STENCIL]; D] {
         pow[p] = pow[p - 1] * s;
     }
     std::array::from_fn(|d| std::array::from_fn(|m| (0..STENCIL).map(|p| DERIV[d][m][p] * pow[p]).sum()))
+}
+
+impl EnvFlow<2> for TurbFlow {
+    const ABOUT: &'static str =
+        "2D turbulence recorded from rlflow's own DNS, interpolated in space and time (the paper's TURB)";
+    const PRESET: Preset =
+        Preset { speed: 2.0, dt: 0.01, decision_interval: 0.01, decisions: 500, observable: Observable::Triple };
+    const TAU_STAR: f64 = 0.23;
+    const LEARNERS: PaperEnv = PaperEnv::Turb;
+
+    /// Frames [0, 3500] of the record start training episodes, [4000, 4500]
+    /// test episodes (docs/science.md §6): test episodes see unseen flow.
+    fn starts(split: Split) -> StartTimes {
+        let (first, last) = match split {
+            Split::Train => (0.0, 3500.0),
+            Split::Test => (4000.0, 4500.0),
+        };
+        StartTimes { first: first * TURB_FRAME_DT, last: last * TURB_FRAME_DT, step: TURB_FRAME_DT }
+    }
+
+    fn analytic() -> Option<Self> {
+        None
+    }
 }
 
 impl Flow<2> for TurbFlow {

@@ -51,7 +51,7 @@ def env_handle(
             )
         return handle
     if not isinstance(env, str):
-        raise TypeError(f"env={env!r}: expected an env name (TGV, ABC or TURB) or an rlflow environment")
+        raise TypeError(f"env={env!r}: expected an env name (one of rlflow.ENV_NAMES) or an rlflow environment")
     return _rlflow.EnvHandle(
         env,
         dict(overrides),

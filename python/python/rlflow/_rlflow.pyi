@@ -22,11 +22,13 @@ __all__ = [
     "dataset_path",
     "write_test_turb_record",
     "DATA_DIR_ENV",
+    "ENV_NAMES",
     "MAX_EVAL_EPISODES",
     "MAX_NUM_ENVS",
 ]
 
 DATA_DIR_ENV: str
+ENV_NAMES: list[str]
 MAX_EVAL_EPISODES: int
 MAX_NUM_ENVS: int
 

@@ -42,7 +42,7 @@ from . import _render, _rlflow
 from ._common import PathLike, Progress, as_directions, check_seed, env_handle, print_progress
 
 #: Environment names, as the CLI and the server spell them.
-ENV_NAMES = ("TGV", "ABC", "TURB")
+ENV_NAMES: tuple[str, ...] = tuple(_rlflow.ENV_NAMES)
 
 #: Options that `FlowEnv.reset` understands.
 _RESET_OPTIONS = {"episode"}
@@ -73,7 +73,7 @@ def _random_seed(rng: np.random.Generator) -> int:
 class FlowEnv(gym.Env[np.ndarray, np.ndarray]):
     """One swimmer in a flow (see the module's documentation).
 
-    `env` is TGV, ABC or TURB (any case); keyword overrides are the presets'
+    `env` is a name of `ENV_NAMES` (TGV, ABC, TURB, …; any case); keyword overrides are the presets'
     parameters (`v`, `dt`, `decision_interval`, `decisions`, `observable`,
     `split`), applied in order. TURB reads its dataset from `data_dir` (else
     `RLFLOW_DATA_DIR`, else the platform's data directory), generating it
@@ -406,7 +406,7 @@ def make(
     progress: Progress | None = print_progress,
     **overrides: Any,
 ) -> FlowEnv:
-    """A `gymnasium.Env` of `env` (TGV, ABC or TURB) with the presets'
+    """A `gymnasium.Env` of `env` (a name of `ENV_NAMES`) with the presets'
     overrides by keyword, e.g. `make("TGV", decision_interval=0.1)`."""
     return FlowEnv(env, data_dir=data_dir, progress=progress, **overrides)
 
