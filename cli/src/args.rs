@@ -10,7 +10,7 @@ pub fn env_name(s: &str) -> Result<EnvName, String> {
 }
 
 pub fn split(s: &str) -> Result<Split, String> {
-    s.parse().map_err(|e: rlflow_core::env::EnvError| e.to_string())
+    s.parse().map_err(|e: rlflow_core::env::PresetError| e.to_string())
 }
 
 pub fn variant(s: &str) -> Result<Variant, String> {

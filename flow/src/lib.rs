@@ -13,4 +13,5 @@ pub mod env;
 pub mod flow;
 pub mod paths;
 pub mod policy;
+pub mod preset;
 pub mod vecenv;

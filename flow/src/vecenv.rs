@@ -311,7 +311,7 @@ impl Environment {
         }
         impl FlowVisitor for Make<'_> {
             type Out = Box<dyn VecEnvironment>;
-            fn visit<const D: usize, F: EnvFlow<D>>(self, flow: &F) -> Self::Out {
+            fn visit<const D: usize, F: Flow<D> + EnvFlow<D>>(self, flow: &F) -> Self::Out {
                 Box::new(VecEnv::<D, F>::new(self.config.clone(), flow.clone(), self.n, self.reset, self.seed))
             }
         }

@@ -6,7 +6,7 @@ use std::ops::Range;
 
 use super::Swarm;
 use super::{Flow, Gradient};
-use crate::env::{EnvFlow, Observable, PaperEnv, Preset};
+use crate::preset::{EnvFlow, Observable, PaperEnv, Preset};
 use rlflow_num::fastmath::LANES;
 use rlflow_num::fastmath::{sin_cos, sin_cos_lanes, Lanes};
 

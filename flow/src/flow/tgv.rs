@@ -6,7 +6,7 @@ use std::ops::Range;
 
 use super::Swarm;
 use super::{Flow, Gradient, Interleave};
-use crate::env::{EnvFlow, Observable, PaperEnv, Preset};
+use crate::preset::{EnvFlow, Observable, PaperEnv, Preset};
 use rlflow_num::fastmath::LANES;
 use rlflow_num::fastmath::{sin_cos_fused, sin_cos_fused_lanes, Lanes};
 

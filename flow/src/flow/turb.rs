@@ -40,7 +40,7 @@ use std::ops::Range;
 
 use super::Swarm;
 use super::{wrap, Flow, Gradient, PERIOD};
-use crate::env::{EnvFlow, Observable, PaperEnv, Preset, Split, StartTimes};
+use crate::preset::{EnvFlow, Observable, PaperEnv, Preset, Split, StartTimes};
 use rlflow_dns::dataset::{self, DatasetError, Header, Probe, Writer, FIELDS, FORMAT_VERSION};
 use rlflow_dns::dns::{Diagnostics, Dns, DnsConfig};
 use rlflow_num::fastmath::LANES;
