@@ -35,6 +35,8 @@ pub struct AppState {
     pub data_dir: PathBuf,
     /// Cancelled when the server shuts down: ends the event streams.
     pub shutdown: tokio_util::sync::CancellationToken,
+    /// The `Host` names the REST API answers to ([`crate::hosts`]).
+    pub hosts: Arc<crate::hosts::AllowedHosts>,
 }
 
 /// Every way a request can fail.

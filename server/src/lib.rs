@@ -27,6 +27,7 @@ pub mod dataset;
 pub mod db;
 pub mod events;
 pub mod grpc;
+pub mod hosts;
 pub mod http;
 pub mod import;
 pub mod queue;
@@ -141,6 +142,9 @@ pub struct ServerConfig {
     pub idle_timeout: Duration,
     /// Open `GET /api/v1/events` streams at most; past it they are answered 503.
     pub max_sse_streams: usize,
+    /// `Host` names the REST API answers to beside the ones its listen
+    /// address implies ([`hosts::AllowedHosts::for_listen`]).
+    pub allowed_hosts: Vec<String>,
 }
 
 impl ServerConfig {
@@ -158,6 +162,7 @@ impl ServerConfig {
             header_read_timeout: DEFAULT_HEADER_READ_TIMEOUT,
             idle_timeout: DEFAULT_IDLE_TIMEOUT,
             max_sse_streams: DEFAULT_MAX_SSE_STREAMS,
+            allowed_hosts: Vec::new(),
         }
     }
 }
@@ -244,6 +249,15 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
         "invalid event-stream limit {} (expected {MIN_MAX_SSE_STREAMS} to {MAX_MAX_SSE_STREAMS})",
         cfg.max_sse_streams
     );
+    anyhow::ensure!(
+        cfg.allowed_hosts.len() <= hosts::MAX_ALLOWED_HOSTS,
+        "{} allowed hosts (at most {})",
+        cfg.allowed_hosts.len(),
+        hosts::MAX_ALLOWED_HOSTS
+    );
+    for h in &cfg.allowed_hosts {
+        hosts::check_name(h).map_err(anyhow::Error::msg)?;
+    }
     let limits = Limits {
         max_connections: connection_limit(cfg.max_connections, fd_limit())?,
         header_read_timeout: cfg.header_read_timeout,
@@ -265,6 +279,7 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
         tables: table::Tables::new(cfg.baseline_episodes, cfg.data_dir.clone()),
         data_dir: cfg.data_dir.clone(),
         shutdown: stop_server.clone(),
+        hosts: Arc::new(hosts::AllowedHosts::for_listen(cfg.listen, &cfg.allowed_hosts)),
     };
     let grpc_state =
         grpc::GrpcState { queue: queue.clone(), defaults: cfg.defaults.clone(), closing: stop_server.clone() };
@@ -786,7 +801,7 @@ mod tests {
         let open = |_| async move {
             use tokio::io::{AsyncReadExt, AsyncWriteExt};
             let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
-            s.write_all(b"GET /api/v1/events HTTP/1.1\r\nHost: x\r\n\r\n").await.unwrap();
+            s.write_all(b"GET /api/v1/events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n").await.unwrap();
             let mut head = vec![0u8; 4096];
             let n = s.read(&mut head).await.unwrap();
             (String::from_utf8_lossy(&head[..n]).into_owned(), s)

@@ -61,7 +61,8 @@ fn routes() -> OpenApiRouter<AppState> {
 /// Tests drive it with `oneshot` and no port.
 pub fn app(state: AppState) -> Router {
     let (router, _) = routes().split_for_parts();
-    router.fallback(not_found).layer(DefaultBodyLimit::max(MAX_BODY_BYTES)).with_state(state)
+    let hosts = axum::middleware::from_fn_with_state(state.hosts.clone(), crate::hosts::check);
+    router.fallback(not_found).layer(DefaultBodyLimit::max(MAX_BODY_BYTES)).layer(hosts).with_state(state)
 }
 
 /// The bearer-token scheme that writes name.
@@ -121,6 +122,7 @@ mod tests {
             tables: crate::table::Tables::new(8, dir.path().to_path_buf()),
             data_dir: dir.path().to_path_buf(),
             shutdown: tokio_util::sync::CancellationToken::new(),
+            hosts: std::sync::Arc::new(crate::hosts::AllowedHosts::any()),
         };
         st.shutdown.cancel(); // the event stream ends at once
         let mut operations = 0;

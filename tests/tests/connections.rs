@@ -107,7 +107,7 @@ async fn closed_within(s: &mut TcpStream, within: Duration) -> Option<Instant> {
     }
 }
 
-const SSE_REQUEST: &[u8] = b"GET /api/v1/events HTTP/1.1\r\nHost: rlflow\r\nAccept: text/event-stream\r\n\r\n";
+const SSE_REQUEST: &[u8] = b"GET /api/v1/events HTTP/1.1\r\nHost: 127.0.0.1\r\nAccept: text/event-stream\r\n\r\n";
 
 /// An event stream, read up to its first event.
 async fn event_stream(addr: &str) -> TcpStream {
@@ -121,7 +121,7 @@ async fn event_stream(addr: &str) -> TcpStream {
 /// Past the limit, a stream is answered 503 with a JSON error.
 async fn one_event_stream_too_many(addr: &str) {
     let mut s = connect(addr).await;
-    s.write_all(b"GET /api/v1/events HTTP/1.1\r\nHost: rlflow\r\nConnection: close\r\n\r\n").await.unwrap();
+    s.write_all(b"GET /api/v1/events HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n").await.unwrap();
     let mut answer = String::new();
     tokio::time::timeout(Duration::from_secs(30), s.read_to_string(&mut answer)).await.unwrap().unwrap();
     assert!(answer.starts_with("HTTP/1.1 503"), "{answer}");
@@ -149,7 +149,7 @@ enum Kind {
 async fn idle_connection(addr: String, kind: Kind) -> TcpStream {
     let mut s = connect(&addr).await;
     if kind == Kind::HalfHeaders {
-        s.write_all(b"GET /api/v1/health HTTP/1.1\r\nHost: rlflow\r\n").await.unwrap();
+        s.write_all(b"GET /api/v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\n").await.unwrap();
     }
     s
 }
@@ -240,7 +240,7 @@ async fn idle_connections_neither_exhaust_the_server_nor_stay_open() {
     // A keep-alive connection after a complete exchange waits for the next
     // request's headers: the header timeout.
     let mut kept = connect(&addr).await;
-    kept.write_all(b"GET /api/v1/health HTTP/1.1\r\nHost: rlflow\r\n\r\n").await.unwrap();
+    kept.write_all(b"GET /api/v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n").await.unwrap();
     read_until(&mut kept, "\"ok\"", Duration::from_secs(10)).await;
     let t_kept = Instant::now();
     // A request whose body stops: its handler waits for the client, so
@@ -249,7 +249,7 @@ async fn idle_connections_neither_exhaust_the_server_nor_stay_open() {
     body_stalled
         .write_all(
             format!(
-                "POST /api/v1/experiments HTTP/1.1\r\nHost: rlflow\r\nAuthorization: Bearer {TOKEN}\r\n\
+                "POST /api/v1/experiments HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {TOKEN}\r\n\
                  Content-Type: application/json\r\nContent-Length: 100\r\n\r\n{{\"algo\": "
             )
             .as_bytes(),

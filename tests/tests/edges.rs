@@ -5,7 +5,8 @@
 //! values; a server with a short token does not start; the worker protocol
 //! refuses curve points outside the budget or going back (and accepts
 //! re-sends); a gRPC Submit with only `curve_every` set takes the defaults;
-//! a new attempt shows its own progress.
+//! a new attempt shows its own progress; the server answers to its own
+//! `Host` names only.
 
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -195,4 +196,40 @@ fn the_server_refuses_unbounded_durations_and_counts_naming_the_range() {
         assert_eq!(err.trim_end().lines().count(), 1, "one line, as docs/contract.md promises: {err}");
     }
     assert!(!dir.path().join("rlflow.sqlite").exists(), "nothing was created");
+}
+
+/// The real server answers to its own names only (DNS rebinding), adds
+/// the ones `--allowed-host` gives, and refuses a malformed one at start.
+#[tokio::test]
+async fn the_server_answers_to_its_names_only() {
+    let (server, _) = binaries();
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(server)
+        .args(["--listen", "127.0.0.1:0", "--workers", "0", "--allowed-host", "http://lab.example", "--data-dir"])
+        .arg(dir.path())
+        .env("RLFLOW_TOKEN", TOKEN)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("http://lab.example") && err.contains("without scheme or port"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+
+    let (_s, url) = start_server(dir.path(), "127.0.0.1:0", TOKEN, &["--allowed-host", "Lab.Example"]);
+    let port = url.rsplit(':').next().unwrap();
+    let http = reqwest::Client::new();
+    let status = |host: String| {
+        let (http, url) = (http.clone(), url.clone());
+        async move {
+            let r = http.get(format!("{url}/api/v1/experiments")).header("host", host).send().await.unwrap();
+            let status = r.status().as_u16();
+            (status, r.text().await.unwrap())
+        }
+    };
+    for host in [format!("127.0.0.1:{port}"), format!("localhost:{port}"), format!("lab.example:{port}")] {
+        assert_eq!(status(host.clone()).await.0, 200, "{host}");
+    }
+    let (code, body) = status(format!("rebind.evil.example:{port}")).await;
+    assert_eq!(code, 403, "{body}");
+    assert!(body.contains("lab.example") && body.contains("--allowed-host"), "{body}");
 }

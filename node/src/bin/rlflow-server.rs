@@ -73,6 +73,13 @@ struct Args {
     #[arg(long, default_value_t = DEFAULT_MAX_SSE_STREAMS as u64,
           value_parser = clap::value_parser!(u64).range(MIN_MAX_SSE_STREAMS as u64..=MAX_MAX_SSE_STREAMS as u64))]
     max_sse_streams: u64,
+    /// A name the REST API and the dashboard answer to, beside the ones the
+    /// listen address implies (on loopback: localhost, 127.0.0.1, ::1); a
+    /// request naming another Host is answered 403 (against DNS
+    /// rebinding). Repeat it for several; with it, a server on 0.0.0.0
+    /// answers to these names and loopback only.
+    #[arg(long = "allowed-host", value_name = "NAME", value_parser = rlflow_server::hosts::check_name)]
+    allowed_hosts: Vec<String>,
 }
 
 #[tokio::main]
@@ -110,6 +117,7 @@ async fn main() -> anyhow::Result<()> {
     cfg.header_read_timeout = Duration::from_millis(a.header_timeout_ms);
     cfg.idle_timeout = Duration::from_millis(a.idle_timeout_ms);
     cfg.max_sse_streams = a.max_sse_streams as usize;
+    cfg.allowed_hosts = a.allowed_hosts;
     let node = rlflow_node::start(cfg, a.workers.unwrap_or(cores)).await?;
     match &node.server.token_source {
         TokenSource::Given => tracing::info!("token from RLFLOW_TOKEN"),

@@ -32,6 +32,7 @@ async fn state() -> (tempfile::TempDir, AppState) {
         tables: Tables::new(64, dir.path().to_path_buf()),
         data_dir: dir.path().to_path_buf(),
         shutdown: tokio_util::sync::CancellationToken::new(),
+        hosts: Arc::new(crate::hosts::AllowedHosts::for_listen("127.0.0.1:7878".parse().unwrap(), &[])),
     };
     (dir, st)
 }
@@ -509,4 +510,39 @@ async fn a_state_conflict_is_a_409_and_an_empty_sweep_is_refused_by_the_schema_t
     assert_eq!(params["maxItems"].as_u64(), Some(rlflow_core::spec::MAX_SWEEP_PARAMS as u64));
     let (s, v) = submit(&st, r#"{"algo":"ppo","env":"TGV","seeds":1,"sweep":{"params":[]}}"#).await;
     assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+}
+
+/// DNS rebinding: a page that resolved its own name to this loopback server
+/// sends its own name as `Host`; such requests are refused, reads and
+/// writes alike, and store nothing.
+#[tokio::test]
+async fn a_request_naming_another_host_is_refused() {
+    let (_d, st) = state().await;
+    let with_host = |method: &str, uri: &str, host: &str, body: Option<&str>| {
+        let mut req = Request::builder().method(method).uri(uri).header(header::HOST, host);
+        req = req.header(header::AUTHORIZATION, format!("Bearer {TOKEN}"));
+        match body {
+            Some(b) => req.header(header::CONTENT_TYPE, "application/json").body(Body::from(b.to_string())),
+            None => req.body(Body::empty()),
+        }
+        .unwrap()
+    };
+    for host in ["localhost:7878", "127.0.0.1:7878", "[::1]:7878"] {
+        let resp = app(st.clone()).oneshot(with_host("GET", "/api/v1/experiments", host, None)).await.unwrap();
+        assert_eq!(resp.status(), StatusCode::OK, "{host}");
+    }
+    for (method, uri, body) in [
+        ("GET", "/api/v1/experiments", None),
+        ("GET", "/", None),
+        ("POST", "/api/v1/experiments", Some(r#"{"algo": "ppo", "env": "TGV", "seeds": 1, "episodes": 10}"#)),
+    ] {
+        let resp = app(st.clone()).oneshot(with_host(method, uri, "rebind.evil.example:7878", body)).await.unwrap();
+        assert_eq!(resp.status(), StatusCode::FORBIDDEN, "{method} {uri}");
+        let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+        let v: Value = serde_json::from_slice(&bytes).unwrap();
+        let msg = v["error"].as_str().unwrap();
+        assert!(msg.contains("rebind.evil.example") && msg.contains("--allowed-host"), "{msg}");
+    }
+    let (_, list) = send(&st, "GET", "/api/v1/experiments", None, None).await;
+    assert_eq!(list["experiments"], json!([]), "nothing was stored");
 }
