@@ -140,6 +140,7 @@ environments! {
     Tgv = "TGV", Tgv, 2;
     Abc = "ABC", Abc, 3;
     Turb = "TURB", TurbFlow, 2;
+    Otgv = "OTGV", crate::flow::otgv::OscillatingTgv, 2;
 }
 
 impl PaperEnv {

@@ -18,6 +18,7 @@
 //! `core/tests/env_golden.rs`).
 
 pub mod abc;
+pub mod otgv;
 pub mod swarm;
 pub mod tgv;
 pub mod turb;
