@@ -53,7 +53,10 @@ impl AllowedHosts {
     pub fn allows(&self, host: &str) -> bool {
         match &self.0 {
             None => true,
-            Some(names) => names.iter().any(|n| *n == normalise(strip_port(host))),
+            Some(names) => {
+                let host = normalise(strip_port(host));
+                names.contains(&host)
+            }
         }
     }
 
