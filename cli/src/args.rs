@@ -43,6 +43,41 @@ pub fn seed(s: &str) -> Result<u64, String> {
     }
 }
 
+/// Seeds in the order given (a type of its own: clap reads a `Vec` as
+/// repeated values).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SeedList(pub Vec<u64>);
+
+/// A list of seeds, `0-9` or `0,3,5` or both (`0-4,10`): distinct, in
+/// `[0, MAX_SEED]`, at most `MAX_SEEDS` of them, in the order given.
+pub fn seed_list(s: &str) -> Result<SeedList, String> {
+    let (max_seeds, max) = (rlflow_core::spec::MAX_SEEDS as usize, rlflow_core::spec::MAX_SEED);
+    let expected = format!("expected seeds in [0, {max}] as a list like 0-9 or 0,3,5, at most {max_seeds} of them");
+    let mut seeds: Vec<u64> = Vec::new();
+    for item in s.split(',').map(str::trim) {
+        let (lo, hi) = match item.split_once('-') {
+            Some((lo, hi)) => (seed(lo)?, seed(hi)?),
+            None => {
+                let one = seed(item).map_err(|_| format!("{item:?} is not a seed or a range ({expected})"))?;
+                (one, one)
+            }
+        };
+        if lo > hi {
+            return Err(format!("{item:?} is an empty range ({expected})"));
+        }
+        if hi - lo >= max_seeds as u64 || seeds.len() + (hi - lo) as usize >= max_seeds {
+            return Err(format!("{s:?} has more than {max_seeds} seeds ({expected})"));
+        }
+        for k in lo..=hi {
+            if seeds.contains(&k) {
+                return Err(format!("seed {k} appears twice in {s:?} ({expected})"));
+            }
+            seeds.push(k);
+        }
+    }
+    Ok(SeedList(seeds))
+}
+
 /// Episodes of one evaluation: `[1, MAX_EVAL_EPISODES]`.
 pub fn eval_episodes(s: &str) -> Result<usize, String> {
     let max = rlflow_core::spec::MAX_EVAL_EPISODES;

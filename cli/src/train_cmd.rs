@@ -1,4 +1,6 @@
-//! `train`: one training run (algorithm, environment, seed) in-process, no server.
+//! `train`: one training run (algorithm, environment, seed) in-process, no
+//! server; or several seeds of it in lockstep (`--seeds`), each the run its
+//! seed gives alone.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -7,7 +9,9 @@ use anyhow::{Context, Result};
 use rlflow_core::algo::Algo;
 use rlflow_core::env::{EnvConfig, EnvName};
 use rlflow_core::spec::{BestRule, Variant, DEFAULT_CURVE_EVERY, DEFAULT_EVAL_EPISODES, MAX_EPISODES};
-use rlflow_core::train::{train, Checkpoint, CurvePoint, TrainOptions, TrainSink, TrainSpec};
+use rlflow_core::train::{
+    train_lockstep, Checkpoint, CurvePoint, LockstepRun, TrainOptions, TrainOutcome, TrainSink, TrainSpec,
+};
 use serde_json::json;
 
 use crate::envs;
@@ -22,6 +26,12 @@ pub struct TrainArgs {
     pub env: EnvName,
     #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = crate::args::seed)]
     pub seed: u64,
+    /// Train these seeds together in one process, their flows stepped in
+    /// lockstep (faster per seed; each seed's result is bit-identical to its
+    /// run alone): a list like 0-9 or 0,3,5. Prints one result per seed
+    /// (with --json, one document per line).
+    #[arg(long, value_name = "LIST", conflicts_with = "seed", value_parser = crate::args::seed_list)]
+    pub seeds: Option<crate::args::SeedList>,
     /// Training budget in episodes (default: the preset's budget for ALGO and ENV).
     #[arg(long, value_parser = crate::args::positive_usize)]
     pub episodes: Option<usize>,
@@ -42,7 +52,8 @@ pub struct TrainArgs {
     /// per-user data directory); generated there on first use.
     #[arg(long)]
     pub data_dir: Option<PathBuf>,
-    /// Write the best agent as a saved model (see `rlflow_core::model`).
+    /// Write the best agent as a saved model (see `rlflow_core::model`);
+    /// with --seeds, the path must hold `{seed}`, replaced by each seed.
     #[arg(long, value_name = "MODEL.json")]
     pub out: Option<PathBuf>,
     /// Episodes for the final deterministic evaluation of the best agent.
@@ -70,6 +81,8 @@ fn algo_name(s: &str) -> Result<Algo, String> {
 
 /// Keeps the curve and reports progress on stderr about once a second.
 struct ProgressSink {
+    /// `seed N: ` when several seeds report.
+    label: String,
     points: Vec<CurvePoint>,
     started: Instant,
     last_report: f64,
@@ -83,7 +96,10 @@ impl TrainSink for ProgressSink {
         let t = self.started.elapsed().as_secs_f64();
         if t - self.last_report >= 1.0 || point.episode >= self.budget {
             self.last_report = t;
-            eprintln!("[{t:7.1} s] episode {:>9} / {}  score {:.4}", point.episode, self.budget, point.score);
+            eprintln!(
+                "{}[{t:7.1} s] episode {:>9} / {}  score {:.4}",
+                self.label, point.episode, self.budget, point.score
+            );
         }
         Ok(true)
     }
@@ -93,15 +109,29 @@ impl TrainSink for ProgressSink {
 }
 
 pub fn train_cmd(a: TrainArgs) -> Result<()> {
-    let spec = TrainSpec {
-        overrides: a.set.clone(),
-        variant: a.variant,
-        best: a.best,
-        ..TrainSpec::new(a.algo, a.env, a.seed, a.episodes.map(|n| n as u64))
+    let seeds = a.seeds.clone().map_or_else(|| vec![a.seed], |s| s.0);
+    if let (Some(path), true) = (&a.out, seeds.len() > 1) {
+        if !path.to_string_lossy().contains("{seed}") {
+            anyhow::bail!(
+                "--out {} with several seeds: the path must hold {{seed}} (e.g. model-{{seed}}.json)",
+                path.display()
+            );
+        }
     }
-    .resolve()
-    .map_err(anyhow::Error::msg)?;
-    let budget = spec.budget;
+    let specs = seeds
+        .iter()
+        .map(|&seed| {
+            TrainSpec {
+                overrides: a.set.clone(),
+                variant: a.variant,
+                best: a.best,
+                ..TrainSpec::new(a.algo, a.env, seed, a.episodes.map(|n| n as u64))
+            }
+            .resolve()
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(anyhow::Error::msg)?;
+    let budget = specs[0].budget;
     let env = envs::build_in(EnvConfig::preset(a.env), a.data_dir.as_deref())?;
     let opts = TrainOptions {
         curve_every: a.curve_every as u64,
@@ -109,16 +139,53 @@ pub fn train_cmd(a: TrainArgs) -> Result<()> {
         eval_episodes: a.eval_episodes,
         compare_rules: a.compare_rules,
     };
-    let mut sink = ProgressSink { points: Vec::new(), started: Instant::now(), last_report: 0.0, budget };
     let started = Instant::now();
-    let outcome = train(&spec, &env, None, &opts, &mut sink)?;
+    let mut sinks: Vec<ProgressSink> = seeds
+        .iter()
+        .map(|s| ProgressSink {
+            label: if seeds.len() > 1 { format!("seed {s}: ") } else { String::new() },
+            points: Vec::new(),
+            started,
+            last_report: 0.0,
+            budget,
+        })
+        .collect();
+    let runs = specs
+        .iter()
+        .zip(sinks.iter_mut())
+        .map(|(spec, sink)| LockstepRun { spec, env: &env, resume: None, sink })
+        .collect();
+    let (outcomes, _stats) = train_lockstep(runs, &opts);
     let wall_s = started.elapsed().as_secs_f64();
-    if let Some(path) = &a.out {
-        std::fs::write(path, &outcome.model).with_context(|| format!("cannot write {}", path.display()))?;
+    let cpu_s = rlflow_api::host::process_cpu_seconds();
+    for ((seed, outcome), sink) in seeds.iter().zip(outcomes).zip(&sinks) {
+        let outcome = outcome?;
+        let out = a.out.as_ref().map(|p| PathBuf::from(p.to_string_lossy().replace("{seed}", &seed.to_string())));
+        if let Some(path) = &out {
+            std::fs::write(path, &outcome.model).with_context(|| format!("cannot write {}", path.display()))?;
+        }
+        report(&a, *seed, &outcome, sink, out.as_deref(), wall_s, cpu_s, seeds.len());
     }
+    Ok(())
+}
+
+/// Print one seed's result: one JSON document (one line) or one sentence.
+/// With several seeds in lockstep, the wall and CPU times are the whole
+/// process's, shared by `lockstep_seeds` seeds.
+#[allow(clippy::too_many_arguments)]
+fn report(
+    a: &TrainArgs,
+    seed: u64,
+    outcome: &TrainOutcome,
+    sink: &ProgressSink,
+    out: Option<&std::path::Path>,
+    wall_s: f64,
+    cpu_s: Option<f64>,
+    lockstep_seeds: usize,
+) {
     if a.json {
         let mut doc = json!({
-            "algo": a.algo.as_str(), "env": a.env.as_str(), "seed": a.seed, "episodes": outcome.episodes,
+            "algo": a.algo.as_str(), "env": a.env.as_str(), "seed": seed, "episodes": outcome.episodes,
             "eval_mean": outcome.eval_mean, "eval_ci95": outcome.eval_ci95, "eval_episodes": outcome.eval_episodes,
             "best_episode": outcome.best_episode, "best_curve_score": outcome.best_curve_score,
             "best_rule": outcome.best_rule.to_string(), "variant": a.variant.as_str(),
@@ -128,9 +195,10 @@ pub fn train_cmd(a: TrainArgs) -> Result<()> {
             "eval_curve": outcome.eval_curve.iter().map(|p| json!({"episode": p.episode, "score": p.score})).collect::<Vec<_>>(),
             "final_curve_score": sink.points.last().map(|p| p.score),
             "overrides": a.set.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>(),
-            "model": a.out.as_ref().map(|p| p.display().to_string()),
+            "model": out.map(|p| p.display().to_string()),
             "wall_s": wall_s,
-            "cpu_s": rlflow_api::host::process_cpu_seconds(),
+            "cpu_s": cpu_s,
+            "lockstep_seeds": lockstep_seeds,
             "host": rlflow_api::host::host_json(),
         });
         if a.curve {
@@ -140,18 +208,18 @@ pub fn train_cmd(a: TrainArgs) -> Result<()> {
         println!("{doc}");
     } else {
         println!(
-            "{} {} seed {}: best agent (episode {}, curve {:.3}) scores Z/(vT) = {:.3} ± {:.3} over {} episodes; {} episodes in {:.1} s",
+            "{} {} seed {}: best agent (episode {}, curve {:.3}) scores Z/(vT) = {:.3} ± {:.3} over {} episodes; {} episodes in {:.1} s{}",
             a.algo,
             a.env,
-            a.seed,
+            seed,
             outcome.best_episode,
             outcome.best_curve_score,
             outcome.eval_mean,
             outcome.eval_ci95,
             outcome.eval_episodes,
             outcome.episodes,
-            wall_s
+            wall_s,
+            if lockstep_seeds > 1 { format!(" (the {lockstep_seeds} seeds together)") } else { String::new() }
         );
     }
-    Ok(())
 }

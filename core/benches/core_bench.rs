@@ -44,6 +44,10 @@ fn decisions_per_s(env: &Environment, n: usize, budget: usize) -> f64 {
 struct TgvLibm(Tgv);
 
 impl Flow<2> for TgvLibm {
+    fn same_field(&self, other: &Self) -> bool {
+        self.0 == other.0
+    }
+
     fn velocity(&self, x: &[f64; 2], _t: f64) -> [f64; 2] {
         let (sx, cx) = x[0].sin_cos();
         let (sz, cz) = x[1].sin_cos();

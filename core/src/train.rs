@@ -221,6 +221,40 @@ fn train_split_score(
     evaluate_until(env, policy.as_ref(), &cfg, stop).map(|r| r.mean)
 }
 
+/// What [`train`] returns for a run reporting into `S`.
+pub type TrainResult<S> = Result<TrainOutcome, TrainError<<S as TrainSink>::Error>>;
+
+/// One run of [`train_lockstep`]: what [`train`] takes.
+pub struct LockstepRun<'a, S> {
+    pub spec: &'a ResolvedSpec,
+    /// Only its flow is used (as in [`train`]); one `Environment` cloned
+    /// for every run shares one TURB record.
+    pub env: &'a Environment,
+    pub resume: Option<&'a Checkpoint>,
+    pub sink: &'a mut S,
+}
+
+/// [`train`] for several runs at once on this thread, their flows stepped
+/// together ([`crate::lockstep`]): several seeds of one configuration fill
+/// the vector units that one seed leaves idle. Each run's curve,
+/// checkpoints and outcome are bit-identical to [`train`] of that run
+/// alone (the stats say how many of their flow advances joined); runs of different environments or budgets may be mixed (those
+/// whose flows cannot share a kernel are stepped apart).
+pub fn train_lockstep<S: TrainSink>(
+    runs: Vec<LockstepRun<'_, S>>,
+    opts: &TrainOptions,
+) -> (Vec<TrainResult<S>>, crate::lockstep::Stats)
+where
+    S::Error: fmt::Debug + fmt::Display,
+{
+    type Job<'j, T> = Box<dyn FnOnce() -> T + 'j>;
+    let jobs: Vec<Job<'_, TrainResult<S>>> = runs
+        .into_iter()
+        .map(|r| Box::new(move || train(r.spec, r.env, r.resume, opts, r.sink)) as Job<'_, _>)
+        .collect();
+    crate::lockstep::run_with_stats(jobs)
+}
+
 /// Train `spec` in the flow of `env` (whose config must be `spec`'s
 /// environment; only its flow is used), pushing the learning curve and
 /// checkpoints into `sink`, and evaluate the best agent deterministically
@@ -502,6 +536,96 @@ mod tests {
             assert_eq!(resumed, whole, "{algo}: outcome after resume differs");
             assert_eq!(rest.checkpoints, full.checkpoints[2..].to_vec());
         }
+    }
+
+    /// TGV, ABC and TURB over a small synthetic record (episodes of 40
+    /// decisions, so that the record covers them), with the overrides a
+    /// spec needs to match; and the record's directory.
+    type Overrides = Vec<(&'static str, &'static str)>;
+
+    fn three_envs() -> (Vec<(Environment, Overrides)>, std::path::PathBuf) {
+        use crate::env::StartTimes;
+        let dir = std::env::temp_dir().join(format!("rlflow-lockstep-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let path = dir.join("synthetic.rlfturb");
+        crate::flow::turb::write_synthetic(&path, 32, 81, 5).unwrap();
+        let flow = crate::flow::turb::TurbFlow::open(&path).unwrap();
+        let mut turb = EnvConfig::preset(EnvName::Turb);
+        turb.decisions = 40;
+        turb.start = StartTimes { first: 0.0, last: 0.3, step: 0.01 };
+        let short = vec![("decisions", "40")];
+        let envs = vec![
+            (tgv(), vec![]),
+            (Environment::analytic(EnvConfig::preset(EnvName::Abc)).unwrap(), short.clone()),
+            (Environment::turb(turb, flow).unwrap(), short),
+        ];
+        (envs, dir)
+    }
+
+    #[test]
+    fn seeds_in_lockstep_equal_seeds_alone() {
+        // Every learner in every environment, three seeds at once (A2C also
+        // with the paper's one agent, QL with an eval-peak rule), one of
+        // them resumed from a checkpoint, and a run of another learner
+        // beside them: each run's curve, checkpoints and outcome are those
+        // of the run alone.
+        let eval_peak = BestRule::EvalPeak { every: 40, episodes: 16 };
+        let (envs, dir) = three_envs();
+        for (env, extra) in &envs {
+            let name = env.config.name;
+            let with = |s: TrainSpec| TrainSpec {
+                env: name,
+                overrides: s
+                    .overrides
+                    .into_iter()
+                    .chain(extra.iter().map(|(k, v)| (k.to_string(), v.to_string())))
+                    .collect(),
+                ..s
+            };
+            let mut cases: Vec<TrainSpec> = Algo::ALL.iter().map(|&a| with(small(a))).collect();
+            cases.push(with(spec(Algo::A2c, 120, &[("norm_samples", "2000")])));
+            cases.push(with(TrainSpec { best: Some(eval_peak), ..spec(Algo::Ql, 120, &[("norm_samples", "2000")]) }));
+            for base in cases {
+                let specs: Vec<TrainSpec> = [3, 4, 9].iter().map(|&seed| TrainSpec { seed, ..base.clone() }).collect();
+                let other = with(small(if base.algo == Algo::Ppo { Algo::Ql } else { Algo::Ppo }));
+                let resolved: Vec<ResolvedSpec> = specs.iter().chain([&other]).map(|s| s.resolve().unwrap()).collect();
+                let alone: Vec<(TrainOutcome, VecSink)> = resolved
+                    .iter()
+                    .map(|r| {
+                        let mut sink = VecSink::default();
+                        (train(r, env, None, &opts(), &mut sink).unwrap(), sink)
+                    })
+                    .collect();
+                // The second seed resumes from its second checkpoint.
+                let ck = alone[1].1.checkpoints[1].clone();
+                let mut sinks: Vec<VecSink> = resolved.iter().map(|_| VecSink::default()).collect();
+                let runs = resolved
+                    .iter()
+                    .zip(sinks.iter_mut())
+                    .enumerate()
+                    .map(|(i, (spec, sink))| LockstepRun { spec, env, resume: (i == 1).then_some(&ck), sink })
+                    .collect();
+                let (together, stats) = train_lockstep(runs, &opts());
+                // The three seeds' flows were stepped together (the fourth
+                // run's apart): at least half the advances shared a call.
+                assert!(2 * stats.kernel_calls <= stats.advances, "{} {name}: {stats:?}", base.algo);
+                for (i, ((out, sink), (alone_out, alone_sink))) in
+                    together.into_iter().zip(&sinks).zip(&alone).enumerate()
+                {
+                    let what = format!("{} {name} seed {} (run {i})", resolved[i].spec.algo, resolved[i].spec.seed);
+                    assert_eq!(&out.unwrap(), alone_out, "{what}: outcome");
+                    let (points, checkpoints) = if i == 1 {
+                        let tail = alone_sink.points.iter().copied().filter(|p| p.episode > ck.episodes_done).collect();
+                        (tail, alone_sink.checkpoints[2..].to_vec())
+                    } else {
+                        (alone_sink.points.clone(), alone_sink.checkpoints.clone())
+                    };
+                    assert_eq!(sink.points, points, "{what}: curve");
+                    assert_eq!(sink.checkpoints, checkpoints, "{what}: checkpoints");
+                }
+            }
+        }
+        let _ = std::fs::remove_dir_all(dir);
     }
 
     #[test]

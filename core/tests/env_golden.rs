@@ -88,8 +88,8 @@ fn analytic(name: EnvName, overrides: &[(&str, &str)]) -> Environment {
 }
 
 /// A 64² synthetic record of 81 frames in a fresh directory.
-fn synthetic_turb() -> (TurbFlow, PathBuf) {
-    let dir = std::env::temp_dir().join(format!("rlflow-golden-{}", std::process::id()));
+fn synthetic_turb(tag: &str) -> (TurbFlow, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("rlflow-golden-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let path = dir.join("synthetic.rlfturb");
     write_synthetic(&path, 64, 81, 5).unwrap();
@@ -109,6 +109,22 @@ fn turb(flow: &TurbFlow, overrides: &[(&str, &str)]) -> Environment {
 }
 
 #[test]
+fn trajectories_in_lockstep_are_the_recorded_ones() {
+    // All the cases at once as lockstep runs: those of one flow and
+    // integration share kernel calls (TGV's two presets, ABC's two, TURB's
+    // 10 and 1 agents), while ending at different decisions.
+    let (flow, dir) = synthetic_turb("lockstep");
+    let (jobs, wants): (Vec<_>, Vec<_>) =
+        trajectory_cases(&flow).into_iter().map(|(w, run, want)| (run, (w, want))).unzip();
+    let (got, stats) = rlflow_core::lockstep::run_with_stats(jobs);
+    let _ = std::fs::remove_dir_all(dir);
+    for (got, (what, want)) in got.iter().zip(&wants) {
+        assert_eq!(got, want, "{what} in lockstep");
+    }
+    assert!(stats.kernel_calls < stats.advances, "{stats:?}");
+}
+
+#[test]
 fn trajectories_are_bit_identical_to_the_reference_stepping() {
     // Every instruction-set path this machine has, widest first.
     for level in [SimdLevel::Avx512, SimdLevel::Avx2, SimdLevel::Baseline] {
@@ -118,50 +134,60 @@ fn trajectories_are_bit_identical_to_the_reference_stepping() {
     limit_simd(SimdLevel::Avx512);
 }
 
-fn check_digests(path: &str) {
-    let (flow, dir) = synthetic_turb();
-    let cases: Vec<(&str, String, &str)> = vec![
+/// The recorded trajectories: what each runs, and its digest.
+type Case<'a> = (&'static str, Box<dyn FnOnce() -> String + 'a>, &'static str);
+
+fn trajectory_cases(flow: &TurbFlow) -> Vec<Case<'_>> {
+    vec![
         (
             "TGV preset, 100 agents",
-            run(&analytic(EnvName::Tgv, &[]), 100, AutoReset::On, 11, 45),
+            Box::new(move || run(&analytic(EnvName::Tgv, &[]), 100, AutoReset::On, 11, 45)),
             "7e03eee20560c8c29e308037c2eb2c33d7b98a4d40d6fdecdb372ec00f24288e",
         ),
         (
             "TGV, decision interval 0.1, 13 agents",
-            run(&analytic(EnvName::Tgv, &[("decision_interval", "0.1")]), 13, AutoReset::On, 12, 410),
+            Box::new(move || run(&analytic(EnvName::Tgv, &[("decision_interval", "0.1")]), 13, AutoReset::On, 12, 410)),
             "9e51850307519d368b7f99f652f79fafa26a74dc213e6727e49541f2dd84f6cb",
         ),
         (
             "TGV, 1 agent, no reset",
-            run(&analytic(EnvName::Tgv, &[]), 1, AutoReset::Off, 13, 40),
+            Box::new(move || run(&analytic(EnvName::Tgv, &[]), 1, AutoReset::Off, 13, 40)),
             "70c3da935269d150b7b83ece0a9a210b0f129c17412789d9bcabaf78d3f8abe0",
         ),
         (
             "ABC preset, 10 agents",
-            run(&analytic(EnvName::Abc, &[]), 10, AutoReset::On, 21, 205),
+            Box::new(move || run(&analytic(EnvName::Abc, &[]), 10, AutoReset::On, 21, 205)),
             "35f7facc33768a22a67f11e244036c55dd47de6e8b07150bf2f7cdcbd50e63d6",
         ),
         (
             "ABC, gradient observable, 37 agents, no reset",
-            run(&analytic(EnvName::Abc, &[("observable", "gradient")]), 37, AutoReset::Off, 22, 60),
+            Box::new(move || run(&analytic(EnvName::Abc, &[("observable", "gradient")]), 37, AutoReset::Off, 22, 60)),
             "2540d6f5c843e60d77cd8419fa2b3aacad01df161825971363f4a7a4a74dcf72",
         ),
         (
             "TURB synthetic, 10 agents",
-            run(&turb(&flow, &[]), 10, AutoReset::On, 31, 90),
+            Box::new(move || run(&turb(flow, &[]), 10, AutoReset::On, 31, 90)),
             "6bc81a025a6ea1b42720ffb62ecc42ed994784da5e7bd2a4230e5c85ba44808b",
         ),
         (
             "TURB synthetic, decision interval 0.02, gradient, 7 agents",
-            run(&turb(&flow, &[("decision_interval", "0.02"), ("observable", "gradient")]), 7, AutoReset::On, 32, 45),
+            Box::new(move || {
+                run(&turb(flow, &[("decision_interval", "0.02"), ("observable", "gradient")]), 7, AutoReset::On, 32, 45)
+            }),
             "b3cff0dd52f653f83af61f741fcc76234fd4965a5ddbd3ffc135824b3f42ed2a",
         ),
         (
             "TURB synthetic, 1 agent",
-            run(&turb(&flow, &[]), 1, AutoReset::On, 33, 45),
+            Box::new(move || run(&turb(flow, &[]), 1, AutoReset::On, 33, 45)),
             "3a0f20d650f463ffb6c4383e95ed99a040eff3274cc084f37cb6d1a8b7775caf",
         ),
-    ];
+    ]
+}
+
+fn check_digests(path: &str) {
+    let (flow, dir) = synthetic_turb(path);
+    let cases: Vec<(&str, String, &str)> =
+        trajectory_cases(&flow).into_iter().map(|(what, run, want)| (what, run(), want)).collect();
     let scores = |r: rlflow_core::EvalResult| {
         let mut d = Digest64::default();
         d.f64s(&r.scores);

@@ -3,7 +3,8 @@
 //! The flows ([`flow`]: TGV, ABC and TURB interpolated from its record) and
 //! their SIMD kernels over a [`flow::Swarm`] of agents; the environments
 //! built on them ([`env`]: presets, observables, starts); the batched agent
-//! dynamics the learners and the evaluator step ([`vecenv`]); the analytic
+//! dynamics the learners and the evaluator step ([`vecenv`]), also several
+//! runs' batches as one ([`lockstep`]); the analytic
 //! baseline policies ([`policy`]); and where data lives ([`paths`]).
 //!
 //! Adding a flow touches this crate only (plus its name in [`env`]): nothing
@@ -11,6 +12,7 @@
 
 pub mod env;
 pub mod flow;
+pub mod lockstep;
 pub mod paths;
 pub mod policy;
 pub mod preset;

@@ -16,6 +16,7 @@ use rand::Rng as _;
 
 use crate::env::{EnvConfig, EnvFlow, Environment, FlowVisitor};
 use crate::flow::{Flow, Interleave, PERIOD};
+use crate::lockstep::{self, JointStep};
 use rlflow_num::rng::{self, Rng};
 
 /// What happens to an agent whose episode ends.
@@ -95,6 +96,8 @@ pub struct VecEnv<const D: usize, F: Flow<D> + 'static> {
     // Scratch, kept to avoid allocating per step.
     z_before: Vec<f64>,
     obs_scratch: Vec<f64>,
+    /// The swarm of a joint advance this batch led ([`crate::lockstep`]).
+    joint: Option<Swarm<D>>,
 }
 
 impl<const D: usize, F: Flow<D> + 'static> VecEnv<D, F> {
@@ -114,6 +117,7 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnv<D, F> {
             decisions_done: vec![0; n],
             z_before: vec![0.0; n],
             obs_scratch: vec![0.0; obs_dim],
+            joint: None,
         };
         // The padding agents too must hold a valid sample.
         let all = 0..env.swarm.padded_len();
@@ -158,9 +162,13 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnv<D, F> {
             }
         }
         self.z_before.copy_from_slice(&self.swarm.x[D - 1][..n]);
-        match work {
-            Some(work) => self.flow.advance_with(&mut self.swarm, self.substeps, work),
-            None => self.flow.advance(&mut self.swarm, self.substeps),
+        if lockstep::active() {
+            lockstep::hand_over(self, work);
+        } else {
+            match work {
+                Some(work) => self.flow.advance_with(&mut self.swarm, self.substeps, work),
+                None => self.flow.advance(&mut self.swarm, self.substeps),
+            }
         }
 
         let od = self.obs_dim();
@@ -294,6 +302,57 @@ impl<const D: usize, F: Flow<D> + 'static> VecEnvironment for VecEnv<D, F> {
         self.decisions_done.clone_from(&s.decisions_done);
         self.rng = s.rng.clone();
         self.flow.sample(&mut self.swarm, 0..n);
+    }
+}
+
+impl<const D: usize, F: Flow<D> + 'static> JointStep for VecEnv<D, F> {
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+
+    fn joins(&self, other: &dyn JointStep) -> bool {
+        other.as_any().downcast_ref::<Self>().is_some_and(|o| {
+            o.substeps == self.substeps
+                && o.swarm.dt.to_bits() == self.swarm.dt.to_bits()
+                && self.flow.same_field(&o.flow)
+        })
+    }
+
+    fn advance_together(&mut self, others: &mut [&mut dyn JointStep], work: Option<&mut dyn Interleave>) {
+        let mut others: Vec<&mut Self> = others
+            .iter_mut()
+            .map(|o| o.as_any_mut().downcast_mut::<Self>().expect("advance_together with a batch that joins"))
+            .collect();
+        let total = self.swarm.n + others.iter().map(|o| o.swarm.n).sum::<usize>();
+        let mut joint = match self.joint.take() {
+            Some(j) if j.n == total && j.dt.to_bits() == self.swarm.dt.to_bits() => j,
+            _ => {
+                let mut j = Swarm::new(total, self.swarm.dt);
+                // The padding agents too must hold a valid sample.
+                let all = 0..j.padded_len();
+                self.flow.sample(&mut j, all);
+                j
+            }
+        };
+        let mut at = 0;
+        for s in std::iter::once(&self.swarm).chain(others.iter().map(|o| &o.swarm)) {
+            joint.copy_in(s, at);
+            at += s.n;
+        }
+        match work {
+            Some(work) => self.flow.advance_with(&mut joint, self.substeps, work),
+            None => self.flow.advance(&mut joint, self.substeps),
+        }
+        let mut at = 0;
+        for s in std::iter::once(&mut self.swarm).chain(others.iter_mut().map(|o| &mut o.swarm)) {
+            joint.copy_out(s, at);
+            at += s.n;
+        }
+        self.joint = Some(joint);
     }
 }
 

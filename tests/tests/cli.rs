@@ -79,6 +79,50 @@ fn the_smoke_run_passes_every_part() {
     eprintln!("reproduce --smoke took {took:?} (its own count: {} s)", doc["wall_s"]);
 }
 
+/// `train --seeds` trains the seeds together and gives each the result
+/// (score, best agent, curve, saved model) of its run alone.
+#[test]
+fn seeds_trained_together_give_each_seeds_run_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = [
+        "train",
+        "a2c",
+        "TGV",
+        "--episodes",
+        "120",
+        "--eval-episodes",
+        "40",
+        "--set",
+        "norm_samples=2000",
+        "--curve",
+        "--json",
+    ];
+    let strip = |mut d: serde_json::Value| {
+        for k in ["wall_s", "cpu_s", "lockstep_seeds", "model"] {
+            d.as_object_mut().unwrap().remove(k);
+        }
+        d
+    };
+    let mut c = Command::new(cli());
+    c.args(base).args(["--seeds", "5,2", "--out"]).arg(dir.path().join("m{seed}.json"));
+    let out = run(c);
+    let docs: Vec<serde_json::Value> =
+        String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(docs.len(), 2, "one document per seed");
+    for (doc, seed) in docs.into_iter().zip([5, 2]) {
+        assert_eq!((doc["seed"].as_u64(), doc["lockstep_seeds"].as_u64()), (Some(seed), Some(2)), "{doc}");
+        let mut c = Command::new(cli());
+        c.args(base).args(["--seed", &seed.to_string(), "--out"]).arg(dir.path().join("alone.json"));
+        let alone = json(&run(c));
+        assert_eq!(
+            std::fs::read(dir.path().join(format!("m{seed}.json"))).unwrap(),
+            std::fs::read(dir.path().join("alone.json")).unwrap(),
+            "seed {seed}: saved models differ"
+        );
+        assert_eq!(strip(doc), strip(alone), "seed {seed}");
+    }
+}
+
 /// The paper protocol's plan: 90 jobs of 10⁶ episodes, with their cost.
 #[test]
 fn the_paper_protocol_plans_ninety_jobs() {

@@ -43,6 +43,12 @@ fn the_cli_refuses_unbounded_numbers_at_once_naming_value_and_range() {
             &["9223372036854775808", "[0, 9223372036854775807]"],
         ),
         (&["eval", "naive", "TGV", "--seed", "x1"], &["\"x1\" is not an integer"]),
+        (&["train", "a2c", "TGV", "--seeds", "0-3,2"], &["seed 2 appears twice", "0-9 or 0,3,5"]),
+        (&["train", "a2c", "TGV", "--seeds", "4-1"], &["\"4-1\" is an empty range"]),
+        (&["train", "a2c", "TGV", "--seeds", "0-100"], &["more than 100 seeds"]),
+        (&["train", "a2c", "TGV", "--seeds", "1,x"], &["\"x\" is not a seed or a range"]),
+        (&["train", "a2c", "TGV", "--seeds", "0-2", "--seed", "1"], &["--seed", "cannot be used with"]),
+        (&["train", "a2c", "TGV", "--seeds", "0-2", "--out", "m.json"], &["must hold {seed}"]),
     ] {
         let (_, err) = cli_fails(args);
         for w in want {

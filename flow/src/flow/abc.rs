@@ -51,6 +51,10 @@ impl EnvFlow<3> for Abc {
 }
 
 impl Flow<3> for Abc {
+    fn same_field(&self, other: &Self) -> bool {
+        self == other
+    }
+
     #[inline(always)]
     fn velocity(&self, x: &[f64; 3], _t: f64) -> [f64; 3] {
         let (sx, cx) = sin_cos(x[0]);

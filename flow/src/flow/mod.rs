@@ -42,6 +42,11 @@ pub trait Flow<const D: usize>: Send + Sync + Clone {
     /// The velocity `u(x, t)`.
     fn velocity(&self, x: &[f64; D], t: f64) -> [f64; D];
 
+    /// Whether `other` is the same velocity field (the same parameters, the
+    /// same record), so that agents of both may be stepped in one swarm
+    /// ([`crate::lockstep`]). `false` is always safe, only slower.
+    fn same_field(&self, other: &Self) -> bool;
+
     /// The velocity and its gradient at `(x, t)`.
     fn velocity_gradient(&self, x: &[f64; D], t: f64) -> ([f64; D], Gradient<D>);
 

@@ -82,6 +82,10 @@ impl EnvFlow<2> for OscillatingTgv {
 }
 
 impl Flow<2> for OscillatingTgv {
+    fn same_field(&self, other: &Self) -> bool {
+        self == other
+    }
+
     #[inline]
     fn velocity(&self, x: &[f64; 2], t: f64) -> [f64; 2] {
         let (sx, cx) = sin_cos_fused(x[0] + self.shift(t));

@@ -75,6 +75,36 @@ impl<const D: usize> Swarm<D> {
         std::array::from_fn(|i| std::array::from_fn(|j| self.grad[i][j][k]))
     }
 
+    /// Put the agents of `part` at `at..at + part.n` of this swarm (all
+    /// their state), for a joint advance ([`crate::lockstep`]).
+    pub fn copy_in(&mut self, part: &Self, at: usize) {
+        let (n, r) = (part.n, at..at + part.n);
+        for d in 0..D {
+            self.x[d][r.clone()].copy_from_slice(&part.x[d][..n]);
+            self.swim[d][r.clone()].copy_from_slice(&part.swim[d][..n]);
+            self.u[d][r.clone()].copy_from_slice(&part.u[d][..n]);
+            for j in 0..D {
+                self.grad[d][j][r.clone()].copy_from_slice(&part.grad[d][j][..n]);
+            }
+        }
+        self.start_t[r.clone()].copy_from_slice(&part.start_t[..n]);
+        self.substeps_done[r].copy_from_slice(&part.substeps_done[..n]);
+    }
+
+    /// Give the agents at `at..at + part.n` back to `part` (what an advance
+    /// changes: positions, clocks and samples).
+    pub fn copy_out(&self, part: &mut Self, at: usize) {
+        let (n, r) = (part.n, at..at + part.n);
+        for d in 0..D {
+            part.x[d][..n].copy_from_slice(&self.x[d][r.clone()]);
+            part.u[d][..n].copy_from_slice(&self.u[d][r.clone()]);
+            for j in 0..D {
+                part.grad[d][j][..n].copy_from_slice(&self.grad[d][j][r.clone()]);
+            }
+        }
+        part.substeps_done[..n].copy_from_slice(&self.substeps_done[r]);
+    }
+
     /// Store the velocity and gradient of agent `k`.
     #[inline]
     pub fn set_sample(&mut self, k: usize, u: [f64; D], a: Gradient<D>) {

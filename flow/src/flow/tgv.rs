@@ -43,6 +43,10 @@ impl EnvFlow<2> for Tgv {
 }
 
 impl Flow<2> for Tgv {
+    fn same_field(&self, other: &Self) -> bool {
+        self == other
+    }
+
     #[inline]
     fn velocity(&self, x: &[f64; 2], _t: f64) -> [f64; 2] {
         let (sx, cx) = sin_cos_fused(x[0]);

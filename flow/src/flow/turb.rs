@@ -641,6 +641,10 @@ impl EnvFlow<2> for TurbFlow {
 }
 
 impl Flow<2> for TurbFlow {
+    fn same_field(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.inner, &other.inner) || self.inner.sha256 == other.inner.sha256
+    }
+
     #[inline]
     fn velocity(&self, x: &[f64; 2], t: f64) -> [f64; 2] {
         let (rows, wz) = self.rows::<2>(x, t);
