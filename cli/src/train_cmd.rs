@@ -153,9 +153,9 @@ pub fn train_cmd(a: TrainArgs) -> Result<()> {
     let runs = specs
         .iter()
         .zip(sinks.iter_mut())
-        .map(|(spec, sink)| LockstepRun { spec, env: &env, resume: None, sink })
+        .map(|(spec, sink)| LockstepRun { spec, env: &env, resume: None, opts: &opts, sink })
         .collect();
-    let (outcomes, _stats) = train_lockstep(runs, &opts);
+    let (outcomes, _stats) = train_lockstep(runs);
     let wall_s = started.elapsed().as_secs_f64();
     let cpu_s = rlflow_api::host::process_cpu_seconds();
     for ((seed, outcome), sink) in seeds.iter().zip(outcomes).zip(&sinks) {

@@ -231,6 +231,7 @@ pub struct LockstepRun<'a, S> {
     /// for every run shares one TURB record.
     pub env: &'a Environment,
     pub resume: Option<&'a Checkpoint>,
+    pub opts: &'a TrainOptions,
     pub sink: &'a mut S,
 }
 
@@ -240,17 +241,14 @@ pub struct LockstepRun<'a, S> {
 /// checkpoints and outcome are bit-identical to [`train`] of that run
 /// alone (the stats say how many of their flow advances joined); runs of different environments or budgets may be mixed (those
 /// whose flows cannot share a kernel are stepped apart).
-pub fn train_lockstep<S: TrainSink>(
-    runs: Vec<LockstepRun<'_, S>>,
-    opts: &TrainOptions,
-) -> (Vec<TrainResult<S>>, crate::lockstep::Stats)
+pub fn train_lockstep<S: TrainSink>(runs: Vec<LockstepRun<'_, S>>) -> (Vec<TrainResult<S>>, crate::lockstep::Stats)
 where
     S::Error: fmt::Debug + fmt::Display,
 {
     type Job<'j, T> = Box<dyn FnOnce() -> T + 'j>;
     let jobs: Vec<Job<'_, TrainResult<S>>> = runs
         .into_iter()
-        .map(|r| Box::new(move || train(r.spec, r.env, r.resume, opts, r.sink)) as Job<'_, _>)
+        .map(|r| Box::new(move || train(r.spec, r.env, r.resume, r.opts, r.sink)) as Job<'_, _>)
         .collect();
     crate::lockstep::run_with_stats(jobs)
 }
@@ -598,14 +596,21 @@ mod tests {
                     .collect();
                 // The second seed resumes from its second checkpoint.
                 let ck = alone[1].1.checkpoints[1].clone();
+                let options = opts();
                 let mut sinks: Vec<VecSink> = resolved.iter().map(|_| VecSink::default()).collect();
                 let runs = resolved
                     .iter()
                     .zip(sinks.iter_mut())
                     .enumerate()
-                    .map(|(i, (spec, sink))| LockstepRun { spec, env, resume: (i == 1).then_some(&ck), sink })
+                    .map(|(i, (spec, sink))| LockstepRun {
+                        spec,
+                        env,
+                        resume: (i == 1).then_some(&ck),
+                        opts: &options,
+                        sink,
+                    })
                     .collect();
-                let (together, stats) = train_lockstep(runs, &opts());
+                let (together, stats) = train_lockstep(runs);
                 // The three seeds' flows were stepped together (the fourth
                 // run's apart): at least half the advances shared a call.
                 assert!(2 * stats.kernel_calls <= stats.advances, "{} {name}: {stats:?}", base.algo);

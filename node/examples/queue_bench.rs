@@ -58,7 +58,7 @@ async fn main() -> anyhow::Result<()> {
             tokio::spawn(async move {
                 let mut leased = 0u64;
                 while let Some(_job) = c
-                    .lease(pb::LeaseRequest { worker_id: format!("bench/{i}"), wait_ms: 0 })
+                    .lease(pb::LeaseRequest { worker_id: format!("bench/{i}"), wait_ms: 0, experiment_id: None })
                     .await
                     .unwrap()
                     .into_inner()
@@ -91,7 +91,10 @@ async fn main() -> anyhow::Result<()> {
             tokio::spawn(async move {
                 let mut done = 0u64;
                 loop {
-                    let r = c.lease(pb::LeaseRequest { worker_id: format!("bench/{i}"), wait_ms: 0 }).await.unwrap();
+                    let r = c
+                        .lease(pb::LeaseRequest { worker_id: format!("bench/{i}"), wait_ms: 0, experiment_id: None })
+                        .await
+                        .unwrap();
                     let Some(job) = r.into_inner().job else { break };
                     let success = pb::Success {
                         episodes: 1,
@@ -124,7 +127,7 @@ async fn main() -> anyhow::Result<()> {
     let mut leases = Vec::new();
     for c in clients.iter().take(WORKERS) {
         let mut c = c.clone();
-        let r = c.lease(pb::LeaseRequest { worker_id: "bench".into(), wait_ms: 0 }).await?;
+        let r = c.lease(pb::LeaseRequest { worker_id: "bench".into(), wait_ms: 0, experiment_id: None }).await?;
         leases.push(r.into_inner().job.unwrap().lease.unwrap());
     }
     let t = Instant::now();

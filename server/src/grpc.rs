@@ -79,7 +79,7 @@ impl pb::queue_server::Queue for QueueService {
         let q = &self.0.queue;
         let deadline = tokio::time::Instant::now() + Duration::from_millis(req.wait_ms as u64).min(MAX_LEASE_WAIT);
         loop {
-            if let Some(job) = q.lease(&req.worker_id).await? {
+            if let Some(job) = q.lease_from(&req.worker_id, req.experiment_id).await? {
                 let _span =
                     tracing::info_span!("job", job.id = job.lease.job_id, experiment.id = job.experiment_id).entered();
                 tracing::info!(worker = %req.worker_id, attempt = job.attempt, "leased");

@@ -419,15 +419,21 @@ impl Queue {
     /// A job whose experiment's stored spec does not read back is failed
     /// with the reason (it could never run) and the next one is claimed.
     pub async fn lease(&self, worker_id: &str) -> Result<Option<LeasedJob>> {
+        self.lease_from(worker_id, None).await
+    }
+
+    /// [`Self::lease`], of a job of `experiment` only when given (the rest
+    /// of a worker's lockstep group).
+    pub async fn lease_from(&self, worker_id: &str, experiment: Option<i64>) -> Result<Option<LeasedJob>> {
         loop {
-            match self.lease_one(worker_id).await {
+            match self.lease_one(worker_id, experiment).await {
                 Err(Error::Corrupt(why)) => tracing::error!(error = %why, "a job with an unreadable spec failed"),
                 other => return other,
             }
         }
     }
 
-    async fn lease_one(&self, worker_id: &str) -> Result<Option<LeasedJob>> {
+    async fn lease_one(&self, worker_id: &str, experiment: Option<i64>) -> Result<Option<LeasedJob>> {
         let now = self.clock();
         let expires = now + self.lease_ttl.as_millis() as i64;
         // The writer connection, held until the claim is made: grants and the
@@ -449,7 +455,7 @@ impl Queue {
                  -- The new attempt starts from the checkpoint: its progress, not
                  -- the furthest any earlier attempt got.
                  episodes_done = COALESCE((SELECT c.episodes_done FROM checkpoints c WHERE c.job_id = jobs.id), 0)
-             WHERE id = (SELECT id FROM jobs WHERE state = 'queued' AND NOT ",
+             WHERE id = (SELECT id FROM jobs WHERE state = 'queued' AND (? IS NULL OR experiment_id = ?) AND NOT ",
             at_rung!("jobs"),
             " ORDER BY id LIMIT 1)
              RETURNING id, experiment_id, config, seed, attempts, lease_token,
@@ -460,6 +466,8 @@ impl Queue {
         .bind(expires)
         .bind(worker_id)
         .bind(now)
+        .bind(experiment)
+        .bind(experiment)
         .fetch_optional(&mut *conn)
         .await?;
         self.announce_requeued(requeued);

@@ -145,11 +145,17 @@ pub fn spawn_server(mut cmd: Command, log_dir: &Path) -> (Proc, String) {
 
 /// Start `rlflow-worker` against `url` with `slots` slots.
 pub fn start_worker(dir: &Path, url: &str, token: &str, slots: u32, name: &str) -> Proc {
+    start_worker_with(dir, url, token, slots, name, &[])
+}
+
+/// [`start_worker`] with more arguments.
+pub fn start_worker_with(dir: &Path, url: &str, token: &str, slots: u32, name: &str, extra: &[&str]) -> Proc {
     let (_, worker) = binaries();
     let log = dir.join(format!("{name}.log"));
     let child = Command::new(worker)
         .args(["--server", url, "--token", token, "--slots", &slots.to_string(), "--data-dir"])
         .arg(dir.join(name))
+        .args(extra)
         .env("RUST_LOG", "info")
         .env("HOSTNAME", name)
         .stdout(Stdio::null())

@@ -222,7 +222,7 @@ async fn idle_connections_neither_exhaust_the_server_nor_stay_open() {
     let mut client = rlflow_worker::client(&url, TOKEN).unwrap();
     let leased = tokio::time::timeout(
         Duration::from_secs(60),
-        client.lease(pb::LeaseRequest { worker_id: "probe".into(), wait_ms: 5000 }),
+        client.lease(pb::LeaseRequest { worker_id: "probe".into(), wait_ms: 5000, experiment_id: None }),
     )
     .await
     .expect("the lease did not answer")

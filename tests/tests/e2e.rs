@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::time::Duration;
 
-use rlflow_e2e::{start_server, start_worker, wait_for};
+use rlflow_e2e::{start_server, start_worker, start_worker_with, wait_for};
 use serde_json::{json, Value};
 
 const TOKEN: &str = "e2e-token-0123456789";
@@ -153,6 +153,48 @@ async fn jobs_survive_a_killed_worker_and_a_killed_server() {
 }
 
 /// The edge: 401 without a token, 400/422 with a message for bad bodies.
+/// A worker that trains an experiment's seeds in lockstep gives each job
+/// the curve, score and model that a worker training them one by one gives,
+/// and each its share of the CPU time.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lockstep_worker_gives_each_seed_its_result_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let http = reqwest::Client::new();
+    let body = json!({"algo": "ql", "env": "TGV", "seeds": 3, "episodes": 300, "overrides": ["norm_samples=2000"],
+                      "curve_every": 50, "checkpoint_every": 100, "eval_episodes": 50});
+    let mut results = Vec::new();
+    for (name, extra) in [("lockstep", &["--lockstep-seeds", "3"][..]), ("alone", &[][..])] {
+        let (_server, url) = start_server(&dir.path().join(format!("server-{name}")), "127.0.0.1:0", TOKEN, &[]);
+        let (status, sub) = post(&http, &format!("{url}/api/v1/experiments"), &body.to_string(), Some(TOKEN)).await;
+        assert_eq!(status, 201, "{sub}");
+        let exp_url = format!("{url}/api/v1/experiments/{}", sub["experiment_id"]);
+        let worker = start_worker_with(dir.path(), &url, TOKEN, 1, &format!("w-{name}"), extra);
+        let done = wait_for("every job to succeed", Duration::from_secs(300), || async {
+            let e = get(&http, &exp_url).await?;
+            e["jobs"].as_array()?.iter().all(|j| j["state"] == "succeeded").then_some(e)
+        })
+        .await;
+        let curves = get(&http, &format!("{exp_url}/curves")).await.unwrap();
+        let mut jobs = Vec::new();
+        for j in done["jobs"].as_array().unwrap() {
+            let model = http.get(format!("{url}/api/v1/jobs/{}/model", j["id"])).send().await.unwrap();
+            jobs.push((j["seed"].clone(), j["eval_mean"].clone(), j["cpu_s"].clone(), model.bytes().await.unwrap()));
+        }
+        results.push((jobs, curves, worker.log_text()));
+    }
+    let ((lock, lock_curves, lock_log), (alone, alone_curves, _)) = (&results[0], &results[1]);
+    assert!(lock_log.contains("training in lockstep"), "{lock_log}");
+    let points = |c: &Value| -> Vec<(Value, Value)> {
+        c["jobs"].as_array().unwrap().iter().map(|j| (j["seed"].clone(), j["points"].clone())).collect()
+    };
+    assert_eq!(points(lock_curves), points(alone_curves), "curves");
+    assert!(points(lock_curves).iter().all(|(_, p)| p.as_array().unwrap().len() >= 6));
+    for (l, a) in lock.iter().zip(alone) {
+        assert_eq!((&l.0, &l.1, &l.3), (&a.0, &a.1, &a.3), "seed {}: score or model", l.0);
+        assert!(l.2.as_f64().is_some_and(|c| c > 0.0), "seed {}: its share of the CPU time, {}", l.0, l.2);
+    }
+}
+
 #[tokio::test]
 async fn the_server_refuses_bad_requests_with_a_message() {
     let dir = tempfile::tempdir().unwrap();

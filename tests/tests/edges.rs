@@ -122,7 +122,8 @@ async fn the_worker_protocol_refuses_bad_curve_points_and_accepts_re_sends() {
     let job = r.json::<Value>().await.unwrap()["jobs"][0].as_i64().unwrap();
 
     let mut client = rlflow_worker::client(&url, TOKEN).unwrap();
-    let leased = client.lease(pb::LeaseRequest { worker_id: "probe".into(), wait_ms: 1000 }).await.unwrap();
+    let leased =
+        client.lease(pb::LeaseRequest { worker_id: "probe".into(), wait_ms: 1000, experiment_id: None }).await.unwrap();
     let lease = leased.into_inner().job.unwrap().lease.unwrap();
     assert_eq!(lease.job_id, job);
 
@@ -160,7 +161,8 @@ async fn the_worker_protocol_refuses_bad_curve_points_and_accepts_re_sends() {
     let give_back =
         pb::ReportRequest { lease: Some(lease), outcome: Some(pb::report_request::Outcome::GiveBack(pb::GiveBack {})) };
     client.report(give_back).await.unwrap();
-    let again = client.lease(pb::LeaseRequest { worker_id: "probe".into(), wait_ms: 1000 }).await.unwrap();
+    let again =
+        client.lease(pb::LeaseRequest { worker_id: "probe".into(), wait_ms: 1000, experiment_id: None }).await.unwrap();
     let again = again.into_inner().job.unwrap();
     assert_eq!(again.checkpoint.map(|c| c.episodes_done), Some(200));
     assert_eq!(get(&http, &format!("{url}/api/v1/jobs/{job}")).await["episodes_done"], 200);

@@ -22,7 +22,9 @@ use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use rlflow_core::train::{self, Checkpoint, CurvePoint, TrainError, TrainSink};
+use rlflow_core::env::Environment;
+use rlflow_core::spec::ResolvedSpec;
+use rlflow_core::train::{self, Checkpoint, CurvePoint, TrainError, TrainOptions, TrainOutcome, TrainSink};
 use rlflow_proto as pb;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
@@ -319,27 +321,29 @@ async fn report(ctx: &Ctx, client: &mut Client, lease: pb::Lease, outcome: pb::r
 /// kept only when the run started from its first episode in this attempt
 /// (a resumed run's earlier attempts ran elsewhere) and no other job of the
 /// process started or ran in between (with several slots busy, the clock
-/// cannot tell whose time it was).
+/// cannot tell whose time it was). A lockstep group of `jobs` seeds that
+/// ran alone gives each its share, the group's time over `jobs`.
 struct Alone {
+    jobs: usize,
     started_jobs: u64,
     was_alone: bool,
     cpu0: Option<f64>,
 }
 
 impl Alone {
-    fn start(ctx: &Ctx, resumed: bool) -> Alone {
-        let started_jobs = ctx.jobs_started.fetch_add(1, Ordering::SeqCst) + 1;
-        let was_alone = ctx.jobs_running.fetch_add(1, Ordering::SeqCst) == 0 && !resumed;
-        Alone { started_jobs, was_alone, cpu0: rlflow_api::host::process_cpu_seconds() }
+    fn start(ctx: &Ctx, jobs: usize, resumed: bool) -> Alone {
+        let started_jobs = ctx.jobs_started.fetch_add(jobs as u64, Ordering::SeqCst) + jobs as u64;
+        let was_alone = ctx.jobs_running.fetch_add(jobs, Ordering::SeqCst) == 0 && !resumed;
+        Alone { jobs, started_jobs, was_alone, cpu0: rlflow_api::host::process_cpu_seconds() }
     }
 
-    /// The job's CPU seconds, if it ran alone.
+    /// Each job's CPU seconds, if its group ran alone.
     fn finish(self, ctx: &Ctx) -> Option<f64> {
         let cpu1 = rlflow_api::host::process_cpu_seconds();
-        ctx.jobs_running.fetch_sub(1, Ordering::SeqCst);
+        ctx.jobs_running.fetch_sub(self.jobs, Ordering::SeqCst);
         let alone = self.was_alone && ctx.jobs_started.load(Ordering::SeqCst) == self.started_jobs;
         match (alone, self.cpu0, cpu1) {
-            (true, Some(a), Some(b)) if b >= a => Some(b - a),
+            (true, Some(a), Some(b)) if b >= a => Some((b - a) / self.jobs as f64),
             _ => None,
         }
     }
@@ -350,28 +354,56 @@ fn failure(message: String, retryable: bool) -> pb::report_request::Outcome {
 }
 
 /// Train one leased job to its end (or until it is stopped) and report.
-pub async fn run(ctx: Arc<Ctx>, mut client: Client, job: pb::Job) {
-    let Some(lease) = job.lease else {
-        tracing::error!("leased job without a lease");
-        return;
-    };
-    let span = tracing::info_span!("job", job.id = lease.job_id, experiment.id = job.experiment_id);
-    run_inner(ctx, &mut client, lease, job).instrument(span).await
+pub async fn run(ctx: Arc<Ctx>, client: Client, job: pb::Job) {
+    run_group(ctx, client, vec![job]).await
 }
 
-async fn run_inner(ctx: Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb::Job) {
+/// A leased job ready to train: what training takes, and the tasks that
+/// keep its lease, upload its records and watch for shutdown.
+struct Ready {
+    lease: pb::Lease,
+    span: tracing::Span,
+    training: Option<Training>,
+    control: Arc<Control>,
+    done: CancellationToken,
+    hb: tokio::task::JoinHandle<()>,
+    up: tokio::task::JoinHandle<Result<(), Stop>>,
+    stopper: tokio::task::JoinHandle<()>,
+}
+
+/// What the training thread takes of a job.
+struct Training {
+    spec: ResolvedSpec,
+    env: Environment,
+    resume: Option<Checkpoint>,
+    opts: TrainOptions,
+    sink: StreamSink,
+}
+
+/// Check a leased job, open its environment and start its tasks; a job
+/// that cannot run is reported failed here.
+async fn prepare(ctx: &Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb::Job) -> Option<Ready> {
     let (spec, opts) =
         match convert::train_spec(&job).and_then(|s| Ok((s, convert::train_options(job.options.as_ref())?))) {
             Ok(s) => s,
-            Err(e) => return report(&ctx, client, lease, failure(e.to_string(), false)).await,
+            Err(e) => {
+                report(ctx, client, lease, failure(e.to_string(), false)).await;
+                return None;
+            }
         };
     let spec = match spec.resolve() {
         Ok(s) => s,
-        Err(e) => return report(&ctx, client, lease, failure(format!("bad spec: {e}"), false)).await,
+        Err(e) => {
+            report(ctx, client, lease, failure(format!("bad spec: {e}"), false)).await;
+            return None;
+        }
     };
-    let env = match crate::envs::prepare(&ctx, spec.env.clone()).await {
+    let env = match crate::envs::prepare(ctx, spec.env.clone()).await {
         Ok(env) => env,
-        Err(e) => return report(&ctx, client, lease, failure(e, false)).await,
+        Err(e) => {
+            report(ctx, client, lease, failure(e, false)).await;
+            return None;
+        }
     };
     let resume = job.checkpoint.clone().map(|c| CoreCheckpoint::from(c).0);
     tracing::info!(
@@ -395,25 +427,89 @@ async fn run_inner(ctx: Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb
             }
         })
     };
+    let sink = StreamSink { tx, control: control.clone() };
+    Some(Ready {
+        lease,
+        span: tracing::Span::current(),
+        training: Some(Training { spec, env, resume, opts, sink }),
+        control,
+        done,
+        hb,
+        up,
+        stopper,
+    })
+}
+
+/// Train leased jobs (seeds of one experiment) together on one blocking
+/// thread, their flows in lockstep (`rlflow_core::lockstep`: each run's
+/// results are those it gives alone), and report each. Every job keeps its
+/// own lease, heartbeat, uploads, cancellation and fencing; one job that
+/// stops does not stop the others.
+pub async fn run_group(ctx: Arc<Ctx>, mut client: Client, jobs: Vec<pb::Job>) {
+    let mut ready = Vec::with_capacity(jobs.len());
+    for job in jobs {
+        let Some(lease) = job.lease else {
+            tracing::error!("leased job without a lease");
+            continue;
+        };
+        let span = tracing::info_span!("job", job.id = lease.job_id, experiment.id = job.experiment_id);
+        if let Some(r) = prepare(&ctx, &mut client, lease, job).instrument(span).await {
+            ready.push(r);
+        }
+    }
+    if ready.is_empty() {
+        return;
+    }
+    if ready.len() > 1 {
+        let ids: Vec<i64> = ready.iter().map(|r| r.lease.job_id).collect();
+        tracing::info!(jobs = ?ids, "training in lockstep");
+    }
+    let resumed = ready.iter().any(|r| r.training.as_ref().is_some_and(|t| t.resume.is_some()));
     let started = Instant::now();
-    let alone = Alone::start(&ctx, resume.is_some());
-    let trained = {
-        let control = control.clone();
-        let span = tracing::Span::current();
-        tokio::task::spawn_blocking(move || {
-            let _enter = span.enter();
-            let mut sink = StreamSink { tx, control };
-            train::train(&spec, &env, resume.as_ref(), &opts, &mut sink)
-        })
-        .await
-    };
-    let uploaded = up.await.unwrap_or(Err(Stop::LeaseLost));
-    done.cancel();
-    let _ = hb.await;
-    let _ = stopper.await;
+    let alone = Alone::start(&ctx, ready.len(), resumed);
+    let inputs: Vec<Training> = ready.iter_mut().map(|r| r.training.take().expect("prepared once")).collect();
+    let trained = tokio::task::spawn_blocking(move || {
+        type Job = Box<dyn FnOnce() -> Result<TrainOutcome, TrainError<UploaderGone>>>;
+        let jobs: Vec<Job> = inputs
+            .into_iter()
+            .map(|mut t| {
+                // No span entered per run: the runs are coroutines of one
+                // thread, and a span entered in one would be current in
+                // the others. The sink goes with the run's end (its
+                // uploader then flushes), not with the group's.
+                Box::new(move || train::train(&t.spec, &t.env, t.resume.as_ref(), &t.opts, &mut t.sink)) as Job
+            })
+            .collect();
+        rlflow_core::lockstep::run(jobs)
+    })
+    .await;
     let wall_s = started.elapsed().as_secs_f64();
     let cpu_s = alone.finish(&ctx);
+    let mut trained: Vec<Result<Result<TrainOutcome, TrainError<UploaderGone>>, String>> = match trained {
+        Ok(results) => results.into_iter().map(Ok).collect(),
+        Err(e) if e.is_panic() => ready.iter().map(|_| Err(format!("training panicked: {e}"))).collect(),
+        Err(e) => ready.iter().map(|_| Err(format!("training did not finish: {e}"))).collect(),
+    };
+    for (r, result) in ready.into_iter().zip(trained.drain(..)) {
+        let span = r.span.clone();
+        finish(&ctx, &mut client, r, result, wall_s, cpu_s).instrument(span).await;
+    }
+}
 
+/// Wait for a trained job's tasks and report its outcome.
+async fn finish(
+    ctx: &Ctx,
+    client: &mut Client,
+    r: Ready,
+    trained: Result<Result<TrainOutcome, TrainError<UploaderGone>>, String>,
+    wall_s: f64,
+    cpu_s: Option<f64>,
+) {
+    let uploaded = r.up.await.unwrap_or(Err(Stop::LeaseLost));
+    r.done.cancel();
+    let _ = r.hb.await;
+    let _ = r.stopper.await;
+    let control = r.control;
     let outcome = match trained {
         Ok(Ok(o)) if !o.stopped && uploaded.is_ok() => {
             tracing::info!(
@@ -434,7 +530,7 @@ async fn run_inner(ctx: Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb
         }
         Ok(Err(TrainError::Config(m))) => failure(format!("bad spec: {m}"), false),
         Ok(Err(TrainError::Checkpoint(m))) => failure(format!("bad checkpoint: {m}"), false),
-        Err(e) if e.is_panic() => failure(format!("training panicked: {e}"), true),
+        Err(m) => failure(m, true),
         _ => match control.stopped().or(uploaded.err()) {
             Some(Stop::Cancelled) => return tracing::info!("stopped: cancelled"),
             Some(Stop::LeaseLost) => return tracing::warn!("stopped: lease lost to another worker"),
@@ -453,7 +549,7 @@ async fn run_inner(ctx: Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb
             None => failure("training stopped without a reason".into(), true),
         },
     };
-    report(&ctx, client, lease, outcome).await;
+    report(ctx, client, r.lease, outcome).await;
 }
 
 #[cfg(test)]

@@ -46,6 +46,10 @@ pub struct WorkerConfig {
     pub lease_wait: Duration,
     /// Where the TURB dataset comes from when `data_dir` lacks it.
     pub dataset: envs::DatasetSource,
+    /// Jobs of one experiment a slot leases and trains together, their
+    /// flows in lockstep (1: one job at a time), for the learners where it
+    /// pays (`Algo::lockstep_pays`: QL); others go one at a time.
+    pub lockstep_seeds: usize,
 }
 
 impl WorkerConfig {
@@ -60,6 +64,7 @@ impl WorkerConfig {
             retry: RetryPolicy::default(),
             lease_wait: Duration::from_secs(5),
             dataset: envs::DatasetSource::Generate,
+            lockstep_seeds: 1,
         }
     }
 }
@@ -123,7 +128,11 @@ async fn slot(ctx: Arc<Ctx>, mut client: Client, index: usize) -> Result<(), Wor
     let worker_id = format!("{}/{index}", ctx.cfg.worker_id);
     let mut failures = 0;
     while !ctx.shutdown.is_cancelled() {
-        let req = pb::LeaseRequest { worker_id: worker_id.clone(), wait_ms: ctx.cfg.lease_wait.as_millis() as u32 };
+        let req = pb::LeaseRequest {
+            worker_id: worker_id.clone(),
+            wait_ms: ctx.cfg.lease_wait.as_millis() as u32,
+            experiment_id: None,
+        };
         let leased = tokio::select! {
             r = client.lease(req) => r,
             _ = ctx.shutdown.cancelled() => break,
@@ -135,7 +144,8 @@ async fn slot(ctx: Arc<Ctx>, mut client: Client, index: usize) -> Result<(), Wor
                 }
                 failures = 0;
                 if let Some(job) = r.into_inner().job {
-                    job::run(ctx.clone(), client.clone(), job).await;
+                    let group = lease_group(&ctx, &mut client, &worker_id, job).await;
+                    job::run_group(ctx.clone(), client.clone(), group).await;
                 }
             }
             Err(s) if s.code() == tonic::Code::Unauthenticated => return Err(WorkerError::Unauthenticated),
@@ -151,6 +161,30 @@ async fn slot(ctx: Arc<Ctx>, mut client: Client, index: usize) -> Result<(), Wor
         }
     }
     Ok(())
+}
+
+/// `first` and, for a learner that gains from lockstep
+/// (`Algo::lockstep_pays`), up to `lockstep_seeds − 1` more queued jobs of
+/// its experiment, leased at once (none are waited for).
+async fn lease_group(ctx: &Ctx, client: &mut Client, worker_id: &str, first: pb::Job) -> Vec<pb::Job> {
+    let experiment = first.experiment_id;
+    let pays = convert::train_spec(&first).is_ok_and(|s| s.algo.lockstep_pays());
+    let size = if pays { ctx.cfg.lockstep_seeds } else { 1 };
+    let mut group = vec![first];
+    while group.len() < size && !ctx.shutdown.is_cancelled() {
+        let req = pb::LeaseRequest { worker_id: worker_id.to_string(), wait_ms: 0, experiment_id: Some(experiment) };
+        match client.lease(req).await {
+            Ok(r) => match r.into_inner().job {
+                Some(job) => group.push(job),
+                None => break,
+            },
+            Err(s) => {
+                tracing::warn!(error = %s.message(), code = ?s.code(), "cannot lease the rest of a lockstep group");
+                break;
+            }
+        }
+    }
+    group
 }
 
 /// Run `cfg.slots` slots until `shutdown`, then give running jobs back.

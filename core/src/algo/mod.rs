@@ -56,6 +56,17 @@ impl Algo {
     /// protocols' grids reproduce.
     pub const PAPER: [Algo; 3] = [Algo::Ppo, Algo::A2c, Algo::Ql];
 
+    /// Whether training several seeds in lockstep ([`crate::lockstep`])
+    /// is faster per seed than one by one. Measured on an AVX2 core
+    /// (BENCHMARKS.md, "Seeds in lockstep"): QL 3.1–4.6× with ten seeds
+    /// (its decisions are table lookups, its time the flow's); A2C 0.84–1.31×
+    /// (its time is Adam's and the networks'), PPO 0.98× (its agents share a
+    /// swarm already); SAC and generalised surfing, not measured, are
+    /// counted with the networks' learners.
+    pub fn lockstep_pays(self) -> bool {
+        matches!(self, Algo::Ql)
+    }
+
     pub fn as_str(self) -> &'static str {
         match self {
             Algo::Ql => "ql",

@@ -47,6 +47,20 @@ async fn an_experiment_expands_into_one_queued_job_per_seed() {
 }
 
 #[tokio::test]
+async fn a_lease_of_one_experiment_takes_only_its_jobs() {
+    let (_d, q) = queue(3).await;
+    let (first, a) = q.submit(&experiment(1)).await.unwrap();
+    let (second, b) = q.submit(&experiment(2)).await.unwrap();
+    // The second experiment's jobs, though the first's is older.
+    let x = q.lease_from("w", Some(second)).await.unwrap().unwrap();
+    let y = q.lease_from("w", Some(second)).await.unwrap().unwrap();
+    assert_eq!((x.lease.job_id, y.lease.job_id, x.experiment_id), (b[0], b[1], second));
+    assert!(q.lease_from("w", Some(second)).await.unwrap().is_none(), "the second has no job left");
+    assert!(q.lease_from("w", Some(first + second + 1)).await.unwrap().is_none(), "no such experiment");
+    assert_eq!(q.lease_from("w", None).await.unwrap().unwrap().lease.job_id, a[0]);
+}
+
+#[tokio::test]
 async fn leases_take_the_oldest_job_once_and_bump_attempt_and_token() {
     let (_d, q) = queue(3).await;
     let (_, jobs) = q.submit(&experiment(2)).await.unwrap();

@@ -22,6 +22,13 @@ struct Args {
     /// RLFLOW_DATA_DIR, else the per-user data directory).
     #[arg(long)]
     data_dir: Option<PathBuf>,
+    /// Jobs of one experiment (its seeds) each slot leases and trains
+    /// together, their flows stepped in lockstep: each job's result is the
+    /// one it gives alone. Applies to QL, which runs several times faster
+    /// per seed this way; A2C and PPO do not gain and run one at a time
+    /// (BENCHMARKS.md).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=rlflow_core::spec::MAX_SEEDS as i64))]
+    lockstep_seeds: u32,
 }
 
 #[tokio::main]
@@ -43,6 +50,7 @@ async fn main() -> anyhow::Result<()> {
     let slots = a.slots.map_or(cores, |n| n as usize);
     let mut cfg = rlflow_worker::WorkerConfig::new(a.server, a.token, slots);
     cfg.data_dir = Some(rlflow_core::paths::data_dir(a.data_dir.as_deref()));
+    cfg.lockstep_seeds = a.lockstep_seeds as usize;
     cfg.dataset = rlflow_worker::envs::DatasetSource::Server;
     let shutdown = CancellationToken::new();
     let mut worker = tokio::spawn(rlflow_worker::run(cfg, shutdown.clone()));
