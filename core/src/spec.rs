@@ -41,6 +41,10 @@ impl From<&str> for SpecError {
 pub const MAX_EPISODES: u64 = 1_000_000_000;
 /// Most seeds in one experiment.
 pub const MAX_SEEDS: u32 = 100;
+/// Seeds of one experiment that a worker trains together in lockstep, for
+/// the learners where it pays (`Algo::lockstep_pays`): the protocols' ten
+/// seeds per cell. Cost projections count those learners' seeds this way.
+pub const DEFAULT_LOCKSTEP_SEEDS: usize = 10;
 /// Largest seed value (seeds are stored as SQLite integers, which are signed).
 pub const MAX_SEED: u64 = i64::MAX as u64;
 /// Most configurations of one sweep (a grid's size, or a random search's sample).

@@ -163,7 +163,7 @@ async fn a_lockstep_worker_gives_each_seed_its_result_alone() {
     let body = json!({"algo": "ql", "env": "TGV", "seeds": 3, "episodes": 300, "overrides": ["norm_samples=2000"],
                       "curve_every": 50, "checkpoint_every": 100, "eval_episodes": 50});
     let mut results = Vec::new();
-    for (name, extra) in [("lockstep", &["--lockstep-seeds", "3"][..]), ("alone", &[][..])] {
+    for (name, extra) in [("lockstep", &["--lockstep-seeds", "3"][..]), ("alone", &["--lockstep-seeds", "1"][..])] {
         let (_server, url) = start_server(&dir.path().join(format!("server-{name}")), "127.0.0.1:0", TOKEN, &[]);
         let (status, sub) = post(&http, &format!("{url}/api/v1/experiments"), &body.to_string(), Some(TOKEN)).await;
         assert_eq!(status, 201, "{sub}");

@@ -48,7 +48,8 @@ pub struct WorkerConfig {
     pub dataset: envs::DatasetSource,
     /// Jobs of one experiment a slot leases and trains together, their
     /// flows in lockstep (1: one job at a time), for the learners where it
-    /// pays (`Algo::lockstep_pays`: QL); others go one at a time.
+    /// pays (`Algo::lockstep_pays`: QL); others go one at a time. Default:
+    /// `rlflow_core::spec::DEFAULT_LOCKSTEP_SEEDS`.
     pub lockstep_seeds: usize,
 }
 
@@ -64,7 +65,7 @@ impl WorkerConfig {
             retry: RetryPolicy::default(),
             lease_wait: Duration::from_secs(5),
             dataset: envs::DatasetSource::Generate,
-            lockstep_seeds: 1,
+            lockstep_seeds: rlflow_core::spec::DEFAULT_LOCKSTEP_SEEDS,
         }
     }
 }

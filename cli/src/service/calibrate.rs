@@ -5,6 +5,9 @@
 //! model, the SIMD level and the binary that measured them, and measured
 //! again when any of those differs, so a projection follows the host that
 //! asks rather than the reference constants of `rlflow_core::protocol`.
+//! A learner whose seeds workers train in lockstep (`Algo::lockstep_pays`)
+//! is measured that way, `DEFAULT_LOCKSTEP_SEEDS` seeds at once, and its
+//! rate is per seed: the projection counts its jobs as they will run.
 
 use std::path::{Path, PathBuf};
 
@@ -15,13 +18,14 @@ use rlflow_core::env::{EnvName, Environment, IfMissing};
 use rlflow_core::eval::{evaluate, EvalConfig};
 use rlflow_core::protocol::{CellRate, Rates};
 use rlflow_core::spec::{BestRule, Variant};
-use rlflow_core::train::{train, Checkpoint, CurvePoint, TrainOptions, TrainSink, TrainSpec};
+use rlflow_core::train::{train_lockstep, Checkpoint, CurvePoint, LockstepRun, TrainOptions, TrainSink, TrainSpec};
 use serde::{Deserialize, Serialize};
 
 /// The cache's name in the data directory.
 pub const CALIBRATION_FILE: &str = "calibration.json";
 const FORMAT: &str = "rlflow-calibration";
-const VERSION: u32 = 1;
+/// 2: QL cells measured with their seeds in lockstep.
+const VERSION: u32 = 2;
 /// CPU-seconds of training timed per cell (at least: the window runs from
 /// one update boundary to another, so it holds whole rollout-and-update
 /// cycles), after a warm-up of a quarter of it (the first update, SAC's
@@ -154,6 +158,10 @@ pub fn calibrate(data_dir: &Path, cells: &[CellKey]) -> Result<Calibration> {
 /// they pay for: PPO ABC measured 92k decisions per CPU-second that way,
 /// 70k in steady state.)
 struct Meter {
+    /// Whether this run times the window; the other runs of a lockstep
+    /// measurement only follow it and stop with it.
+    timer: bool,
+    stop: std::rc::Rc<std::cell::Cell<bool>>,
     warm_until: f64,
     first: Option<(f64, u64)>,
     last: Option<(f64, u64)>,
@@ -167,16 +175,16 @@ struct Meter {
 impl TrainSink for Meter {
     type Error = std::convert::Infallible;
     fn curve_point(&mut self, _: CurvePoint) -> Result<bool, Self::Error> {
-        Ok(!self.done)
+        Ok(!self.stop.get())
     }
     fn checkpoint(&mut self, _: Checkpoint) -> Result<bool, Self::Error> {
         Ok(true)
     }
     fn stop_requested(&self) -> bool {
-        self.done
+        self.stop.get()
     }
     fn boundary(&mut self, episodes_done: u64) {
-        if episodes_done == self.seen {
+        if !self.timer || episodes_done == self.seen {
             return;
         }
         self.seen = episodes_done;
@@ -187,6 +195,7 @@ impl TrainSink for Meter {
             Some((t0, e0)) if t - t0 >= TRAIN_WINDOW_S && episodes_done > e0 => {
                 self.last = Some((t, episodes_done));
                 self.done = true;
+                self.stop.set(true);
             }
             Some(_) => {}
         }
@@ -222,14 +231,35 @@ fn measure(key: CellKey, environment: &Environment) -> Result<CellRate> {
         eval_episodes: 0,
         compare_rules: false,
     };
+    // Seeds in lockstep where workers train them so: the rate per seed.
+    let seeds = if algo.lockstep_pays() { rlflow_core::spec::DEFAULT_LOCKSTEP_SEEDS } else { 1 };
+    let specs =
+        (0..seeds as u64).map(|seed| TrainSpec { seed, ..cell_spec(key) }.resolve()).collect::<Result<Vec<_>, _>>()?;
     let start = process_cpu_seconds().unwrap_or(0.0);
-    let mut meter = Meter { warm_until: start + TRAIN_WINDOW_S / 4.0, first: None, last: None, done: false, seen: 0 };
-    let outcome = train(&resolved, environment, None, &opts, &mut meter).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let (Some((t0, e0)), Some((t1, e1))) = (meter.first, meter.last) else {
+    let stop = std::rc::Rc::new(std::cell::Cell::new(false));
+    let mut meters: Vec<Meter> = (0..seeds)
+        .map(|i| Meter {
+            timer: i == 0,
+            stop: stop.clone(),
+            warm_until: start + TRAIN_WINDOW_S / 4.0,
+            first: None,
+            last: None,
+            done: false,
+            seen: 0,
+        })
+        .collect();
+    let runs = specs
+        .iter()
+        .zip(meters.iter_mut())
+        .map(|(spec, sink)| LockstepRun { spec, env: environment, resume: None, opts: &opts, sink })
+        .collect();
+    let (outcomes, _) = train_lockstep(runs);
+    let outcome = outcomes.into_iter().next().expect("one run at least").map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (Some((t0, e0)), Some((t1, e1))) = (meters[0].first, meters[0].last) else {
         anyhow::bail!("its default budget ended before a measurement window");
     };
     anyhow::ensure!(e1 > e0 && t1 > t0, "no episode finished within the window");
-    let train_rate = (e1 - e0) as f64 * decisions / (t1 - t0);
+    let train_rate = seeds as f64 * (e1 - e0) as f64 * decisions / (t1 - t0);
 
     let (_, policy) = rlflow_core::model::load_policy(&outcome.model)?;
     let mut episodes = 64;

@@ -108,6 +108,18 @@ impl Plan {
         for ((algo, env, variant), why) in &cal.unmeasured {
             words.push_str(&format!("; {algo} {env} ({variant}) at the reference constants: {why}"));
         }
+        let cells = Plan::cells(requests)?;
+        let mut lockstep: Vec<String> =
+            cells.iter().filter(|c| c.0.lockstep_pays()).map(|c| c.0.as_str().to_string()).collect();
+        lockstep.sort();
+        lockstep.dedup();
+        if !lockstep.is_empty() {
+            words.push_str(&format!(
+                "; {} measured with {} seeds in lockstep, as workers train them by default",
+                lockstep.join(", "),
+                rlflow_core::spec::DEFAULT_LOCKSTEP_SEEDS
+            ));
+        }
         Plan::at(protocol, requests, &cal.rates, words)
     }
 

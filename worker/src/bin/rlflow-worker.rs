@@ -26,8 +26,9 @@ struct Args {
     /// together, their flows stepped in lockstep: each job's result is the
     /// one it gives alone. Applies to QL, which runs several times faster
     /// per seed this way; A2C and PPO do not gain and run one at a time
-    /// (BENCHMARKS.md).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=rlflow_core::spec::MAX_SEEDS as i64))]
+    /// (BENCHMARKS.md). 1: one job per slot.
+    #[arg(long, default_value_t = rlflow_core::spec::DEFAULT_LOCKSTEP_SEEDS as u32,
+          value_parser = clap::value_parser!(u32).range(1..=rlflow_core::spec::MAX_SEEDS as i64))]
     lockstep_seeds: u32,
 }
 
