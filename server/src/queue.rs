@@ -1411,22 +1411,15 @@ impl Queue {
 /// and an imported one's alike); its id.
 async fn insert_experiment(tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>, sub: &Submission, now: i64) -> Result<i64> {
     let e = &sub.spec;
-    let overrides = serde_json::to_string(&e.overrides).expect("pairs of strings serialise");
+    // The spec holds everything else (seeds, overrides, options); these
+    // columns are what queries select and join on.
     Ok(sqlx::query_scalar(
-        "INSERT INTO experiments (algo, env, seeds, episodes, episodes_total, overrides,
-                                  curve_every, checkpoint_every, eval_episodes, created_at,
-                                  spec, variant, best)
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+        "INSERT INTO experiments (algo, env, episodes_total, created_at, spec, variant, best)
+         VALUES (?, ?, ?, ?, ?, ?, ?) RETURNING id",
     )
     .bind(e.algo.as_str())
     .bind(e.env.as_str())
-    .bind(e.seeds as i64)
-    .bind(e.episodes.map(|n| n as i64))
     .bind(sub.budget as i64)
-    .bind(overrides)
-    .bind(e.options.curve_every as i64)
-    .bind(e.options.checkpoint_every as i64)
-    .bind(e.options.eval_episodes as i64)
     .bind(now)
     .bind(e.to_json())
     .bind(e.variant.as_str())

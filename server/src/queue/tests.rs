@@ -491,6 +491,17 @@ async fn a_database_of_the_previous_schema_migrates_with_its_jobs_curves_and_id_
     assert_eq!(new, [4], "no id of a deleted job is handed out again");
     let fks: i64 = sqlx::query_scalar("PRAGMA foreign_keys").fetch_one(&q.db.write).await.unwrap();
     assert_eq!(fks, 1, "foreign keys are back on after the rebuild");
+    // The columns that repeated the spec are gone; the experiment reads
+    // back from its spec (written from them by the migration that added it).
+    let columns: Vec<String> = sqlx::query_scalar("SELECT name FROM pragma_table_info('experiments') ORDER BY cid")
+        .fetch_all(&q.db.write)
+        .await
+        .unwrap();
+    assert_eq!(columns, ["id", "algo", "env", "episodes_total", "created_at", "spec", "variant", "best"]);
+    assert_eq!(
+        (e.seeds, e.options.curve_every, e.options.checkpoint_every, e.options.eval_episodes),
+        (3, 100, 500, 10)
+    );
 }
 
 #[tokio::test]
