@@ -124,6 +124,17 @@ pub fn run_with_stats<'a, T>(jobs: Vec<Box<dyn FnOnce() -> T + 'a>>) -> (Vec<T>,
         return (jobs.into_iter().map(|job| job()).collect(), stats);
     }
     let outer = CURRENT.with(Cell::get);
+    // Puts the caller's run (if any) back as current however this returns:
+    // a panic out of `resume` skips the restore after it, and a stale
+    // yielder left current would be resumed into by the next batch that
+    // steps on this thread. Declared before `runs`, so dropped after them.
+    struct Restore(Option<NonNull<RunYielder>>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            CURRENT.with(|c| c.set(self.0));
+        }
+    }
+    let _restore = Restore(outer);
     let mut runs: Vec<Option<Coroutine<(), Request, T>>> = jobs
         .into_iter()
         .map(|job| {
@@ -205,5 +216,68 @@ impl Interleave for Chain<'_> {
         for w in &mut self.0 {
             w.run(piece, pieces);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{EnvConfig, EnvName, Environment};
+    use crate::vecenv::{AutoReset, StepOutput};
+
+    /// `decisions` steps of `n` agents swimming up; the final positions.
+    fn swim(name: EnvName, n: usize, decisions: usize, seed: u64) -> Vec<Vec<f64>> {
+        let env = Environment::analytic(EnvConfig::preset(name)).unwrap();
+        let mut venv = env.vec_env(n, AutoReset::On, seed);
+        let dim = venv.act_dim();
+        let up: Vec<f64> = (0..n * dim).map(|k| if k % dim == dim - 1 { 1.0 } else { 0.1 }).collect();
+        let mut out = StepOutput::default();
+        for _ in 0..decisions {
+            venv.step(&up, &mut out);
+        }
+        (0..n).map(|i| venv.position(i)).collect()
+    }
+
+    #[test]
+    fn runs_of_other_flows_advance_apart_and_each_as_alone() {
+        type Job = Box<dyn FnOnce() -> Vec<Vec<f64>>>;
+        let jobs: Vec<Job> = vec![
+            Box::new(|| swim(EnvName::Tgv, 3, 12, 1)),
+            Box::new(|| swim(EnvName::Abc, 2, 12, 2)),
+            Box::new(|| swim(EnvName::Tgv, 1, 7, 3)),
+        ];
+        let (got, stats) = run_with_stats(jobs);
+        assert_eq!(got, [swim(EnvName::Tgv, 3, 12, 1), swim(EnvName::Abc, 2, 12, 2), swim(EnvName::Tgv, 1, 7, 3)]);
+        // Rounds 1–7: the two TGV runs in one call, ABC in another; then TGV alone and ABC.
+        assert_eq!(stats, Stats { advances: 12 + 12 + 7, kernel_calls: 7 * 2 + 5 * 2 });
+    }
+
+    #[test]
+    fn a_panic_in_one_run_unwinds_the_others_and_reaches_the_caller() {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        static DROPPED: AtomicBool = AtomicBool::new(false);
+        struct Guard;
+        impl Drop for Guard {
+            fn drop(&mut self) {
+                DROPPED.store(true, Ordering::SeqCst);
+            }
+        }
+        let caught = std::panic::catch_unwind(|| {
+            type Job = Box<dyn FnOnce() -> usize>;
+            let jobs: Vec<Job> = vec![
+                Box::new(|| {
+                    let _guard = Guard;
+                    swim(EnvName::Tgv, 1, 50, 1).len()
+                }),
+                Box::new(|| {
+                    swim(EnvName::Tgv, 1, 3, 2);
+                    panic!("a run failed");
+                }),
+            ];
+            run(jobs)
+        });
+        assert!(caught.is_err(), "the panic reached the caller");
+        assert!(DROPPED.load(Ordering::SeqCst), "the suspended run was unwound");
+        assert!(!active(), "no run is current after the driver returned");
     }
 }
