@@ -164,25 +164,30 @@ pub fn train_cmd(a: TrainArgs) -> Result<()> {
         if let Some(path) = &out {
             std::fs::write(path, &outcome.model).with_context(|| format!("cannot write {}", path.display()))?;
         }
-        report(&a, *seed, &outcome, sink, out.as_deref(), wall_s, cpu_s, seeds.len());
+        report(&a, *seed, &outcome, sink, out.as_deref(), &Process { wall_s, cpu_s, seeds: seeds.len() });
     }
     Ok(())
 }
 
+/// What the whole process spent, shared by the seeds it trained.
+struct Process {
+    wall_s: f64,
+    cpu_s: Option<f64>,
+    seeds: usize,
+}
+
 /// Print one seed's result: one JSON document (one line) or one sentence.
 /// With several seeds in lockstep, the wall and CPU times are the whole
-/// process's, shared by `lockstep_seeds` seeds.
-#[allow(clippy::too_many_arguments)]
+/// process's.
 fn report(
     a: &TrainArgs,
     seed: u64,
     outcome: &TrainOutcome,
     sink: &ProgressSink,
     out: Option<&std::path::Path>,
-    wall_s: f64,
-    cpu_s: Option<f64>,
-    lockstep_seeds: usize,
+    p: &Process,
 ) {
+    let (wall_s, cpu_s, lockstep_seeds) = (p.wall_s, p.cpu_s, p.seeds);
     if a.json {
         let mut doc = json!({
             "algo": a.algo.as_str(), "env": a.env.as_str(), "seed": seed, "episodes": outcome.episodes,

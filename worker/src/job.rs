@@ -485,12 +485,12 @@ pub async fn run_group(ctx: Arc<Ctx>, mut client: Client, jobs: Vec<pb::Job>) {
     .await;
     let wall_s = started.elapsed().as_secs_f64();
     let cpu_s = alone.finish(&ctx);
-    let mut trained: Vec<Result<Result<TrainOutcome, TrainError<UploaderGone>>, String>> = match trained {
+    let trained: Vec<Result<Result<TrainOutcome, TrainError<UploaderGone>>, String>> = match trained {
         Ok(results) => results.into_iter().map(Ok).collect(),
         Err(e) if e.is_panic() => ready.iter().map(|_| Err(format!("training panicked: {e}"))).collect(),
         Err(e) => ready.iter().map(|_| Err(format!("training did not finish: {e}"))).collect(),
     };
-    for (r, result) in ready.into_iter().zip(trained.drain(..)) {
+    for (r, result) in ready.into_iter().zip(trained) {
         let span = r.span.clone();
         finish(&ctx, &mut client, r, result, wall_s, cpu_s).instrument(span).await;
     }
