@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
+use rlflow_core::overrides::Overrides as TypedOverrides;
 use rlflow_core::spec::{self as core_spec, BestRule, TrainOptions, TrainSpec, Variant};
 use rlflow_core::sweep::{describe, Domain, EarlyStop, Range, Sweep, SweepParam};
 use serde::{Deserialize, Serialize};
@@ -40,28 +41,47 @@ impl std::fmt::Display for OverrideValue {
     }
 }
 
-/// Overrides of the environment and the algorithm's hyperparameters: a list
-/// of `"KEY=VALUE"` (applied in order) or an object (applied in key order).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+/// Overrides of the environment and the algorithm's hyperparameters: an
+/// object of typed values (its schema has every key's bound), or a list of
+/// `"KEY=VALUE"` text (a later value of a key wins).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum Overrides {
     List(Vec<String>),
     Map(BTreeMap<String, OverrideValue>),
 }
 
+impl utoipa::PartialSchema for Overrides {
+    /// The object's schema comes from the configs' declared keys and bounds.
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::Schema> {
+        use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, OneOfBuilder, Type};
+        let text = ObjectBuilder::new().schema_type(Type::String).pattern(Some("^[^=]+=.*$"));
+        let list = ArrayBuilder::new().items(text).max_items(Some(MAX_OVERRIDES));
+        OneOfBuilder::new().item(rlflow_core::overrides::object_schema()).item(list).into()
+    }
+}
+
+impl ToSchema for Overrides {}
+
 impl Overrides {
-    /// `(key, value)` pairs in the order they apply.
-    pub fn pairs(&self) -> Result<Vec<(String, String)>, Invalid> {
-        match self {
-            Overrides::List(items) => items
-                .iter()
-                .map(|s| match s.split_once('=') {
-                    Some((k, v)) => Ok((k.trim().to_string(), v.trim().to_string())),
-                    None => Err(Invalid(format!("override {s:?} is not KEY=VALUE"))),
-                })
-                .collect(),
-            Overrides::Map(m) => Ok(m.iter().map(|(k, v)| (k.clone(), v.to_string())).collect()),
+    /// The typed overrides of `algo`: every key and value read and checked,
+    /// once (the list as text, the object's values as JSON values).
+    pub fn to_typed(&self, algo: Algo) -> Result<TypedOverrides, Invalid> {
+        let n = match self {
+            Overrides::List(items) => items.len(),
+            Overrides::Map(m) => m.len(),
+        };
+        if n > MAX_OVERRIDES {
+            return Err(Invalid(format!("{n} overrides is too many (at most {MAX_OVERRIDES})")));
         }
+        let typed = match self {
+            Overrides::List(items) => TypedOverrides::parse_items(algo, items),
+            Overrides::Map(m) => {
+                let map = m.iter().map(|(k, v)| (k.clone(), serde_json::to_value(v).unwrap_or_default()));
+                TypedOverrides::from_json(algo, &serde_json::Value::Object(map.collect()))
+            }
+        };
+        typed.map_err(|e| Invalid(e.to_string()))
     }
 
     /// The list form of `pairs`.
@@ -226,15 +246,9 @@ impl SubmitRequest {
         let max_episodes = core_spec::MAX_EPISODES as i64;
         let episodes = self.episodes.map(|n| in_range("episodes", n, 1, max_episodes)).transpose()?;
         let overrides = match &self.overrides {
-            None => Vec::new(),
-            Some(o) => o.pairs()?,
+            None => TypedOverrides::none(self.algo),
+            Some(o) => o.to_typed(self.algo)?,
         };
-        if overrides.len() > MAX_OVERRIDES {
-            return Err(Invalid(format!("{} overrides is too many (at most {MAX_OVERRIDES})", overrides.len())));
-        }
-        if let Some((k, _)) = overrides.iter().find(|(k, _)| k.trim().is_empty()) {
-            return Err(Invalid(format!("override key {k:?} is empty")));
-        }
         let option = |name: &str, given: Option<i64>, hi: i64, default: u64| match given {
             Some(n) => in_range(name, n, 1, hi),
             None => Ok(default),
@@ -258,7 +272,16 @@ impl SubmitRequest {
         let sweep = self.sweep.as_ref().map(SweepRequest::to_core).transpose()?;
         let configs = match &sweep {
             None => Vec::new(),
-            Some(s) => s.configurations().map_err(|e| Invalid(e.to_string()))?,
+            Some(s) => s
+                .configurations()
+                .map_err(|e| Invalid(e.to_string()))?
+                .iter()
+                .enumerate()
+                .map(|(c, pairs)| {
+                    TypedOverrides::parse(self.algo, pairs.iter().map(|(k, v)| (k, v)))
+                        .map_err(|e| Invalid(format!("sweep configuration {c} ({}): {e}", describe(pairs))))
+                })
+                .collect::<Result<_, _>>()?,
         };
         let spec = ExperimentSpec {
             algo: self.algo,
@@ -291,28 +314,83 @@ fn in_range(name: &str, value: i64, lo: i64, hi: i64) -> Result<u64, Invalid> {
 /// It is written once, after [`ExperimentSpec::check`], as JSON in the
 /// experiment's row; a row whose spec does not read back is an error.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "SpecDoc", into = "SpecDoc")]
 pub struct ExperimentSpec {
     pub algo: Algo,
     pub env: EnvName,
     pub seeds: u32,
     /// Budget per seed as submitted (`None`: the preset's).
     pub episodes: Option<u64>,
-    pub overrides: Vec<(String, String)>,
-    #[serde(default)]
+    /// The experiment's overrides, typed.
+    pub overrides: TypedOverrides,
     pub variant: Variant,
     /// The rule as submitted (`None`: the variant's).
-    #[serde(default)]
     pub best: Option<BestRule>,
     pub options: TrainOptions,
     /// The sweep as submitted (`None`: one configuration).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sweep: Option<Sweep>,
     /// The sweep's configurations as expanded at submission (each one's
-    /// overrides, applied after `overrides`); stored so that a job's run
+    /// overrides, applied over `overrides`); stored so that a job's run
     /// never depends on re-expanding the sweep.
+    pub configs: Vec<TypedOverrides>,
+}
+
+/// [`ExperimentSpec`] as stored: overrides as JSON objects of the set keys
+/// (lists of `[KEY, VALUE]` pairs in rows written before they were typed).
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SpecDoc {
+    algo: Algo,
+    env: EnvName,
+    seeds: u32,
+    episodes: Option<u64>,
+    #[serde(default)]
+    overrides: serde_json::Value,
+    #[serde(default)]
+    variant: Variant,
+    #[serde(default)]
+    best: Option<BestRule>,
+    options: TrainOptions,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sweep: Option<Sweep>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub configs: Vec<Vec<(String, String)>>,
+    configs: Vec<serde_json::Value>,
+}
+
+impl TryFrom<SpecDoc> for ExperimentSpec {
+    type Error = String;
+    fn try_from(d: SpecDoc) -> Result<Self, String> {
+        let typed = |v: &serde_json::Value| TypedOverrides::from_json(d.algo, v).map_err(|e| e.to_string());
+        Ok(Self {
+            overrides: typed(&d.overrides)?,
+            configs: d.configs.iter().map(typed).collect::<Result<_, _>>()?,
+            algo: d.algo,
+            env: d.env,
+            seeds: d.seeds,
+            episodes: d.episodes,
+            variant: d.variant,
+            best: d.best,
+            options: d.options,
+            sweep: d.sweep,
+        })
+    }
+}
+
+impl From<ExperimentSpec> for SpecDoc {
+    fn from(s: ExperimentSpec) -> Self {
+        Self {
+            overrides: s.overrides.to_json(),
+            configs: s.configs.iter().map(TypedOverrides::to_json).collect(),
+            algo: s.algo,
+            env: s.env,
+            seeds: s.seeds,
+            episodes: s.episodes,
+            variant: s.variant,
+            best: s.best,
+            options: s.options,
+            sweep: s.sweep,
+        }
+    }
 }
 
 /// A checked experiment: its spec, the budget and the best-agent rule it resolves to.
@@ -329,16 +407,18 @@ impl ExperimentSpec {
         self.configs.len().max(1)
     }
 
-    /// The overrides of configuration `config` on top of the experiment's
-    /// (none without a sweep).
-    pub fn config(&self, config: usize) -> &[(String, String)] {
-        self.configs.get(config).map_or(&[], Vec::as_slice)
+    /// The overrides of configuration `config`, applied over the
+    /// experiment's (none without a sweep).
+    pub fn config(&self, config: usize) -> TypedOverrides {
+        self.configs.get(config).cloned().unwrap_or_else(|| TypedOverrides::none(self.algo))
     }
 
     /// The core spec of one (configuration, seed).
     pub fn train_spec(&self, config: usize, seed: u64) -> TrainSpec {
+        let mut overrides = self.overrides.clone();
+        overrides.merge(&self.config(config));
         TrainSpec {
-            overrides: self.overrides.iter().chain(self.config(config)).cloned().collect(),
+            overrides,
             variant: self.variant,
             best: self.best,
             ..TrainSpec::new(self.algo, self.env, seed, self.episodes)
@@ -380,13 +460,16 @@ impl ExperimentSpec {
                 core_spec::MAX_EXPERIMENT_JOBS
             )));
         }
-        if let Some((k, _)) = self.configs.iter().flatten().find(|(k, _)| self.overrides.iter().any(|(o, _)| o == k)) {
+        let set: Vec<(String, String)> = self.overrides.pairs();
+        if let Some((k, _)) =
+            self.configs.iter().flat_map(TypedOverrides::pairs).find(|(k, _)| set.iter().any(|(o, _)| o == k))
+        {
             return Err(Invalid(format!("sweep key {k} is also set by an override (set it in one place)")));
         }
         let resolve = |c: usize| {
             self.train_spec(c, 0).resolve().map_err(|e| match self.configs.get(c) {
                 None => Invalid(e.to_string()),
-                Some(config) => Invalid(format!("sweep configuration {c} ({}): {e}", describe(config))),
+                Some(config) => Invalid(format!("sweep configuration {c} ({}): {e}", describe(&config.pairs()))),
             })
         };
         let resolved = resolve(0)?;
@@ -475,11 +558,11 @@ mod tests {
         );
         let s = r.validate(&TrainOptions::default()).unwrap();
         assert_eq!(
-            (s.spec.n_configs(), s.spec.config(3)),
-            (4, &[("actor_lr".into(), "0.0003".into()), ("clip".into(), "0.2".into())][..])
+            (s.spec.n_configs(), s.spec.config(3).pairs()),
+            (4, vec![("actor_lr".into(), "0.0003".into()), ("clip".into(), "0.2".into())])
         );
         let t = s.spec.train_spec(3, 2);
-        assert_eq!((t.seed, t.overrides.len(), t.overrides[0].0.as_str()), (2, 3, "v"));
+        assert_eq!((t.seed, t.overrides.len(), t.overrides.pairs()[0].0.as_str()), (2, 3, "v"));
         // The paper's PPO TGV has actor_lr 1e-4 and clip 0.1: configuration 0 (but v = 0.3 is not the preset).
         assert_eq!(s.spec.preset_config(), None);
         r.overrides = None;
@@ -495,7 +578,7 @@ mod tests {
         for (body, want) in [
             (
                 r#"{"params":[{"key":"actor_lr","values":[10]}]}"#,
-                "sweep configuration 0 (actor_lr=10): invalid actor_lr",
+                "sweep configuration 0 (actor_lr=10): invalid value \"10\" for actor_lr",
             ),
             (r#"{"params":[{"key":"clip","values":[0.1,-1]}]}"#, "sweep configuration 1 (clip=-1)"),
             (r#"{"params":[{"key":"clipp","values":[0.1]}]}"#, r#"unknown key "clipp""#),
@@ -554,8 +637,8 @@ mod tests {
         .unwrap();
         assert_eq!((r.algo, r.env, r.seeds, r.variant), (Algo::Ppo, EnvName::Tgv, 2, Some(Variant::Paper)));
         assert_eq!(
-            r.overrides.unwrap().pairs().unwrap(),
-            vec![("observable".to_string(), "pair".to_string()), ("v".to_string(), "0.5".to_string())]
+            r.overrides.unwrap().to_typed(Algo::Ppo).unwrap().pairs(),
+            vec![("v".to_string(), "0.5".to_string()), ("observable".to_string(), "pair".to_string())]
         );
         for (body, expect) in [
             (r#"{"algo":"dqn","env":"TGV","seeds":1}"#, r#"unknown algorithm "dqn""#),
@@ -575,8 +658,8 @@ mod tests {
         assert_eq!(back, s);
         let e = ExperimentSpec::from_json(r#"{"algo":"ppo"}"#).unwrap_err();
         assert!(e.0.contains("does not read back"), "{e}");
-        let mut bad = s.spec.clone();
-        bad.overrides = vec![("gamma".into(), "7".into())];
-        assert!(ExperimentSpec::from_json(&bad.to_json()).unwrap_err().0.contains("gamma"));
+        // A stored value out of its bound (an older row, or an edited one).
+        let bad = s.spec.to_json().replace(r#""overrides":{}"#, r#""overrides":[["gamma","7"]]"#);
+        assert!(ExperimentSpec::from_json(&bad).unwrap_err().0.contains("gamma"), "{bad}");
     }
 }

@@ -122,12 +122,12 @@ pub fn train_cmd(a: TrainArgs) -> Result<()> {
         .iter()
         .map(|&seed| {
             TrainSpec {
-                overrides: a.set.clone(),
                 variant: a.variant,
                 best: a.best,
                 ..TrainSpec::new(a.algo, a.env, seed, a.episodes.map(|n| n as u64))
             }
-            .resolve()
+            .with_overrides(a.set.iter().map(|(k, v)| (k, v)))
+            .and_then(|s| s.resolve())
         })
         .collect::<Result<Vec<_>, _>>()
         .map_err(anyhow::Error::msg)?;

@@ -41,7 +41,7 @@ fn bad_arguments_get_one_line_errors() {
     check_refused(&["eval", "surf", "TGV", "--decision-interval", "0.3"], &["0.3", "episode duration"]);
     check_refused(&["eval", "surf", "TGV", "--decision-interval", "nan"], &["nan", "finite"]);
     check_refused(&["eval", "surf", "TGV", "--set", "speeed=1"], &["\"speeed\"", "decision_interval"]);
-    check_refused(&["eval", "surf", "TGV", "--set", "v=NaN"], &["NaN", "finite"]);
+    check_refused(&["eval", "surf", "TGV", "--set", "v=NaN"], &["NaN", "a number in [0, 100]"]);
     check_refused(&["eval", "surf", "TGV", "--set", "observable=vorticity"], &["vorticity", "2D"]);
     check_refused(&["eval", "surf", "TGV", "--split", "validation"], &["validation", "train or test"]);
     check_refused(&["sweep-tau", "TGV", "--taus", "1,x"], &["\"x\"", "[0, 100]"]);

@@ -66,17 +66,10 @@ struct Run {
 }
 
 fn run(algo: Algo, env: &Environment, seed: u64, budget: u64, eval_episodes: usize, sets: &[(String, String)]) -> Run {
-    let spec = TrainSpec {
-        algo,
-        env: env.config.name,
-        seed,
-        episodes: Some(budget),
-        overrides: sets.to_vec(),
-        variant: Variant::Paper,
-        best: None,
-    }
-    .resolve()
-    .expect("a preset resolves");
+    let spec = TrainSpec { variant: Variant::Paper, ..TrainSpec::new(algo, env.config.name, seed, Some(budget)) }
+        .with_overrides(sets.iter().map(|(k, v)| (k, v)))
+        .and_then(|s| s.resolve())
+        .expect("a preset resolves");
     let opts = TrainOptions { eval_episodes, ..TrainOptions::default() };
     let (wall, cpu) = (Instant::now(), process_cpu());
     let out = train(&spec, env, None, &opts, &mut VecSink::default()).expect("a preset run");

@@ -15,14 +15,13 @@ fn main() {
     let name: EnvName = args.get(1).expect("missing ENV").parse().unwrap();
     let episodes = args.get(2).and_then(|s| s.parse().ok());
     let data_dir = args.get(3).filter(|s| !s.contains('=')).cloned();
-    let overrides =
-        args.iter().skip(2).filter_map(|a| a.split_once('=').map(|(k, v)| (k.to_string(), v.to_string()))).collect();
+    let overrides = args.iter().skip(2).filter_map(|a| a.split_once('='));
     let dir = paths::data_dir(data_dir.as_deref().map(std::path::Path::new));
     let env = Environment::open(EnvConfig::preset(name), &dir, IfMissing::Generate, &mut |p| {
         p.line.into_iter().for_each(|l| eprintln!("{l}"))
     })
     .unwrap();
-    let spec = TrainSpec { overrides, ..TrainSpec::new(algo, name, 0, episodes) }.resolve().unwrap();
+    let spec = TrainSpec::new(algo, name, 0, episodes).with_overrides(overrides).unwrap().resolve().unwrap();
     let started = Instant::now();
     let mut sink = VecSink::default();
     let out = train(&spec, &env, None, &TrainOptions::default(), &mut sink).unwrap();

@@ -21,6 +21,7 @@ pub mod algo;
 pub mod eval;
 pub mod model;
 pub mod normalise;
+pub mod overrides;
 pub mod protocol;
 pub mod spec;
 pub mod stats;

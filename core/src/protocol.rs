@@ -325,7 +325,7 @@ mod tests {
         let (a, b) = (cpu_hours(&base, 0, r), cpu_hours(&double, 0, r));
         assert!(a > 0.0 && (b / a - 2.0).abs() < 1e-12, "{a} {b}");
         // A decision every 0.1 in TGV: ten times the decisions, the same flow.
-        let fine = TrainSpec { overrides: vec![("decision_interval".into(), "0.1".into())], ..base.clone() };
+        let fine = base.clone().with_overrides([("decision_interval", "0.1")]).unwrap();
         assert!((cpu_hours(&fine, 0, r) / a - 10.0).abs() < 1e-9);
         // Periodic evaluations cost on top.
         let ev = TrainSpec { best: Some(BestRule::EvalPeak { every: 100, episodes: 100 }), ..base.clone() };

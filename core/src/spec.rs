@@ -2,7 +2,8 @@
 //! is resolved into typed configs, and the one set of defaults and limits.
 //!
 //! A [`TrainSpec`] is what crosses the system (CLI flags, a REST body, a
-//! stored job): names, a seed, a budget and `KEY=VALUE` overrides.
+//! stored job): names, a seed, a budget and typed [`Overrides`] (read from
+//! `KEY=VALUE` text or JSON once, at the edge).
 //! [`TrainSpec::resolve`] turns it, once, into a [`ResolvedSpec`] — the
 //! environment's and the algorithm's configs with every override applied and
 //! checked, the budget, the best-agent rule — and everything that runs a job
@@ -15,8 +16,11 @@
 use std::fmt;
 use std::str::FromStr;
 
-use crate::algo::{Algo, AlgoConfig, SetError};
+use crate::algo::ql::Decay;
+use crate::algo::{Algo, AlgoConfig, AlgoOverrides};
+pub use crate::algo::{MAX_LEARNING_RATE, MAX_REAL};
 use crate::env::{EnvConfig, EnvName, PaperEnv, Split};
+pub use crate::overrides::Overrides;
 
 /// Why a spec, a rule, a variant or options were refused: a message that
 /// names the bad value and what is allowed.
@@ -70,9 +74,6 @@ pub const CURVE_WINDOW: usize = 1000;
 /// training always uses the train split and is judged on the test split).
 pub const TRAIN_ENV_KEYS: &[&str] = &["v", "speed", "dt", "decision_interval", "decisions", "observable"];
 
-/// `KEY=VALUE` overrides written into the code (a variant's).
-pub type StaticOverrides = &'static [(&'static str, &'static str)];
-
 /// Whose hyperparameters a run starts from.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
@@ -108,14 +109,22 @@ impl Variant {
     /// - A2C in TURB decides every 0.1 (50 decisions of 10 substeps);
     /// - PPO in TURB runs 1000 environments of 100 steps with γ = 0.999 and
     ///   keeps the final, fully annealed agent.
-    pub fn overrides(self, algo: Algo, env: EnvName) -> Result<(StaticOverrides, Option<BestRule>), SpecError> {
-        match (self, algo, env) {
-            (Variant::Paper, _, _) => Ok((&[], None)),
-            (Variant::Authors, Algo::Ql, _) => Ok((&[("epsilon_decay", "compound"), ("lr_decay", "constant")], None)),
+    pub fn overrides(self, algo: Algo, env: EnvName) -> Result<(Overrides, Option<BestRule>), SpecError> {
+        let mut o = Overrides::none(algo);
+        match (self, &mut o.algo, env) {
+            (Variant::Paper, _, _) => Ok((o, None)),
+            (Variant::Authors, AlgoOverrides::Ql(q), _) => {
+                (q.epsilon_decay, q.lr_decay) = (Some(Decay::Compound), Some(Decay::Constant));
+                Ok((o, None))
+            }
             // The decision interval keeps the episode's duration: 50 decisions.
-            (Variant::Authors, Algo::A2c, EnvName::Turb) => Ok((&[("decision_interval", "0.1")], None)),
-            (Variant::Authors, Algo::Ppo, EnvName::Turb) => {
-                Ok((&[("n_envs", "1000"), ("rollout", "100"), ("gamma", "0.999")], Some(BestRule::Final)))
+            (Variant::Authors, AlgoOverrides::A2c(_), EnvName::Turb) => {
+                o.env.decision_interval = Some(0.1);
+                Ok((o, None))
+            }
+            (Variant::Authors, AlgoOverrides::Ppo(p), EnvName::Turb) => {
+                (p.n_envs, p.rollout, p.gamma) = (Some(1000), Some(100), Some(0.999));
+                Ok((o, Some(BestRule::Final)))
             }
             (Variant::Authors, _, _) => Err(SpecError(format!(
                 "no authors' variant of {algo} {env} (it exists for ql in every env, a2c TURB and ppo TURB)"
@@ -236,34 +245,97 @@ impl FromStr for BestRule {
 /// One training run as asked for: (algorithm, environment, seed), its budget,
 /// overrides, variant and best-agent rule. This is what is stored and sent.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "TrainSpecDoc", into = "TrainSpecDoc")]
 pub struct TrainSpec {
     pub algo: Algo,
     pub env: EnvName,
     pub seed: u64,
     /// Training budget in episodes; `None` takes [`default_episodes`].
     pub episodes: Option<u64>,
-    /// `KEY=VALUE` overrides, in order: environment keys (`v`, `dt`, …) and
-    /// the algorithm's hyperparameters alike, applied after the variant's.
-    pub overrides: Vec<(String, String)>,
+    /// Environment keys (`v`, `dt`, …) and the algorithm's
+    /// hyperparameters, typed, applied over the variant's.
+    pub overrides: Overrides,
     /// Whose hyperparameters to start from. Default: the paper's.
-    #[serde(default)]
     pub variant: Variant,
     /// Which agent is the result; `None` takes the variant's (the paper's
     /// is [`BestRule::CurvePeak`]).
-    #[serde(default)]
     pub best: Option<BestRule>,
+}
+
+/// [`TrainSpec`] as JSON: its overrides an object of the set keys (a list
+/// of `[KEY, VALUE]` pairs in specs stored before they were typed).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct TrainSpecDoc {
+    algo: Algo,
+    env: EnvName,
+    seed: u64,
+    episodes: Option<u64>,
+    #[serde(default)]
+    overrides: serde_json::Value,
+    #[serde(default)]
+    variant: Variant,
+    #[serde(default)]
+    best: Option<BestRule>,
+}
+
+impl TryFrom<TrainSpecDoc> for TrainSpec {
+    type Error = SpecError;
+    fn try_from(d: TrainSpecDoc) -> Result<Self, SpecError> {
+        let overrides = Overrides::from_json(d.algo, &d.overrides)?;
+        Ok(Self {
+            algo: d.algo,
+            env: d.env,
+            seed: d.seed,
+            episodes: d.episodes,
+            overrides,
+            variant: d.variant,
+            best: d.best,
+        })
+    }
+}
+
+impl From<TrainSpec> for TrainSpecDoc {
+    fn from(s: TrainSpec) -> Self {
+        Self {
+            algo: s.algo,
+            env: s.env,
+            seed: s.seed,
+            episodes: s.episodes,
+            overrides: s.overrides.to_json(),
+            variant: s.variant,
+            best: s.best,
+        }
+    }
 }
 
 impl TrainSpec {
     /// A spec of the paper's preset with no overrides.
     pub fn new(algo: Algo, env: EnvName, seed: u64, episodes: Option<u64>) -> Self {
-        Self { algo, env, seed, episodes, overrides: Vec::new(), variant: Variant::Paper, best: None }
+        Self { algo, env, seed, episodes, overrides: Overrides::none(algo), variant: Variant::Paper, best: None }
+    }
+
+    /// This spec with `KEY=VALUE` overrides read from text (for tests,
+    /// examples and benches that write them inline).
+    pub fn with_overrides<K: AsRef<str>, V: AsRef<str>>(
+        mut self,
+        pairs: impl IntoIterator<Item = (K, V)>,
+    ) -> Result<Self, SpecError> {
+        let more = Overrides::parse(self.algo, pairs)?;
+        self.overrides.merge(&more);
+        Ok(self)
     }
 
     /// Resolve the spec into typed configs, checking everything.
     pub fn resolve(&self) -> Result<ResolvedSpec, SpecError> {
         if self.seed > MAX_SEED {
             return Err(SpecError(format!("invalid seed {} (expected an integer in [0, {MAX_SEED}])", self.seed)));
+        }
+        if self.overrides.algo.algo() != self.algo {
+            return Err(SpecError(format!(
+                "overrides of {} do not apply to {}",
+                self.overrides.algo.algo(),
+                self.algo
+            )));
         }
         let budget = match self.episodes {
             None => default_episodes(self.algo, self.env),
@@ -275,30 +347,10 @@ impl TrainSpec {
         let mut env = EnvConfig::preset(self.env);
         env.set_split(Split::Train);
         let mut algo = AlgoConfig::preset_for_budget(self.algo, self.env, budget);
-        let (variant_overrides, variant_best) = self.variant.overrides(self.algo, self.env)?;
-        let variant_pairs = variant_overrides.iter().map(|&(k, v)| (k, v));
-        let user_pairs = self.overrides.iter().map(|(k, v)| (k.as_str(), v.as_str()));
-        for (key, value) in variant_pairs.chain(user_pairs) {
-            if key == "split" {
-                return Err("split cannot be overridden in training (it trains on the train split and is judged on the test split)".into());
-            }
-            if TRAIN_ENV_KEYS.contains(&key) {
-                env.set(key, value).map_err(|e| e.to_string())?;
-                continue;
-            }
-            match algo.set(key, value) {
-                Ok(()) => {}
-                Err(SetError::UnknownKey(k)) => {
-                    return Err(SpecError(format!(
-                        "unknown key {k:?} for {} (expected one of: {}; or an env key: {})",
-                        self.algo,
-                        algo.keys().join(", "),
-                        TRAIN_ENV_KEYS.join(", ")
-                    )))
-                }
-                Err(e) => return Err(SpecError(e.to_string())),
-            }
-        }
+        let (mut all, variant_best) = self.variant.overrides(self.algo, self.env)?;
+        all.merge(&self.overrides);
+        all.env.apply(&mut env).map_err(|e| e.to_string())?;
+        all.algo.apply_to(&mut algo);
         algo.validate().map_err(SpecError)?;
         env.validate_scored().map_err(|e| e.to_string())?;
         check_work(&algo, &env)?;
@@ -317,13 +369,9 @@ pub const MAX_PPO_BATCH: u64 = 1_000_000;
 /// Most sample passes of one PPO update (`epochs × n_envs × rollout`; the
 /// authors' TURB PPO makes 4·10⁵).
 pub const MAX_PPO_PASSES: u64 = 10_000_000;
-/// Largest learning rate of any learner (the paper's largest is 10⁻³ for the
-/// networks and 1 for Q-learning's tabular rate).
-pub const MAX_LEARNING_RATE: f64 = 1.0;
 
-/// Check what single keys cannot: the work of one decision and of one update,
-/// and the learning rates, so that a run cannot stall on one step or diverge
-/// on a rate no learner can use.
+/// Check what single keys cannot: the work of one decision and of one
+/// update, so that a run cannot stall on one step.
 fn check_work(algo: &AlgoConfig, env: &EnvConfig) -> Result<(), SpecError> {
     let n_envs = match algo {
         AlgoConfig::Ql(c) => c.n_envs,
@@ -338,20 +386,6 @@ fn check_work(algo: &AlgoConfig, env: &EnvConfig) -> Result<(), SpecError> {
             "invalid n_envs {n_envs}: {n_envs} agents × {} RK4 steps per decision make {steps} steps per decision              (at most {MAX_DECISION_STEPS})",
             env.substeps()
         )));
-    }
-    let rates: Vec<(&str, f64)> = match algo {
-        AlgoConfig::Ql(_) => vec![],
-        AlgoConfig::A2c(c) => vec![("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr)],
-        AlgoConfig::Ppo(c) => vec![("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr), ("kappa_lr", c.kappa_lr)],
-        AlgoConfig::Gsurf(c) => {
-            vec![("actor_lr", c.ppo.actor_lr), ("critic_lr", c.ppo.critic_lr), ("std_lr", c.std_lr)]
-        }
-        AlgoConfig::Sac(c) => vec![("actor_lr", c.actor_lr), ("critic_lr", c.critic_lr), ("alpha_lr", c.alpha_lr)],
-    };
-    for (key, rate) in rates {
-        if rate > MAX_LEARNING_RATE {
-            return Err(SpecError(format!("invalid {key} {rate} (expected a number in (0, {MAX_LEARNING_RATE}])")));
-        }
     }
     let ppo = match algo {
         AlgoConfig::Ppo(c) => Some(c),
@@ -472,34 +506,35 @@ pub fn quick_episodes(algo: Algo, env: EnvName) -> u64 {
 mod tests {
     use super::*;
 
+    fn try_spec(algo: Algo, env: EnvName, overrides: &[(&str, &str)]) -> Result<TrainSpec, SpecError> {
+        TrainSpec::new(algo, env, 3, Some(10)).with_overrides(overrides.iter().copied())
+    }
+
     fn spec(algo: Algo, env: EnvName, overrides: &[(&str, &str)]) -> TrainSpec {
-        TrainSpec {
-            overrides: overrides.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
-            ..TrainSpec::new(algo, env, 3, Some(10))
-        }
+        try_spec(algo, env, overrides).unwrap()
     }
 
     #[test]
     fn bad_specs_are_refused_with_what_is_allowed() {
-        let check = |s: TrainSpec, want: &[&str]| {
-            let e = s.resolve().unwrap_err().to_string();
+        let check = |s: Result<TrainSpec, SpecError>, want: &[&str]| {
+            let e = s.and_then(|s| s.resolve()).unwrap_err().to_string();
             for w in want {
                 assert!(e.contains(w), "{e:?} should mention {w:?}");
             }
         };
         let tgv = EnvName::Tgv;
-        check(spec(Algo::Ppo, tgv, &[("clipp", "0.2")]), &["\"clipp\"", "clip", "gae_lambda", "decision_interval"]);
-        check(spec(Algo::Ppo, tgv, &[("clip", "-1")]), &["\"-1\"", "clip", "expected"]);
-        check(spec(Algo::Ppo, tgv, &[("gamma", "1.5")]), &["\"1.5\"", "[0, 1]"]);
-        check(spec(Algo::Ql, tgv, &[("v", "fast")]), &["\"fast\"", "v"]);
-        check(spec(Algo::A2c, tgv, &[("split", "test")]), &["split"]);
-        check(TrainSpec::new(Algo::Ppo, tgv, 0, Some(0)), &["0", "expected"]);
-        check(TrainSpec::new(Algo::Ppo, tgv, 0, Some(MAX_EPISODES + 1)), &["1000000001", "expected"]);
-        check(TrainSpec::new(Algo::Ppo, tgv, u64::MAX, None), &["seed", "expected"]);
-        check(spec(Algo::Ppo, tgv, &[("minibatches", "2000")]), &["minibatches", "2000"]);
+        check(try_spec(Algo::Ppo, tgv, &[("clipp", "0.2")]), &["\"clipp\"", "clip", "gae_lambda", "decision_interval"]);
+        check(try_spec(Algo::Ppo, tgv, &[("clip", "-1")]), &["\"-1\"", "clip", "expected"]);
+        check(try_spec(Algo::Ppo, tgv, &[("gamma", "1.5")]), &["\"1.5\"", "[0, 1]"]);
+        check(try_spec(Algo::Ql, tgv, &[("v", "fast")]), &["\"fast\"", "v"]);
+        check(try_spec(Algo::A2c, tgv, &[("split", "test")]), &["split"]);
+        check(Ok(TrainSpec::new(Algo::Ppo, tgv, 0, Some(0))), &["0", "expected"]);
+        check(Ok(TrainSpec::new(Algo::Ppo, tgv, 0, Some(MAX_EPISODES + 1))), &["1000000001", "expected"]);
+        check(Ok(TrainSpec::new(Algo::Ppo, tgv, u64::MAX, None)), &["seed", "expected"]);
+        check(try_spec(Algo::Ppo, tgv, &[("minibatches", "2000")]), &["minibatches", "2000"]);
         let mut authors = spec(Algo::Ppo, tgv, &[]);
         authors.variant = Variant::Authors;
-        check(authors, &["authors", "ppo TGV", "ppo TURB"]);
+        check(Ok(authors), &["authors", "ppo TGV", "ppo TURB"]);
         spec(Algo::Ppo, tgv, &[("clip", "0.2"), ("decision_interval", "0.5"), ("head", "natural")]).resolve().unwrap();
         TrainSpec::new(Algo::Ppo, tgv, 0, None).resolve().unwrap();
     }
@@ -520,7 +555,7 @@ mod tests {
         assert_eq!((p.n_envs, p.rollout, p.gamma, r.best), (1000, 100, 0.999, BestRule::Final));
         // An explicit rule beats the variant's, and a user's override beats the variant's.
         s.best = Some(BestRule::CurvePeak);
-        s.overrides = vec![("gamma".into(), "0.99".into())];
+        s = s.with_overrides([("gamma", "0.99")]).unwrap();
         let r = s.resolve().unwrap();
         let AlgoConfig::Ppo(p) = &r.algo else { unreachable!() };
         assert_eq!((p.gamma, r.best), (0.99, BestRule::CurvePeak));

@@ -482,10 +482,7 @@ mod tests {
     }
 
     fn spec(algo: Algo, episodes: u64, overrides: &[(&str, &str)]) -> TrainSpec {
-        TrainSpec {
-            overrides: overrides.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
-            ..TrainSpec::new(algo, EnvName::Tgv, 3, Some(episodes))
-        }
+        TrainSpec::new(algo, EnvName::Tgv, 3, Some(episodes)).with_overrides(overrides.iter().copied()).unwrap()
     }
 
     /// Small, fast variants of each learner for the bookkeeping tests.
@@ -571,15 +568,7 @@ mod tests {
         let (envs, dir) = three_envs();
         for (env, extra) in &envs {
             let name = env.config.name;
-            let with = |s: TrainSpec| TrainSpec {
-                env: name,
-                overrides: s
-                    .overrides
-                    .into_iter()
-                    .chain(extra.iter().map(|(k, v)| (k.to_string(), v.to_string())))
-                    .collect(),
-                ..s
-            };
+            let with = |s: TrainSpec| TrainSpec { env: name, ..s }.with_overrides(extra.iter().copied()).unwrap();
             let mut cases: Vec<TrainSpec> = Algo::ALL.iter().map(|&a| with(small(a))).collect();
             cases.push(with(spec(Algo::A2c, 120, &[("norm_samples", "2000")])));
             cases.push(with(TrainSpec { best: Some(eval_peak), ..spec(Algo::Ql, 120, &[("norm_samples", "2000")]) }));
@@ -760,7 +749,7 @@ mod tests {
         }
         for algo in Algo::ALL {
             let s = TrainSpec { episodes: Some(1000), ..small(algo) };
-            let s = TrainSpec { overrides: [s.overrides, vec![("decisions".into(), "100000".into())]].concat(), ..s };
+            let s = s.with_overrides([("decisions", "100000")]).unwrap();
             let opts = TrainOptions { curve_every: 1000, checkpoint_every: 1000, ..opts() };
             let asks = AskAfter(std::cell::Cell::new(25));
             let mut sink = asks;

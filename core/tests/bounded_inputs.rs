@@ -134,11 +134,8 @@ fn every_training_number_is_refused_with_a_message_or_resolves() {
             .collect();
         let key = keys[rng.random_range(0..keys.len())];
         let value = number(&mut rng);
-        let spec = TrainSpec {
-            overrides: vec![(key.to_string(), value.clone())],
-            ..TrainSpec::new(algo, env, 0, Some(rng.random_range(1..=1000)))
-        };
-        match spec.resolve() {
+        let spec = TrainSpec::new(algo, env, 0, Some(rng.random_range(1..=1000))).with_overrides([(key, &value)]);
+        match spec.and_then(|s| s.resolve()) {
             Err(e) => check_message(key, &value, &e.to_string()),
             Ok(r) => {
                 seen += 1;

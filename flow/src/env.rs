@@ -10,6 +10,7 @@ use std::path::Path;
 use std::str::FromStr;
 
 use crate::flow::{Abc, Flow, Tgv, TurbFlow};
+use crate::params::{Bound, SetError};
 pub use crate::preset::{EnvFlow, Observable, PaperEnv, Preset, PresetError, Split, StartTimes};
 
 /// Errors in environment names, parameters and overrides.
@@ -22,11 +23,22 @@ pub enum EnvError {
     #[error("invalid value {value:?} for {key}: {why}")]
     BadValue { key: String, value: String, why: String },
     #[error(transparent)]
+    Param(crate::params::SetError),
+    #[error(transparent)]
     Name(#[from] PresetError),
     #[error("observable {observable} does not exist in {dim}D")]
     ObservableDim { observable: Observable, dim: usize },
     #[error("the {0} flow is not available: {1}")]
     FlowUnavailable(EnvName, String),
+}
+
+impl From<SetError> for EnvError {
+    fn from(e: SetError) -> Self {
+        match e {
+            SetError::UnknownKey(k) => EnvError::UnknownKey(k, ENV_KEYS),
+            e => EnvError::Param(e),
+        }
+    }
 }
 
 /// Something to do with an environment's flow whatever its type and
@@ -212,8 +224,79 @@ pub const MAX_DECISIONS: usize = 1_000_000;
 /// 4000, in TGV): bounds the time an episode takes.
 pub const MAX_EPISODE_STEPS: u64 = 10_000_000;
 
-/// Keys accepted by [`EnvConfig::set`].
+/// Keys accepted by [`EnvConfig::set`] (those of [`EnvOverrides`]).
 pub const ENV_KEYS: &str = "v, dt, decision_interval, decisions, observable, split";
+
+crate::partial_config! {
+    /// Overrides of an environment's preset, typed: each key's value and
+    /// bound (the limits above), checked when it is read.
+    pub struct EnvOverrides {
+        /// Swimming speed `v`.
+        v | "speed": f64 = Bound::real(0.0, MAX_SPEED),
+        /// RK4 time step.
+        dt: f64 = Bound::real(MIN_DT, MAX_DT),
+        /// Time between two decisions: a multiple of `dt` that divides the
+        /// episode's duration `T` (which it keeps: a finer interval makes
+        /// more decisions).
+        decision_interval: f64 = Bound::above(0.0, MAX_DECISION_INTERVAL),
+        /// Decisions per episode.
+        decisions: usize = Bound::int(1, MAX_DECISIONS as u64),
+        /// What the agent senses.
+        observable: Observable = Bound::Choice(&["pair", "triple", "vorticity", "gradient"]),
+        /// Which part of an unsteady flow's record episodes start in.
+        split: Split = Bound::Choice(&["train", "test"]),
+    }
+}
+
+impl EnvOverrides {
+    /// Write the set values into `c` (speed, time step, decision interval,
+    /// decisions, observable, split: a decision interval keeps the episode's
+    /// duration), then check the whole config.
+    pub fn apply(&self, c: &mut EnvConfig) -> Result<(), EnvError> {
+        let bad =
+            |key: &str, value: f64, why: String| EnvError::BadValue { key: key.into(), value: value.to_string(), why };
+        if let Some(v) = self.v {
+            c.speed = v;
+        }
+        if let Some(dt) = self.dt {
+            c.dt = dt;
+        }
+        if let Some(d) = self.decision_interval {
+            let ratio = d / c.dt;
+            if !(ratio.round() >= 1.0 && (ratio - ratio.round()).abs() <= 1e-9 * ratio) {
+                let why = format!("expected a multiple of dt = {} in (0, {MAX_DECISION_INTERVAL}]", c.dt);
+                return Err(bad("decision_interval", d, why));
+            }
+            let t = c.episode_time();
+            let n = (t / d).round();
+            if !(n >= 1.0 && (t / d - n).abs() <= 1e-9 * (t / d)) {
+                return Err(bad("decision_interval", d, format!("expected a divisor of the episode duration T = {t}")));
+            }
+            if n > MAX_DECISIONS as f64 {
+                return Err(bad(
+                    "decision_interval",
+                    d,
+                    format!("T = {t} would take {n} decisions of {d} (at most {MAX_DECISIONS} are allowed)"),
+                ));
+            }
+            c.decision_interval = d;
+            c.decisions = n as usize;
+        }
+        if let Some(n) = self.decisions {
+            c.decisions = n;
+        }
+        if let Some(o) = self.observable {
+            if !o.fits(c.dim()) {
+                return Err(EnvError::ObservableDim { observable: o, dim: c.dim() });
+            }
+            c.observable = o;
+        }
+        if let Some(split) = self.split {
+            c.set_split(split);
+        }
+        c.validate()
+    }
+}
 
 pub use crate::flow::turb::TURB_FRAME_DT;
 
@@ -262,86 +345,12 @@ impl EnvConfig {
         (self.decision_interval / self.dt).round() as usize
     }
 
-    /// Override one parameter by name, validating the value.
+    /// Override one parameter by name, validating the value
+    /// ([`EnvOverrides`] has the keys and their bounds).
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), EnvError> {
-        let bad = |why: &str| EnvError::BadValue { key: key.into(), value: value.into(), why: why.into() };
-        let number = || -> Result<f64, EnvError> {
-            let x: f64 = value.trim().parse().map_err(|_| bad("not a number (expected a finite number)"))?;
-            if x.is_finite() {
-                Ok(x)
-            } else {
-                Err(bad("expected a finite number"))
-            }
-        };
-        let multiple = |d: f64, dt: f64| {
-            let k = (d / dt).round();
-            k >= 1.0 && (d / dt - k).abs() <= 1e-9 * (d / dt)
-        };
-        let in_range = |lo: f64, hi: f64| -> Result<f64, EnvError> {
-            let x = number()?;
-            if (lo..=hi).contains(&x) {
-                Ok(x)
-            } else {
-                Err(bad(&format!("expected a number in [{lo}, {hi}]")))
-            }
-        };
-        match key {
-            "v" | "speed" => self.speed = in_range(0.0, MAX_SPEED)?,
-            "dt" => {
-                let dt = in_range(MIN_DT, MAX_DT)?;
-                if !multiple(self.decision_interval, dt) {
-                    return Err(bad(&format!(
-                        "expected a dt in [{MIN_DT}, {MAX_DT}] that divides the decision interval {}",
-                        self.decision_interval
-                    )));
-                }
-                self.dt = dt;
-            }
-            "decision_interval" => {
-                // Keep the episode duration T: a finer decision interval means
-                // more decisions per episode, not a shorter episode.
-                let d = number()?;
-                if !(d > 0.0 && d <= MAX_DECISION_INTERVAL) {
-                    return Err(bad(&format!("expected a number in (0, {MAX_DECISION_INTERVAL}]")));
-                }
-                if !multiple(d, self.dt) {
-                    return Err(bad(&format!(
-                        "expected a multiple of dt = {} in (0, {MAX_DECISION_INTERVAL}]",
-                        self.dt
-                    )));
-                }
-                let t = self.episode_time();
-                if !multiple(t, d) {
-                    return Err(bad(&format!("expected a divisor of the episode duration T = {t}")));
-                }
-                let n = (t / d).round();
-                if n > MAX_DECISIONS as f64 {
-                    return Err(bad(&format!(
-                        "T = {t} would take {n} decisions of {d} (at most {MAX_DECISIONS} are allowed)"
-                    )));
-                }
-                self.decision_interval = d;
-                self.decisions = n as usize;
-            }
-            "decisions" => {
-                let expected = format!("expected an integer in [1, {MAX_DECISIONS}]");
-                let n: u64 = value.trim().parse().map_err(|_| bad(&expected))?;
-                if !(1..=MAX_DECISIONS as u64).contains(&n) {
-                    return Err(bad(&expected));
-                }
-                self.decisions = n as usize;
-            }
-            "observable" => {
-                let o: Observable = value.parse()?;
-                if !o.fits(self.dim()) {
-                    return Err(EnvError::ObservableDim { observable: o, dim: self.dim() });
-                }
-                self.observable = o;
-            }
-            "split" => self.set_split(value.parse()?),
-            _ => return Err(EnvError::UnknownKey(key.into(), ENV_KEYS)),
-        }
-        self.validate()
+        let mut o = EnvOverrides::default();
+        o.set(key, value)?;
+        o.apply(self)
     }
 
     /// [`Self::validate`], and a speed the score `Z/(vT)` can divide by:

@@ -13,6 +13,7 @@
 pub mod env;
 pub mod flow;
 pub mod lockstep;
+pub mod params;
 pub mod paths;
 pub mod policy;
 pub mod preset;

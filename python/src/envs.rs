@@ -16,7 +16,7 @@ use std::time::Duration;
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
-use rlflow_core::env::{EnvConfig, EnvError, EnvName, Environment, FlowKind, IfMissing, Observable};
+use rlflow_core::env::{EnvConfig, EnvError, EnvName, EnvOverrides, Environment, FlowKind, IfMissing, Observable};
 use rlflow_core::flow::TurbFlow;
 
 /// How often a thread waiting for the dataset looks at Python's signals (Ctrl-C).
@@ -58,18 +58,21 @@ fn override_text(key: &str, value: &Bound<'_, PyAny>) -> PyResult<String> {
     }
 }
 
-/// The preset of `name` with `overrides` applied in order, validated.
+/// The preset of `name` with `overrides`: every value read and checked
+/// into the typed [`EnvOverrides`] (the same keys, bounds and messages as
+/// the CLI's and the REST API's), then applied once and the whole validated.
 pub fn env_config(name: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResult<EnvConfig> {
     let env_name: EnvName = name.parse().map_err(value_error)?;
     let mut cfg = EnvConfig::preset(env_name);
+    let mut typed = EnvOverrides::default();
     if let Some(d) = overrides {
         for (k, v) in d.iter() {
             let key: String = k.extract()?;
             let text = override_text(&key, &v)?;
-            cfg.set(&key, &text).map_err(value_error)?;
+            typed.set(&key, &text).map_err(|e| value_error(EnvError::from(e)))?;
         }
     }
-    cfg.validate().map_err(value_error)?;
+    typed.apply(&mut cfg).map_err(value_error)?;
     Ok(cfg)
 }
 

@@ -20,7 +20,11 @@ import rlflow
         (lambda: rlflow.make("TGV", decision_interval=0.015), ValueError, r'"0.015" for decision_interval'),
         (lambda: rlflow.make("TGV", decisions=0), ValueError, r'"0" for decisions'),
         (lambda: rlflow.make("TGV", observable="vorticity"), ValueError, r"observable vorticity does not exist in 2D"),
-        (lambda: rlflow.make("TGV", observable="spin"), ValueError, r'unknown observable "spin"'),
+        (
+            lambda: rlflow.make("TGV", observable="spin"),
+            ValueError,
+            r'invalid value "spin" for observable \(expected pair, triple, vorticity or gradient\)',
+        ),
         (lambda: rlflow.make("TGV", split="validation"), ValueError, r'"validation" for split'),
         (lambda: rlflow.make("TGV", v=True), TypeError, r"override v=True"),
         (lambda: rlflow.make("TGV", v=[1, 2]), TypeError, r"override v=\[1, 2\]"),

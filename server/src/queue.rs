@@ -1070,14 +1070,14 @@ impl Queue {
                     env: sub.spec.env,
                     seeds: sub.spec.seeds,
                     episodes: sub.budget,
-                    overrides: sub.spec.overrides,
+                    overrides: sub.spec.overrides.pairs(),
                     variant: sub.spec.variant,
                     best: sub.best,
                     options: sub.spec.options.clone(),
                     state: if busy { ExperimentState::Running } else { ExperimentState::Done },
                     created_at: e.get("created_at"),
                     sweep: sub.spec.sweep.clone(),
-                    configs: sub.spec.configs.clone(),
+                    configs: sub.spec.configs.iter().map(|c| c.pairs()).collect(),
                     jobs,
                 }
             })

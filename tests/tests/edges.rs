@@ -241,3 +241,52 @@ async fn the_server_answers_to_its_names_only() {
     assert_eq!(code, 403, "{body}");
     assert!(body.contains("lab.example") && body.contains("--allowed-host"), "{body}");
 }
+
+/// One override crosses the system as one typed value: an out-of-bounds
+/// value sent through each entry point (the CLI's local training and
+/// evaluation, the CLI's submission to a server, the REST API in either of
+/// its forms) is refused with the same named error, the one the config's
+/// declaration gives, and nothing is stored. (Python's `make` gives the
+/// same message: python/tests/test_overrides.py.)
+#[tokio::test]
+async fn an_out_of_bounds_override_gets_the_same_named_error_at_every_entry_point() {
+    const KAPPA: &str = r#"invalid value "5" for kappa_lr (expected a number in [0, 1])"#;
+    const SPEED: &str = r#"invalid value "1000" for v (expected a number in [0, 100])"#;
+    let dir = tempfile::tempdir().unwrap();
+    let (_s, url) = start_server(dir.path(), "127.0.0.1:0", TOKEN, &[]);
+    let cli_err = |args: &[&str]| {
+        let out = Command::new(cli()).args(args).env("RLFLOW_TOKEN", TOKEN).output().unwrap();
+        assert!(!out.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    for (set, want) in [("kappa_lr=5", KAPPA), ("v=1000", SPEED)] {
+        let local = cli_err(&["train", "ppo", "TGV", "--set", set, "--episodes", "10"]);
+        assert!(local.contains(want), "train --set {set}: {local}");
+        let submitted = cli_err(&["--server", &url, "submit", "ppo", "TGV", "--seeds", "1", "--set", set]);
+        assert!(submitted.contains(want), "submit --set {set}: {submitted}");
+    }
+    let eval = cli_err(&["eval", "surf", "TGV", "--set", "v=1000", "--episodes", "10"]);
+    assert!(eval.contains(SPEED), "eval --set v=1000: {eval}");
+
+    let http = reqwest::Client::new();
+    for (overrides, want) in [
+        (json!({"kappa_lr": 5}), KAPPA),
+        (json!(["kappa_lr=5"]), KAPPA),
+        (json!({"v": 1000}), SPEED),
+        (json!(["v=1000"]), SPEED),
+    ] {
+        let body = json!({"algo": "ppo", "env": "TGV", "seeds": 1, "overrides": overrides});
+        let r = http
+            .post(format!("{url}/api/v1/experiments"))
+            .bearer_auth(TOKEN)
+            .json(&body)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 422, "{body}");
+        let v: Value = r.json().await.unwrap();
+        assert_eq!(v["error"], want, "{body}");
+    }
+    let list: Value = http.get(format!("{url}/api/v1/experiments")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(list["experiments"].as_array().map(Vec::len), Some(0), "nothing stored: {list}");
+}

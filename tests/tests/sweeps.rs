@@ -244,7 +244,7 @@ async fn bad_sweep_specs_are_refused_and_a_random_search_is_reproducible() {
     let dir = tempfile::tempdir().unwrap();
     let (_server, url) = start_server(&dir.path().join("server"), "127.0.0.1:0", TOKEN, &[]);
     for (args, want) in [
-        (vec!["--sweep", "actor_lr=1e-4,7"], "sweep configuration 1 (actor_lr=7): invalid actor_lr 7"),
+        (vec!["--sweep", "actor_lr=1e-4,7"], "sweep configuration 1 (actor_lr=7): invalid value \"7\" for actor_lr"),
         (vec!["--sweep", "clipp=0.1,0.2"], r#"unknown key "clipp""#),
         (vec!["--sweep", "gamma=0.9..0.99"], "a range needs a random search"),
         (vec!["--sweep", "gamma"], "expected KEY=V1,V2"),

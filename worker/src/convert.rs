@@ -93,11 +93,12 @@ mod tests {
     #[test]
     fn specs_cross_as_the_cores_document_and_bad_ones_are_named() {
         let spec = TrainSpec {
-            overrides: vec![("v".into(), "0.5".into())],
             variant: Variant::Authors,
             best: Some(BestRule::EvalPeak { every: 10, episodes: 5 }),
             ..TrainSpec::new(Algo::Ql, EnvName::Abc, 3, Some(500))
-        };
+        }
+        .with_overrides([("v", "0.5")])
+        .unwrap();
         let job = pb::Job { spec_json: serde_json::to_string(&spec).unwrap(), ..Default::default() };
         assert_eq!(train_spec(&job).unwrap(), spec);
         let bad = pb::Job { spec_json: r#"{"algo":"dqn"}"#.into(), ..Default::default() };

@@ -30,6 +30,7 @@ use rlflow_api::{
     BaselineList, CurvePoint, Curves, ExperimentSpec, ExperimentView, Host, ImportExperiment, ImportJob, ImportRequest,
     ImportResponse, JobState, Table, BUNDLE_FORMAT,
 };
+use rlflow_core::overrides::Overrides;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
@@ -168,19 +169,23 @@ pub fn read_curve_csv(text: &str) -> Result<Vec<CurvePoint>> {
 }
 
 /// The spec a server stored for `e` (its budget and rule as resolved).
-fn spec_of(e: &ExperimentView) -> ExperimentSpec {
-    ExperimentSpec {
+fn spec_of(e: &ExperimentView) -> Result<ExperimentSpec> {
+    let typed = |pairs: &[(String, String)]| {
+        Overrides::parse(e.algo, pairs.iter().map(|(k, v)| (k, v)))
+            .with_context(|| format!("experiment {}: its overrides do not read back", e.experiment_id))
+    };
+    Ok(ExperimentSpec {
         algo: e.algo,
         env: e.env,
         seeds: e.seeds,
         episodes: Some(e.episodes),
-        overrides: e.overrides.clone(),
+        overrides: typed(&e.overrides)?,
         variant: e.variant,
         best: Some(e.best),
         options: e.options.clone(),
         sweep: e.sweep.clone(),
-        configs: e.configs.clone(),
-    }
+        configs: e.configs.iter().map(|c| typed(c)).collect::<Result<_>>()?,
+    })
 }
 
 fn resolved_of(spec: &ExperimentSpec) -> serde_json::Value {
@@ -282,7 +287,7 @@ pub fn export(a: ExportArgs, conn: &Conn) -> Result<()> {
         };
         for &id in &a.ids {
             let e: ExperimentView = client.get(&format!("/api/v1/experiments/{id}")).await?;
-            let spec = spec_of(&e);
+            let spec = spec_of(&e)?;
             let curves: Curves = client.get(&format!("/api/v1/experiments/{id}/curves")).await?;
             let resolved = resolved_of(&spec);
             // The same cell exported before (some of its seeds, from this

@@ -165,7 +165,7 @@ fn already_there(existing: &[ExperimentView], r: &SubmitRequest) -> Option<i64> 
                 && e.variant == sub.spec.variant
                 && e.episodes == sub.budget
                 && e.best == sub.best
-                && e.overrides == sub.spec.overrides
+                && e.overrides == sub.spec.overrides.pairs()
                 && e.sweep.is_none()
                 && sub.spec.sweep.is_none()
                 && e.seeds >= sub.spec.seeds

@@ -23,7 +23,7 @@
 //! critic with its pending step applied.
 
 use crate::agent::Agent;
-use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
+use crate::algo::{Bound, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT, MAX_LEARNING_RATE, MAX_REAL};
 use crate::dist::Directions;
 use crate::env::{EnvName, Environment, PaperEnv};
 use crate::flow::Interleave;
@@ -58,9 +58,6 @@ pub struct A2cConfig {
 }
 
 impl A2cConfig {
-    pub const KEYS: &'static [&'static str] =
-        &["actor_lr", "critic_lr", "gamma", "n_envs", "max_grad_norm", "adam_eps", "actor_last_init", "norm_samples"];
-
     pub fn preset(env: EnvName) -> Self {
         Self {
             actor_lr: 1e-6,
@@ -73,20 +70,27 @@ impl A2cConfig {
             norm_samples: 1_000_000,
         }
     }
+}
 
-    pub fn set(&mut self, key: &str, value: &str) -> Result<(), SetError> {
-        match key {
-            "actor_lr" => self.actor_lr = parse::positive(key, value, false)?,
-            "critic_lr" => self.critic_lr = parse::positive(key, value, false)?,
-            "gamma" => self.gamma = parse::f64_in(key, value, 0.0, 1.0)?,
-            "n_envs" => self.n_envs = parse::usize_in(key, value, 1, 100_000)?,
-            "max_grad_norm" => self.max_grad_norm = parse::positive(key, value, true)?,
-            "adam_eps" => self.adam_eps = parse::positive(key, value, false)?,
-            "actor_last_init" => self.actor_last_init = parse::positive(key, value, false)?,
-            "norm_samples" => self.norm_samples = parse::usize_in(key, value, 2, 100_000_000)?,
-            _ => return Err(SetError::UnknownKey(key.into())),
-        }
-        Ok(())
+rlflow_flow::partial_config! {
+    /// Overrides of [`A2cConfig`].
+    pub struct A2cOverrides for A2cConfig {
+        /// Actor learning rate.
+        actor_lr: f64 = Bound::above(0.0, MAX_LEARNING_RATE),
+        /// Critic learning rate.
+        critic_lr: f64 = Bound::above(0.0, MAX_LEARNING_RATE),
+        /// Discount factor γ.
+        gamma: f64 = Bound::real(0.0, 1.0),
+        /// Agents stepped together.
+        n_envs: usize = Bound::int(1, 100_000),
+        /// Global gradient-norm clip of each network.
+        max_grad_norm: f64 = Bound::above_or_inf(0.0, MAX_REAL),
+        /// Adam's ε.
+        adam_eps: f64 = Bound::above(0.0, MAX_REAL),
+        /// Range ±a of the actor's last layer at init.
+        actor_last_init: f64 = Bound::above(0.0, MAX_REAL),
+        /// Observations sampled for the feature scaler.
+        norm_samples: usize = Bound::int(2, 100_000_000),
     }
 }
 

@@ -20,7 +20,7 @@
 //! do not apply and are refused.
 
 use crate::algo::ppo::{Action, ActorInit, PpoConfig, PpoLearner};
-use crate::algo::{parse, SetError};
+use crate::algo::{Bound, MAX_LEARNING_RATE, MAX_REAL};
 use crate::env::{EnvName, Environment};
 use crate::nn::LastLayerInit;
 use crate::policy::MAX_TAU;
@@ -47,43 +47,8 @@ pub struct GsurfConfig {
 }
 
 impl GsurfConfig {
-    /// PPO's keys less its direction head's, then the horizon's.
-    pub const KEYS: &'static [&'static str] = &[
-        "actor_lr",
-        "critic_lr",
-        "anneal_lr",
-        "gamma",
-        "n_envs",
-        "rollout",
-        "gae_lambda",
-        "minibatches",
-        "epochs",
-        "clip",
-        "ent_coef",
-        "target_kl",
-        "norm_adv",
-        "max_grad_norm",
-        "adam_eps",
-        "actor_last_init",
-        "norm_samples",
-        "tau_init",
-        "std_init",
-        "std_lr",
-    ];
-
     pub fn preset(env: EnvName) -> Self {
         Self { ppo: PpoConfig::preset(env), tau_init: env.tau_star(), std_init: 0.5, std_lr: 1e-3 }
-    }
-
-    pub fn set(&mut self, key: &str, value: &str) -> Result<(), SetError> {
-        match key {
-            "tau_init" => self.tau_init = parse::f64_in(key, value, MIN_TAU_INIT, MAX_TAU)?,
-            "std_init" => self.std_init = parse::positive(key, value, false)?,
-            "std_lr" => self.std_lr = parse::non_negative(key, value)?,
-            _ if Self::KEYS.contains(&key) => self.ppo.set(key, value)?,
-            _ => return Err(SetError::UnknownKey(key.into())),
-        }
-        Ok(())
     }
 
     pub fn validate(&self) -> Result<(), String> {
@@ -93,6 +58,52 @@ impl GsurfConfig {
     /// The PPO config the learner runs: `log σ` learns at `std_lr`.
     fn ppo(&self) -> PpoConfig {
         PpoConfig { kappa_lr: self.std_lr, ..self.ppo.clone() }
+    }
+}
+
+rlflow_flow::partial_config! {
+    /// Overrides of [`GsurfConfig`]: PPO's less its direction head's, then the horizon's.
+    pub struct GsurfOverrides for GsurfConfig {
+        /// Actor learning rate at the start.
+        actor_lr: f64 = Bound::above(0.0, MAX_LEARNING_RATE) => ppo.actor_lr,
+        /// Critic learning rate at the start.
+        critic_lr: f64 = Bound::above(0.0, MAX_LEARNING_RATE) => ppo.critic_lr,
+        /// Whether the learning rates anneal linearly to 0 over the budget.
+        anneal_lr: bool = Bound::Bool => ppo.anneal_lr,
+        /// Discount factor γ.
+        gamma: f64 = Bound::real(0.0, 1.0) => ppo.gamma,
+        /// Environments of one rollout.
+        n_envs: usize = Bound::int(1, 100_000) => ppo.n_envs,
+        /// Decisions per environment in one rollout.
+        rollout: usize = Bound::int(1, 100_000) => ppo.rollout,
+        /// λ of the generalised advantage estimate.
+        gae_lambda: f64 = Bound::real(0.0, 1.0) => ppo.gae_lambda,
+        /// Minibatches of one epoch.
+        minibatches: usize = Bound::int(1, 100_000) => ppo.minibatches,
+        /// Passes over one rollout.
+        epochs: usize = Bound::int(1, 1000) => ppo.epochs,
+        /// Clip range of the probability ratio.
+        clip: f64 = Bound::above(0.0, MAX_REAL) => ppo.clip,
+        /// Weight of the entropy bonus.
+        ent_coef: f64 = Bound::real(0.0, MAX_REAL) => ppo.ent_coef,
+        /// Approximate KL that stops an update's epochs.
+        target_kl: f64 = Bound::above_or_inf(0.0, MAX_REAL) => ppo.target_kl,
+        /// Whether advantages are normalised per minibatch.
+        norm_adv: bool = Bound::Bool => ppo.norm_adv,
+        /// Global gradient-norm clip of each network.
+        max_grad_norm: f64 = Bound::above_or_inf(0.0, MAX_REAL) => ppo.max_grad_norm,
+        /// Adam's ε.
+        adam_eps: f64 = Bound::above(0.0, MAX_REAL) => ppo.adam_eps,
+        /// Range ±a of the actor's last layer at init.
+        actor_last_init: f64 = Bound::above(0.0, MAX_REAL) => ppo.actor_last_init,
+        /// Observations sampled for the feature scaler.
+        norm_samples: usize = Bound::int(2, 100_000_000) => ppo.norm_samples,
+        /// Horizon τ of the first policy.
+        tau_init: f64 = Bound::real(MIN_TAU_INIT, MAX_TAU),
+        /// Standard deviation of the first policy's `log τ`.
+        std_init: f64 = Bound::above(0.0, MAX_REAL),
+        /// Learning rate of `log σ`.
+        std_lr: f64 = Bound::real(0.0, MAX_LEARNING_RATE),
     }
 }
 
@@ -168,7 +179,7 @@ mod tests {
         let mut c = GsurfConfig::preset(EnvName::Turb);
         assert_eq!(c.tau_init, 0.23);
         for key in ["head", "kappa_init", "kappa_lr"] {
-            assert_eq!(c.set(key, "1"), Err(SetError::UnknownKey(key.into())));
+            assert_eq!(c.set(key, "1"), Err(crate::algo::SetError::UnknownKey(key.into())));
         }
         let e = c.set("tau_init", "0").unwrap_err().to_string();
         assert!(e.contains("tau_init") && e.contains("[0.000001, 100]"), "{e}");

@@ -15,11 +15,12 @@ pub mod ppo;
 pub mod ql;
 pub mod sac;
 
-pub use a2c::A2cConfig;
-pub use gsurf::GsurfConfig;
-pub use ppo::PpoConfig;
-pub use ql::QlConfig;
-pub use sac::SacConfig;
+pub use a2c::{A2cConfig, A2cOverrides};
+pub use gsurf::{GsurfConfig, GsurfOverrides};
+pub use ppo::{PpoConfig, PpoOverrides};
+pub use ql::{QlConfig, QlOverrides};
+pub use rlflow_flow::params::{Bound, SetError};
+pub use sac::{SacConfig, SacOverrides};
 
 use std::fmt;
 use std::str::FromStr;
@@ -32,6 +33,15 @@ pub const ACTOR_HIDDEN: [usize; 2] = [40, 40];
 pub const CRITIC_HIDDEN: [usize; 2] = [100, 100];
 /// The critic's last layer is drawn in ±0.005 (paper, Table A1).
 pub const CRITIC_LAST_INIT: f64 = 0.005;
+
+/// Largest value of any real hyperparameter that is not a rate: far above
+/// every sensible one (the paper's largest is 1), low enough that no
+/// product overflows.
+pub const MAX_REAL: f64 = 1e6;
+/// Largest learning rate of any learner (the paper's largest is 10⁻³ for the
+/// networks and 1 for Q-learning's tabular rate): above it no learner
+/// converges, so a run is refused rather than left to diverge.
+pub const MAX_LEARNING_RATE: f64 = 1.0;
 
 /// The three learners of the paper, the generalised surfer (the paper's
 /// §4.3) and SAC (not in the paper: its conclusion asks for off-policy
@@ -220,13 +230,7 @@ impl AlgoConfig {
 
     /// The hyperparameter names [`Self::set`] accepts.
     pub fn keys(&self) -> &'static [&'static str] {
-        match self {
-            AlgoConfig::Ql(_) => QlConfig::KEYS,
-            AlgoConfig::A2c(_) => A2cConfig::KEYS,
-            AlgoConfig::Ppo(_) => PpoConfig::KEYS,
-            AlgoConfig::Gsurf(_) => GsurfConfig::KEYS,
-            AlgoConfig::Sac(_) => SacConfig::KEYS,
-        }
+        AlgoOverrides::keys(self.algo())
     }
 
     /// A new learner of this config for `env`, seeded by `seed`, planning
@@ -270,81 +274,165 @@ impl AlgoConfig {
 
     /// Override one hyperparameter by name.
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), SetError> {
+        let mut o = AlgoOverrides::none(self.algo());
+        o.set(key, value)?;
+        o.apply_to(self);
+        Ok(())
+    }
+}
+
+/// Overrides of one learner's hyperparameters, typed: the partial of its
+/// config (each learner's module declares its keys and bounds once).
+#[derive(Debug, Clone, PartialEq)]
+pub enum AlgoOverrides {
+    Ql(QlOverrides),
+    A2c(A2cOverrides),
+    Ppo(PpoOverrides),
+    Gsurf(GsurfOverrides),
+    Sac(SacOverrides),
+}
+
+/// `$body` with `$o` bound to the partial of whichever learner `$self` is.
+macro_rules! each {
+    ($self:expr, $o:ident => $body:expr) => {
+        match $self {
+            AlgoOverrides::Ql($o) => $body,
+            AlgoOverrides::A2c($o) => $body,
+            AlgoOverrides::Ppo($o) => $body,
+            AlgoOverrides::Gsurf($o) => $body,
+            AlgoOverrides::Sac($o) => $body,
+        }
+    };
+}
+
+impl AlgoOverrides {
+    /// No override of `algo`'s preset.
+    pub fn none(algo: Algo) -> Self {
+        match algo {
+            Algo::Ql => AlgoOverrides::Ql(Default::default()),
+            Algo::A2c => AlgoOverrides::A2c(Default::default()),
+            Algo::Ppo => AlgoOverrides::Ppo(Default::default()),
+            Algo::Gsurf => AlgoOverrides::Gsurf(Default::default()),
+            Algo::Sac => AlgoOverrides::Sac(Default::default()),
+        }
+    }
+
+    pub fn algo(&self) -> Algo {
         match self {
-            AlgoConfig::Ql(c) => c.set(key, value),
-            AlgoConfig::A2c(c) => c.set(key, value),
-            AlgoConfig::Ppo(c) => c.set(key, value),
-            AlgoConfig::Gsurf(c) => c.set(key, value),
-            AlgoConfig::Sac(c) => c.set(key, value),
+            AlgoOverrides::Ql(_) => Algo::Ql,
+            AlgoOverrides::A2c(_) => Algo::A2c,
+            AlgoOverrides::Ppo(_) => Algo::Ppo,
+            AlgoOverrides::Gsurf(_) => Algo::Gsurf,
+            AlgoOverrides::Sac(_) => Algo::Sac,
         }
+    }
+
+    /// The keys `algo` accepts, in declaration order.
+    pub fn keys(algo: Algo) -> &'static [&'static str] {
+        match algo {
+            Algo::Ql => QlOverrides::KEYS,
+            Algo::A2c => A2cOverrides::KEYS,
+            Algo::Ppo => PpoOverrides::KEYS,
+            Algo::Gsurf => GsurfOverrides::KEYS,
+            Algo::Sac => SacOverrides::KEYS,
+        }
+    }
+
+    /// Every key of `algo` with its bound and doc (for the OpenAPI schema).
+    pub fn bounds(algo: Algo) -> Vec<(&'static str, Bound, String)> {
+        match algo {
+            Algo::Ql => QlOverrides::bounds(),
+            Algo::A2c => A2cOverrides::bounds(),
+            Algo::Ppo => PpoOverrides::bounds(),
+            Algo::Gsurf => GsurfOverrides::bounds(),
+            Algo::Sac => SacOverrides::bounds(),
+        }
+    }
+
+    /// Whether `key` names one of this learner's hyperparameters.
+    pub fn has(&self, key: &str) -> bool {
+        self.canonical(key).is_some()
+    }
+
+    /// The canonical name of `key` (`anneal` is Q-learning's two decays).
+    pub fn canonical(&self, key: &str) -> Option<&'static str> {
+        match (self, key) {
+            (AlgoOverrides::Ql(_), "anneal") => Some("anneal"),
+            (AlgoOverrides::Ql(_), k) => QlOverrides::key(k),
+            (AlgoOverrides::A2c(_), k) => A2cOverrides::key(k),
+            (AlgoOverrides::Ppo(_), k) => PpoOverrides::key(k),
+            (AlgoOverrides::Gsurf(_), k) => GsurfOverrides::key(k),
+            (AlgoOverrides::Sac(_), k) => SacOverrides::key(k),
+        }
+    }
+
+    /// Set `key` from `KEY=VALUE` text, checking its value. Q-learning's
+    /// `anneal` sets both decays: linear (true) or constant (false).
+    pub fn set(&mut self, key: &str, text: &str) -> Result<(), SetError> {
+        if let (AlgoOverrides::Ql(o), "anneal") = (&mut *self, key) {
+            let on: bool = rlflow_flow::params::parse_text(key, text, &Bound::Bool)?;
+            o.set_anneal(on);
+            return Ok(());
+        }
+        each!(self, o => o.set(key, text))
+    }
+
+    /// Set `key` from a JSON value, checking it.
+    pub fn set_json(&mut self, key: &str, value: &serde_json::Value) -> Result<(), SetError> {
+        if let (AlgoOverrides::Ql(o), "anneal") = (&mut *self, key) {
+            let on: bool = rlflow_flow::params::parse_json(key, value, &Bound::Bool)?;
+            o.set_anneal(on);
+            return Ok(());
+        }
+        each!(self, o => o.set_json(key, value))
+    }
+
+    pub fn is_empty(&self) -> bool {
+        each!(self, o => o.is_empty())
+    }
+
+    /// `over`'s set values over this one's (`over` of another learner has
+    /// none of this one's keys, so nothing changes).
+    pub fn merge(&mut self, over: &Self) {
+        match (self, over) {
+            (AlgoOverrides::Ql(a), AlgoOverrides::Ql(b)) => a.merge(b),
+            (AlgoOverrides::A2c(a), AlgoOverrides::A2c(b)) => a.merge(b),
+            (AlgoOverrides::Ppo(a), AlgoOverrides::Ppo(b)) => a.merge(b),
+            (AlgoOverrides::Gsurf(a), AlgoOverrides::Gsurf(b)) => a.merge(b),
+            (AlgoOverrides::Sac(a), AlgoOverrides::Sac(b)) => a.merge(b),
+            _ => {}
+        }
+    }
+
+    /// Write every set value into `c` (a config of the same learner; one of
+    /// another learner is left alone).
+    pub fn apply_to(&self, c: &mut AlgoConfig) {
+        match (self, c) {
+            (AlgoOverrides::Ql(o), AlgoConfig::Ql(c)) => o.apply_to(c),
+            (AlgoOverrides::A2c(o), AlgoConfig::A2c(c)) => o.apply_to(c),
+            (AlgoOverrides::Ppo(o), AlgoConfig::Ppo(c)) => o.apply_to(c),
+            (AlgoOverrides::Gsurf(o), AlgoConfig::Gsurf(c)) => o.apply_to(c),
+            (AlgoOverrides::Sac(o), AlgoConfig::Sac(c)) => o.apply_to(c),
+            _ => {}
+        }
+    }
+
+    /// The set keys as `KEY=VALUE` text, in declaration order.
+    pub fn pairs(&self) -> Vec<(&'static str, String)> {
+        each!(self, o => o.pairs())
+    }
+
+    /// The set keys as a JSON object.
+    pub fn to_json_map(&self) -> serde_json::Map<String, serde_json::Value> {
+        each!(self, o => o.to_json_map())
     }
 }
 
-/// Why an override was refused.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum SetError {
-    #[error("unknown key {0:?}")]
-    UnknownKey(String),
-    #[error("invalid value {value:?} for {key} (expected {expected})")]
-    BadValue { key: String, value: String, expected: String },
-}
-
-/// Value parsers shared by the configs: each names what it expects.
-pub(crate) mod parse {
-    use super::SetError;
-
-    /// Largest value of any real hyperparameter: far above every sensible
-    /// one (the paper's largest is 1), low enough that no product overflows.
-    pub const MAX_REAL: f64 = 1e6;
-
-    fn bad(key: &str, value: &str, expected: &str) -> SetError {
-        SetError::BadValue { key: key.into(), value: value.into(), expected: expected.into() }
-    }
-
-    /// A finite number in `[lo, hi]`.
-    pub fn f64_in(key: &str, value: &str, lo: f64, hi: f64) -> Result<f64, SetError> {
-        let expected = format!("a number in [{lo}, {hi}]");
-        match value.trim().parse::<f64>() {
-            Ok(x) if x.is_finite() && x >= lo && x <= hi => Ok(x),
-            _ => Err(bad(key, value, &expected)),
-        }
-    }
-
-    /// A number in `(0, MAX_REAL]` (`inf` allowed when `allow_inf`: "no limit").
-    pub fn positive(key: &str, value: &str, allow_inf: bool) -> Result<f64, SetError> {
-        let expected = if allow_inf {
-            format!("a number in (0, {MAX_REAL}], or inf for no limit")
-        } else {
-            format!("a number in (0, {MAX_REAL}]")
-        };
-        match value.trim().parse::<f64>() {
-            Ok(x) if x > 0.0 && (x <= MAX_REAL || (allow_inf && x == f64::INFINITY)) => Ok(x),
-            _ => Err(bad(key, value, &expected)),
-        }
-    }
-
-    /// A number in `[0, MAX_REAL]`.
-    pub fn non_negative(key: &str, value: &str) -> Result<f64, SetError> {
-        match value.trim().parse::<f64>() {
-            Ok(x) if (0.0..=MAX_REAL).contains(&x) => Ok(x),
-            _ => Err(bad(key, value, &format!("a number in [0, {MAX_REAL}]"))),
-        }
-    }
-
-    /// An integer in `[lo, hi]`.
-    pub fn usize_in(key: &str, value: &str, lo: usize, hi: usize) -> Result<usize, SetError> {
-        match value.trim().parse::<usize>() {
-            Ok(n) if n >= lo && n <= hi => Ok(n),
-            _ => Err(bad(key, value, &format!("an integer in [{lo}, {hi}]"))),
-        }
-    }
-
-    pub fn bool(key: &str, value: &str) -> Result<bool, SetError> {
-        match value.trim().to_ascii_lowercase().as_str() {
-            "true" | "1" | "yes" => Ok(true),
-            "false" | "0" | "no" => Ok(false),
-            _ => Err(bad(key, value, "true or false")),
-        }
+impl QlOverrides {
+    /// `anneal`: both decays linear (true) or constant (false).
+    pub fn set_anneal(&mut self, on: bool) {
+        let d = if on { ql::Decay::Linear } else { ql::Decay::Constant };
+        (self.epsilon_decay, self.lr_decay) = (Some(d), Some(d));
     }
 }
 
@@ -366,6 +454,41 @@ mod tests {
                 assert_eq!(c.set("gama", "0.9"), Err(SetError::UnknownKey("gama".into())));
                 c.set("gamma", "0.9").unwrap();
                 assert_ne!(c, preset);
+            }
+        }
+    }
+
+    /// A learner's keys are its config's fields: every key names a field
+    /// (written back from the preset's own JSON, the config is unchanged),
+    /// and every field but those a learner does not use is a key.
+    #[test]
+    fn the_keys_are_the_configs_fields() {
+        for algo in Algo::ALL {
+            let preset = AlgoConfig::preset_for_budget(algo, EnvName::Abc, 20_000);
+            let json = match &preset {
+                AlgoConfig::Ql(c) => serde_json::to_value(c),
+                AlgoConfig::A2c(c) => serde_json::to_value(c),
+                AlgoConfig::Ppo(c) => serde_json::to_value(c),
+                AlgoConfig::Gsurf(c) => serde_json::to_value(c),
+                AlgoConfig::Sac(c) => serde_json::to_value(c),
+            }
+            .unwrap();
+            let fields: Vec<&str> = json.as_object().unwrap().keys().map(String::as_str).collect();
+            let mut o = AlgoOverrides::none(algo);
+            for key in AlgoOverrides::keys(algo) {
+                let value = json.get(*key).unwrap_or_else(|| panic!("{algo}: key {key} is no field"));
+                // serde_json writes an infinite limit as null.
+                let value = if value.is_null() { &serde_json::json!("inf") } else { value };
+                // A field at its preset value, and at another allowed value.
+                o.set_json(key, value).unwrap_or_else(|e| panic!("{algo} {key}: {e}"));
+            }
+            let mut c = AlgoConfig::preset(algo, EnvName::Abc);
+            o.apply_to(&mut c);
+            assert_eq!(c, preset, "{algo}: writing the preset's values back changes nothing");
+            // Gsurf does not use its PPO head's keys.
+            let unused: &[&str] = if algo == Algo::Gsurf { &["head", "kappa_init", "kappa_lr"] } else { &[] };
+            for f in fields {
+                assert!(AlgoOverrides::keys(algo).contains(&f) || unused.contains(&f), "{algo}: field {f} has no key");
             }
         }
     }

@@ -26,7 +26,7 @@ use rand::Rng as _;
 
 use crate::agent::Agent;
 use crate::algo::gae::{gae, Segment};
-use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT};
+use crate::algo::{Bound, ACTOR_HIDDEN, CRITIC_HIDDEN, CRITIC_LAST_INIT, MAX_LEARNING_RATE, MAX_REAL};
 use crate::dist::{gaussian, Directions, NormTerms};
 use crate::env::{EnvName, Environment, Observable, PaperEnv};
 use crate::nn::net::{write_row, Workspace};
@@ -106,16 +106,7 @@ pub enum Head {
     Direction,
 }
 
-impl std::str::FromStr for Head {
-    type Err = ();
-    fn from_str(s: &str) -> Result<Self, ()> {
-        match s.trim().to_ascii_lowercase().as_str() {
-            "natural" => Ok(Head::Natural),
-            "direction" => Ok(Head::Direction),
-            _ => Err(()),
-        }
-    }
-}
+rlflow_flow::choice_param!(Head);
 
 /// The normaliser's terms shared by every row of a batch: with the
 /// direction head every `η` has `|η| = κ = eˢ`, so `log_norm(κ)` and
@@ -216,29 +207,6 @@ fn surrogate(clip: f64, adv: f64, log_ratio: f64, inv_m: f64) -> (f64, f64) {
 }
 
 impl PpoConfig {
-    pub const KEYS: &'static [&'static str] = &[
-        "actor_lr",
-        "critic_lr",
-        "anneal_lr",
-        "gamma",
-        "n_envs",
-        "rollout",
-        "gae_lambda",
-        "minibatches",
-        "epochs",
-        "clip",
-        "ent_coef",
-        "target_kl",
-        "norm_adv",
-        "max_grad_norm",
-        "adam_eps",
-        "actor_last_init",
-        "norm_samples",
-        "head",
-        "kappa_init",
-        "kappa_lr",
-    ];
-
     pub fn preset(env: EnvName) -> Self {
         let (n_envs, rollout) = match env.learners() {
             PaperEnv::Tgv => (100, 10),
@@ -275,39 +243,6 @@ impl PpoConfig {
         Self { kappa_lr: kappa_lr_for(env, budget), ..Self::preset(env) }
     }
 
-    pub fn set(&mut self, key: &str, value: &str) -> Result<(), SetError> {
-        match key {
-            "actor_lr" => self.actor_lr = parse::positive(key, value, false)?,
-            "critic_lr" => self.critic_lr = parse::positive(key, value, false)?,
-            "anneal_lr" => self.anneal_lr = parse::bool(key, value)?,
-            "gamma" => self.gamma = parse::f64_in(key, value, 0.0, 1.0)?,
-            "n_envs" => self.n_envs = parse::usize_in(key, value, 1, 100_000)?,
-            "rollout" => self.rollout = parse::usize_in(key, value, 1, 100_000)?,
-            "gae_lambda" => self.gae_lambda = parse::f64_in(key, value, 0.0, 1.0)?,
-            "minibatches" => self.minibatches = parse::usize_in(key, value, 1, 100_000)?,
-            "epochs" => self.epochs = parse::usize_in(key, value, 1, 1000)?,
-            "clip" => self.clip = parse::positive(key, value, false)?,
-            "ent_coef" => self.ent_coef = parse::non_negative(key, value)?,
-            "target_kl" => self.target_kl = parse::positive(key, value, true)?,
-            "norm_adv" => self.norm_adv = parse::bool(key, value)?,
-            "max_grad_norm" => self.max_grad_norm = parse::positive(key, value, true)?,
-            "adam_eps" => self.adam_eps = parse::positive(key, value, false)?,
-            "actor_last_init" => self.actor_last_init = parse::positive(key, value, false)?,
-            "norm_samples" => self.norm_samples = parse::usize_in(key, value, 2, 100_000_000)?,
-            "head" => {
-                self.head = value.parse().map_err(|()| SetError::BadValue {
-                    key: key.into(),
-                    value: value.into(),
-                    expected: "natural or direction".into(),
-                })?
-            }
-            "kappa_init" => self.kappa_init = parse::positive(key, value, false)?,
-            "kappa_lr" => self.kappa_lr = parse::non_negative(key, value)?,
-            _ => return Err(SetError::UnknownKey(key.into())),
-        }
-        Ok(())
-    }
-
     /// Check combinations that single keys cannot: a minibatch needs a sample.
     pub fn validate(&self) -> Result<(), String> {
         if self.minibatches > self.n_envs * self.rollout {
@@ -318,6 +253,52 @@ impl PpoConfig {
             ));
         }
         Ok(())
+    }
+}
+
+rlflow_flow::partial_config! {
+    /// Overrides of [`PpoConfig`].
+    pub struct PpoOverrides for PpoConfig {
+        /// Actor learning rate at the start.
+        actor_lr: f64 = Bound::above(0.0, MAX_LEARNING_RATE),
+        /// Critic learning rate at the start.
+        critic_lr: f64 = Bound::above(0.0, MAX_LEARNING_RATE),
+        /// Whether the learning rates anneal linearly to 0 over the budget.
+        anneal_lr: bool = Bound::Bool,
+        /// Discount factor γ.
+        gamma: f64 = Bound::real(0.0, 1.0),
+        /// Environments of one rollout.
+        n_envs: usize = Bound::int(1, 100_000),
+        /// Decisions per environment in one rollout.
+        rollout: usize = Bound::int(1, 100_000),
+        /// λ of the generalised advantage estimate.
+        gae_lambda: f64 = Bound::real(0.0, 1.0),
+        /// Minibatches of one epoch.
+        minibatches: usize = Bound::int(1, 100_000),
+        /// Passes over one rollout.
+        epochs: usize = Bound::int(1, 1000),
+        /// Clip range of the probability ratio.
+        clip: f64 = Bound::above(0.0, MAX_REAL),
+        /// Weight of the entropy bonus.
+        ent_coef: f64 = Bound::real(0.0, MAX_REAL),
+        /// Approximate KL that stops an update's epochs.
+        target_kl: f64 = Bound::above_or_inf(0.0, MAX_REAL),
+        /// Whether advantages are normalised per minibatch.
+        norm_adv: bool = Bound::Bool,
+        /// Global gradient-norm clip of each network.
+        max_grad_norm: f64 = Bound::above_or_inf(0.0, MAX_REAL),
+        /// Adam's ε.
+        adam_eps: f64 = Bound::above(0.0, MAX_REAL),
+        /// Range ±a of the actor's last layer at init.
+        actor_last_init: f64 = Bound::above(0.0, MAX_REAL),
+        /// Observations sampled for the feature scaler.
+        norm_samples: usize = Bound::int(2, 100_000_000),
+        /// What the actor's output parameterises.
+        head: Head = Bound::Choice(&["natural", "direction"]),
+        /// Concentration κ = eˢ of the first policy.
+        kappa_init: f64 = Bound::above(0.0, MAX_REAL),
+        /// Learning rate of `s`.
+        kappa_lr: f64 = Bound::real(0.0, MAX_LEARNING_RATE),
     }
 }
 
@@ -958,10 +939,9 @@ mod tests {
             }
             // A spec takes the rate of its budget, and `kappa_lr` overrides it.
             let rate = |episodes: u64, over: &[(&str, &str)]| {
-                let spec = TrainSpec {
-                    overrides: over.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
-                    ..TrainSpec::new(crate::algo::Algo::Ppo, env, 0, Some(episodes))
-                };
+                let spec = TrainSpec::new(crate::algo::Algo::Ppo, env, 0, Some(episodes))
+                    .with_overrides(over.iter().copied())
+                    .unwrap();
                 match spec.resolve().unwrap().algo {
                     crate::algo::AlgoConfig::Ppo(c) => c.kappa_lr,
                     _ => unreachable!(),

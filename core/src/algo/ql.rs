@@ -13,7 +13,7 @@
 use rand::Rng as _;
 
 use crate::agent::{axis_action, Agent};
-use crate::algo::{parse, SetError};
+use crate::algo::{Bound, MAX_REAL};
 use crate::env::{EnvName, Environment, PaperEnv};
 use crate::normalise::{sample_observations, tercile_state, terciles};
 use crate::rng::{self, Rng};
@@ -41,9 +41,6 @@ pub struct QlConfig {
 }
 
 impl QlConfig {
-    pub const KEYS: &'static [&'static str] =
-        &["lr", "epsilon", "epsilon_decay", "lr_decay", "anneal", "gamma", "q_init", "n_envs", "norm_samples"];
-
     pub fn preset(env: EnvName) -> Self {
         Self {
             lr: 0.8,
@@ -56,36 +53,28 @@ impl QlConfig {
             norm_samples: 1_000_000,
         }
     }
+}
 
-    pub fn set(&mut self, key: &str, value: &str) -> Result<(), SetError> {
-        match key {
-            "lr" => self.lr = parse::f64_in(key, value, 0.0, 1.0)?,
-            "epsilon" => self.epsilon = parse::f64_in(key, value, 0.0, 1.0)?,
-            "epsilon_decay" => self.epsilon_decay = Decay::parse(key, value)?,
-            "lr_decay" => {
-                self.lr_decay = match Decay::parse(key, value)? {
-                    Decay::Compound => {
-                        return Err(SetError::BadValue {
-                            key: key.into(),
-                            value: value.into(),
-                            expected: "linear or constant".into(),
-                        })
-                    }
-                    d => d,
-                }
-            }
-            // Both at once: linear (true) or constant (false).
-            "anneal" => {
-                let d = if parse::bool(key, value)? { Decay::Linear } else { Decay::Constant };
-                (self.epsilon_decay, self.lr_decay) = (d, d);
-            }
-            "gamma" => self.gamma = parse::f64_in(key, value, 0.0, 1.0)?,
-            "q_init" => self.q_init = parse::f64_in(key, value, -1e6, 1e6)?,
-            "n_envs" => self.n_envs = parse::usize_in(key, value, 1, 100_000)?,
-            "norm_samples" => self.norm_samples = parse::usize_in(key, value, 2, 100_000_000)?,
-            _ => return Err(SetError::UnknownKey(key.into())),
-        }
-        Ok(())
+rlflow_flow::partial_config! {
+    /// Overrides of [`QlConfig`] (and `anneal`, both decays at once: see
+    /// [`crate::algo::AlgoOverrides::set`]).
+    pub struct QlOverrides for QlConfig {
+        /// Learning rate α at the start.
+        lr: f64 = Bound::real(0.0, 1.0),
+        /// ε of ε-greedy exploration at the start.
+        epsilon: f64 = Bound::real(0.0, 1.0),
+        /// How ε decays over the budget.
+        epsilon_decay: Decay = Bound::Choice(&["linear", "compound", "constant"]),
+        /// How α decays over the budget.
+        lr_decay: Decay = Bound::Choice(&["linear", "constant"]),
+        /// Discount factor γ.
+        gamma: f64 = Bound::real(0.0, 1.0),
+        /// Initial value of every Q entry.
+        q_init: f64 = Bound::real(-MAX_REAL, MAX_REAL),
+        /// Agents simulated together.
+        n_envs: usize = Bound::int(1, 100_000),
+        /// Observations sampled for the terciles.
+        norm_samples: usize = Bound::int(2, 100_000_000),
     }
 }
 
@@ -104,20 +93,7 @@ pub enum Decay {
     Constant,
 }
 
-impl Decay {
-    fn parse(key: &str, value: &str) -> Result<Self, SetError> {
-        match value.trim().to_ascii_lowercase().as_str() {
-            "linear" => Ok(Decay::Linear),
-            "compound" => Ok(Decay::Compound),
-            "constant" => Ok(Decay::Constant),
-            _ => Err(SetError::BadValue {
-                key: key.into(),
-                value: value.into(),
-                expected: "linear, compound or constant".into(),
-            }),
-        }
-    }
-}
+rlflow_flow::choice_param!(Decay);
 
 /// The part of a Q-learner that a checkpoint keeps.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]

@@ -33,7 +33,7 @@
 use rand::Rng as _;
 
 use crate::agent::Agent;
-use crate::algo::{parse, SetError, ACTOR_HIDDEN, CRITIC_HIDDEN};
+use crate::algo::{Bound, ACTOR_HIDDEN, CRITIC_HIDDEN, MAX_LEARNING_RATE, MAX_REAL};
 use crate::dist::projected::{self, Draw};
 use crate::env::{EnvName, Environment, PaperEnv};
 use crate::nn::net::Workspace;
@@ -102,24 +102,6 @@ pub struct SacConfig {
 }
 
 impl SacConfig {
-    pub const KEYS: &'static [&'static str] = &[
-        "actor_lr",
-        "critic_lr",
-        "alpha_lr",
-        "gamma",
-        "tau",
-        "batch",
-        "buffer",
-        "n_envs",
-        "updates_per_step",
-        "warmup",
-        "alpha_init",
-        "target_entropy",
-        "n_step",
-        "adam_eps",
-        "norm_samples",
-    ];
-
     pub fn preset(env: EnvName) -> Self {
         Self {
             actor_lr: 3e-4,
@@ -140,28 +122,6 @@ impl SacConfig {
         }
     }
 
-    pub fn set(&mut self, key: &str, value: &str) -> Result<(), SetError> {
-        match key {
-            "actor_lr" => self.actor_lr = parse::positive(key, value, false)?,
-            "critic_lr" => self.critic_lr = parse::positive(key, value, false)?,
-            "alpha_lr" => self.alpha_lr = parse::non_negative(key, value)?,
-            "gamma" => self.gamma = parse::f64_in(key, value, 0.0, 1.0)?,
-            "tau" => self.tau = parse::f64_in(key, value, 0.0, 1.0)?,
-            "batch" => self.batch = parse::usize_in(key, value, 1, MAX_BATCH)?,
-            "buffer" => self.buffer = parse::usize_in(key, value, 1, MAX_BUFFER)?,
-            "n_envs" => self.n_envs = parse::usize_in(key, value, 1, 100_000)?,
-            "updates_per_step" => self.updates_per_step = parse::usize_in(key, value, 1, MAX_UPDATES_PER_STEP)?,
-            "warmup" => self.warmup = parse::usize_in(key, value, 0, 100_000_000)?,
-            "alpha_init" => self.alpha_init = parse::positive(key, value, false)?,
-            "target_entropy" => self.target_entropy = parse::f64_in(key, value, -100.0, 100.0)?,
-            "n_step" => self.n_step = parse::usize_in(key, value, 1, MAX_N_STEP)?,
-            "adam_eps" => self.adam_eps = parse::positive(key, value, false)?,
-            "norm_samples" => self.norm_samples = parse::usize_in(key, value, 2, 100_000_000)?,
-            _ => return Err(SetError::UnknownKey(key.into())),
-        }
-        Ok(())
-    }
-
     /// Check combinations that single keys cannot: a minibatch is drawn
     /// from the buffer, which must be able to hold that many transitions.
     pub fn validate(&self) -> Result<(), String> {
@@ -169,6 +129,42 @@ impl SacConfig {
             return Err(format!("batch = {} exceeds buffer = {} transitions", self.batch, self.buffer));
         }
         Ok(())
+    }
+}
+
+rlflow_flow::partial_config! {
+    /// Overrides of [`SacConfig`].
+    pub struct SacOverrides for SacConfig {
+        /// Actor learning rate.
+        actor_lr: f64 = Bound::above(0.0, MAX_LEARNING_RATE),
+        /// Learning rate of both critics.
+        critic_lr: f64 = Bound::above(0.0, MAX_LEARNING_RATE),
+        /// Learning rate of `log α`.
+        alpha_lr: f64 = Bound::real(0.0, MAX_LEARNING_RATE),
+        /// Discount factor γ.
+        gamma: f64 = Bound::real(0.0, 1.0),
+        /// Polyak rate τ of the target critics.
+        tau: f64 = Bound::real(0.0, 1.0),
+        /// Minibatch size.
+        batch: usize = Bound::int(1, MAX_BATCH as u64),
+        /// Replay buffer capacity, in transitions.
+        buffer: usize = Bound::int(1, MAX_BUFFER as u64),
+        /// Agents stepped together.
+        n_envs: usize = Bound::int(1, 100_000),
+        /// Gradient updates after each decision of all agents.
+        updates_per_step: usize = Bound::int(1, MAX_UPDATES_PER_STEP as u64),
+        /// Random transitions before the first update.
+        warmup: usize = Bound::int(0, 100_000_000),
+        /// Initial entropy weight α.
+        alpha_init: f64 = Bound::above(0.0, MAX_REAL),
+        /// Target entropy of the pre-image, in nats.
+        target_entropy: f64 = Bound::real(-100.0, 100.0),
+        /// Decisions summed in a stored return.
+        n_step: usize = Bound::int(1, MAX_N_STEP as u64),
+        /// Adam's ε.
+        adam_eps: f64 = Bound::above(0.0, MAX_REAL),
+        /// Observations sampled for the feature scaler.
+        norm_samples: usize = Bound::int(2, 100_000_000),
     }
 }
 

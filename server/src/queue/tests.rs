@@ -69,7 +69,7 @@ async fn leases_take_the_oldest_job_once_and_bump_attempt_and_token() {
     assert_eq!((a.lease.job_id, b.lease.job_id), (jobs[0], jobs[1]));
     assert_eq!((a.attempt, a.lease.lease_token, a.spec.seed, a.checkpoint.clone()), (1, 1, 0, None));
     assert_eq!(b.spec.seed, 1);
-    assert_eq!(a.spec.overrides, vec![("v".to_string(), "0.3".to_string())]);
+    assert_eq!(a.spec.overrides.pairs(), vec![("v".to_string(), "0.3".to_string())]);
     assert_eq!(a.options.checkpoint_every, 500);
     assert!(q.lease("w3").await.unwrap().is_none(), "nothing left to lease");
     assert_eq!(q.job(jobs[0]).await.unwrap().state, JobState::Running);
@@ -410,10 +410,10 @@ async fn a_sweep_expands_into_one_job_per_configuration_and_seed_each_leased_wit
     }
     assert_eq!(leased.len(), 12);
     let last = &leased[11];
-    assert_eq!((last.spec.seed, last.spec.overrides.clone()), (1, e.configs[5].clone()));
+    assert_eq!((last.spec.seed, last.spec.overrides.pairs()), (1, e.configs[5].clone()));
     assert_eq!(
-        last.spec.overrides,
-        [("actor_lr".to_string(), "1e-3".to_string()), ("clip".to_string(), "0.3".to_string())]
+        last.spec.overrides.pairs(),
+        [("actor_lr".to_string(), "0.001".to_string()), ("clip".to_string(), "0.3".to_string())]
     );
     // A sweep's seeds are not Table 3's.
     for l in &leased {
@@ -436,7 +436,7 @@ async fn a_sweep_ranks_configurations_by_the_iqm_of_their_seeds_and_finds_the_pa
     let (id, _) = q.submit(&sweep(3)).await.unwrap();
     // Score = 1 + config/10 + seed/100, except configuration 4, which is the best.
     while let Some(l) = q.lease("w").await.unwrap() {
-        let (config, seed) = (l.spec.overrides.clone(), l.spec.seed);
+        let (config, seed) = (l.spec.overrides.pairs(), l.spec.seed);
         let c = q.experiment(id).await.unwrap().configs.iter().position(|x| *x == config).unwrap();
         let score = if c == 4 { 2.0 } else { 1.0 + c as f64 / 10.0 } + seed as f64 / 100.0;
         if (c, seed) == (2, 2) {

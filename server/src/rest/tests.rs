@@ -456,7 +456,7 @@ async fn a_sweep_is_submitted_ranked_and_its_bad_specs_refused() {
     for (sweep, expect) in [
         (
             r#"{"params":[{"key":"actor_lr","values":[1e-4,2]}]}"#,
-            "sweep configuration 1 (actor_lr=2): invalid actor_lr 2",
+            "sweep configuration 1 (actor_lr=2): invalid value \"2\" for actor_lr",
         ),
         (r#"{"params":[{"key":"clipp","values":[0.1]}]}"#, r#"unknown key "clipp""#),
         (r#"{"params":[{"key":"gamma","range":{"lo":0.9,"hi":0.99}}]}"#, "a range needs a random search"),
