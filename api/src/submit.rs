@@ -164,7 +164,7 @@ pub struct SweepRequest {
 
 /// One swept parameter: any key an override accepts, with either its
 /// values or (random search only) a range.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SweepParamRequest {
     pub key: String,
@@ -175,6 +175,38 @@ pub struct SweepParamRequest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub range: Option<Range>,
 }
+
+impl utoipa::PartialSchema for SweepParamRequest {
+    /// A key of the overrides with its values, or with a range: one of the
+    /// two, never both (the derive of an all-optional struct cannot say so).
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::Schema> {
+        use utoipa::openapi::schema::{AdditionalProperties, ArrayBuilder, ObjectBuilder, OneOfBuilder, Type};
+        let key = || {
+            ObjectBuilder::new()
+                .schema_type(Type::String)
+                .description(Some("A key of the overrides (the environment's or the learner's)."))
+                .enum_values(Some(rlflow_core::overrides::all_keys()))
+        };
+        let closed = || AdditionalProperties::<utoipa::openapi::Schema>::FreeForm(false);
+        let values = ObjectBuilder::new()
+            .schema_type(Type::Object)
+            .property("key", key())
+            .property("values", ArrayBuilder::new().items(OverrideValue::schema()).min_items(Some(1)))
+            .required("key")
+            .required("values")
+            .additional_properties(Some(closed()));
+        let range = ObjectBuilder::new()
+            .schema_type(Type::Object)
+            .property("key", key())
+            .property("range", rlflow_core::sweep::Range::schema())
+            .required("key")
+            .required("range")
+            .additional_properties(Some(closed()));
+        OneOfBuilder::new().item(values).item(range).into()
+    }
+}
+
+impl ToSchema for SweepParamRequest {}
 
 impl SweepRequest {
     /// The request of a parsed sweep (the CLI's `--sweep`).
@@ -649,6 +681,33 @@ mod tests {
             let e = serde_json::from_str::<SubmitRequest>(body).unwrap_err().to_string();
             assert!(e.contains(expect), "{body}: {e}");
         }
+    }
+
+    /// The document carries each override key's bound, from the configs'
+    /// declarations, and a swept parameter is values or a range.
+    #[test]
+    fn the_schema_has_every_keys_bound() {
+        use utoipa::PartialSchema;
+        let doc = serde_json::to_value(Overrides::schema()).unwrap();
+        let object = &doc["oneOf"][0];
+        assert_eq!(object["additionalProperties"], false);
+        let p = &object["properties"];
+        assert_eq!((p["kappa_lr"]["minimum"].as_f64(), p["kappa_lr"]["maximum"].as_f64()), (Some(0.0), Some(1.0)));
+        assert_eq!((p["v"]["minimum"].as_f64(), p["v"]["maximum"].as_f64()), (Some(0.0), Some(100.0)));
+        assert_eq!(p["observable"]["enum"], serde_json::json!(["pair", "triple", "vorticity", "gradient"]));
+        assert_eq!(p["n_envs"]["type"], "integer");
+        assert!(p["max_grad_norm"]["oneOf"].is_array(), "a limit that may be inf: {}", p["max_grad_norm"]);
+        assert!(p.get("split").is_none(), "training never overrides the split");
+        for key in rlflow_core::overrides::all_keys() {
+            if key != "speed" {
+                assert!(p.get(key).is_some(), "{key} is in the schema");
+            }
+        }
+        let sweep = serde_json::to_value(SweepParamRequest::schema()).unwrap();
+        let alts = sweep["oneOf"].as_array().unwrap();
+        assert_eq!(alts.len(), 2);
+        assert_eq!(alts[0]["required"], serde_json::json!(["key", "values"]));
+        assert_eq!(alts[1]["required"], serde_json::json!(["key", "range"]));
     }
 
     #[test]

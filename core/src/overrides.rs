@@ -168,6 +168,21 @@ impl Overrides {
     }
 }
 
+/// Every key an override may have: the environment's, then each learner's
+/// (each once).
+pub fn all_keys() -> Vec<&'static str> {
+    let mut keys: Vec<&'static str> = TRAIN_ENV_KEYS.to_vec();
+    for algo in Algo::ALL {
+        for k in AlgoOverrides::keys(algo) {
+            if !keys.contains(k) {
+                keys.push(k);
+            }
+        }
+    }
+    keys.push("anneal");
+    keys
+}
+
 /// The OpenAPI schema of a submission's overrides object: every key of the
 /// environment and of each learner with its bound (a key means the same and
 /// has the same bound in every learner that has it; which learner has which
@@ -184,6 +199,11 @@ pub fn object_schema() -> utoipa::openapi::RefOr<utoipa::openapi::Schema> {
             }
         }
     }
+    keys.push((
+        "anneal",
+        crate::algo::Bound::Bool,
+        "Both of Q-learning's decays: linear (true) or constant (false). Learners: ql".into(),
+    ));
     rlflow_flow::params::object_schema(
         "Overrides of the environment's and the learner's preset, by key; a learner's key is refused for another learner.",
         &keys,

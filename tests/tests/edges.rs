@@ -276,13 +276,7 @@ async fn an_out_of_bounds_override_gets_the_same_named_error_at_every_entry_poin
         (json!(["v=1000"]), SPEED),
     ] {
         let body = json!({"algo": "ppo", "env": "TGV", "seeds": 1, "overrides": overrides});
-        let r = http
-            .post(format!("{url}/api/v1/experiments"))
-            .bearer_auth(TOKEN)
-            .json(&body)
-            .send()
-            .await
-            .unwrap();
+        let r = http.post(format!("{url}/api/v1/experiments")).bearer_auth(TOKEN).json(&body).send().await.unwrap();
         assert_eq!(r.status().as_u16(), 422, "{body}");
         let v: Value = r.json().await.unwrap();
         assert_eq!(v["error"], want, "{body}");
