@@ -17,6 +17,17 @@ pub use rlflow_server::{shutdown_signal, ServerConfig};
 use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
 
+/// Why a node did not start, or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error(transparent)]
+    Server(#[from] rlflow_server::ServerError),
+    #[error(transparent)]
+    Worker(#[from] rlflow_worker::WorkerError),
+    #[error("the in-process workers' task ended abnormally")]
+    Task(#[from] tokio::task::JoinError),
+}
+
 /// A running server with its in-process workers.
 #[derive(Debug)]
 pub struct Node {
@@ -27,11 +38,11 @@ pub struct Node {
 #[derive(Debug)]
 struct Workers {
     stop: CancellationToken,
-    task: JoinHandle<anyhow::Result<()>>,
+    task: JoinHandle<Result<(), rlflow_worker::WorkerError>>,
 }
 
 /// Start a server from `cfg` and `workers` in-process job slots (0 for none).
-pub async fn start(cfg: ServerConfig, workers: usize) -> anyhow::Result<Node> {
+pub async fn start(cfg: ServerConfig, workers: usize) -> Result<Node, NodeError> {
     let server = rlflow_server::start(cfg).await?;
     let workers = (workers > 0).then(|| {
         let stop = CancellationToken::new();
@@ -53,16 +64,16 @@ impl Node {
 
     /// Stop: in-process workers first (they give their jobs back), then the
     /// listener, letting requests in flight finish.
-    pub async fn shutdown(self) -> anyhow::Result<()> {
+    pub async fn shutdown(self) -> Result<(), NodeError> {
         if let Some(w) = self.workers {
             w.stop.cancel();
             w.task.await??;
         }
-        self.server.shutdown().await
+        Ok(self.server.shutdown().await?)
     }
 
     /// Run until `signal` resolves, then shut down.
-    pub async fn serve_until(self, signal: impl std::future::Future<Output = ()>) -> anyhow::Result<()> {
+    pub async fn serve_until(self, signal: impl std::future::Future<Output = ()>) -> Result<(), NodeError> {
         signal.await;
         tracing::info!("shutting down");
         self.shutdown().await

@@ -186,14 +186,14 @@ impl RunningServer {
     }
 
     /// Stop the listener, letting requests in flight finish.
-    pub async fn shutdown(self) -> anyhow::Result<()> {
+    pub async fn shutdown(self) -> Result<(), ServerError> {
         self.stop_server.cancel();
         self.server.await??;
         Ok(())
     }
 
     /// Run until `signal` resolves, then shut down.
-    pub async fn serve_until(self, signal: impl std::future::Future<Output = ()>) -> anyhow::Result<()> {
+    pub async fn serve_until(self, signal: impl std::future::Future<Output = ()>) -> Result<(), ServerError> {
         signal.await;
         tracing::info!("shutting down");
         self.shutdown().await
@@ -215,48 +215,90 @@ where
     router.route_service(&format!("/{}/{{*rest}}", S::NAME), svc)
 }
 
+/// Why the server did not start, or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    /// A setting outside its range (the message names it and the range).
+    #[error("{0}")]
+    Config(String),
+    #[error("cannot create data dir {}", .path.display())]
+    DataDir {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot open database {}", .path.display())]
+    Database {
+        path: PathBuf,
+        #[source]
+        source: sqlx::Error,
+    },
+    #[error(transparent)]
+    Token(#[from] auth::TokenError),
+    #[error("cannot listen on {addr}")]
+    Listen {
+        addr: SocketAddr,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("the server stopped with an error")]
+    Serve(#[from] std::io::Error),
+    #[error("the server's task ended abnormally")]
+    Task(#[from] tokio::task::JoinError),
+}
+
+/// `Ok` when `ok`, else the setting's message.
+fn check(ok: bool, message: impl FnOnce() -> String) -> Result<(), ServerError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ServerError::Config(message()))
+    }
+}
+
 /// Open the database, bind, and serve in the background.
-pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
-    use anyhow::Context;
-    anyhow::ensure!(
-        (MIN_LEASE_TTL..=MAX_LEASE_TTL).contains(&cfg.lease_ttl),
-        "invalid lease TTL {} ms (expected {} to {} ms)",
-        cfg.lease_ttl.as_millis(),
-        MIN_LEASE_TTL.as_millis(),
-        MAX_LEASE_TTL.as_millis()
-    );
-    anyhow::ensure!(
-        (MIN_MAX_CONNECTIONS..=MAX_MAX_CONNECTIONS).contains(&cfg.max_connections),
-        "invalid connection limit {} (expected {MIN_MAX_CONNECTIONS} to {MAX_MAX_CONNECTIONS})",
-        cfg.max_connections
-    );
-    anyhow::ensure!(
-        (MIN_HEADER_READ_TIMEOUT..=MAX_HEADER_READ_TIMEOUT).contains(&cfg.header_read_timeout),
-        "invalid header-read timeout {} ms (expected {} to {} ms)",
-        cfg.header_read_timeout.as_millis(),
-        MIN_HEADER_READ_TIMEOUT.as_millis(),
-        MAX_HEADER_READ_TIMEOUT.as_millis()
-    );
-    anyhow::ensure!(
-        (MIN_IDLE_TIMEOUT..=MAX_IDLE_TIMEOUT).contains(&cfg.idle_timeout),
-        "invalid idle timeout {} ms (expected {} to {} ms)",
-        cfg.idle_timeout.as_millis(),
-        MIN_IDLE_TIMEOUT.as_millis(),
-        MAX_IDLE_TIMEOUT.as_millis()
-    );
-    anyhow::ensure!(
-        (MIN_MAX_SSE_STREAMS..=MAX_MAX_SSE_STREAMS).contains(&cfg.max_sse_streams),
-        "invalid event-stream limit {} (expected {MIN_MAX_SSE_STREAMS} to {MAX_MAX_SSE_STREAMS})",
-        cfg.max_sse_streams
-    );
-    anyhow::ensure!(
-        cfg.allowed_hosts.len() <= hosts::MAX_ALLOWED_HOSTS,
-        "{} allowed hosts (at most {})",
-        cfg.allowed_hosts.len(),
-        hosts::MAX_ALLOWED_HOSTS
-    );
+pub async fn start(cfg: ServerConfig) -> Result<RunningServer, ServerError> {
+    check((MIN_LEASE_TTL..=MAX_LEASE_TTL).contains(&cfg.lease_ttl), || {
+        format!(
+            "invalid lease TTL {} ms (expected {} to {} ms)",
+            cfg.lease_ttl.as_millis(),
+            MIN_LEASE_TTL.as_millis(),
+            MAX_LEASE_TTL.as_millis()
+        )
+    })?;
+    check((MIN_MAX_CONNECTIONS..=MAX_MAX_CONNECTIONS).contains(&cfg.max_connections), || {
+        format!(
+            "invalid connection limit {} (expected {MIN_MAX_CONNECTIONS} to {MAX_MAX_CONNECTIONS})",
+            cfg.max_connections
+        )
+    })?;
+    check((MIN_HEADER_READ_TIMEOUT..=MAX_HEADER_READ_TIMEOUT).contains(&cfg.header_read_timeout), || {
+        format!(
+            "invalid header-read timeout {} ms (expected {} to {} ms)",
+            cfg.header_read_timeout.as_millis(),
+            MIN_HEADER_READ_TIMEOUT.as_millis(),
+            MAX_HEADER_READ_TIMEOUT.as_millis()
+        )
+    })?;
+    check((MIN_IDLE_TIMEOUT..=MAX_IDLE_TIMEOUT).contains(&cfg.idle_timeout), || {
+        format!(
+            "invalid idle timeout {} ms (expected {} to {} ms)",
+            cfg.idle_timeout.as_millis(),
+            MIN_IDLE_TIMEOUT.as_millis(),
+            MAX_IDLE_TIMEOUT.as_millis()
+        )
+    })?;
+    check((MIN_MAX_SSE_STREAMS..=MAX_MAX_SSE_STREAMS).contains(&cfg.max_sse_streams), || {
+        format!(
+            "invalid event-stream limit {} (expected {MIN_MAX_SSE_STREAMS} to {MAX_MAX_SSE_STREAMS})",
+            cfg.max_sse_streams
+        )
+    })?;
+    check(cfg.allowed_hosts.len() <= hosts::MAX_ALLOWED_HOSTS, || {
+        format!("{} allowed hosts (at most {})", cfg.allowed_hosts.len(), hosts::MAX_ALLOWED_HOSTS)
+    })?;
     for h in &cfg.allowed_hosts {
-        hosts::check_name(h).map_err(anyhow::Error::msg)?;
+        hosts::check_name(h).map_err(ServerError::Config)?;
     }
     let limits = Limits {
         max_connections: connection_limit(cfg.max_connections, fd_limit())?,
@@ -264,9 +306,9 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
         idle_timeout: cfg.idle_timeout,
     };
     std::fs::create_dir_all(&cfg.data_dir)
-        .with_context(|| format!("cannot create data dir {}", cfg.data_dir.display()))?;
+        .map_err(|source| ServerError::DataDir { path: cfg.data_dir.clone(), source })?;
     let db_path = cfg.db_file.clone().unwrap_or_else(|| cfg.data_dir.join("rlflow.sqlite"));
-    let db = db::Db::open(&db_path).await.with_context(|| format!("cannot open database {}", db_path.display()))?;
+    let db = db::Db::open(&db_path).await.map_err(|source| ServerError::Database { path: db_path.clone(), source })?;
     let queue = Queue::new(db, cfg.lease_ttl, cfg.max_attempts);
     let (token, token_source) = Token::load_or_create(cfg.token.clone(), &cfg.data_dir)?;
     let token = Arc::new(token);
@@ -291,7 +333,7 @@ pub async fn start(cfg: ServerConfig) -> anyhow::Result<RunningServer> {
     let streams = events::Streams::new(cfg.max_sse_streams, cfg.idle_timeout);
     let app = grpc_route(router::app(state).layer(axum::Extension(streams)), queue_svc);
 
-    let listener = bind(cfg.listen).with_context(|| format!("cannot listen on {}", cfg.listen))?;
+    let listener = bind(cfg.listen).map_err(|source| ServerError::Listen { addr: cfg.listen, source })?;
     let addr = listener.local_addr()?;
 
     // The reaper: expired leases go back to the queue even when nobody leases.
@@ -378,18 +420,19 @@ pub fn fd_limit() -> Option<u64> {
 /// The connection limit to use: `wanted`, lowered (and logged) to what a
 /// descriptor limit of `fds` allows with [`FD_HEADROOM`] kept free; an
 /// error if that leaves fewer than [`MIN_MAX_CONNECTIONS`].
-pub fn connection_limit(wanted: usize, fds: Option<u64>) -> anyhow::Result<usize> {
+pub fn connection_limit(wanted: usize, fds: Option<u64>) -> Result<usize, ServerError> {
     let Some(fds) = fds else { return Ok(wanted) };
     let allowed = usize::try_from(fds.saturating_sub(FD_HEADROOM)).unwrap_or(usize::MAX);
     if allowed >= wanted {
         return Ok(wanted);
     }
-    anyhow::ensure!(
-        allowed >= MIN_MAX_CONNECTIONS,
-        "the file-descriptor limit ({fds}, ulimit -n) leaves room for {allowed} connections, fewer than \
+    check(allowed >= MIN_MAX_CONNECTIONS, || {
+        format!(
+            "the file-descriptor limit ({fds}, ulimit -n) leaves room for {allowed} connections, fewer than \
          {MIN_MAX_CONNECTIONS}: raise it to at least {}",
-        MIN_MAX_CONNECTIONS as u64 + FD_HEADROOM
-    );
+            MIN_MAX_CONNECTIONS as u64 + FD_HEADROOM
+        )
+    })?;
     tracing::warn!(
         wanted,
         max_connections = allowed,

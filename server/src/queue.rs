@@ -1212,10 +1212,10 @@ impl Queue {
     /// `variant` that has any (a table never mixes variants). Sweeps are not
     /// Table 3's: their seeds ran different configurations.
     pub async fn latest_scores(&self, env: EnvName, algo: Algo, variant: Variant) -> Result<Vec<RunScore>> {
-        // (experiment, job, seed, eval mean, eval CI, budget, best-agent rule)
+        // (experiment, job, seed, eval mean, eval CI, budget, spec)
         type Row = (i64, i64, i64, f64, Option<f64>, i64, String);
         let rows: Vec<Row> = sqlx::query_as(
-            "SELECT j.experiment_id, j.id, j.seed, r.eval_mean, r.eval_ci95, e.episodes_total, e.best
+            "SELECT j.experiment_id, j.id, j.seed, r.eval_mean, r.eval_ci95, e.episodes_total, e.spec
              FROM jobs j JOIN results r ON r.job_id = j.id JOIN experiments e ON e.id = j.experiment_id
              WHERE j.state = 'succeeded' AND r.eval_mean IS NOT NULL AND j.experiment_id = (
                  SELECT MAX(j2.experiment_id) FROM jobs j2 JOIN experiments e2 ON e2.id = j2.experiment_id
@@ -1229,10 +1229,12 @@ impl Queue {
         .fetch_all(self.r())
         .await?;
         rows.into_iter()
-            .map(|(experiment_id, job_id, seed, eval_mean, eval_ci95, episodes, best)| {
-                let best = best
-                    .parse()
-                    .map_err(|e| Error::Corrupt(format!("best-agent rule of experiment {experiment_id}: {e}")))?;
+            .map(|(experiment_id, job_id, seed, eval_mean, eval_ci95, episodes, spec)| {
+                // The rule as the spec resolves it: the `best` column is
+                // for SQL to compare, never read back into a rule.
+                let best = ExperimentSpec::from_json(&spec)
+                    .map_err(|e| Error::Corrupt(format!("experiment {experiment_id}: {e}")))?
+                    .best;
                 Ok(RunScore {
                     experiment_id,
                     job_id,

@@ -99,6 +99,8 @@ pub enum WorkerError {
     BadToken,
     #[error("the server refused the token")]
     Unauthenticated,
+    #[error("a worker slot's task ended abnormally")]
+    Task(#[from] tokio::task::JoinError),
 }
 
 /// A client over a lazily connected channel: it connects on first use and
@@ -189,7 +191,7 @@ async fn lease_group(ctx: &Ctx, client: &mut Client, worker_id: &str, first: pb:
 }
 
 /// Run `cfg.slots` slots until `shutdown`, then give running jobs back.
-pub async fn run(cfg: WorkerConfig, shutdown: CancellationToken) -> anyhow::Result<()> {
+pub async fn run(cfg: WorkerConfig, shutdown: CancellationToken) -> Result<(), WorkerError> {
     let client = client(&cfg.server, &cfg.token)?;
     tracing::info!(server = %cfg.server, slots = cfg.slots, worker = %cfg.worker_id, "worker started");
     let ctx = Arc::new(Ctx { cfg, shutdown, jobs_started: Default::default(), jobs_running: Default::default() });
@@ -201,10 +203,10 @@ pub async fn run(cfg: WorkerConfig, shutdown: CancellationToken) -> anyhow::Resu
             Ok(Err(e)) => {
                 // One slot refused means all are: stop the others too.
                 ctx.shutdown.cancel();
-                first_error.get_or_insert(anyhow::Error::from(e));
+                first_error.get_or_insert(e);
             }
             Err(e) => {
-                first_error.get_or_insert(anyhow::Error::from(e));
+                first_error.get_or_insert(WorkerError::from(e));
             }
         }
     }

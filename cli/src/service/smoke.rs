@@ -207,7 +207,7 @@ async fn run(parts: &mut Vec<Part>, table: &mut Option<Table>, workers: usize) -
         let mut cfg = ServerConfig::new("127.0.0.1:0".parse()?, data_dir.clone());
         cfg.baseline_episodes = BASELINE_EPISODES;
         cfg.lease_ttl = Duration::from_secs(10);
-        rlflow_node::start(cfg, workers).await
+        Ok(rlflow_node::start(cfg, workers).await?)
     })
     .await?;
     let client = Client::new(&Conn { server: node.url(), token: Some(node.server.token.clone()), server_given: true });
@@ -263,7 +263,7 @@ async fn run(parts: &mut Vec<Part>, table: &mut Option<Table>, workers: usize) -
         Ok(())
     }
     .await;
-    let stopped = part(parts, "shutdown", node.shutdown()).await;
+    let stopped = part(parts, "shutdown", async { Ok(node.shutdown().await?) }).await;
     result.and(stopped)
 }
 

@@ -128,5 +128,5 @@ async fn main() -> anyhow::Result<()> {
     }
     // One machine-readable line for scripts and tests that start the binary.
     println!("rlflow-server listening on {}", node.url());
-    node.serve_until(rlflow_server::shutdown_signal()).await
+    Ok(node.serve_until(rlflow_server::shutdown_signal()).await?)
 }

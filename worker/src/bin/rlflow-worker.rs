@@ -56,11 +56,11 @@ async fn main() -> anyhow::Result<()> {
     let shutdown = CancellationToken::new();
     let mut worker = tokio::spawn(rlflow_worker::run(cfg, shutdown.clone()));
     tokio::select! {
-        r = &mut worker => return r?,
+        r = &mut worker => return Ok(r??),
         _ = signal() => tracing::info!("stopping: giving running jobs back"),
     }
     shutdown.cancel();
-    worker.await?
+    Ok(worker.await??)
 }
 
 async fn signal() {
