@@ -717,6 +717,15 @@ mod tests {
         assert_eq!(back, s);
         let e = ExperimentSpec::from_json(r#"{"algo":"ppo"}"#).unwrap_err();
         assert!(e.0.contains("does not read back"), "{e}");
+        // A row written before overrides were typed holds them as [KEY,
+        // VALUE] pairs of text: it reads back into the same typed spec.
+        let mut r = ok();
+        r.overrides = Some(Overrides::List(vec!["v=0.3".into(), "clip=0.2".into()]));
+        let typed = r.validate(&TrainOptions::default()).unwrap();
+        let json = typed.spec.to_json();
+        assert!(json.contains(r#""overrides":{"clip":0.2,"v":0.3}"#), "{json}");
+        let legacy = json.replace(r#""overrides":{"clip":0.2,"v":0.3}"#, r#""overrides":[["v","0.3"],["clip","0.2"]]"#);
+        assert_eq!(ExperimentSpec::from_json(&legacy).unwrap(), typed);
         // A stored value out of its bound (an older row, or an edited one).
         let bad = s.spec.to_json().replace(r#""overrides":{}"#, r#""overrides":[["gamma","7"]]"#);
         assert!(ExperimentSpec::from_json(&bad).unwrap_err().0.contains("gamma"), "{bad}");
