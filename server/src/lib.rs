@@ -256,38 +256,24 @@ fn check(ok: bool, message: impl FnOnce() -> String) -> Result<(), ServerError> 
     }
 }
 
+/// `Ok` when `d` is in `[lo, hi]`, else a message naming `what` and the range in ms.
+fn duration_in(what: &str, d: Duration, lo: Duration, hi: Duration) -> Result<(), ServerError> {
+    check((lo..=hi).contains(&d), || {
+        format!("invalid {what} {} ms (expected {} to {} ms)", d.as_millis(), lo.as_millis(), hi.as_millis())
+    })
+}
+
 /// Open the database, bind, and serve in the background.
 pub async fn start(cfg: ServerConfig) -> Result<RunningServer, ServerError> {
-    check((MIN_LEASE_TTL..=MAX_LEASE_TTL).contains(&cfg.lease_ttl), || {
-        format!(
-            "invalid lease TTL {} ms (expected {} to {} ms)",
-            cfg.lease_ttl.as_millis(),
-            MIN_LEASE_TTL.as_millis(),
-            MAX_LEASE_TTL.as_millis()
-        )
-    })?;
+    duration_in("lease TTL", cfg.lease_ttl, MIN_LEASE_TTL, MAX_LEASE_TTL)?;
     check((MIN_MAX_CONNECTIONS..=MAX_MAX_CONNECTIONS).contains(&cfg.max_connections), || {
         format!(
             "invalid connection limit {} (expected {MIN_MAX_CONNECTIONS} to {MAX_MAX_CONNECTIONS})",
             cfg.max_connections
         )
     })?;
-    check((MIN_HEADER_READ_TIMEOUT..=MAX_HEADER_READ_TIMEOUT).contains(&cfg.header_read_timeout), || {
-        format!(
-            "invalid header-read timeout {} ms (expected {} to {} ms)",
-            cfg.header_read_timeout.as_millis(),
-            MIN_HEADER_READ_TIMEOUT.as_millis(),
-            MAX_HEADER_READ_TIMEOUT.as_millis()
-        )
-    })?;
-    check((MIN_IDLE_TIMEOUT..=MAX_IDLE_TIMEOUT).contains(&cfg.idle_timeout), || {
-        format!(
-            "invalid idle timeout {} ms (expected {} to {} ms)",
-            cfg.idle_timeout.as_millis(),
-            MIN_IDLE_TIMEOUT.as_millis(),
-            MAX_IDLE_TIMEOUT.as_millis()
-        )
-    })?;
+    duration_in("header-read timeout", cfg.header_read_timeout, MIN_HEADER_READ_TIMEOUT, MAX_HEADER_READ_TIMEOUT)?;
+    duration_in("idle timeout", cfg.idle_timeout, MIN_IDLE_TIMEOUT, MAX_IDLE_TIMEOUT)?;
     check((MIN_MAX_SSE_STREAMS..=MAX_MAX_SSE_STREAMS).contains(&cfg.max_sse_streams), || {
         format!(
             "invalid event-stream limit {} (expected {MIN_MAX_SSE_STREAMS} to {MAX_MAX_SSE_STREAMS})",
