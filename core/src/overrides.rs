@@ -13,7 +13,16 @@ use serde_json::{Map, Value};
 
 use crate::algo::{Algo, AlgoOverrides, SetError};
 use crate::env::EnvOverrides;
-use crate::spec::{SpecError, TRAIN_ENV_KEYS};
+
+/// Environment keys a training override may change (`split` is not one:
+/// training always uses the train split and is judged on the test split).
+pub const TRAIN_ENV_KEYS: &[&str] = &["v", "speed", "dt", "decision_interval", "decisions", "observable"];
+
+/// Why an override was refused: a message that names the key, the value
+/// and what is allowed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct OverrideError(pub String);
 
 /// The overrides of one training run.
 #[derive(Debug, Clone, PartialEq)]
@@ -34,7 +43,7 @@ impl Overrides {
     pub fn parse<K: AsRef<str>, V: AsRef<str>>(
         algo: Algo,
         pairs: impl IntoIterator<Item = (K, V)>,
-    ) -> Result<Self, SpecError> {
+    ) -> Result<Self, OverrideError> {
         let mut out = Self::none(algo);
         for (k, v) in pairs {
             out.set(k.as_ref().trim(), v.as_ref())?;
@@ -43,12 +52,12 @@ impl Overrides {
     }
 
     /// `"KEY=VALUE"` items read in order.
-    pub fn parse_items<S: AsRef<str>>(algo: Algo, items: impl IntoIterator<Item = S>) -> Result<Self, SpecError> {
+    pub fn parse_items<S: AsRef<str>>(algo: Algo, items: impl IntoIterator<Item = S>) -> Result<Self, OverrideError> {
         let mut out = Self::none(algo);
         for item in items {
             let item = item.as_ref();
             let (k, v) =
-                item.split_once('=').ok_or_else(|| SpecError(format!("override {item:?} is not KEY=VALUE")))?;
+                item.split_once('=').ok_or_else(|| OverrideError(format!("override {item:?} is not KEY=VALUE")))?;
             out.set(k.trim(), v)?;
         }
         Ok(out)
@@ -57,7 +66,7 @@ impl Overrides {
     /// A JSON object of keys and values (each of its key's JSON type: a
     /// number, a boolean, a string for a choice, `"inf"` for no limit), or
     /// a list of `[KEY, VALUE]` pairs or `"KEY=VALUE"` strings.
-    pub fn from_json(algo: Algo, value: &Value) -> Result<Self, SpecError> {
+    pub fn from_json(algo: Algo, value: &Value) -> Result<Self, OverrideError> {
         let mut out = Self::none(algo);
         match value {
             Value::Null => {}
@@ -72,7 +81,7 @@ impl Overrides {
                         Value::String(s) => {
                             let (k, v) = s
                                 .split_once('=')
-                                .ok_or_else(|| SpecError(format!("override {s:?} is not KEY=VALUE")))?;
+                                .ok_or_else(|| OverrideError(format!("override {s:?} is not KEY=VALUE")))?;
                             out.set(k.trim(), v)?;
                         }
                         // A stored pair holds the value as its text.
@@ -84,23 +93,23 @@ impl Overrides {
                             }
                         }
                         other => {
-                            return Err(SpecError(format!("override {other} is not [KEY, VALUE] or \"KEY=VALUE\"")))
+                            return Err(OverrideError(format!("override {other} is not [KEY, VALUE] or \"KEY=VALUE\"")))
                         }
                     }
                 }
             }
-            other => return Err(SpecError(format!("overrides {other} are not an object of KEY: VALUE"))),
+            other => return Err(OverrideError(format!("overrides {other} are not an object of KEY: VALUE"))),
         }
         Ok(out)
     }
 
     /// Set one key from text.
-    pub fn set(&mut self, key: &str, text: &str) -> Result<(), SpecError> {
+    pub fn set(&mut self, key: &str, text: &str) -> Result<(), OverrideError> {
         self.route(key, |env| env.set(key, text), |algo| algo.set(key, text))
     }
 
     /// Set one key from a JSON value.
-    pub fn set_json(&mut self, key: &str, value: &Value) -> Result<(), SpecError> {
+    pub fn set_json(&mut self, key: &str, value: &Value) -> Result<(), OverrideError> {
         self.route(key, |env| env.set_json(key, value), |algo| algo.set_json(key, value))
     }
 
@@ -109,12 +118,12 @@ impl Overrides {
         key: &str,
         env: impl FnOnce(&mut EnvOverrides) -> Result<(), SetError>,
         algo: impl FnOnce(&mut AlgoOverrides) -> Result<(), SetError>,
-    ) -> Result<(), SpecError> {
+    ) -> Result<(), OverrideError> {
         if key.is_empty() {
-            return Err(SpecError("override key \"\" is empty".into()));
+            return Err(OverrideError("override key \"\" is empty".into()));
         }
         if key == "split" {
-            return Err(SpecError(
+            return Err(OverrideError(
                 "split cannot be overridden in training (it trains on the train split and is judged on the test split)"
                     .into(),
             ));
@@ -124,14 +133,14 @@ impl Overrides {
         } else if self.algo.has(key) {
             algo(&mut self.algo)
         } else {
-            return Err(SpecError(format!(
+            return Err(OverrideError(format!(
                 "unknown key {key:?} for {} (expected one of: {}; or an env key: {})",
                 self.algo.algo(),
                 AlgoOverrides::keys(self.algo.algo()).join(", "),
                 TRAIN_ENV_KEYS.join(", ")
             )));
         };
-        result.map_err(|e| SpecError(e.to_string()))
+        result.map_err(|e| OverrideError(e.to_string()))
     }
 
     /// `over`'s set values over this one's.

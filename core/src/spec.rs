@@ -20,7 +20,7 @@ use crate::algo::ql::Decay;
 use crate::algo::{Algo, AlgoConfig, AlgoOverrides};
 pub use crate::algo::{MAX_LEARNING_RATE, MAX_REAL};
 use crate::env::{EnvConfig, EnvName, PaperEnv, Split};
-pub use crate::overrides::Overrides;
+pub use crate::overrides::{OverrideError, Overrides, TRAIN_ENV_KEYS};
 
 /// Why a spec, a rule, a variant or options were refused: a message that
 /// names the bad value and what is allowed.
@@ -31,6 +31,12 @@ pub struct SpecError(pub String);
 impl From<String> for SpecError {
     fn from(s: String) -> Self {
         SpecError(s)
+    }
+}
+
+impl From<OverrideError> for SpecError {
+    fn from(e: OverrideError) -> Self {
+        SpecError(e.0)
     }
 }
 
@@ -69,10 +75,6 @@ pub const DEFAULT_EVAL_EPISODES: usize = 4000;
 
 /// Window of the learning curve's moving average (the paper's Fig. 4).
 pub const CURVE_WINDOW: usize = 1000;
-
-/// Environment keys a training override may change (`split` is not one:
-/// training always uses the train split and is judged on the test split).
-pub const TRAIN_ENV_KEYS: &[&str] = &["v", "speed", "dt", "decision_interval", "decisions", "observable"];
 
 /// Whose hyperparameters a run starts from.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
