@@ -445,6 +445,17 @@ impl ExperimentSpec {
         self.configs.get(config).cloned().unwrap_or_else(|| TypedOverrides::none(self.algo))
     }
 
+    /// Configuration `config`'s overrides as `[KEY, VALUE]` text, in the
+    /// order of the sweep's parameters (how a user wrote them).
+    pub fn config_pairs(&self, config: usize) -> Vec<(String, String)> {
+        let mut pairs = self.config(config).pairs();
+        if let Some(s) = &self.sweep {
+            let at = |k: &str| s.params.iter().position(|p| p.key == k).unwrap_or(usize::MAX);
+            pairs.sort_by_key(|(k, _)| at(k));
+        }
+        pairs
+    }
+
     /// The core spec of one (configuration, seed).
     pub fn train_spec(&self, config: usize, seed: u64) -> TrainSpec {
         let mut overrides = self.overrides.clone();
@@ -591,7 +602,7 @@ mod tests {
         let s = r.validate(&TrainOptions::default()).unwrap();
         assert_eq!(
             (s.spec.n_configs(), s.spec.config(3).pairs()),
-            (4, vec![("actor_lr".into(), "0.0003".into()), ("clip".into(), "0.2".into())])
+            (4, vec![("actor_lr".into(), "3e-4".into()), ("clip".into(), "0.2".into())])
         );
         let t = s.spec.train_spec(3, 2);
         assert_eq!((t.seed, t.overrides.len(), t.overrides.pairs()[0].0.as_str()), (2, 3, "v"));

@@ -134,12 +134,18 @@ impl Param for f64 {
     }
 
     fn text(&self) -> String {
-        // The shortest text that reads back to the same number, in
-        // exponent form below 1e-4 (`2e-5`); `inf` for no limit.
-        if self.is_finite() {
-            format!("{self:?}")
+        // The shortest text that reads back to the same number: below 1 in
+        // exponent form when that is shorter (`1e-3`, `2e-5`, but `0.5`);
+        // `inf` for no limit.
+        if !self.is_finite() {
+            return self.to_string();
+        }
+        let plain = format!("{self:?}");
+        let exp = format!("{self:e}");
+        if self.abs() < 1.0 && exp.len() < plain.len() {
+            exp
         } else {
-            self.to_string()
+            plain
         }
     }
 

@@ -1077,7 +1077,7 @@ impl Queue {
                     state: if busy { ExperimentState::Running } else { ExperimentState::Done },
                     created_at: e.get("created_at"),
                     sweep: sub.spec.sweep.clone(),
-                    configs: sub.spec.configs.iter().map(|c| c.pairs()).collect(),
+                    configs: (0..sub.spec.configs.len()).map(|c| sub.spec.config_pairs(c)).collect(),
                     jobs,
                 }
             })

@@ -40,7 +40,7 @@ pub fn results(e: &ExperimentView, spec: &ExperimentSpec, decisions: &[Decision]
                 rung_scores: mine.iter().map(|d| d.3).collect(),
                 stopped_at: mine.iter().find(|d| !d.4).map(|d| d.2),
                 config: c as u32,
-                overrides: spec.config(c).pairs(),
+                overrides: spec.config_pairs(c),
                 preset: preset == Some(c),
                 iqm: (!known.is_empty()).then(|| iqm(&known)),
                 // Seeded by the configuration, so that a table reads the same every time.

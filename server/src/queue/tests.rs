@@ -413,7 +413,7 @@ async fn a_sweep_expands_into_one_job_per_configuration_and_seed_each_leased_wit
     assert_eq!((last.spec.seed, last.spec.overrides.pairs()), (1, e.configs[5].clone()));
     assert_eq!(
         last.spec.overrides.pairs(),
-        [("actor_lr".to_string(), "0.001".to_string()), ("clip".to_string(), "0.3".to_string())]
+        [("actor_lr".to_string(), "1e-3".to_string()), ("clip".to_string(), "0.3".to_string())]
     );
     // A sweep's seeds are not Table 3's.
     for l in &leased {
