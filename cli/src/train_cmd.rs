@@ -18,7 +18,7 @@ use crate::envs;
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
-    /// ql, a2c, ppo, gsurf (surfing with a learnt τ*(G)) or sac.
+    /// ql, a2c, ppo, gsurf (surfing with a learnt τ*(G)), sac or td3.
     #[arg(value_parser = algo_name)]
     pub algo: Algo,
     /// The environment: TGV, ABC, TURB (the paper's) or another of `rlflow-cli flow list`.

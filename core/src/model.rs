@@ -5,7 +5,7 @@
 //! ```text
 //! {
 //!   "format": "rlflow-model", "version": 1,
-//!   "algo": "ppo" | "a2c" | "ql" | "gsurf",
+//!   "algo": "ppo" | "a2c" | "ql" | "gsurf" | "sac" | "td3",
 //!   "env": { EnvConfig: name, speed, dt, decision_interval, decisions, observable, split, start },
 //!   "seed": 0, "episode": 12345,            // training seed; episodes when the snapshot was taken
 //!   "agent": {
@@ -94,7 +94,7 @@ impl Model {
         let want = match self.algo {
             Algo::Ql => "a table",
             Algo::Gsurf => "a surfing-horizon network",
-            Algo::A2c | Algo::Ppo | Algo::Sac => "an actor",
+            Algo::A2c | Algo::Ppo | Algo::Sac | Algo::Td3 => "an actor",
         };
         if kind != want {
             return Err(bad(format!("a {} model holds {want}, not {kind}", self.algo)));

@@ -187,11 +187,15 @@ pub fn decisions_per_cpu_second(algo: Option<Algo>, env: EnvName) -> f64 {
         (Some(Algo::Ql), PaperEnv::Tgv) => 98_000.0,
         (Some(Algo::Ql), PaperEnv::Abc) => 476_000.0,
         (Some(Algo::Ql), PaperEnv::Turb) => 405_000.0,
-        (Some(Algo::Sac), PaperEnv::Tgv) => 10_500.0,
-        (Some(Algo::Sac), PaperEnv::Abc) => 684.0,
-        // Not measured (it needs the TURB record); SAC's updates, one per
-        // transition as in ABC, not the flow, set its pace: ABC's figure.
-        (Some(Algo::Sac), PaperEnv::Turb) => 684.0,
+        // TD3 is not measured apart: its preset makes SAC's updates (256-row
+        // minibatches, one per ten decisions in TGV, one per decision
+        // elsewhere; its actor only every second one), and those updates, not
+        // the flow, set the pace, so it takes SAC's rates as an upper bound.
+        (Some(Algo::Sac | Algo::Td3), PaperEnv::Tgv) => 10_500.0,
+        (Some(Algo::Sac | Algo::Td3), PaperEnv::Abc) => 684.0,
+        // Not measured (it needs the TURB record); the updates, one per
+        // transition as in ABC, not the flow, set the pace: ABC's figure.
+        (Some(Algo::Sac | Algo::Td3), PaperEnv::Turb) => 684.0,
         // The evaluator: the deterministic policy and the flow, no learning.
         (None, PaperEnv::Tgv) => 220_000.0,
         (None, PaperEnv::Abc) => 1_000_000.0,

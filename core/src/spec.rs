@@ -381,6 +381,7 @@ fn check_work(algo: &AlgoConfig, env: &EnvConfig) -> Result<(), SpecError> {
         AlgoConfig::Ppo(c) => c.n_envs,
         AlgoConfig::Gsurf(c) => c.ppo.n_envs,
         AlgoConfig::Sac(c) => c.n_envs,
+        AlgoConfig::Td3(c) => c.n_envs,
     } as u64;
     let steps = n_envs * env.substeps() as u64;
     if steps > MAX_DECISION_STEPS {

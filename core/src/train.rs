@@ -491,7 +491,7 @@ mod tests {
             Algo::Ppo | Algo::Gsurf => spec(algo, 240, &[("n_envs", "8"), ("norm_samples", "2000")]),
             Algo::A2c => spec(algo, 120, &[("n_envs", "4"), ("norm_samples", "2000")]),
             Algo::Ql => spec(algo, 120, &[("n_envs", "3"), ("norm_samples", "2000")]),
-            Algo::Sac => spec(
+            Algo::Sac | Algo::Td3 => spec(
                 algo,
                 120,
                 &[("n_envs", "4"), ("norm_samples", "2000"), ("warmup", "200"), ("batch", "32"), ("buffer", "1000")],

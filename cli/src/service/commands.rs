@@ -25,7 +25,7 @@ pub fn algo_name(s: &str) -> Result<Algo, String> {
 
 #[derive(Debug, clap::Args)]
 pub struct SubmitArgs {
-    /// ql, a2c, ppo or sac.
+    /// ql, a2c, ppo, gsurf, sac or td3.
     #[arg(value_parser = algo_name)]
     pub algo: Algo,
     /// The environment: TGV, ABC, TURB (the paper's) or another of `rlflow-cli flow list`.

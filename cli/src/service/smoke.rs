@@ -68,7 +68,7 @@ pub fn requests() -> Vec<SubmitRequest> {
             // Fewer samples for the feature scaler than the paper's 10⁶:
             // the smoke run checks the plumbing, not the science.
             let mut overrides = vec!["norm_samples=20000".to_string()];
-            if algo == Algo::Sac {
+            if matches!(algo, Algo::Sac | Algo::Td3) {
                 // One update per ten transitions, not ABC's and TURB's one
                 // per transition: the plumbing in seconds, not minutes.
                 overrides.push("updates_per_step=1".into());

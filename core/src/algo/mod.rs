@@ -14,6 +14,7 @@ pub mod gsurf;
 pub mod ppo;
 pub mod ql;
 pub mod sac;
+pub mod td3;
 
 pub use a2c::{A2cConfig, A2cOverrides};
 pub use gsurf::{GsurfConfig, GsurfOverrides};
@@ -21,6 +22,7 @@ pub use ppo::{PpoConfig, PpoOverrides};
 pub use ql::{QlConfig, QlOverrides};
 pub use rlflow_flow::params::{Bound, SetError};
 pub use sac::{SacConfig, SacOverrides};
+pub use td3::{Td3Config, Td3Overrides};
 
 use std::fmt;
 use std::str::FromStr;
@@ -44,8 +46,8 @@ pub const MAX_REAL: f64 = 1e6;
 pub const MAX_LEARNING_RATE: f64 = 1.0;
 
 /// The three learners of the paper, the generalised surfer (the paper's
-/// §4.3) and SAC (not in the paper: its conclusion asks for off-policy
-/// learners to be benchmarked).
+/// §4.3), and SAC and TD3 (not in the paper: its conclusion asks for
+/// off-policy learners to be benchmarked).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -57,11 +59,13 @@ pub enum Algo {
     Gsurf,
     /// Soft actor–critic on directions ([`sac`]).
     Sac,
+    /// Twin delayed deterministic policy gradient on directions ([`td3`]).
+    Td3,
 }
 
 impl Algo {
     /// Every learner.
-    pub const ALL: [Algo; 5] = [Algo::Ppo, Algo::A2c, Algo::Ql, Algo::Gsurf, Algo::Sac];
+    pub const ALL: [Algo; 6] = [Algo::Ppo, Algo::A2c, Algo::Ql, Algo::Gsurf, Algo::Sac, Algo::Td3];
     /// The paper's learners: the learned columns of its Table 3, which the
     /// protocols' grids reproduce.
     pub const PAPER: [Algo; 3] = [Algo::Ppo, Algo::A2c, Algo::Ql];
@@ -71,7 +75,7 @@ impl Algo {
     /// (BENCHMARKS.md, "Seeds in lockstep"): QL 3.1–4.6× with ten seeds
     /// (its decisions are table lookups, its time the flow's); A2C 0.84–1.31×
     /// (its time is Adam's and the networks'), PPO 0.98× (its agents share a
-    /// swarm already); SAC and generalised surfing, not measured, are
+    /// swarm already); SAC, TD3 and generalised surfing, not measured, are
     /// counted with the networks' learners.
     pub fn lockstep_pays(self) -> bool {
         matches!(self, Algo::Ql)
@@ -84,6 +88,7 @@ impl Algo {
             Algo::Ppo => "ppo",
             Algo::Gsurf => "gsurf",
             Algo::Sac => "sac",
+            Algo::Td3 => "td3",
         }
     }
 }
@@ -96,7 +101,7 @@ impl fmt::Display for Algo {
 
 /// Error for an unknown algorithm name.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("unknown algorithm {0:?} (expected ql, a2c, ppo, gsurf or sac)")]
+#[error("unknown algorithm {0:?} (expected ql, a2c, ppo, gsurf, sac or td3)")]
 pub struct UnknownAlgo(pub String);
 
 impl FromStr for Algo {
@@ -108,6 +113,7 @@ impl FromStr for Algo {
             "ppo" => Ok(Algo::Ppo),
             "gsurf" => Ok(Algo::Gsurf),
             "sac" => Ok(Algo::Sac),
+            "td3" => Ok(Algo::Td3),
             _ => Err(UnknownAlgo(s.to_string())),
         }
     }
@@ -183,6 +189,18 @@ impl Learner for sac::SacLearner {
     }
 }
 
+impl Learner for td3::Td3Learner {
+    fn step(&mut self, finished: &mut Vec<f64>) {
+        td3::Td3Learner::step(self, finished)
+    }
+    fn agent(&self) -> Agent {
+        td3::Td3Learner::agent(self)
+    }
+    fn save(&self) -> serde_json::Value {
+        td3::Td3Learner::save(self)
+    }
+}
+
 /// A learner's hyperparameters.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "algo", rename_all = "lowercase")]
@@ -192,6 +210,7 @@ pub enum AlgoConfig {
     Ppo(PpoConfig),
     Gsurf(GsurfConfig),
     Sac(SacConfig),
+    Td3(Td3Config),
 }
 
 impl AlgoConfig {
@@ -215,6 +234,7 @@ impl AlgoConfig {
             Algo::Ppo => AlgoConfig::Ppo(PpoConfig::preset(env)),
             Algo::Gsurf => AlgoConfig::Gsurf(GsurfConfig::preset(env)),
             Algo::Sac => AlgoConfig::Sac(SacConfig::preset(env)),
+            Algo::Td3 => AlgoConfig::Td3(Td3Config::preset(env)),
         }
     }
 
@@ -225,6 +245,7 @@ impl AlgoConfig {
             AlgoConfig::Ppo(_) => Algo::Ppo,
             AlgoConfig::Gsurf(_) => Algo::Gsurf,
             AlgoConfig::Sac(_) => Algo::Sac,
+            AlgoConfig::Td3(_) => Algo::Td3,
         }
     }
 
@@ -242,6 +263,7 @@ impl AlgoConfig {
             AlgoConfig::Ppo(c) => Box::new(ppo::PpoLearner::new(c, env, seed, budget)),
             AlgoConfig::Gsurf(c) => Box::new(gsurf::learner(&c, env, seed, budget)),
             AlgoConfig::Sac(c) => Box::new(sac::SacLearner::new(c, env, seed)),
+            AlgoConfig::Td3(c) => Box::new(td3::Td3Learner::new(c, env, seed)),
         }
     }
 
@@ -259,6 +281,7 @@ impl AlgoConfig {
             AlgoConfig::Ppo(c) => Box::new(ppo::PpoLearner::restore(c, env, seed, budget, saved)?),
             AlgoConfig::Gsurf(c) => Box::new(gsurf::restore(&c, env, seed, budget, saved)?),
             AlgoConfig::Sac(c) => Box::new(sac::SacLearner::restore(c, env, seed, saved)?),
+            AlgoConfig::Td3(c) => Box::new(td3::Td3Learner::restore(c, env, seed, saved)?),
         })
     }
 
@@ -268,6 +291,7 @@ impl AlgoConfig {
             AlgoConfig::Ppo(c) => c.validate(),
             AlgoConfig::Gsurf(c) => c.validate(),
             AlgoConfig::Sac(c) => c.validate(),
+            AlgoConfig::Td3(c) => c.validate(),
             _ => Ok(()),
         }
     }
@@ -290,6 +314,7 @@ pub enum AlgoOverrides {
     Ppo(PpoOverrides),
     Gsurf(GsurfOverrides),
     Sac(SacOverrides),
+    Td3(Td3Overrides),
 }
 
 /// `$body` with `$o` bound to the partial of whichever learner `$self` is.
@@ -301,6 +326,7 @@ macro_rules! each {
             AlgoOverrides::Ppo($o) => $body,
             AlgoOverrides::Gsurf($o) => $body,
             AlgoOverrides::Sac($o) => $body,
+            AlgoOverrides::Td3($o) => $body,
         }
     };
 }
@@ -314,6 +340,7 @@ impl AlgoOverrides {
             Algo::Ppo => AlgoOverrides::Ppo(Default::default()),
             Algo::Gsurf => AlgoOverrides::Gsurf(Default::default()),
             Algo::Sac => AlgoOverrides::Sac(Default::default()),
+            Algo::Td3 => AlgoOverrides::Td3(Default::default()),
         }
     }
 
@@ -324,6 +351,7 @@ impl AlgoOverrides {
             AlgoOverrides::Ppo(_) => Algo::Ppo,
             AlgoOverrides::Gsurf(_) => Algo::Gsurf,
             AlgoOverrides::Sac(_) => Algo::Sac,
+            AlgoOverrides::Td3(_) => Algo::Td3,
         }
     }
 
@@ -335,6 +363,7 @@ impl AlgoOverrides {
             Algo::Ppo => PpoOverrides::KEYS,
             Algo::Gsurf => GsurfOverrides::KEYS,
             Algo::Sac => SacOverrides::KEYS,
+            Algo::Td3 => Td3Overrides::KEYS,
         }
     }
 
@@ -346,6 +375,7 @@ impl AlgoOverrides {
             Algo::Ppo => PpoOverrides::bounds(),
             Algo::Gsurf => GsurfOverrides::bounds(),
             Algo::Sac => SacOverrides::bounds(),
+            Algo::Td3 => Td3Overrides::bounds(),
         }
     }
 
@@ -363,6 +393,7 @@ impl AlgoOverrides {
             (AlgoOverrides::Ppo(_), k) => PpoOverrides::key(k),
             (AlgoOverrides::Gsurf(_), k) => GsurfOverrides::key(k),
             (AlgoOverrides::Sac(_), k) => SacOverrides::key(k),
+            (AlgoOverrides::Td3(_), k) => Td3Overrides::key(k),
         }
     }
 
@@ -400,6 +431,7 @@ impl AlgoOverrides {
             (AlgoOverrides::Ppo(a), AlgoOverrides::Ppo(b)) => a.merge(b),
             (AlgoOverrides::Gsurf(a), AlgoOverrides::Gsurf(b)) => a.merge(b),
             (AlgoOverrides::Sac(a), AlgoOverrides::Sac(b)) => a.merge(b),
+            (AlgoOverrides::Td3(a), AlgoOverrides::Td3(b)) => a.merge(b),
             _ => {}
         }
     }
@@ -413,6 +445,7 @@ impl AlgoOverrides {
             (AlgoOverrides::Ppo(o), AlgoConfig::Ppo(c)) => o.apply_to(c),
             (AlgoOverrides::Gsurf(o), AlgoConfig::Gsurf(c)) => o.apply_to(c),
             (AlgoOverrides::Sac(o), AlgoConfig::Sac(c)) => o.apply_to(c),
+            (AlgoOverrides::Td3(o), AlgoConfig::Td3(c)) => o.apply_to(c),
             _ => {}
         }
     }
@@ -471,6 +504,7 @@ mod tests {
                 AlgoConfig::Ppo(c) => serde_json::to_value(c),
                 AlgoConfig::Gsurf(c) => serde_json::to_value(c),
                 AlgoConfig::Sac(c) => serde_json::to_value(c),
+                AlgoConfig::Td3(c) => serde_json::to_value(c),
             }
             .unwrap();
             let fields: Vec<&str> = json.as_object().unwrap().keys().map(String::as_str).collect();

@@ -170,30 +170,30 @@ rlflow_flow::partial_config! {
 
 /// The replay buffer: a ring of rows `[o, a, R, discount, o']` of `f32`.
 #[derive(Debug, Clone, PartialEq)]
-struct Replay {
+pub(super) struct Replay {
     capacity: usize,
     row: usize,
     /// Where the next transition goes.
     next: usize,
-    len: usize,
+    pub(super) len: usize,
     data: Vec<f32>,
 }
 
 /// The buffer in a checkpoint: its rows as `f32` bits (exact, and shorter
 /// than decimal).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-struct SavedReplay {
+pub(super) struct SavedReplay {
     next: usize,
     len: usize,
     bits: Vec<u32>,
 }
 
 impl Replay {
-    fn new(capacity: usize, row: usize) -> Self {
+    pub(super) fn new(capacity: usize, row: usize) -> Self {
         Self { capacity, row, next: 0, len: 0, data: Vec::new() }
     }
 
-    fn push(&mut self, values: impl Iterator<Item = f32>) {
+    pub(super) fn push(&mut self, values: impl Iterator<Item = f32>) {
         let start = self.next * self.row;
         if start == self.data.len() {
             self.data.extend(values);
@@ -207,15 +207,15 @@ impl Replay {
         self.len = (self.len + 1).min(self.capacity);
     }
 
-    fn get(&self, i: usize) -> &[f32] {
+    pub(super) fn get(&self, i: usize) -> &[f32] {
         &self.data[i * self.row..(i + 1) * self.row]
     }
 
-    fn save(&self) -> SavedReplay {
+    pub(super) fn save(&self) -> SavedReplay {
         SavedReplay { next: self.next, len: self.len, bits: self.data.iter().map(|x| x.to_bits()).collect() }
     }
 
-    fn restore(capacity: usize, row: usize, s: SavedReplay) -> Result<Self, String> {
+    pub(super) fn restore(capacity: usize, row: usize, s: SavedReplay) -> Result<Self, String> {
         if s.len > capacity || s.next >= capacity.max(1) || s.bits.len() != s.len * row {
             return Err(format!(
                 "replay buffer of {} transitions ({} values, next {}) does not fit a capacity of {capacity} rows of {row}",
@@ -316,12 +316,12 @@ fn mean_actor(actor: &Mlp, dim: usize) -> Mlp {
 }
 
 /// Floats in a buffer row: `o, a, R, discount, o'`.
-fn row_len(od: usize, dim: usize) -> usize {
+pub(super) fn row_len(od: usize, dim: usize) -> usize {
     2 * od + dim + 2
 }
 
 /// Write `[o, a]` into a critic input row (then 1, then zeros).
-fn write_critic_row(row: &mut [f32], obs: &[f32], action: impl Iterator<Item = f32>) {
+pub(super) fn write_critic_row(row: &mut [f32], obs: &[f32], action: impl Iterator<Item = f32>) {
     let n = obs.len();
     row[..n].copy_from_slice(obs);
     let mut k = n;
@@ -347,7 +347,7 @@ fn write_drawn_rows(wss: &mut [Workspace; 2], obs: &[f32], draws: &[Draw], b: us
 }
 
 /// Write observation values into an actor input row.
-fn write_obs_row(row: &mut [f32], obs: &[f32]) {
+pub(super) fn write_obs_row(row: &mut [f32], obs: &[f32]) {
     let n = obs.len();
     row[..n].copy_from_slice(obs);
     row[n] = 1.0;
