@@ -91,7 +91,7 @@ fn main() {
         Command::Eval(a) => eval_cmd::eval(a),
         Command::SweepTau(a) => eval_cmd::sweep_tau(a),
         Command::Train(a) => train_cmd::train_cmd(a),
-        Command::Plot(a) => plot::plot(a, &cli.server),
+        Command::Plot(a) => plot::plot(a, &conn),
         Command::Flow(a) => flow_cmd::run(a),
         Command::Submit(a) => service::submit(a, &conn),
         Command::Status(a) => service::status(a, &conn),

@@ -37,6 +37,53 @@ pub struct AppState {
     pub shutdown: tokio_util::sync::CancellationToken,
     /// The `Host` names the REST API answers to ([`crate::hosts`]).
     pub hosts: Arc<crate::hosts::AllowedHosts>,
+    /// Whether reads need the token too ([`Reads`]).
+    pub reads: Reads,
+}
+
+/// Who may read: models, checkpoints, curves, specs, events, the table and
+/// the TURB dataset. Writes always need the token.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reads {
+    /// Anyone who reaches the port.
+    Public,
+    /// Only requests that carry the token; the dashboard page, `health` and
+    /// the OpenAPI document stay open (they hold no data).
+    Token,
+}
+
+impl Reads {
+    /// A server on a loopback address serves its reads to anyone who can
+    /// reach it (its own host); one that listens beyond loopback keeps them
+    /// behind the token unless `public_reads` says otherwise.
+    pub fn for_listen(listen: std::net::SocketAddr, public_reads: bool) -> Self {
+        if public_reads || listen.ip().is_loopback() {
+            Reads::Public
+        } else {
+            Reads::Token
+        }
+    }
+}
+
+/// The paths a [`Reads::Token`] server answers without the token.
+pub const OPEN_PATHS: [&str; 3] = ["/", "/api/v1/health", "/api/v1/openapi.json"];
+
+/// The middleware of [`Reads`]: a `GET` or `HEAD` outside [`OPEN_PATHS`]
+/// without the token is answered 401 before it reaches its handler. Other
+/// methods are writes, whose handlers ask for [`Authorized`] themselves.
+pub async fn reads_guard(
+    axum::extract::State(st): axum::extract::State<AppState>,
+    req: Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let read = req.method() == axum::http::Method::GET || req.method() == axum::http::Method::HEAD;
+    if st.reads == Reads::Token && read && !OPEN_PATHS.contains(&req.uri().path()) {
+        let headers = req.headers().get_all(header::AUTHORIZATION).iter().map(|v| v.to_str().ok());
+        if !st.token.accepts_headers(headers) {
+            return ApiError::ReadsNeedToken.into_response();
+        }
+    }
+    next.run(req).await
 }
 
 /// Every way a request can fail.
@@ -44,6 +91,11 @@ pub struct AppState {
 pub enum ApiError {
     #[error("missing or wrong bearer token")]
     Unauthorized,
+    #[error(
+        "missing or wrong bearer token: this server listens beyond loopback and keeps its reads behind the token \
+         (send `Authorization: Bearer TOKEN`, or start the server with --public-reads)"
+    )]
+    ReadsNeedToken,
     #[error("{0}")]
     BadRequest(String),
     #[error("{0}")]
@@ -88,7 +140,7 @@ impl From<JsonRejection> for ApiError {
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = match &self {
-            ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
+            ApiError::Unauthorized | ApiError::ReadsNeedToken => StatusCode::UNAUTHORIZED,
             ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
             ApiError::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::Rejected { status, .. } => *status,

@@ -145,6 +145,9 @@ pub struct ServerConfig {
     /// `Host` names the REST API answers to beside the ones its listen
     /// address implies ([`hosts::AllowedHosts::for_listen`]).
     pub allowed_hosts: Vec<String>,
+    /// Serve reads without the token even beyond loopback
+    /// ([`http::Reads::for_listen`]).
+    pub public_reads: bool,
 }
 
 impl ServerConfig {
@@ -163,6 +166,7 @@ impl ServerConfig {
             idle_timeout: DEFAULT_IDLE_TIMEOUT,
             max_sse_streams: DEFAULT_MAX_SSE_STREAMS,
             allowed_hosts: Vec::new(),
+            public_reads: false,
         }
     }
 }
@@ -308,6 +312,7 @@ pub async fn start(cfg: ServerConfig) -> Result<RunningServer, ServerError> {
         data_dir: cfg.data_dir.clone(),
         shutdown: stop_server.clone(),
         hosts: Arc::new(hosts::AllowedHosts::for_listen(cfg.listen, &cfg.allowed_hosts)),
+        reads: http::Reads::for_listen(cfg.listen, cfg.public_reads),
     };
     let grpc_state =
         grpc::GrpcState { queue: queue.clone(), defaults: cfg.defaults.clone(), closing: stop_server.clone() };

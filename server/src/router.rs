@@ -62,7 +62,8 @@ fn routes() -> OpenApiRouter<AppState> {
 pub fn app(state: AppState) -> Router {
     let (router, _) = routes().split_for_parts();
     let hosts = axum::middleware::from_fn_with_state(state.hosts.clone(), crate::hosts::check);
-    router.fallback(not_found).layer(DefaultBodyLimit::max(MAX_BODY_BYTES)).layer(hosts).with_state(state)
+    let reads = axum::middleware::from_fn_with_state(state.clone(), crate::http::reads_guard);
+    router.fallback(not_found).layer(DefaultBodyLimit::max(MAX_BODY_BYTES)).layer(reads).layer(hosts).with_state(state)
 }
 
 /// The bearer-token scheme that writes name.
@@ -123,6 +124,7 @@ mod tests {
             data_dir: dir.path().to_path_buf(),
             shutdown: tokio_util::sync::CancellationToken::new(),
             hosts: std::sync::Arc::new(crate::hosts::AllowedHosts::any()),
+            reads: crate::http::Reads::Public,
         };
         st.shutdown.cancel(); // the event stream ends at once
         let mut operations = 0;

@@ -411,6 +411,65 @@ async fn dashboard_shows_curves_and_table_in_headless_chromium() {
     server.terminate(Duration::from_secs(10));
 }
 
+/// A server beyond loopback keeps its reads behind the token. Opened
+/// without it, the page says how to give it; opened as `/#token=…` it
+/// loads, takes the token out of the address bar, and follows the event
+/// stream (read with fetch, which can send the header): a cancel reaches
+/// the open page with no poll.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_behind_the_token_in_headless_chromium() {
+    let Some(browser) = find_chromium() else {
+        if in_ci() {
+            panic!("chromium not found, and CI is set: .ci/run must install Debian's chromium");
+        }
+        println!("SKIPPED dashboard_behind_the_token_in_headless_chromium: chromium not found");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (mut server, url) =
+        start_server(&dir.path().join("server"), "0.0.0.0:0", TOKEN, &["--baseline-episodes", "50"]);
+    let base = url.replace("0.0.0.0", "127.0.0.1");
+    let http = reqwest::Client::new();
+    let r = http.get(format!("{base}/api/v1/experiments")).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 401, "a read without the token beyond loopback");
+    // No worker: the experiment stays queued until it is cancelled.
+    let id = submit(&http, &base, ql_tgv(1, 1000, 10)).await.experiment_id;
+    let row = format!(r#"document.querySelector('tr.exp[data-experiment-id="{id}"]')"#);
+
+    let mut b = tokio::task::block_in_place(|| Browser::launch(&browser));
+    tokio::task::block_in_place(|| {
+        b.page("Page.navigate", json!({"url": format!("{base}/?poll=600000")}));
+        let status = "document.getElementById('status-text').textContent";
+        let said = b.wait_until(
+            "the page to ask for the token",
+            Duration::from_secs(20),
+            &format!("{status}.includes('#token=') && {status}"),
+        );
+        assert!(said.as_str().unwrap().contains("token"), "{said}");
+        assert_eq!(b.eval(&format!("!!{row}")), json!(false), "no data without the token");
+
+        // Another query string: a new document, not a jump within this one.
+        b.page("Page.navigate", json!({"url": format!("{base}/?poll=600000&with=token#token={TOKEN}")}));
+        b.wait_until(
+            "the event stream with the token",
+            Duration::from_secs(20),
+            "document.body.dataset.live === 'events'",
+        );
+        b.wait_until("the experiment's row", Duration::from_secs(20), &format!("{row}?.dataset.state === 'queued'"));
+        assert_eq!(b.eval("location.hash"), json!(""), "the token left the address bar");
+    });
+    http.post(format!("{base}/api/v1/experiments/{id}/cancel")).bearer_auth(TOKEN).send().await.unwrap();
+    tokio::task::block_in_place(|| {
+        b.wait_until(
+            "the cancel on the open page",
+            Duration::from_secs(20),
+            &format!("{row}?.dataset.state === 'cancelled'"),
+        );
+        assert_eq!(b.eval("document.body.dataset.refreshPolls ?? '0'"), json!("0"), "updates from events alone");
+    });
+    server.terminate(Duration::from_secs(10));
+}
+
 /// Wait until every job of experiment `id` has succeeded; its view.
 async fn finished(http: &reqwest::Client, base: &str, id: i64) -> Value {
     let started = Instant::now();

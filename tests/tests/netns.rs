@@ -94,8 +94,9 @@ fn worker_in(ns: &str, dir: &std::path::Path, server: &str, name: &str) -> Proc 
     Proc { child, log }
 }
 
+/// A read, with the token: the server listens beyond loopback.
 async fn get(http: &reqwest::Client, url: &str) -> Option<Value> {
-    let r = http.get(url).send().await.ok()?;
+    let r = http.get(url).bearer_auth(TOKEN).send().await.ok()?;
     r.status().is_success().then_some(())?;
     r.json().await.ok()
 }
@@ -128,6 +129,9 @@ async fn a_cut_link_moves_the_job_and_fencing_refuses_the_late_writes() {
     assert_eq!(r.status().as_u16(), 201);
     let job = r.json::<Value>().await.unwrap()["jobs"][0].as_i64().unwrap();
     let job_url = format!("{url}/api/v1/jobs/{job}");
+    // Beyond loopback, reads without the token are refused.
+    let r = http.get(&job_url).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 401, "a read without the token on 0.0.0.0");
 
     let wa = worker_in(&a, dir.path(), "http://10.77.1.1:7878", "wa");
     wait_for("worker A to hold the job past a checkpoint", Duration::from_secs(120), || async {

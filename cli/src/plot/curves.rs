@@ -74,7 +74,7 @@ struct Cell {
     jobs: Vec<JobCurve>,
 }
 
-pub fn run(a: CurvesArgs, server: &str) -> Result<()> {
+pub fn run(a: CurvesArgs, conn: &Conn) -> Result<()> {
     if a.experiments.is_empty() && a.from.is_empty() && a.bundle.is_none() {
         bail!("nothing to plot: give experiment ids, --from FILE.json or --bundle DIR");
     }
@@ -111,7 +111,7 @@ pub fn run(a: CurvesArgs, server: &str) -> Result<()> {
         cells.entry((env, algo)).or_default().jobs.extend(doc.jobs);
     }
     if !a.experiments.is_empty() {
-        let client = Client::new(&Conn { server: server.to_string(), token: None, server_given: true });
+        let client = Client::new(conn);
         let fetched = crate::service::block_on(async {
             let mut out = Vec::new();
             for id in &a.experiments {

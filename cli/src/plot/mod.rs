@@ -43,9 +43,9 @@ pub enum FigureCommand {
     TauMap(tau_map::TauMapArgs),
 }
 
-pub fn plot(a: PlotArgs, server: &str) -> Result<()> {
+pub fn plot(a: PlotArgs, conn: &crate::service::Conn) -> Result<()> {
     match a.figure {
-        FigureCommand::Curves(c) => curves::run(c, server),
+        FigureCommand::Curves(c) => curves::run(c, conn),
         FigureCommand::Trajectories(t) => trajectories::run(t),
         FigureCommand::PolicyMap(p) => policy_map::run(p),
         FigureCommand::TauSweep(t) => tau_sweep::run(t),

@@ -40,14 +40,24 @@ impl Client {
         bail!("{what}: {msg} ({})", status.as_u16())
     }
 
+    /// A GET, with the token when there is one: a server that listens
+    /// beyond loopback keeps its reads behind it.
+    fn read(&self, path: &str) -> reqwest::RequestBuilder {
+        let r = self.http.get(self.url(path));
+        match self.token.as_deref() {
+            Some(token) => r.bearer_auth(token),
+            None => r,
+        }
+    }
+
     pub async fn get<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
-        let r = self.http.get(self.url(path)).send().await.with_context(|| format!("cannot reach {}", self.base))?;
+        let r = self.read(path).send().await.with_context(|| format!("cannot reach {}", self.base))?;
         self.answer(r, &format!("GET {path}")).await
     }
 
     /// The raw body of a GET (a saved model, a checkpoint).
     pub async fn get_bytes(&self, path: &str) -> Result<Vec<u8>> {
-        let r = self.http.get(self.url(path)).send().await.with_context(|| format!("cannot reach {}", self.base))?;
+        let r = self.read(path).send().await.with_context(|| format!("cannot reach {}", self.base))?;
         let status = r.status();
         let bytes = r.bytes().await.with_context(|| format!("GET {path}: cannot read the answer"))?;
         if !status.is_success() {

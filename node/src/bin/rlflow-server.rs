@@ -80,6 +80,12 @@ struct Args {
     /// answers to these names and loopback only.
     #[arg(long = "allowed-host", value_name = "NAME", value_parser = rlflow_server::hosts::check_name)]
     allowed_hosts: Vec<String>,
+    /// Serve reads (experiments, curves, models, checkpoints, the table,
+    /// events, the TURB dataset) without the token on a server that
+    /// listens beyond loopback. Without it such a server answers them 401
+    /// unless they carry the token; on loopback reads are always open.
+    #[arg(long)]
+    public_reads: bool,
 }
 
 #[tokio::main]
@@ -118,6 +124,7 @@ async fn main() -> anyhow::Result<()> {
     cfg.idle_timeout = Duration::from_millis(a.idle_timeout_ms);
     cfg.max_sse_streams = a.max_sse_streams as usize;
     cfg.allowed_hosts = a.allowed_hosts;
+    cfg.public_reads = a.public_reads;
     let node = rlflow_node::start(cfg, a.workers.unwrap_or(cores)).await?;
     match &node.server.token_source {
         TokenSource::Given => tracing::info!("token from RLFLOW_TOKEN"),

@@ -33,6 +33,7 @@ async fn state() -> (tempfile::TempDir, AppState) {
         data_dir: dir.path().to_path_buf(),
         shutdown: tokio_util::sync::CancellationToken::new(),
         hosts: Arc::new(crate::hosts::AllowedHosts::for_listen("127.0.0.1:7878".parse().unwrap(), &[])),
+        reads: crate::http::Reads::Public,
     };
     (dir, st)
 }
@@ -545,4 +546,51 @@ async fn a_request_naming_another_host_is_refused() {
     }
     let (_, list) = send(&st, "GET", "/api/v1/experiments", None, None).await;
     assert_eq!(list["experiments"], json!([]), "nothing was stored");
+}
+
+/// A server beyond loopback: every documented read but the page, `health`
+/// and the document answers 401 without the token (before its handler:
+/// the table's baselines are not computed), and the same read with the
+/// token is answered; writes keep needing it.
+#[tokio::test]
+async fn reads_beyond_loopback_need_the_token() {
+    use crate::http::{Reads, OPEN_PATHS};
+    let any: std::net::SocketAddr = "0.0.0.0:7878".parse().unwrap();
+    let lan: std::net::SocketAddr = "10.1.2.3:7878".parse().unwrap();
+    let lo: std::net::SocketAddr = "127.0.0.1:7878".parse().unwrap();
+    assert_eq!(
+        [Reads::for_listen(any, false), Reads::for_listen(lan, false), Reads::for_listen(lo, false)],
+        [Reads::Token, Reads::Token, Reads::Public]
+    );
+    assert_eq!(Reads::for_listen(any, true), Reads::Public);
+
+    let (_d, mut st) = state().await;
+    st.reads = Reads::Token;
+    let (s, v) = submit(&st, r#"{"algo": "ppo", "env": "TGV", "seeds": 1, "episodes": 10}"#).await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let doc = crate::router::document();
+    let mut guarded = 0;
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        if item.get("get").is_none() {
+            continue;
+        }
+        let uri = path.replace("{id}", "1");
+        let (s, v) = send(&st, "GET", &uri, None, None).await;
+        if OPEN_PATHS.contains(&path.as_str()) {
+            assert_eq!(s, StatusCode::OK, "{path} stays open");
+            continue;
+        }
+        assert_eq!(s, StatusCode::UNAUTHORIZED, "GET {path} without the token → {v}");
+        assert!(v["error"].as_str().unwrap().contains("--public-reads"), "{v}");
+        let (s, _) = send(&st, "GET", &uri, None, Some("wrong-token-wrong-token")).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED, "GET {path} with a wrong token");
+        guarded += 1;
+    }
+    assert!(guarded >= 9, "{guarded} reads guarded");
+    for uri in ["/api/v1/experiments", "/api/v1/experiments/1", "/api/v1/experiments/1/curves", "/api/v1/jobs/1"] {
+        let (s, v) = send(&st, "GET", uri, None, Some(TOKEN)).await;
+        assert_eq!(s, StatusCode::OK, "GET {uri} with the token → {v}");
+    }
+    let (s, _) = send(&st, "POST", "/api/v1/experiments/1/cancel", None, None).await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED, "a write without the token");
 }
