@@ -21,9 +21,13 @@ struct Cli {
     /// Server URL for the service commands.
     #[arg(long, global = true, env = "RLFLOW_SERVER", default_value = "http://127.0.0.1:7878")]
     server: String,
-    /// Bearer token for writes.
+    /// Bearer token for writes (and for reads on a server beyond loopback).
     #[arg(long, global = true, env = "RLFLOW_TOKEN", hide_env_values = true)]
     token: Option<String>,
+    /// PEM file of the CA that signed an https:// server's certificate
+    /// (default: the system's trusted roots).
+    #[arg(long, global = true, env = "RLFLOW_CA_FILE", value_name = "FILE")]
+    ca_file: Option<std::path::PathBuf>,
     #[command(subcommand)]
     command: Command,
 }
@@ -86,7 +90,8 @@ fn main() {
             std::process::exit(2);
         }
     };
-    let conn = service::Conn { server: cli.server.clone(), token: cli.token.clone(), server_given };
+    let conn =
+        service::Conn { server: cli.server.clone(), token: cli.token.clone(), server_given, ca_file: cli.ca_file };
     let result = match cli.command {
         Command::Eval(a) => eval_cmd::eval(a),
         Command::SweepTau(a) => eval_cmd::sweep_tau(a),

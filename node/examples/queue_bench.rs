@@ -44,7 +44,7 @@ async fn main() -> anyhow::Result<()> {
         }
         ids
     };
-    let clients: Vec<_> = (0..WORKERS).map(|_| rlflow_worker::client(&url, TOKEN).unwrap()).collect();
+    let clients: Vec<_> = (0..WORKERS).map(|_| rlflow_worker::client(&url, TOKEN, None).unwrap()).collect();
 
     // Phase 0: leases alone, as fast as 8 workers can take them; then the
     // jobs are cancelled, so that none of them expires into phase 1.

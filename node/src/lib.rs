@@ -48,7 +48,7 @@ pub async fn start(cfg: ServerConfig, workers: usize) -> Result<Node, NodeError>
         let stop = CancellationToken::new();
         let wcfg = WorkerConfig {
             data_dir: Some(server.data_dir.clone()),
-            ..WorkerConfig::new(server.url(), server.token.clone(), workers)
+            ..WorkerConfig::new(server.internal_url(), server.token.clone(), workers)
         };
         tracing::info!(slots = workers, "starting in-process workers");
         Workers { stop: stop.clone(), task: tokio::spawn(rlflow_worker::run(wcfg, stop)) }

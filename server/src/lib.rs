@@ -148,6 +148,17 @@ pub struct ServerConfig {
     /// Serve reads without the token even beyond loopback
     /// ([`http::Reads::for_listen`]).
     pub public_reads: bool,
+    /// TLS on the port (REST, gRPC and the dashboard alike); `None`: clear text.
+    pub tls: Option<TlsFiles>,
+}
+
+/// The PEM files of the server's TLS identity.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlsFiles {
+    /// The certificate chain, leaf first.
+    pub cert: PathBuf,
+    /// Its private key (PKCS#8, PKCS#1 or SEC1).
+    pub key: PathBuf,
 }
 
 impl ServerConfig {
@@ -167,6 +178,7 @@ impl ServerConfig {
             max_sse_streams: DEFAULT_MAX_SSE_STREAMS,
             allowed_hosts: Vec::new(),
             public_reads: false,
+            tls: None,
         }
     }
 }
@@ -175,6 +187,12 @@ impl ServerConfig {
 #[derive(Debug)]
 pub struct RunningServer {
     pub addr: SocketAddr,
+    /// Whether `addr` speaks TLS.
+    pub tls: bool,
+    /// With TLS, a clear-text listener on loopback for the in-process
+    /// workers (which hold no CA for the server's certificate); it needs the
+    /// token like the main port and is reachable from this host only.
+    pub internal_addr: Option<SocketAddr>,
     pub token: String,
     pub token_source: TokenSource,
     pub queue: Queue,
@@ -186,7 +204,17 @@ pub struct RunningServer {
 impl RunningServer {
     /// The URL workers and clients use.
     pub fn url(&self) -> String {
-        format!("http://{}", self.addr)
+        let scheme = if self.tls { "https" } else { "http" };
+        format!("{scheme}://{}", self.addr)
+    }
+
+    /// The URL in-process workers use: the clear-text loopback listener
+    /// when the port speaks TLS, else [`RunningServer::url`].
+    pub fn internal_url(&self) -> String {
+        match self.internal_addr {
+            Some(addr) => format!("http://{addr}"),
+            None => self.url(),
+        }
     }
 
     /// Stop the listener, letting requests in flight finish.
@@ -239,6 +267,8 @@ pub enum ServerError {
     },
     #[error(transparent)]
     Token(#[from] auth::TokenError),
+    #[error(transparent)]
+    Tls(#[from] rlflow_tls::TlsError),
     #[error("cannot listen on {addr}")]
     Listen {
         addr: SocketAddr,
@@ -290,6 +320,10 @@ pub async fn start(cfg: ServerConfig) -> Result<RunningServer, ServerError> {
     for h in &cfg.allowed_hosts {
         hosts::check_name(h).map_err(ServerError::Config)?;
     }
+    let tls = match &cfg.tls {
+        Some(files) => Some(tokio_rustls::TlsAcceptor::from(rlflow_tls::server_config(&files.cert, &files.key)?)),
+        None => None,
+    };
     let limits = Limits {
         max_connections: connection_limit(cfg.max_connections, fd_limit())?,
         header_read_timeout: cfg.header_read_timeout,
@@ -347,9 +381,28 @@ pub async fn start(cfg: ServerConfig) -> Result<RunningServer, ServerError> {
         });
     }
 
+    // With TLS, in-process workers reach the queue over clear-text loopback.
+    let internal = match tls {
+        Some(_) => {
+            let at = SocketAddr::new(std::net::Ipv4Addr::LOCALHOST.into(), 0);
+            Some(bind(at).map_err(|source| ServerError::Listen { addr: at, source })?)
+        }
+        None => None,
+    };
+    let internal_addr = internal.as_ref().map(|l| l.local_addr()).transpose()?;
     let server = {
         let stop = stop_server.clone();
-        tokio::spawn(serve(listener, app, limits, stop))
+        let main = serve(listener, app.clone(), limits, stop.clone(), tls.clone());
+        let internal = internal.map(|l| serve(l, app, limits, stop, None));
+        tokio::spawn(async move {
+            match internal {
+                Some(internal) => {
+                    let (a, b) = tokio::join!(main, internal);
+                    a.and(b)
+                }
+                None => main.await,
+            }
+        })
     };
     tracing::info!(
         %addr,
@@ -358,11 +411,14 @@ pub async fn start(cfg: ServerConfig) -> Result<RunningServer, ServerError> {
         header_read_timeout_ms = limits.header_read_timeout.as_millis() as u64,
         idle_timeout_ms = limits.idle_timeout.as_millis() as u64,
         max_sse_streams = cfg.max_sse_streams,
+        tls = tls.is_some(),
         "listening (REST and gRPC)"
     );
 
     Ok(RunningServer {
         addr,
+        tls: tls.is_some(),
+        internal_addr,
         token: token.secret().to_string(),
         token_source,
         queue,
@@ -475,6 +531,7 @@ pub async fn serve(
     app: Router,
     limits: Limits,
     stop: CancellationToken,
+    tls: Option<tokio_rustls::TlsAcceptor>,
 ) -> std::io::Result<()> {
     use hyper_util::rt::{TokioExecutor, TokioTimer};
 
@@ -526,9 +583,16 @@ pub async fn serve(
             }
         };
         tracing::trace!(%peer, "connection accepted");
-        let (builder, app, stop) = (builder.clone(), app.clone(), stop.clone());
+        let (builder, app, stop, tls) = (builder.clone(), app.clone(), stop.clone(), tls.clone());
         tokio::spawn(async move {
-            serve_connection(&builder, stream, app, limits.idle_timeout, stop).await;
+            match tls {
+                None => serve_connection(&builder, stream, app, limits.idle_timeout, stop).await,
+                Some(tls) => {
+                    if let Some(stream) = handshake(&tls, stream, limits.header_read_timeout).await {
+                        serve_connection(&builder, stream, app, limits.idle_timeout, stop).await;
+                    }
+                }
+            }
             drop(permit);
         });
     }
@@ -707,15 +771,58 @@ impl Drop for Busy {
     }
 }
 
+/// What a clear-text request to the TLS port is answered, before the
+/// connection is closed: a client pointed at `http://` learns why.
+fn plain_to_tls() -> String {
+    let body = r#"{"error":"this port speaks TLS: use https:// (a clear-text http:// request was sent)"}"#;
+    format!(
+        "HTTP/1.1 400 Bad Request\r\ncontent-type: application/json\r\nconnection: close\r\ncontent-length: {}\r\n\r\n{body}",
+        body.len()
+    )
+}
+
+/// The TLS side of one connection: its handshake within `timeout` (the
+/// header-read timeout bounds a silent client here too). A connection
+/// whose first byte is not a TLS handshake record is answered
+/// [`plain_to_tls`] in clear and closed.
+async fn handshake(
+    tls: &tokio_rustls::TlsAcceptor,
+    stream: tokio::net::TcpStream,
+    timeout: Duration,
+) -> Option<tokio_rustls::server::TlsStream<tokio::net::TcpStream>> {
+    use tokio::io::AsyncWriteExt;
+    let mut first = [0u8; 1];
+    let n = tokio::time::timeout(timeout, stream.peek(&mut first)).await.ok()?.ok()?;
+    if n == 0 {
+        return None;
+    }
+    if first[0] != rlflow_tls::HANDSHAKE_RECORD {
+        let mut stream = stream;
+        let _ = tokio::time::timeout(timeout, stream.write_all(plain_to_tls().as_bytes())).await;
+        let _ = stream.shutdown().await;
+        return None;
+    }
+    match tokio::time::timeout(timeout, tls.accept(stream)).await {
+        Ok(Ok(s)) => Some(s),
+        Ok(Err(e)) => {
+            tracing::debug!(error = %e, "TLS handshake failed");
+            None
+        }
+        Err(_) => None,
+    }
+}
+
 /// Serve one connection (HTTP/1.1 or HTTP/2, detected) until it ends, is
 /// idle for `idle`, or has shut down gracefully after `stop`.
-async fn serve_connection(
+async fn serve_connection<S>(
     builder: &hyper_util::server::conn::auto::Builder<hyper_util::rt::TokioExecutor>,
-    stream: tokio::net::TcpStream,
+    stream: S,
     app: Router,
     idle: Duration,
     stop: CancellationToken,
-) {
+) where
+    S: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin + Send + 'static,
+{
     use tower::ServiceExt;
 
     let activity = Arc::new(Activity::new());

@@ -139,7 +139,7 @@ pub fn spawn_server(mut cmd: Command, log_dir: &Path) -> (Proc, String) {
         .recv_timeout(Duration::from_secs(60))
         .unwrap_or_else(|_| panic!("rlflow-server did not start:\n{}", proc.log_text()));
     let url = line.rsplit(' ').next().unwrap().to_string();
-    assert!(url.starts_with("http://"), "unexpected first line {line:?}");
+    assert!(url.starts_with("http://") || url.starts_with("https://"), "unexpected first line {line:?}");
     (proc, url)
 }
 

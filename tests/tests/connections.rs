@@ -219,7 +219,7 @@ async fn idle_connections_neither_exhaust_the_server_nor_stay_open() {
     let r = http.post(format!("{url}/api/v1/experiments")).bearer_auth(TOKEN).json(&body).send().await.unwrap();
     assert_eq!(r.status().as_u16(), 201);
     let job = r.json::<Value>().await.unwrap()["jobs"][0].as_i64().unwrap();
-    let mut client = rlflow_worker::client(&url, TOKEN).unwrap();
+    let mut client = rlflow_worker::client(&url, TOKEN, None).unwrap();
     let leased = tokio::time::timeout(
         Duration::from_secs(60),
         client.lease(pb::LeaseRequest { worker_id: "probe".into(), wait_ms: 5000, experiment_id: None }),

@@ -121,7 +121,7 @@ async fn the_worker_protocol_refuses_bad_curve_points_and_accepts_re_sends() {
     assert_eq!(r.status().as_u16(), 201);
     let job = r.json::<Value>().await.unwrap()["jobs"][0].as_i64().unwrap();
 
-    let mut client = rlflow_worker::client(&url, TOKEN).unwrap();
+    let mut client = rlflow_worker::client(&url, TOKEN, None).unwrap();
     let leased =
         client.lease(pb::LeaseRequest { worker_id: "probe".into(), wait_ms: 1000, experiment_id: None }).await.unwrap();
     let lease = leased.into_inner().job.unwrap().lease.unwrap();

@@ -39,7 +39,12 @@ pub fn environment(config: EnvConfig, data_dir: &Path) -> Result<Environment, En
 
 /// Download the server's TURB dataset into `data_dir` unless it is there,
 /// and check its sha256. Returns the local path.
-pub async fn download_turb(server: &str, token: &str, data_dir: &Path) -> Result<PathBuf, String> {
+pub async fn download_turb(
+    server: &str,
+    token: &str,
+    ca_file: Option<&Path>,
+    data_dir: &Path,
+) -> Result<PathBuf, String> {
     // One download at a time per process; the others find the file.
     static DOWNLOAD: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
     let _one = DOWNLOAD.lock().await;
@@ -50,7 +55,15 @@ pub async fn download_turb(server: &str, token: &str, data_dir: &Path) -> Result
     tokio::fs::create_dir_all(data_dir).await.map_err(|e| format!("cannot create {}: {e}", data_dir.display()))?;
     let url = format!("{}/api/v1/datasets/turb", server.trim_end_matches('/'));
     tracing::info!(%url, to = %path.display(), "downloading the TURB dataset");
-    let mut resp = reqwest::Client::new()
+    let http = match rlflow_tls::Scheme::of(server)? {
+        rlflow_tls::Scheme::Http => reqwest::Client::builder(),
+        rlflow_tls::Scheme::Https => {
+            let tls = rlflow_tls::client_config(ca_file, &[b"http/1.1"]).map_err(|e| e.to_string())?;
+            reqwest::Client::builder().tls_backend_preconfigured(tls).https_only(true)
+        }
+    };
+    let http = http.build().map_err(|e| format!("cannot set up the HTTP client: {e}"))?;
+    let mut resp = http
         .get(&url)
         .bearer_auth(token)
         .send()
@@ -102,7 +115,7 @@ pub(crate) async fn prepare(ctx: &crate::Ctx, config: EnvConfig) -> Result<Envir
     let data_dir = rlflow_core::paths::data_dir(ctx.cfg.data_dir.as_deref());
     let name = config.name;
     if name == EnvName::Turb && ctx.cfg.dataset == DatasetSource::Server {
-        download_turb(&ctx.cfg.server, &ctx.cfg.token, &data_dir).await?;
+        download_turb(&ctx.cfg.server, &ctx.cfg.token, ctx.cfg.ca_file.as_deref(), &data_dir).await?;
     }
     tokio::task::spawn_blocking(move || environment(config, &data_dir))
         .await

@@ -51,6 +51,9 @@ pub struct WorkerConfig {
     /// pays (`Algo::lockstep_pays`: QL); others go one at a time. Default:
     /// `rlflow_core::spec::DEFAULT_LOCKSTEP_SEEDS`.
     pub lockstep_seeds: usize,
+    /// The CA an `https://` server's certificate is checked against
+    /// (`None`: the system's roots).
+    pub ca_file: Option<PathBuf>,
 }
 
 impl WorkerConfig {
@@ -66,6 +69,7 @@ impl WorkerConfig {
             lease_wait: Duration::from_secs(5),
             dataset: envs::DatasetSource::Generate,
             lockstep_seeds: rlflow_core::spec::DEFAULT_LOCKSTEP_SEEDS,
+            ca_file: None,
         }
     }
 }
@@ -93,8 +97,10 @@ pub type Client = pb::queue_client::QueueClient<InterceptedService<Channel, Auth
 /// Why a worker could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {
-    #[error("invalid server URL {0:?}")]
+    #[error("{0}")]
     BadUrl(String),
+    #[error("TLS: {0}")]
+    Tls(String),
     #[error("the token contains characters that cannot go in a header")]
     BadToken,
     #[error("the server refused the token")]
@@ -104,15 +110,42 @@ pub enum WorkerError {
 }
 
 /// A client over a lazily connected channel: it connects on first use and
-/// reconnects by itself after the server restarts.
-pub fn client(server: &str, token: &str) -> Result<Client, WorkerError> {
-    let endpoint = Endpoint::from_shared(server.to_string())
-        .map_err(|_| WorkerError::BadUrl(server.to_string()))?
+/// reconnects by itself after the server restarts. `http://` is clear
+/// text; `https://` is TLS verified against `ca_file` (else the system's
+/// roots) and never falls back to clear text.
+pub fn client(server: &str, token: &str, ca_file: Option<&std::path::Path>) -> Result<Client, WorkerError> {
+    let scheme = rlflow_tls::Scheme::of(server).map_err(WorkerError::BadUrl)?;
+    let mut endpoint = Endpoint::from_shared(server.to_string())
+        .map_err(|_| WorkerError::BadUrl(format!("invalid server URL {server:?}")))?
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true);
+    if scheme == rlflow_tls::Scheme::Https {
+        let tls = match ca_file {
+            Some(path) => {
+                // Read and checked here, so that a bad file is named at start.
+                rlflow_tls::roots(Some(path)).map_err(|e| WorkerError::Tls(e.to_string()))?;
+                let pem = std::fs::read(path).map_err(|e| WorkerError::Tls(format!("{}: {e}", path.display())))?;
+                tonic::transport::ClientTlsConfig::new().ca_certificate(tonic::transport::Certificate::from_pem(pem))
+            }
+            None => tonic::transport::ClientTlsConfig::new().with_native_roots(),
+        };
+        endpoint = endpoint.tls_config(tls).map_err(|e| WorkerError::Tls(e.to_string()))?;
+    }
     Ok(pb::queue_client::QueueClient::with_interceptor(endpoint.connect_lazy(), Auth::new(token)?)
         .max_decoding_message_size(256 << 20)
         .max_encoding_message_size(256 << 20))
+}
+
+/// Whether the server at the clear-text `url` is a TLS port: it answers a
+/// clear-text request with its "speaks TLS" error (a gRPC call over clear
+/// text only sees the connection close). Asked after a failed lease.
+async fn speaks_tls(url: &str) -> bool {
+    let probe = async {
+        let r = reqwest::Client::new().get(format!("{}/api/v1/health", url.trim_end_matches('/'))).send().await.ok()?;
+        r.text().await.ok()
+    };
+    let body = tokio::time::timeout(Duration::from_secs(2), probe).await.ok().flatten();
+    body.is_some_and(|b| b.contains("speaks TLS"))
 }
 
 /// What every slot shares.
@@ -154,7 +187,24 @@ async fn slot(ctx: Arc<Ctx>, mut client: Client, index: usize) -> Result<(), Wor
             Err(s) if s.code() == tonic::Code::Unauthenticated => return Err(WorkerError::Unauthenticated),
             Err(s) => {
                 let wait = ctx.cfg.retry.delay(failures);
-                tracing::warn!(slot = index, error = %s.message(), code = ?s.code(), retry_in = ?wait, "cannot lease");
+                let scheme = rlflow_tls::Scheme::of(&ctx.cfg.server).unwrap_or(rlflow_tls::Scheme::Http);
+                if failures == 0 && scheme == rlflow_tls::Scheme::Http && speaks_tls(&ctx.cfg.server).await {
+                    return Err(WorkerError::BadUrl(format!(
+                        "the server at {} speaks TLS: use https:// (with --ca-file for a private CA)",
+                        ctx.cfg.server
+                    )));
+                }
+                let mut error = s.message().to_string();
+                let mut source = std::error::Error::source(&s);
+                while let Some(e) = source {
+                    error = format!("{error}: {e}");
+                    source = e.source();
+                }
+                let error = match rlflow_tls::hint(scheme, &error) {
+                    Some(h) => format!("{error} ({h})"),
+                    None => error,
+                };
+                tracing::warn!(slot = index, %error, code = ?s.code(), retry_in = ?wait, "cannot lease");
                 failures += 1;
                 tokio::select! {
                     _ = tokio::time::sleep(wait) => {}
@@ -192,7 +242,7 @@ async fn lease_group(ctx: &Ctx, client: &mut Client, worker_id: &str, first: pb:
 
 /// Run `cfg.slots` slots until `shutdown`, then give running jobs back.
 pub async fn run(cfg: WorkerConfig, shutdown: CancellationToken) -> Result<(), WorkerError> {
-    let client = client(&cfg.server, &cfg.token)?;
+    let client = client(&cfg.server, &cfg.token, cfg.ca_file.as_deref())?;
     tracing::info!(server = %cfg.server, slots = cfg.slots, worker = %cfg.worker_id, "worker started");
     let ctx = Arc::new(Ctx { cfg, shutdown, jobs_started: Default::default(), jobs_running: Default::default() });
     let slots: Vec<_> = (0..ctx.cfg.slots).map(|i| tokio::spawn(slot(ctx.clone(), client.clone(), i))).collect();

@@ -111,7 +111,7 @@ pub fn run(a: CurvesArgs, conn: &Conn) -> Result<()> {
         cells.entry((env, algo)).or_default().jobs.extend(doc.jobs);
     }
     if !a.experiments.is_empty() {
-        let client = Client::new(conn);
+        let client = Client::new(conn)?;
         let fetched = crate::service::block_on(async {
             let mut out = Vec::new();
             for id in &a.experiments {

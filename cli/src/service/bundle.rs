@@ -273,7 +273,7 @@ pub async fn import_into(client: &Client, dir: &Path) -> Result<(Vec<i64>, u64)>
 
 pub fn export(a: ExportArgs, conn: &Conn) -> Result<()> {
     block_on(async {
-        let client = Client::new(conn);
+        let client = Client::new(conn)?;
         std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
         let mut m = if a.out.join(MANIFEST).exists() {
             read(&a.out)?
@@ -406,7 +406,7 @@ fn dir_size(dir: &Path) -> u64 {
 
 pub fn import(a: ImportArgs, conn: &Conn) -> Result<()> {
     block_on(async {
-        let client = Client::new(conn);
+        let client = Client::new(conn)?;
         let (ids, baselines) =
             import_into(&client, &a.dir).await.with_context(|| format!("importing {}", a.dir.display()))?;
         if a.json {
@@ -437,7 +437,7 @@ pub async fn table_from(dir: &Path, variant: rlflow_core::spec::Variant) -> Resu
         cfg.baseline_episodes = b.episodes;
     }
     let node = rlflow_node::start(cfg, 0).await?;
-    let client = Client::new(&Conn { server: node.url(), token: Some(node.server.token.clone()), server_given: true });
+    let client = Client::new(&Conn::local(node.url(), node.server.token.clone()))?;
     let result = async {
         import_into(&client, dir).await?;
         client.get::<Table>(&format!("/api/v1/table?variant={variant}")).await

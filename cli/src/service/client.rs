@@ -16,12 +16,29 @@ pub struct Client {
 }
 
 impl Client {
-    pub fn new(conn: &Conn) -> Self {
-        Self {
-            http: reqwest::Client::new(),
+    /// A client of `conn.server`: clear text for `http://`, TLS verified
+    /// against `conn.ca_file` (else the system's roots) for `https://`,
+    /// never one for the other.
+    pub fn new(conn: &Conn) -> Result<Self> {
+        let http = match rlflow_tls::Scheme::of(&conn.server).map_err(anyhow::Error::msg)? {
+            rlflow_tls::Scheme::Http => reqwest::Client::builder().https_only(false),
+            rlflow_tls::Scheme::Https => {
+                let tls = rlflow_tls::client_config(conn.ca_file.as_deref(), &[b"http/1.1"])?;
+                reqwest::Client::builder().tls_backend_preconfigured(tls).https_only(true)
+            }
+        };
+        Ok(Self {
+            http: http.build().context("cannot set up the HTTP client")?,
             base: conn.server.trim_end_matches('/').to_string(),
             token: conn.token.clone(),
-        }
+        })
+    }
+
+    /// A request that did not get an answer: why, on one line, with what
+    /// to do when it is a TLS mismatch.
+    fn unreachable(&self, e: reqwest::Error) -> anyhow::Error {
+        let scheme = rlflow_tls::Scheme::of(&self.base).unwrap_or(rlflow_tls::Scheme::Http);
+        anyhow!("cannot reach {}: {}", self.base, rlflow_tls::describe(scheme, &e))
     }
 
     fn url(&self, path: &str) -> String {
@@ -51,13 +68,13 @@ impl Client {
     }
 
     pub async fn get<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
-        let r = self.read(path).send().await.with_context(|| format!("cannot reach {}", self.base))?;
+        let r = self.read(path).send().await.map_err(|e| self.unreachable(e))?;
         self.answer(r, &format!("GET {path}")).await
     }
 
     /// The raw body of a GET (a saved model, a checkpoint).
     pub async fn get_bytes(&self, path: &str) -> Result<Vec<u8>> {
-        let r = self.read(path).send().await.with_context(|| format!("cannot reach {}", self.base))?;
+        let r = self.read(path).send().await.map_err(|e| self.unreachable(e))?;
         let status = r.status();
         let bytes = r.bytes().await.with_context(|| format!("GET {path}: cannot read the answer"))?;
         if !status.is_success() {
@@ -95,7 +112,7 @@ impl Client {
             .json(body)
             .send()
             .await
-            .with_context(|| format!("cannot reach {}", self.base))?;
+            .map_err(|e| self.unreachable(e))?;
         self.answer(r, &format!("POST {path}")).await
     }
 }

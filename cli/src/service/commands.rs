@@ -145,7 +145,7 @@ pub fn submit(a: SubmitArgs, conn: &Conn) -> Result<()> {
         return plan.print(a.json);
     }
     block_on(async {
-        let r: SubmitResponse = Client::new(conn).post("/api/v1/experiments", &request).await?;
+        let r: SubmitResponse = Client::new(conn)?.post("/api/v1/experiments", &request).await?;
         if a.json {
             println!("{}", serde_json::to_string(&r)?);
         } else if a.sweep.is_empty() {
@@ -205,7 +205,7 @@ fn print_experiment(e: &ExperimentView) {
 
 pub fn status(a: StatusArgs, conn: &Conn) -> Result<()> {
     block_on(async {
-        let c = Client::new(conn);
+        let c = Client::new(conn)?;
         match a.experiment_id {
             Some(id) => {
                 let e: ExperimentView = c.get(&format!("/api/v1/experiments/{id}")).await?;
@@ -275,7 +275,7 @@ pub async fn watch_experiment(c: &Client, id: i64, every: Duration) -> Result<Ex
 pub fn watch(a: WatchArgs, conn: &Conn) -> Result<()> {
     block_on(async {
         let every = Duration::from_secs_f64(a.every.max(0.1));
-        let e = watch_experiment(&Client::new(conn), a.experiment_id, every).await?;
+        let e = watch_experiment(&Client::new(conn)?, a.experiment_id, every).await?;
         let failed = e.jobs.iter().filter(|j| j.state == rlflow_api::JobState::Failed).count();
         if failed > 0 {
             anyhow::bail!("{failed} job(s) of experiment {} failed", a.experiment_id);
@@ -293,7 +293,7 @@ pub struct CancelArgs {
 
 pub fn cancel(a: CancelArgs, conn: &Conn) -> Result<()> {
     block_on(async {
-        let r: CancelResponse = Client::new(conn)
+        let r: CancelResponse = Client::new(conn)?
             .post(&format!("/api/v1/experiments/{}/cancel", a.experiment_id), &serde_json::json!({}))
             .await?;
         if a.json {
@@ -317,7 +317,7 @@ pub struct RetryArgs {
 pub fn retry(a: RetryArgs, conn: &Conn) -> Result<()> {
     block_on(async {
         let r: RetryResponse =
-            Client::new(conn).post(&format!("/api/v1/jobs/{}/retry", a.job_id), &serde_json::json!({})).await?;
+            Client::new(conn)?.post(&format!("/api/v1/jobs/{}/retry", a.job_id), &serde_json::json!({})).await?;
         if a.json {
             println!("{}", serde_json::to_string(&r)?);
         } else {

@@ -25,6 +25,16 @@ pub struct Conn {
     /// Whether `--server` was given on the command line (`reproduce` then
     /// submits there instead of starting an embedded server).
     pub server_given: bool,
+    /// The CA an `https://` server's certificate is checked against
+    /// (`None`: the system's roots).
+    pub ca_file: Option<std::path::PathBuf>,
+}
+
+impl Conn {
+    /// A connection to an embedded node's server (clear text, loopback).
+    pub fn local(url: String, token: String) -> Self {
+        Self { server: url, token: Some(token), server_given: true, ca_file: None }
+    }
 }
 
 /// Run an async command on a runtime of its own (the rest of the CLI is sync).

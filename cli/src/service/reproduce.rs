@@ -176,7 +176,7 @@ fn already_there(existing: &[ExperimentView], r: &SubmitRequest) -> Option<i64> 
 
 /// The grid on a running server; `None` with --no-wait.
 async fn remote(a: &ReproduceArgs, conn: &Conn, requests: &[SubmitRequest]) -> Result<Option<Table>> {
-    let client = Client::new(conn);
+    let client = Client::new(conn)?;
     let existing = client.experiments().await.with_context(|| format!("listing the experiments of {}", conn.server))?;
     let mut skipped = Vec::new();
     let mut todo = Vec::new();
@@ -236,7 +236,7 @@ async fn embedded(a: &ReproduceArgs, protocol: Protocol, requests: &[SubmitReque
     cfg.db_file = Some(data_dir.join(format!("reproduce-{protocol}{variant}.sqlite")));
     let node = rlflow_node::start(cfg, workers).await?;
     eprintln!("embedded server on {} with {workers} in-process job slots", node.url());
-    let client = Client::new(&Conn { server: node.url(), token: Some(node.server.token.clone()), server_given: true });
+    let client = Client::new(&Conn::local(node.url(), node.server.token.clone()))?;
 
     let run = async {
         let existing = client.experiments().await?;

@@ -210,7 +210,7 @@ async fn run(parts: &mut Vec<Part>, table: &mut Option<Table>, workers: usize) -
         Ok(rlflow_node::start(cfg, workers).await?)
     })
     .await?;
-    let client = Client::new(&Conn { server: node.url(), token: Some(node.server.token.clone()), server_given: true });
+    let client = Client::new(&Conn::local(node.url(), node.server.token.clone()))?;
 
     let result = async {
         let ids = part(parts, "submit", async {

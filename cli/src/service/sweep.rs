@@ -170,7 +170,7 @@ pub fn render(r: &SweepResults, format: Format) -> String {
 
 pub fn sweep(a: SweepArgs, conn: &Conn) -> Result<()> {
     block_on(async {
-        let r: SweepResults = Client::new(conn).get(&format!("/api/v1/experiments/{}/sweep", a.experiment_id)).await?;
+        let r: SweepResults = Client::new(conn)?.get(&format!("/api/v1/experiments/{}/sweep", a.experiment_id)).await?;
         if a.json {
             println!("{}", serde_json::to_string(&r)?);
         } else {

@@ -198,7 +198,7 @@ pub fn table(a: TableArgs, conn: &Conn) -> Result<()> {
     block_on(async {
         let t: Table = match &a.from {
             Some(dir) => super::bundle::table_from(dir, a.variant).await?,
-            None => Client::new(conn).get(&format!("/api/v1/table?variant={}", a.variant)).await?,
+            None => Client::new(conn)?.get(&format!("/api/v1/table?variant={}", a.variant)).await?,
         };
         if a.json {
             println!("{}", serde_json::to_string(&t)?);

@@ -86,6 +86,14 @@ struct Args {
     /// unless they carry the token; on loopback reads are always open.
     #[arg(long)]
     public_reads: bool,
+    /// TLS on the port (REST, gRPC, dashboard): the PEM certificate chain,
+    /// leaf first. Needs --tls-key. Clients then use https:// and, for a
+    /// private CA, --ca-file.
+    #[arg(long, env = "RLFLOW_TLS_CERT", value_name = "FILE", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// The certificate's PEM private key (PKCS#8, PKCS#1 or SEC1).
+    #[arg(long, env = "RLFLOW_TLS_KEY", value_name = "FILE", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
 }
 
 #[tokio::main]
@@ -125,6 +133,7 @@ async fn main() -> anyhow::Result<()> {
     cfg.max_sse_streams = a.max_sse_streams as usize;
     cfg.allowed_hosts = a.allowed_hosts;
     cfg.public_reads = a.public_reads;
+    cfg.tls = a.tls_cert.zip(a.tls_key).map(|(cert, key)| rlflow_server::TlsFiles { cert, key });
     let node = rlflow_node::start(cfg, a.workers.unwrap_or(cores)).await?;
     match &node.server.token_source {
         TokenSource::Given => tracing::info!("token from RLFLOW_TOKEN"),

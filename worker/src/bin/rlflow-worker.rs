@@ -30,6 +30,10 @@ struct Args {
     #[arg(long, default_value_t = rlflow_core::spec::DEFAULT_LOCKSTEP_SEEDS as u32,
           value_parser = clap::value_parser!(u32).range(1..=rlflow_core::spec::MAX_SEEDS as i64))]
     lockstep_seeds: u32,
+    /// PEM file of the CA that signed an https:// server's certificate
+    /// (default: the system's trusted roots).
+    #[arg(long, env = "RLFLOW_CA_FILE", value_name = "FILE")]
+    ca_file: Option<PathBuf>,
 }
 
 #[tokio::main]
@@ -53,6 +57,7 @@ async fn main() -> anyhow::Result<()> {
     cfg.data_dir = Some(rlflow_core::paths::data_dir(a.data_dir.as_deref()));
     cfg.lockstep_seeds = a.lockstep_seeds as usize;
     cfg.dataset = rlflow_worker::envs::DatasetSource::Server;
+    cfg.ca_file = a.ca_file;
     let shutdown = CancellationToken::new();
     let mut worker = tokio::spawn(rlflow_worker::run(cfg, shutdown.clone()));
     tokio::select! {
