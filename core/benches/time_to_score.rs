@@ -1,5 +1,5 @@
-//! Episodes and time to a confirmed deterministic score: PPO and SAC side
-//! by side, TGV to 1.55 and ABC to 2.20.
+//! Episodes and time to a confirmed deterministic score: PPO, SAC and TD3
+//! side by side, TGV to 1.55 and ABC to 2.20.
 //!
 //! Protocol: for each (algorithm, environment, seed), budgets from a fixed
 //! ladder are trained in turn, each a fresh `rlflow_core::train::train` run
@@ -36,13 +36,13 @@ fn target(env: EnvName) -> f64 {
     }
 }
 
-/// Budgets tried in turn, in episodes. SAC's start lower (it learns from
-/// every transition many times) and are coarser: an SAC episode costs ten
-/// to a hundred times a PPO one.
+/// Budgets tried in turn, in episodes. The off-policy learners' (SAC,
+/// TD3) start lower (they learn from every transition many times) and are
+/// coarser: one of their episodes costs ten to a hundred times a PPO one.
 fn ladder(algo: Algo, env: EnvName) -> &'static [u64] {
     match (algo, env) {
-        (Algo::Sac, EnvName::Tgv) => &[250, 500, 1000, 2000],
-        (Algo::Sac, _) => &[50, 100, 200, 400],
+        (Algo::Sac | Algo::Td3, EnvName::Tgv) => &[250, 500, 1000, 2000],
+        (Algo::Sac | Algo::Td3, _) => &[50, 100, 200, 400],
         (_, EnvName::Tgv) => &[2000, 3000, 4000, 5000, 6000, 8000, 10_000, 13_000, 16_000, 20_000, 25_000, 30_000],
         (_, _) => &[500, 1000, 1500, 2000, 3000, 4000, 5000, 6000, 8000, 10_000],
     }
@@ -113,7 +113,7 @@ fn main() {
     let algos: Vec<Algo> = arg("--algos")
         .unwrap_or_else(|| "ppo,sac".into())
         .split(',')
-        .map(|a| a.parse().expect("--algos: a comma-separated list of ppo, sac, a2c, ql"))
+        .map(|a| a.parse().expect("--algos: a comma-separated list of ppo, sac, td3, a2c, ql"))
         .collect();
     let envs: Vec<EnvName> = arg("--envs")
         .unwrap_or_else(|| "tgv,abc".into())

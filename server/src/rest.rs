@@ -62,13 +62,14 @@ pub async fn experiments_create(
     Ok((StatusCode::CREATED, Json(SubmitResponse { experiment_id, jobs })))
 }
 
-/// Every experiment with its jobs, oldest first; with `limit` or `cursor`, a
+/// Every experiment with its jobs, oldest first, while there are at most
+/// [`MAX_PAGE`] (past that, 422: read pages); with `limit` or `cursor`, a
 /// page of them. Two database queries whatever the number of experiments.
 #[utoipa::path(get, path = "/api/v1/experiments", tag = "experiments", params(PageQuery),
     responses(
         (status = 200, description = "the experiments, or a page of them", body = ExperimentListing),
         (status = 400, description = "a limit or cursor that is not an integer", body = ErrorBody),
-        (status = 422, description = "a limit or cursor out of range", body = ErrorBody),
+        (status = 422, description = "a limit or cursor out of range, or no limit with more than MAX_PAGE experiments", body = ErrorBody),
     ))]
 pub async fn experiments_list(
     State(st): State<AppState>,
@@ -76,7 +77,16 @@ pub async fn experiments_list(
 ) -> Result<Json<ExperimentListing>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
     if q.limit.is_none() && q.cursor.is_none() {
-        return Ok(Json(ExperimentListing::All(ExperimentList { experiments: st.queue.experiments().await? })));
+        // The whole list in one answer only while it is one page long: its
+        // cost grows with the database (about 1 s at 1000 experiments).
+        let (experiments, more) = st.queue.experiments_page(0, MAX_PAGE).await?;
+        if more.is_some() {
+            return Err(ApiError::Invalid(format!(
+                "more than {MAX_PAGE} experiments are listed in pages only: \
+                 GET /api/v1/experiments?limit={MAX_PAGE}&cursor=0, then each answer's next_cursor"
+            )));
+        }
+        return Ok(Json(ExperimentListing::All(ExperimentList { experiments })));
     }
     let limit = q.limit.unwrap_or(DEFAULT_PAGE);
     if !(1..=MAX_PAGE).contains(&limit) {

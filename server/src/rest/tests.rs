@@ -242,6 +242,34 @@ async fn the_experiment_list_pages_with_a_limit_and_a_cursor() {
     }
 }
 
+/// The list without a limit holds at most one page: with one experiment
+/// more it answers 422 saying how to page, and the pages still hold them all.
+#[tokio::test]
+async fn the_whole_list_is_capped_at_one_page() {
+    use rlflow_api::MAX_PAGE;
+    let (_d, st) = state().await;
+    let spec = SubmitRequest { episodes: Some(100), ..SubmitRequest::new(Algo::Ql, EnvName::Tgv, 1) };
+    let spec = spec.validate(&st.defaults).unwrap();
+    for _ in 0..MAX_PAGE {
+        st.queue.submit(&spec).await.unwrap();
+    }
+    let (s, whole) = send(&st, "GET", "/api/v1/experiments", None, None).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(whole["experiments"].as_array().unwrap().len(), MAX_PAGE as usize);
+    st.queue.submit(&spec).await.unwrap();
+    let (s, v) = send(&st, "GET", "/api/v1/experiments", None, None).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("cursor=0"), "{v}");
+    let (_, first) = send(&st, "GET", &format!("/api/v1/experiments?limit={MAX_PAGE}"), None, None).await;
+    let next = first["next_cursor"].as_i64().expect("a second page");
+    let (_, second) =
+        send(&st, "GET", &format!("/api/v1/experiments?limit={MAX_PAGE}&cursor={next}"), None, None).await;
+    assert_eq!(
+        (first["items"].as_array().unwrap().len(), second["items"].as_array().unwrap().len()),
+        (MAX_PAGE as usize, 1)
+    );
+}
+
 #[tokio::test]
 async fn the_table_has_every_env_and_column_with_baselines_computed_by_the_server() {
     let (_d, st) = state().await;
