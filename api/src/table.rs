@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 /// The columns of Table 3, in order: the learners, then the baselines.
-pub const COLUMNS: [&str; 8] = ["ppo", "a2c", "ql", "gsurf", "sac", "surf", "surf-discrete", "naive"];
+pub const COLUMNS: [&str; 9] = ["ppo", "a2c", "ql", "gsurf", "sac", "td3", "surf", "surf-discrete", "naive"];
 
 /// One cell. A learned cell without results has `mean: null` and `seeds: 0`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, ToSchema)]
@@ -71,6 +71,9 @@ pub struct Row {
     /// SAC (not in the paper; docs/science.md, "SAC").
     #[serde(default)]
     pub sac: Cell,
+    /// TD3 (not in the paper). Absent from older servers' tables: empty then.
+    #[serde(default)]
+    pub td3: Cell,
     pub surf: Cell,
     #[serde(rename = "surf-discrete")]
     pub surf_discrete: Cell,
@@ -86,6 +89,7 @@ impl Row {
             "ql" => &self.ql,
             "gsurf" => &self.gsurf,
             "sac" => &self.sac,
+            "td3" => &self.td3,
             "surf" => &self.surf,
             "surf-discrete" => &self.surf_discrete,
             "naive" => &self.naive,
@@ -110,7 +114,7 @@ pub struct Table {
     pub variant: Variant,
     /// TGV, ABC, TURB.
     pub rows: Vec<Row>,
-    /// Keyed by algorithm (`ppo`, `a2c`, `ql`, `sac`).
+    /// Keyed by algorithm (`ppo`, `a2c`, `ql`, `gsurf`, `sac`, `td3`).
     pub aggregate: BTreeMap<String, Aggregate>,
     pub baseline_episodes: u64,
     pub bootstrap_resamples: usize,

@@ -175,6 +175,7 @@ impl Tables {
                 ql: learned.next().unwrap(),
                 gsurf: learned.next().unwrap(),
                 sac: learned.next().unwrap(),
+                td3: learned.next().unwrap(),
                 surf: with_norm(surf),
                 surf_discrete: with_norm(surf_discrete),
                 naive: with_norm(naive),

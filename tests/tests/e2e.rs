@@ -212,7 +212,7 @@ async fn the_server_refuses_bad_requests_with_a_message() {
 
     let cases: &[(&str, u16, &str)] = &[
         (r#"{"algo":"ppo","env":"TGW","seeds":2}"#, 422, r#"unknown env "TGW""#),
-        (r#"{"algo":"td3","env":"TGV","seeds":2}"#, 422, r#"unknown algorithm "td3""#),
+        (r#"{"algo":"ddpg","env":"TGV","seeds":2}"#, 422, r#"unknown algorithm "ddpg""#),
         (r#"{"algo":"ppo","env":"TGV","seeds":0}"#, 422, "seeds = 0 is not allowed"),
         (r#"{"algo":"ppo","env":"TGV","seeds":100000}"#, 422, "seeds = 100000 is not allowed"),
         (r#"{"algo":"ppo","env":"TGV","seeds":1,"overrides":["gamma=2"]}"#, 422, "gamma"),

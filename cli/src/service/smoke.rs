@@ -137,7 +137,7 @@ pub fn check_table(t: &Table) -> Result<()> {
                 bail!("{} {column}: no score ({})", r.env, c.note.as_deref().unwrap_or("no note"));
             }
         }
-        for column in ["ppo", "a2c", "ql", "gsurf", "sac"] {
+        for column in ["ppo", "a2c", "ql", "gsurf", "sac", "td3"] {
             let c = r.cell(column).expect("a learned column");
             match (c.seeds, c.spread, c.best_rule, c.iqm_ci95) {
                 (Some(n), Some(s), Some(_), Some(_)) if n == SEEDS as usize && s.n == n => {}
@@ -291,6 +291,7 @@ mod tests {
             ql: learned.clone(),
             gsurf: learned.clone(),
             sac: learned.clone(),
+            td3: learned.clone(),
             surf: base.clone(),
             surf_discrete: base.clone(),
             naive: base.clone(),

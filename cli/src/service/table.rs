@@ -8,12 +8,13 @@ use super::client::Client;
 use super::{block_on, Conn};
 
 /// The columns of Table 3 and their headings.
-pub const COLUMNS: [(&str, &str); 8] = [
+pub const COLUMNS: [(&str, &str); 9] = [
     ("ppo", "PPO"),
     ("a2c", "A2C"),
     ("ql", "QL"),
     ("gsurf", "Gen. surfing"),
     ("sac", "SAC"),
+    ("td3", "TD3"),
     ("surf", "Surfing"),
     ("surf-discrete", "Discrete surfing"),
     ("naive", "Naive"),
@@ -21,7 +22,7 @@ pub const COLUMNS: [(&str, &str); 8] = [
 
 /// The learned columns.
 const LEARNED: &[(&str, &str)] =
-    &[("ppo", "PPO"), ("a2c", "A2C"), ("ql", "QL"), ("gsurf", "Gen. surfing"), ("sac", "SAC")];
+    &[("ppo", "PPO"), ("a2c", "A2C"), ("ql", "QL"), ("gsurf", "Gen. surfing"), ("sac", "SAC"), ("td3", "TD3")];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
@@ -241,7 +242,8 @@ mod tests {
                 a2c: empty.clone(),
                 ql: empty.clone(),
                 gsurf: empty.clone(),
-                sac: empty,
+                sac: empty.clone(),
+                td3: empty,
                 surf: base(1.48, Some(1.0)),
                 surf_discrete: base(1.47, None),
                 naive: base(1.0, Some(0.0)),
@@ -257,10 +259,10 @@ mod tests {
     fn markdown_has_every_column_and_the_robustness() {
         let md = render(&doc(), Format::Markdown);
         assert!(
-            md.starts_with("| env | PPO | A2C | QL | Gen. surfing | SAC | Surfing | Discrete surfing | Naive |\n"),
+            md.starts_with("| env | PPO | A2C | QL | Gen. surfing | SAC | TD3 | Surfing | Discrete surfing | Naive |\n"),
             "{md}"
         );
-        assert!(md.contains("| TGV | 1.62 ± 0.01 | — | — | — | — | 1.48 ± 0.01 | 1.47 ± 0.01 | 1.00 ± 0.01 |"), "{md}");
+        assert!(md.contains("| TGV | 1.62 ± 0.01 | — | — | — | — | — | 1.48 ± 0.01 | 1.47 ± 0.01 | 1.00 ± 0.01 |"), "{md}");
         assert!(
             md.contains("| TGV | PPO | eval_peak:100:50 | 1000 | 3 | 1.40 / 1.50 / 1.62 | 1.50 [1.40, 1.60] | 1.30 |"),
             "{md}"
