@@ -39,6 +39,54 @@ pub struct AppState {
     pub hosts: Arc<crate::hosts::AllowedHosts>,
     /// Whether reads need the token too ([`Reads`]).
     pub reads: Reads,
+    /// Answers of the experiment list, by `(cursor, limit)`, while nothing changed.
+    pub listings: Arc<Answers<(i64, u32)>>,
+    /// Table 3's answers, by variant, while nothing changed (apart from the
+    /// list's: a table whose baselines are being computed must not hold up
+    /// the list).
+    pub tables_answered: Arc<Answers<rlflow_core::spec::Variant>>,
+}
+
+/// Answers of a read (JSON bytes) by key, each with the queue's
+/// [`Queue::seq`] it was read at: while no write commits, an answer is
+/// read and serialised once however many clients ask (a dashboard per user,
+/// scripts polling the same page). One lock: clients that miss together
+/// wait for one reading instead of making one each.
+#[derive(Debug)]
+pub struct Answers<K>(tokio::sync::Mutex<std::collections::HashMap<K, (u64, axum::body::Bytes)>>);
+
+impl<K> Default for Answers<K> {
+    fn default() -> Self {
+        Self(tokio::sync::Mutex::new(std::collections::HashMap::new()))
+    }
+}
+
+/// Answers kept at most; past it the cache starts again empty.
+pub const MAX_CACHED_ANSWERS: usize = 256;
+
+impl<K: std::hash::Hash + Eq> Answers<K> {
+    /// The answer for `key` at the queue's current change, from the cache
+    /// or from `read` (then kept). The change is taken before reading, so
+    /// an answer is never kept under a change newer than what it holds.
+    pub async fn get_or_read<F, Fut>(&self, queue: &Queue, key: K, read: F) -> Result<axum::body::Bytes, ApiError>
+    where
+        F: FnOnce() -> Fut,
+        Fut: std::future::Future<Output = Result<axum::body::Bytes, ApiError>>,
+    {
+        let mut pages = self.0.lock().await;
+        let seq = queue.seq();
+        if let Some((at, bytes)) = pages.get(&key) {
+            if *at == seq {
+                return Ok(bytes.clone());
+            }
+        }
+        let bytes = read().await?;
+        if pages.len() >= MAX_CACHED_ANSWERS {
+            pages.clear();
+        }
+        pages.insert(key, (seq, bytes.clone()));
+        Ok(bytes)
+    }
 }
 
 /// Who may read: models, checkpoints, curves, specs, events, the table and

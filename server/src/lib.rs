@@ -347,6 +347,8 @@ pub async fn start(cfg: ServerConfig) -> Result<RunningServer, ServerError> {
         shutdown: stop_server.clone(),
         hosts: Arc::new(hosts::AllowedHosts::for_listen(cfg.listen, &cfg.allowed_hosts)),
         reads: http::Reads::for_listen(cfg.listen, cfg.public_reads),
+        listings: Default::default(),
+        tables_answered: Default::default(),
     };
     let grpc_state =
         grpc::GrpcState { queue: queue.clone(), defaults: cfg.defaults.clone(), closing: stop_server.clone() };

@@ -252,6 +252,12 @@ impl Queue {
         });
     }
 
+    /// The number of the last committed write a client could see: what
+    /// is read between two equal numbers is the same.
+    pub fn seq(&self) -> u64 {
+        self.changes.borrow().seq
+    }
+
     pub fn lease_ttl(&self) -> Duration {
         self.lease_ttl
     }

@@ -74,19 +74,29 @@ pub async fn experiments_create(
 pub async fn experiments_list(
     State(st): State<AppState>,
     query: Result<Query<PageQuery>, QueryRejection>,
-) -> Result<Json<ExperimentListing>, ApiError> {
+) -> Result<Response, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    let json = |listing: ExperimentListing| -> Result<axum::body::Bytes, ApiError> {
+        serde_json::to_vec(&listing).map(Into::into).map_err(|e| ApiError::Internal(e.to_string()))
+    };
+    let answer = |bytes: axum::body::Bytes| ([(header::CONTENT_TYPE, "application/json")], bytes).into_response();
     if q.limit.is_none() && q.cursor.is_none() {
         // The whole list in one answer only while it is one page long: its
         // cost grows with the database (about 1 s at 1000 experiments).
-        let (experiments, more) = st.queue.experiments_page(0, MAX_PAGE).await?;
-        if more.is_some() {
-            return Err(ApiError::Invalid(format!(
-                "more than {MAX_PAGE} experiments are listed in pages only: \
-                 GET /api/v1/experiments?limit={MAX_PAGE}&cursor=0, then each answer's next_cursor"
-            )));
-        }
-        return Ok(Json(ExperimentListing::All(ExperimentList { experiments })));
+        let bytes = st
+            .listings
+            .get_or_read(&st.queue, (-1, MAX_PAGE), || async {
+                let (experiments, more) = st.queue.experiments_page(0, MAX_PAGE).await?;
+                if more.is_some() {
+                    return Err(ApiError::Invalid(format!(
+                        "more than {MAX_PAGE} experiments are listed in pages only: \
+                         GET /api/v1/experiments?limit={MAX_PAGE}&cursor=0, then each answer's next_cursor"
+                    )));
+                }
+                json(ExperimentListing::All(ExperimentList { experiments }))
+            })
+            .await?;
+        return Ok(answer(bytes));
     }
     let limit = q.limit.unwrap_or(DEFAULT_PAGE);
     if !(1..=MAX_PAGE).contains(&limit) {
@@ -96,8 +106,14 @@ pub async fn experiments_list(
     if cursor < 0 {
         return Err(ApiError::Invalid(format!("invalid cursor {cursor} (expected a next_cursor, an integer ≥ 0)")));
     }
-    let (items, next_cursor) = st.queue.experiments_page(cursor, limit).await?;
-    Ok(Json(ExperimentListing::Page(ExperimentPage { items, next_cursor })))
+    let bytes = st
+        .listings
+        .get_or_read(&st.queue, (cursor, limit), || async {
+            let (items, next_cursor) = st.queue.experiments_page(cursor, limit).await?;
+            json(ExperimentListing::Page(ExperimentPage { items, next_cursor }))
+        })
+        .await?;
+    Ok(answer(bytes))
 }
 
 /// Experiments in a page asked for with a cursor and no limit.
@@ -293,10 +309,17 @@ pub async fn jobs_checkpoint(State(st): State<AppState>, Path(id): Path<String>)
 pub async fn table_get(
     State(st): State<AppState>,
     query: Result<Query<TableQuery>, QueryRejection>,
-) -> Result<Json<Table>, ApiError> {
+) -> Result<Response, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    let t = st.tables.table(&st.queue, q.variant.unwrap_or_default()).await.map_err(ApiError::from)?;
-    Ok(Json(t))
+    let variant = q.variant.unwrap_or_default();
+    let bytes = st
+        .tables_answered
+        .get_or_read(&st.queue, variant, || async {
+            let t: Table = st.tables.table(&st.queue, variant).await.map_err(ApiError::from)?;
+            serde_json::to_vec(&t).map(Into::into).map_err(|e| ApiError::Internal(e.to_string()))
+        })
+        .await?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], bytes).into_response())
 }
 
 /// The TURB dataset file, for remote workers (they check its sha256).

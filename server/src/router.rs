@@ -125,6 +125,8 @@ mod tests {
             shutdown: tokio_util::sync::CancellationToken::new(),
             hosts: std::sync::Arc::new(crate::hosts::AllowedHosts::any()),
             reads: crate::http::Reads::Public,
+            listings: Default::default(),
+            tables_answered: Default::default(),
         };
         st.shutdown.cancel(); // the event stream ends at once
         let mut operations = 0;

@@ -34,6 +34,8 @@ async fn state() -> (tempfile::TempDir, AppState) {
         shutdown: tokio_util::sync::CancellationToken::new(),
         hosts: Arc::new(crate::hosts::AllowedHosts::for_listen("127.0.0.1:7878".parse().unwrap(), &[])),
         reads: crate::http::Reads::Public,
+        listings: Default::default(),
+        tables_answered: Default::default(),
     };
     (dir, st)
 }
@@ -230,6 +232,16 @@ async fn the_experiment_list_pages_with_a_limit_and_a_cursor() {
     assert_eq!(whole["experiments"].as_array().unwrap().len(), 5);
     let (_, tail) = send(&st, "GET", "/api/v1/experiments?cursor=3", None, None).await;
     assert_eq!(ids(&tail), [4, 5]);
+    // A page read again after a write is read anew, not served from before it.
+    let state_of_first = |page: &Value| page["items"][0]["jobs"][0]["state"].as_str().unwrap().to_string();
+    let (_, before) = send(&st, "GET", "/api/v1/experiments?limit=2", None, None).await;
+    assert_eq!(state_of_first(&before), "queued");
+    let (s, _) = send(&st, "POST", "/api/v1/experiments/1/cancel", None, Some(TOKEN)).await;
+    assert_eq!(s, StatusCode::OK);
+    let (_, after) = send(&st, "GET", "/api/v1/experiments?limit=2", None, None).await;
+    assert_eq!(state_of_first(&after), "cancelled");
+    let (_, whole) = send(&st, "GET", "/api/v1/experiments", None, None).await;
+    assert_eq!(whole["experiments"][0]["jobs"][0]["state"], "cancelled");
     for (query, status, want) in [
         ("limit=0", StatusCode::UNPROCESSABLE_ENTITY, "[1, 1000]"),
         ("limit=1001", StatusCode::UNPROCESSABLE_ENTITY, "invalid limit 1001"),
