@@ -259,10 +259,15 @@ mod tests {
     fn markdown_has_every_column_and_the_robustness() {
         let md = render(&doc(), Format::Markdown);
         assert!(
-            md.starts_with("| env | PPO | A2C | QL | Gen. surfing | SAC | TD3 | Surfing | Discrete surfing | Naive |\n"),
+            md.starts_with(
+                "| env | PPO | A2C | QL | Gen. surfing | SAC | TD3 | Surfing | Discrete surfing | Naive |\n"
+            ),
             "{md}"
         );
-        assert!(md.contains("| TGV | 1.62 ± 0.01 | — | — | — | — | — | 1.48 ± 0.01 | 1.47 ± 0.01 | 1.00 ± 0.01 |"), "{md}");
+        assert!(
+            md.contains("| TGV | 1.62 ± 0.01 | — | — | — | — | — | 1.48 ± 0.01 | 1.47 ± 0.01 | 1.00 ± 0.01 |"),
+            "{md}"
+        );
         assert!(
             md.contains("| TGV | PPO | eval_peak:100:50 | 1000 | 3 | 1.40 / 1.50 / 1.62 | 1.50 [1.40, 1.60] | 1.30 |"),
             "{md}"
