@@ -168,6 +168,46 @@ rlflow_flow::partial_config! {
     }
 }
 
+/// One agent's decision, as [`record_n_step`] takes it.
+pub(super) struct Transition<'a> {
+    pub obs: &'a [f64],
+    pub action: &'a [f64],
+    pub reward: f64,
+    pub next_obs: &'a [f64],
+    pub done: bool,
+}
+
+/// A decision into an agent's pending returns `p` (rows of observation,
+/// action and reward), and every `n_step` return it completes into `replay`
+/// as a row `(o, a, R, γᵏ, o')` (all of them when its episode ended): the
+/// n-step bookkeeping SAC and TD3 share.
+pub(super) fn record_n_step(
+    p: &mut std::collections::VecDeque<f64>,
+    t: Transition<'_>,
+    n_step: usize,
+    gamma: f64,
+    replay: &mut Replay,
+) {
+    let (od, dim) = (t.obs.len(), t.action.len());
+    let entry = od + dim + 1;
+    p.extend(t.obs);
+    p.extend(t.action);
+    p.push_back(t.reward);
+    while p.len() / entry == n_step || (t.done && !p.is_empty()) {
+        // The oldest decision's return over every decision after it.
+        let k = p.len() / entry;
+        let (mut ret, mut discount) = (0.0, 1.0);
+        for j in 0..k {
+            ret += discount * p[j * entry + od + dim];
+            discount *= gamma;
+        }
+        let row =
+            p.iter().take(od + dim).copied().chain([ret, discount]).chain(t.next_obs.iter().copied()).map(|x| x as f32);
+        replay.push(row);
+        p.drain(..entry);
+    }
+}
+
 /// The replay buffer: a ring of rows `[o, a, R, discount, o']` of `f32`.
 #[derive(Debug, Clone, PartialEq)]
 pub(super) struct Replay {
@@ -591,27 +631,15 @@ impl SacLearner {
     /// Agent `i`'s decision into its pending returns, and every return it
     /// completes into the buffer (all of them when its episode ended).
     fn record(&mut self, i: usize) {
-        let (od, dim, gamma) = (self.od, self.dim, self.cfg.gamma);
-        let entry = od + dim + 1;
-        let p = &mut self.pending[i];
-        p.extend(&self.obs[i * od..(i + 1) * od]);
-        p.extend(&self.actions[i * dim..(i + 1) * dim]);
-        p.push_back(self.out.rewards[i]);
-        let o2 = &self.next_obs[i * od..(i + 1) * od];
-        let done = self.out.dones[i];
-        while p.len() / entry == self.cfg.n_step || (done && !p.is_empty()) {
-            // The oldest decision's return over every decision after it.
-            let k = p.len() / entry;
-            let (mut ret, mut discount) = (0.0, 1.0);
-            for j in 0..k {
-                ret += discount * p[j * entry + od + dim];
-                discount *= gamma;
-            }
-            let row =
-                p.iter().take(od + dim).copied().chain([ret, discount]).chain(o2.iter().copied()).map(|x| x as f32);
-            self.replay.push(row);
-            p.drain(..entry);
-        }
+        let (od, dim) = (self.od, self.dim);
+        let t = Transition {
+            obs: &self.obs[i * od..(i + 1) * od],
+            action: &self.actions[i * dim..(i + 1) * dim],
+            reward: self.out.rewards[i],
+            next_obs: &self.next_obs[i * od..(i + 1) * od],
+            done: self.out.dones[i],
+        };
+        record_n_step(&mut self.pending[i], t, self.cfg.n_step, self.cfg.gamma, &mut self.replay);
     }
 
     /// One update of both critics, the actor, α and the targets.

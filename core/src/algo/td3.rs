@@ -502,27 +502,15 @@ impl Td3Learner {
     /// Agent `i`'s decision into its pending returns, and every return it
     /// completes into the buffer (all of them when its episode ended).
     fn record(&mut self, i: usize) {
-        let (od, dim, gamma) = (self.od, self.dim, self.cfg.gamma);
-        let entry = od + dim + 1;
-        let p = &mut self.pending[i];
-        p.extend(&self.obs[i * od..(i + 1) * od]);
-        p.extend(&self.actions[i * dim..(i + 1) * dim]);
-        p.push_back(self.out.rewards[i]);
-        let o2 = &self.next_obs[i * od..(i + 1) * od];
-        let done = self.out.dones[i];
-        while p.len() / entry == self.cfg.n_step || (done && !p.is_empty()) {
-            // The oldest decision's return over every decision after it.
-            let k = p.len() / entry;
-            let (mut ret, mut discount) = (0.0, 1.0);
-            for j in 0..k {
-                ret += discount * p[j * entry + od + dim];
-                discount *= gamma;
-            }
-            let row =
-                p.iter().take(od + dim).copied().chain([ret, discount]).chain(o2.iter().copied()).map(|x| x as f32);
-            self.replay.push(row);
-            p.drain(..entry);
-        }
+        let (od, dim) = (self.od, self.dim);
+        let t = sac::Transition {
+            obs: &self.obs[i * od..(i + 1) * od],
+            action: &self.actions[i * dim..(i + 1) * dim],
+            reward: self.out.rewards[i],
+            next_obs: &self.next_obs[i * od..(i + 1) * od],
+            done: self.out.dones[i],
+        };
+        sac::record_n_step(&mut self.pending[i], t, self.cfg.n_step, self.cfg.gamma, &mut self.replay);
     }
 
     /// One update of both critics; every `policy_delay`-th, of the actor and
