@@ -24,7 +24,7 @@ from ._rlflow import dataset_path as _dataset_path
 from ._common import PathLike
 from .envs import ENV_NAMES, FlowEnv, FlowVecEnv, make, make_vec
 from .evaluation import DEFAULT_EPISODES, EvalResult, evaluate, trajectory
-from .models import Model, load_model, model_env_config
+from .models import Model, fetch_model, load_model, model_env_config
 
 __all__ = [
     "DATA_DIR_ENV",
@@ -36,6 +36,7 @@ __all__ = [
     "Model",
     "data_dir",
     "evaluate",
+    "fetch_model",
     "load_model",
     "make",
     "make_vec",
