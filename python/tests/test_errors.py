@@ -150,8 +150,14 @@ def test_ctrl_c_stops_a_long_evaluation_with_a_native_policy():
     import sys
     import time
 
+    # Python installs its KeyboardInterrupt handler only where SIGINT is not
+    # ignored at start, and a process started in the background by a
+    # non-interactive shell (`cmd &`, as CI runners may start this suite)
+    # inherits SIGINT ignored; the interactive interpreter this test stands
+    # for has the handler, so the child puts it back.
     code = (
-        "import rlflow, sys\n"
+        "import rlflow, signal, sys\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "print('started', flush=True)\n"
         "try:\n"
         "    rlflow.evaluate('TGV', rlflow.policies.naive(), 10**7)\n"
