@@ -106,33 +106,54 @@ pub fn dealias_kmax(n: usize) -> usize {
     (n - 1) / 3
 }
 
-/// A 2D FFT planned once, with its scratch buffers.
-struct Fft2 {
+/// 1D FFTs of length `n` over every contiguous line of a buffer, planned
+/// once, the lines split into chunks that run on the rayon pool (one
+/// scratch per chunk). Each line is transformed alone, so the chunking never
+/// changes the result. The 2D and the 3D solver ([`crate::dns3d`]) build
+/// their transforms from it.
+pub(crate) struct LineFft {
     n: usize,
     fwd: Arc<dyn Fft<f64>>,
     inv: Arc<dyn Fft<f64>>,
-    /// One scratch per chunk of rows, so chunks can run on different threads.
-    scratch: Vec<Vec<C64>>,
-    rows_per_chunk: usize,
+    /// One scratch per chunk of lines, so chunks can run on different threads.
+    pub(crate) scratch: Vec<Vec<C64>>,
+    lines_per_chunk: usize,
+}
+
+impl LineFft {
+    /// Plans for `lines` lines of length `n`, cut into `chunks` chunks.
+    pub(crate) fn new(n: usize, lines: usize, chunks: usize) -> Self {
+        let mut planner = FftPlanner::new();
+        let fwd = planner.plan_fft_forward(n);
+        let inv = planner.plan_fft_inverse(n);
+        let lines_per_chunk = lines.div_ceil(chunks.clamp(1, lines));
+        let len = fwd.get_inplace_scratch_len().max(inv.get_inplace_scratch_len());
+        let scratch = (0..lines.div_ceil(lines_per_chunk)).map(|_| vec![C64::default(); len]).collect();
+        Self { n, fwd, inv, scratch, lines_per_chunk }
+    }
+
+    /// The forward (or inverse, unnormalised) FFT of every line of `a`.
+    pub(crate) fn lines(&mut self, a: &mut [C64], forward: bool) {
+        let fft = if forward { &self.fwd } else { &self.inv };
+        a.par_chunks_mut(self.lines_per_chunk * self.n)
+            .zip(self.scratch.par_iter_mut())
+            .for_each(|(chunk, s)| fft.process_with_scratch(chunk, s));
+    }
+}
+
+/// A 2D FFT planned once, with its scratch buffers.
+struct Fft2 {
+    n: usize,
+    rows: LineFft,
 }
 
 impl Fft2 {
     fn new(n: usize) -> Self {
-        let mut planner = FftPlanner::new();
-        let fwd = planner.plan_fft_forward(n);
-        let inv = planner.plan_fft_inverse(n);
-        let chunks = rayon::current_num_threads().clamp(1, n);
-        let rows_per_chunk = n.div_ceil(chunks);
-        let len = fwd.get_inplace_scratch_len().max(inv.get_inplace_scratch_len());
-        let scratch = (0..n.div_ceil(rows_per_chunk)).map(|_| vec![C64::default(); len]).collect();
-        Self { n, fwd, inv, scratch, rows_per_chunk }
+        Self { n, rows: LineFft::new(n, n, rayon::current_num_threads()) }
     }
 
     fn rows(&mut self, a: &mut [C64], forward: bool) {
-        let fft = if forward { &self.fwd } else { &self.inv };
-        a.par_chunks_mut(self.rows_per_chunk * self.n)
-            .zip(self.scratch.par_iter_mut())
-            .for_each(|(chunk, s)| fft.process_with_scratch(chunk, s));
+        self.rows.lines(a, forward);
     }
 
     fn transpose(n: usize, a: &[C64], out: &mut [C64]) {

@@ -78,14 +78,12 @@
 //! number of threads: threads only split independent lines and points, and
 //! every sum is taken in a fixed order (per-plane partials, then in sequence).
 
-use std::sync::Arc;
-
 use rand::Rng as _;
 use rayon::prelude::*;
-use rustfft::{Fft, FftPlanner};
 
 use rlflow_num::rng::{self, Rng};
 
+use crate::dns::LineFft;
 pub use crate::dns::C64;
 
 const I: C64 = C64 { re: 0.0, im: 1.0 };
@@ -196,33 +194,19 @@ fn transpose_slabs(n: usize, a: &[C64], out: &mut [C64]) {
 /// A 3D FFT planned once, with its scratch buffers.
 struct Fft3 {
     n: usize,
-    fwd: Arc<dyn Fft<f64>>,
-    inv: Arc<dyn Fft<f64>>,
-    /// One scratch per chunk of lines, so chunks can run on different threads.
-    scratch: Vec<Vec<C64>>,
-    lines_per_chunk: usize,
+    lines: LineFft,
 }
 
 impl Fft3 {
     fn new(n: usize) -> Self {
-        let mut planner = FftPlanner::new();
-        let fwd = planner.plan_fft_forward(n);
-        let inv = planner.plan_fft_inverse(n);
         // A few chunks per thread, so that a thread slowed by other load
         // does not hold the pass up; the chunking never changes the result.
-        let chunks = (4 * rayon::current_num_threads()).clamp(1, n * n);
-        let lines_per_chunk = (n * n).div_ceil(chunks);
-        let len = fwd.get_inplace_scratch_len().max(inv.get_inplace_scratch_len());
-        let scratch = (0..(n * n).div_ceil(lines_per_chunk)).map(|_| vec![C64::default(); len]).collect();
-        Self { n, fwd, inv, scratch, lines_per_chunk }
+        Self { n, lines: LineFft::new(n, n * n, 4 * rayon::current_num_threads()) }
     }
 
     /// 1D FFTs of all `n²` contiguous lines of `a`.
     fn lines(&mut self, a: &mut [C64], forward: bool) {
-        let fft = if forward { &self.fwd } else { &self.inv };
-        a.par_chunks_mut(self.lines_per_chunk * self.n)
-            .zip(self.scratch.par_iter_mut())
-            .for_each(|(chunk, s)| fft.process_with_scratch(chunk, s));
+        self.lines.lines(a, forward);
     }
 
     /// Physical `[z][y][x]` field `a` to its unnormalised spectrum
@@ -547,7 +531,7 @@ impl Dns3d {
             .flat_map(|v| v.iter())
             .map(|f| f.capacity() * std::mem::size_of::<C64>())
             .sum();
-        let scratch: usize = self.fft.scratch.iter().map(|s| s.capacity() * std::mem::size_of::<C64>()).sum();
+        let scratch: usize = self.fft.lines.scratch.iter().map(|s| s.capacity() * std::mem::size_of::<C64>()).sum();
         fields + scratch
     }
 
