@@ -1,5 +1,6 @@
 //! `flow list`: the environments and their flows; `flow generate|stats|verify
-//! turb`: the TURB dataset, made, described and checked.
+//! turb|turb3d`: the recorded flows (the TURB dataset, the TURB3D record),
+//! made, described and checked.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -7,6 +8,8 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use rlflow_core::dataset;
 use rlflow_core::flow::turb::{self, TurbDatasetConfig, TurbFlow};
+use rlflow_core::flow::turb2d;
+use rlflow_core::flow::turb3d::{self, Turb3dFlow, Turb3dRecordConfig};
 use serde_json::json;
 
 #[derive(Debug, clap::Args)]
@@ -37,7 +40,8 @@ pub struct ListArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct FlowOpts {
-    /// The flow: turb (the only recorded flow).
+    /// The recorded flow: turb (2D, the paper's), turb2d (2D at 4× the
+    /// Reynolds number) or turb3d.
     #[arg(value_parser = flow_name)]
     pub flow: String,
     /// Data directory (default: RLFLOW_DATA_DIR, else the per-user data
@@ -56,9 +60,10 @@ pub struct GenerateArgs {
     /// Regenerate even if a dataset is already there (replacing a damaged one).
     #[arg(long)]
     pub force: bool,
-    /// full (the paper's flow: 256² solver, minutes) or small (a 32² toy
-    /// record in a second, under the same name: for tests and `reproduce
-    /// --smoke`, never for results).
+    /// full (the paper's flow: 256² solver, minutes; TURB3D: 64³, about 15
+    /// minutes on 2 cores) or small (a 32² or 16³ toy record in seconds,
+    /// under the same name: for tests and `reproduce --smoke`, never for
+    /// results).
     #[arg(long, value_enum, default_value = "full")]
     pub size: RecordSize,
 }
@@ -71,8 +76,9 @@ pub enum RecordSize {
 }
 
 impl RecordSize {
-    pub fn config(self) -> TurbDatasetConfig {
-        let mut cfg = TurbDatasetConfig::default();
+    /// The 2D record of `flow` (turb or turb2d) at this size.
+    pub fn config(self, flow: &str) -> TurbDatasetConfig {
+        let mut cfg = if flow == "turb2d" { turb2d::record_config() } else { TurbDatasetConfig::default() };
         if self == RecordSize::Small {
             // The same frames, times and layout on a 32² grid; hyperviscosity
             // raised to keep the coarse grid stable, a short spin-up.
@@ -82,12 +88,25 @@ impl RecordSize {
         }
         cfg
     }
+
+    pub fn config3d(self) -> Turb3dRecordConfig {
+        let mut cfg = Turb3dRecordConfig::default();
+        if self == RecordSize::Small {
+            // The same frames and times on a 16³ grid (its own viscosity for
+            // k_max η = 1), a short spin-up.
+            cfg.dns = rlflow_core::dns3d::Dns3dConfig::for_resolution(16, cfg.dns.energy_injection, 1.0);
+            cfg.spinup_time = 2.0;
+        }
+        cfg
+    }
 }
 
 fn flow_name(s: &str) -> Result<String, String> {
     match s.to_ascii_lowercase().as_str() {
         "turb" => Ok("turb".into()),
-        _ => Err(format!("unknown flow {s:?} (expected turb: TGV and ABC are analytic)")),
+        "turb2d" => Ok("turb2d".into()),
+        "turb3d" => Ok("turb3d".into()),
+        _ => Err(format!("unknown flow {s:?} (expected turb, turb2d or turb3d: the other flows are analytic)")),
     }
 }
 
@@ -136,23 +155,29 @@ pub fn run(a: FlowArgs) -> Result<()> {
 }
 
 fn generate(a: GenerateArgs) -> Result<()> {
+    if a.opts.flow == "turb3d" {
+        return generate3d(a);
+    }
     let dir = data_dir(a.opts.data_dir.as_deref());
-    let path = turb::dataset_path(&dir);
+    let cfg = a.size.config(&a.opts.flow);
+    // The small record takes the full one's name (for tests and the smoke run).
+    let path = record_path_2d(&dir, &a.opts.flow);
+    let what = a.opts.flow.to_uppercase();
     let started = Instant::now();
     let (sha256, generated) = if path.exists() && !a.force {
         // Already there: check it (refusing a damaged one) rather than redo ten minutes of work.
         let flow = TurbFlow::open(&path)?;
         (flow.sha256().to_string(), false)
     } else {
-        let cfg = a.size.config();
         eprintln!(
-            "generating the TURB dataset ({} frames, {}² solver grid) into {}",
+            "generating the {what} dataset ({} frames, {}² solver grid) into {}",
             cfg.frames,
             cfg.dns.n,
             path.display()
         );
         std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let mut progress = crate::progress::Progress::new("generating the TURB record", "steps", 0);
+        let label = format!("generating the {what} record");
+        let mut progress = crate::progress::Progress::new(&label, "steps", 0);
         let report = turb::generate(&path, &cfg, &mut progress.turb())?;
         progress.finish();
         (report.sha256, true)
@@ -168,9 +193,9 @@ fn generate(a: GenerateArgs) -> Result<()> {
         });
         println!("{doc}");
     } else {
-        let what = if generated { "generated" } else { "already present" };
+        let how = if generated { "generated" } else { "already present" };
         println!(
-            "TURB dataset {what}: {} ({} frames, {}² stored, {:.2} GB, sha256 {sha256}, {:.1} s)",
+            "{what} dataset {how}: {} ({} frames, {}² stored, {:.2} GB, sha256 {sha256}, {:.1} s)",
             path.display(),
             flow.frames(),
             flow.grid(),
@@ -181,16 +206,99 @@ fn generate(a: GenerateArgs) -> Result<()> {
     Ok(())
 }
 
+fn generate3d(a: GenerateArgs) -> Result<()> {
+    let dir = data_dir(a.opts.data_dir.as_deref());
+    let path = turb3d::record_path(&dir);
+    let started = Instant::now();
+    let (sha256, generated) = if path.exists() && !a.force {
+        (Turb3dFlow::open(&path)?.sha256().to_string(), false)
+    } else {
+        let cfg = a.size.config3d();
+        eprintln!(
+            "generating the TURB3D record ({} frames, {}³ solver grid) into {}",
+            cfg.frames,
+            cfg.dns.n,
+            path.display()
+        );
+        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let mut progress = crate::progress::Progress::new("generating the TURB3D record", "steps", 0);
+        let report = turb3d::generate(&path, &cfg, &mut progress.turb())?;
+        progress.finish();
+        (report.sha256, true)
+    };
+    let flow = Turb3dFlow::open(&path)?;
+    let wall_s = started.elapsed().as_secs_f64();
+    let size = std::fs::metadata(&path).with_context(|| format!("cannot stat {}", path.display()))?.len();
+    if a.opts.json {
+        let doc = json!({
+            "path": path.display().to_string(), "frames": flow.frames(), "grid": flow.grid(),
+            "solver_grid": flow.grid(), "sha256": sha256, "bytes": size,
+            "generated": generated, "wall_s": wall_s,
+        });
+        println!("{doc}");
+    } else {
+        let what = if generated { "generated" } else { "already present" };
+        println!(
+            "TURB3D record {what}: {} ({} frames, {}³, {:.2} GB, sha256 {sha256}, {:.1} s)",
+            path.display(),
+            flow.frames(),
+            flow.grid(),
+            size as f64 / 1e9,
+            wall_s
+        );
+    }
+    Ok(())
+}
+
+fn stats3d(o: &FlowOpts) -> Result<()> {
+    let dir = data_dir(o.data_dir.as_deref());
+    let path = turb3d::record_path(&dir);
+    if !path.exists() {
+        bail!("no TURB3D record at {} (run `rlflow-cli flow generate turb3d`)", path.display());
+    }
+    let flow = Turb3dFlow::open(&path)?;
+    let s = flow.stats();
+    if o.json {
+        let mut doc = serde_json::to_value(&s)?;
+        doc["path"] = json!(flow.path().display().to_string());
+        doc["sha256"] = json!(flow.sha256());
+        println!("{doc}");
+    } else {
+        println!("TURB3D record {}", flow.path().display());
+        println!("  {}³ grid, {} frames every {} (t = 0 … {})", s.grid, s.frames, s.frame_dt, s.duration);
+        println!("  u_rms = {:.4}, ε = {:.4}, Re_λ = {:.1}", s.u_rms, s.dissipation, s.re_lambda);
+        println!(
+            "  η = {:.4}, τ_η = {:.4}, L = {:.3}, T_L = {:.3}, k_max η = {:.2}",
+            s.eta, s.tau_eta, s.integral_scale, s.large_eddy_time, s.kmax_eta
+        );
+        println!(
+            "  interpolation rms relative error at {} exact probes: u {:.2e}, ∇u {:.2e} (at frames), u {:.2e}, ∇u {:.2e} (half-way); trace {:.2e}",
+            s.probes, s.interp_rel_err_u, s.interp_rel_err_grad, s.interp_rel_err_u_mid, s.interp_rel_err_grad_mid, s.rel_trace
+        );
+        println!("  sha256 = {}", flow.sha256());
+    }
+    Ok(())
+}
+
+/// Where the 2D record of `flow` (turb or turb2d) lives in `dir`.
+fn record_path_2d(dir: &Path, flow: &str) -> PathBuf {
+    dir.join(RecordSize::Full.config(flow).file_name())
+}
+
 fn open_existing(o: &FlowOpts) -> Result<TurbFlow> {
     let dir = data_dir(o.data_dir.as_deref());
-    let path = turb::dataset_path(&dir);
+    let path = record_path_2d(&dir, &o.flow);
     if !path.exists() {
-        bail!("no TURB dataset at {} (run `rlflow-cli flow generate turb`)", path.display());
+        let what = o.flow.to_uppercase();
+        bail!("no {what} dataset at {} (run `rlflow-cli flow generate {}`)", path.display(), o.flow);
     }
     Ok(TurbFlow::open(&path)?)
 }
 
 fn stats(o: FlowOpts) -> Result<()> {
+    if o.flow == "turb3d" {
+        return stats3d(&o);
+    }
     let started = Instant::now();
     let flow = open_existing(&o)?;
     let load_s = started.elapsed().as_secs_f64();
@@ -226,9 +334,16 @@ fn stats(o: FlowOpts) -> Result<()> {
 
 fn verify(o: FlowOpts) -> Result<()> {
     let dir = data_dir(o.data_dir.as_deref());
-    let path = turb::dataset_path(&dir);
     let started = Instant::now();
-    let sha256 = dataset::verify(&path)?;
+    let (path, sha256) = if o.flow == "turb3d" {
+        let path = turb3d::record_path(&dir);
+        let sha = dataset::verify_format(&path, turb3d::FORMAT)?;
+        (path, sha)
+    } else {
+        let path = record_path_2d(&dir, &o.flow);
+        let sha = dataset::verify(&path)?;
+        (path, sha)
+    };
     let wall_s = started.elapsed().as_secs_f64();
     if o.json {
         println!("{}", json!({"path": path.display().to_string(), "sha256": sha256, "ok": true, "wall_s": wall_s}));

@@ -30,7 +30,7 @@ pub mod train;
 
 // The rooms below, under the names the service crates and the Python
 // package use: they depend on this crate alone.
-pub use rlflow_dns::{dataset, dns};
+pub use rlflow_dns::{dataset, dns, dns3d};
 pub use rlflow_flow::{env, flow, lockstep, paths, policy, vecenv};
 pub use rlflow_nn as nn;
 pub use rlflow_nn::dist;

@@ -51,13 +51,27 @@ const PREFIX_LEN: usize = 128;
 /// function alone (see [`crate::flow::turb`] for why).
 pub const FIELDS: [&str; 1] = ["psi"];
 
+/// A record format this container holds: its magic, version and name. The
+/// TURB record is [`TURB_FORMAT`]; the 3D record (`rlflow-flow`'s
+/// `turb3d`) has its own, in the same layout with its own JSON header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Format {
+    pub magic: &'static [u8; 8],
+    pub version: u32,
+    /// What a file of the format is, for error messages ("TURB dataset").
+    pub name: &'static str,
+}
+
+/// The TURB record's format.
+pub const TURB_FORMAT: Format = Format { magic: MAGIC, version: FORMAT_VERSION, name: "TURB dataset" };
+
 /// Why a dataset cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     #[error("cannot access {path}: {source}")]
     Io { path: PathBuf, source: io::Error },
-    #[error("{path} is not an rlflow TURB dataset (bad magic)")]
-    NotADataset { path: PathBuf },
+    #[error("{path} is not an rlflow {what} (bad magic)")]
+    NotADataset { path: PathBuf, what: &'static str },
     #[error("{path} has format version {found} but this build reads version {expected}; delete it to regenerate")]
     Version { path: PathBuf, found: u32, expected: u32 },
     #[error("{path} is truncated or damaged: {found} bytes, expected {expected}; delete it to regenerate")]
@@ -148,9 +162,9 @@ struct Prefix {
 }
 
 impl Prefix {
-    fn encode(&self) -> [u8; PREFIX_LEN] {
+    fn encode(&self, format: Format) -> [u8; PREFIX_LEN] {
         let mut b = [0u8; PREFIX_LEN];
-        b[0..8].copy_from_slice(MAGIC);
+        b[0..8].copy_from_slice(format.magic);
         b[8..12].copy_from_slice(&self.version.to_le_bytes());
         b[12..16].copy_from_slice(&self.fields.to_le_bytes());
         b[16..24].copy_from_slice(&self.data_offset.to_le_bytes());
@@ -162,15 +176,15 @@ impl Prefix {
         b
     }
 
-    fn decode(path: &Path, b: &[u8; PREFIX_LEN]) -> Result<Self, DatasetError> {
-        if &b[0..8] != MAGIC {
-            return Err(DatasetError::NotADataset { path: path.to_path_buf() });
+    fn decode(path: &Path, b: &[u8; PREFIX_LEN], format: Format) -> Result<Self, DatasetError> {
+        if &b[0..8] != format.magic {
+            return Err(DatasetError::NotADataset { path: path.to_path_buf(), what: format.name });
         }
         let u32_at = |i: usize| u32::from_le_bytes(b[i..i + 4].try_into().unwrap());
         let u64_at = |i: usize| u64::from_le_bytes(b[i..i + 8].try_into().unwrap());
         let version = u32_at(8);
-        if version != FORMAT_VERSION {
-            return Err(DatasetError::Version { path: path.to_path_buf(), found: version, expected: FORMAT_VERSION });
+        if version != format.version {
+            return Err(DatasetError::Version { path: path.to_path_buf(), found: version, expected: format.version });
         }
         Ok(Prefix {
             version,
@@ -193,6 +207,7 @@ pub fn hex(bytes: &[u8]) -> String {
 /// Streams frames into a temporary file and moves it into place when done,
 /// so that a dataset path never holds a partial file.
 pub struct Writer {
+    format: Format,
     path: PathBuf,
     tmp: PathBuf,
     /// `None` once finished.
@@ -204,9 +219,14 @@ pub struct Writer {
 }
 
 impl Writer {
-    /// Start writing the dataset that will live at `path`, with frames of
-    /// `frame_len` f32 values.
+    /// Start writing the TURB dataset that will live at `path`, with frames
+    /// of `frame_len` f32 values.
     pub fn create(path: &Path, frame_len: usize) -> Result<Self, DatasetError> {
+        Self::create_format(path, frame_len, TURB_FORMAT)
+    }
+
+    /// Start writing a record of `format` at `path`.
+    pub fn create_format(path: &Path, frame_len: usize, format: Format) -> Result<Self, DatasetError> {
         let dir = path.parent().unwrap_or(Path::new("."));
         fs::create_dir_all(dir).map_err(io_err(dir))?;
         let nanos = std::time::SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
@@ -216,6 +236,7 @@ impl Writer {
         let mut out = BufWriter::with_capacity(1 << 20, file);
         out.write_all(&[0u8; DATA_OFFSET as usize]).map_err(io_err(&tmp))?;
         Ok(Self {
+            format,
             path: path.to_path_buf(),
             tmp,
             out: Some(out),
@@ -245,21 +266,34 @@ impl Writer {
 
     /// Write the header and the prefix, sync, and rename into place; write the
     /// `.sha256` sidecar and the verified marker. Returns the whole file's sha256.
-    pub fn finish(mut self, mut header: Header) -> Result<String, DatasetError> {
+    pub fn finish(self, mut header: Header) -> Result<String, DatasetError> {
+        assert_eq!(header.frames, self.frames, "header frame count differs from the frames written");
+        assert_eq!(header.frame_len(), self.frame_len, "header grid differs from the frames written");
+        let fields = header.fields.len() as u32;
+        self.finish_json(fields, |data_sha| {
+            header.data_sha256 = data_sha.to_string();
+            serde_json::to_vec(&header).map_err(|e| DatasetError::Generate(e.to_string()))
+        })
+    }
+
+    /// [`Self::finish`] for any format: `json` makes the header from the
+    /// data's sha256 (hex), `fields` is the values per point.
+    pub fn finish_json(
+        mut self,
+        fields: u32,
+        json: impl FnOnce(&str) -> Result<Vec<u8>, DatasetError>,
+    ) -> Result<String, DatasetError> {
         let tmp = self.tmp.clone();
         let result = (|| {
-            assert_eq!(header.frames, self.frames, "header frame count differs from the frames written");
-            assert_eq!(header.frame_len(), self.frame_len, "header grid differs from the frames written");
             let data_sha: [u8; 32] = std::mem::take(&mut self.data_hash).finalize().into();
-            header.data_sha256 = hex(&data_sha);
-            let json = serde_json::to_vec(&header).map_err(|e| DatasetError::Generate(e.to_string()))?;
+            let json = json(&hex(&data_sha))?;
             let header_sha: [u8; 32] = Sha256::digest(&json).into();
             let mut out = self.out.take().expect("writer already finished");
             out.write_all(&json).map_err(io_err(&tmp))?;
-            let data_len = header.data_len();
+            let data_len = (self.frames * self.frame_len * 4) as u64;
             let prefix = Prefix {
-                version: FORMAT_VERSION,
-                fields: header.fields.len() as u32,
+                version: self.format.version,
+                fields,
                 data_offset: DATA_OFFSET,
                 data_len,
                 header_offset: DATA_OFFSET + data_len,
@@ -270,7 +304,7 @@ impl Writer {
             let mut file =
                 out.into_inner().map_err(|e| DatasetError::Io { path: tmp.clone(), source: e.into_error() })?;
             file.seek(SeekFrom::Start(0)).map_err(io_err(&tmp))?;
-            file.write_all(&prefix.encode()).map_err(io_err(&tmp))?;
+            file.write_all(&prefix.encode(self.format)).map_err(io_err(&tmp))?;
             file.sync_all().map_err(io_err(&tmp))?;
             drop(file);
             // Hash what is on disk, not what we meant to write.
@@ -372,8 +406,27 @@ pub struct Checked {
     data_sha: [u8; 32],
 }
 
-/// The cheap checks of every open: magic, version, size, header checksum.
-pub fn check_cheap(path: &Path) -> Result<Checked, DatasetError> {
+/// A record of any [`Format`] whose prefix, size and header checksum have
+/// been checked; its header is still JSON bytes for the format to parse.
+#[derive(Debug, Clone)]
+pub struct RawChecked {
+    pub json: Vec<u8>,
+    /// Values per point, as the prefix records them.
+    pub fields: u32,
+    pub data_offset: u64,
+    pub data_len: u64,
+    data_sha: [u8; 32],
+}
+
+impl RawChecked {
+    /// The data's sha256 as the prefix records it (hex).
+    pub fn data_sha256(&self) -> String {
+        hex(&self.data_sha)
+    }
+}
+
+/// The cheap checks of any format: magic, version, size, header checksum.
+pub fn check_raw(path: &Path, format: Format) -> Result<RawChecked, DatasetError> {
     let mut f = File::open(path).map_err(io_err(path))?;
     let len = f.metadata().map_err(io_err(path))?.len();
     let mut b = [0u8; PREFIX_LEN];
@@ -381,13 +434,13 @@ pub fn check_cheap(path: &Path) -> Result<Checked, DatasetError> {
         // Too short to even hold a prefix: say what it is if the magic is there.
         let mut head = Vec::new();
         f.read_to_end(&mut head).map_err(io_err(path))?;
-        if head.len() >= 8 && &head[..8] == MAGIC {
+        if head.len() >= 8 && &head[..8] == format.magic {
             return Err(DatasetError::Size { path: path.to_path_buf(), found: len, expected: DATA_OFFSET });
         }
-        return Err(DatasetError::NotADataset { path: path.to_path_buf() });
+        return Err(DatasetError::NotADataset { path: path.to_path_buf(), what: format.name });
     }
     f.read_exact(&mut b).map_err(io_err(path))?;
-    let p = Prefix::decode(path, &b)?;
+    let p = Prefix::decode(path, &b, format)?;
     let expected = p.header_offset.saturating_add(p.header_len);
     if p.data_offset != DATA_OFFSET || p.header_offset != p.data_offset.saturating_add(p.data_len) || p.header_len == 0
     {
@@ -410,35 +463,39 @@ pub fn check_cheap(path: &Path) -> Result<Checked, DatasetError> {
     if <[u8; 32]>::from(Sha256::digest(&json)) != p.header_sha {
         return Err(DatasetError::Checksum { path: path.to_path_buf(), what: "header" });
     }
-    let header: Header = serde_json::from_slice(&json)
+    Ok(RawChecked { json, fields: p.fields, data_offset: p.data_offset, data_len: p.data_len, data_sha: p.data_sha })
+}
+
+/// The cheap checks of every open of a TURB dataset: magic, version, size,
+/// header checksum, and the header's own consistency.
+pub fn check_cheap(path: &Path) -> Result<Checked, DatasetError> {
+    let raw = check_raw(path, TURB_FORMAT)?;
+    let header: Header = serde_json::from_slice(&raw.json)
         .map_err(|e| DatasetError::Header { path: path.to_path_buf(), why: e.to_string() })?;
     let bad = |why: String| Err(DatasetError::Header { path: path.to_path_buf(), why });
     if header.format != "rlflow-turb" || header.version != FORMAT_VERSION {
         return bad(format!("format {:?} version {}", header.format, header.version));
     }
-    if header.fields.len() != p.fields as usize || header.fields != FIELDS {
+    if header.fields.len() != raw.fields as usize || header.fields != FIELDS {
         return bad(format!("fields {:?}, expected {:?}", header.fields, FIELDS));
     }
     if header.frames < 2 || header.grid < 4 || header.frame_dt.is_nan() || header.frame_dt <= 0.0 {
         return bad(format!("{} frames of {}² points every {}", header.frames, header.grid, header.frame_dt));
     }
-    if header.data_len() != p.data_len {
-        return bad(format!("{} data bytes for {} frames of {}²", p.data_len, header.frames, header.grid));
+    if header.data_len() != raw.data_len {
+        return bad(format!("{} data bytes for {} frames of {}²", raw.data_len, header.frames, header.grid));
     }
-    if header.data_sha256 != hex(&p.data_sha) {
+    if header.data_sha256 != hex(&raw.data_sha) {
         return bad("its data sha256 differs from the prefix's".into());
     }
-    Ok(Checked { header, data_offset: p.data_offset, data_len: p.data_len, data_sha: p.data_sha })
+    Ok(Checked { header, data_offset: raw.data_offset, data_len: raw.data_len, data_sha: raw.data_sha })
 }
 
-/// Full verification: the cheap checks, then the sha256 of the data and of the
-/// whole file (and, if present, the `.sha256` sidecar). On success, writes the
-/// verified marker (best effort: a read-only directory is fine) and returns the
-/// whole file's sha256.
-pub fn verify(path: &Path) -> Result<String, DatasetError> {
-    let c = check_cheap(path)?;
-    let (file_sha, data_sha) = hash_file(path, c.data_offset, c.data_len)?;
-    if data_sha != c.data_sha {
+/// The data's and the whole file's sha256 against what the file (and its
+/// `.sha256` sidecar, if present) records; on success the verified marker.
+fn verify_data(path: &Path, data_offset: u64, data_len: u64, recorded: &[u8; 32]) -> Result<String, DatasetError> {
+    let (file_sha, data_sha) = hash_file(path, data_offset, data_len)?;
+    if &data_sha != recorded {
         return Err(DatasetError::Checksum { path: path.to_path_buf(), what: "data" });
     }
     if let Some(recorded) = recorded_sha256(path) {
@@ -448,6 +505,21 @@ pub fn verify(path: &Path) -> Result<String, DatasetError> {
     }
     let _ = write_marker(path, &file_sha);
     Ok(file_sha)
+}
+
+/// Full verification: the cheap checks, then the sha256 of the data and of the
+/// whole file (and, if present, the `.sha256` sidecar). On success, writes the
+/// verified marker (best effort: a read-only directory is fine) and returns the
+/// whole file's sha256.
+pub fn verify(path: &Path) -> Result<String, DatasetError> {
+    let c = check_cheap(path)?;
+    verify_data(path, c.data_offset, c.data_len, &c.data_sha)
+}
+
+/// [`verify`] for a record of any format (its header unparsed).
+pub fn verify_format(path: &Path, format: Format) -> Result<String, DatasetError> {
+    let c = check_raw(path, format)?;
+    verify_data(path, c.data_offset, c.data_len, &c.data_sha)
 }
 
 /// The sha256 recorded in the `.sha256` sidecar, if there is one.
@@ -463,7 +535,17 @@ pub fn open_checked(path: &Path) -> Result<(Checked, String), DatasetError> {
     let c = check_cheap(path)?;
     let sha = match trusted_sha(path) {
         Some(sha) => sha,
-        None => verify(path)?,
+        None => verify_data(path, c.data_offset, c.data_len, &c.data_sha)?,
+    };
+    Ok((c, sha))
+}
+
+/// [`open_checked`] for a record of any format.
+pub fn open_checked_format(path: &Path, format: Format) -> Result<(RawChecked, String), DatasetError> {
+    let c = check_raw(path, format)?;
+    let sha = match trusted_sha(path) {
+        Some(sha) => sha,
+        None => verify_data(path, c.data_offset, c.data_len, &c.data_sha)?,
     };
     Ok((c, sha))
 }

@@ -1008,6 +1008,37 @@ impl Dns3d {
         }
     }
 
+    /// Exact spectral evaluation of the velocity and its gradient
+    /// `A_ij = ∂_j u_i` at any point `x`: the truth against which a record's
+    /// interpolation is measured. Sums over the kept modes (`|k_i| < N/3`
+    /// for every component), in a fixed order.
+    pub fn evaluate(&self, x: [f64; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
+        let kmax = (self.cfg.n as f64 / 3.0).ceil() as i64;
+        let phases = |c: usize| -> Vec<C64> { (-kmax..=kmax).map(|k| C64::from_polar(1.0, k as f64 * x[c])).collect() };
+        let (ex, ey, ez) = (phases(0), phases(1), phases(2));
+        let mut u = [0.0; 3];
+        let mut a = [[0.0; 3]; 3];
+        for (ix, kx) in (-kmax..=kmax).enumerate() {
+            for (iy, ky) in (-kmax..=kmax).enumerate() {
+                let exy = ex[ix] * ey[iy];
+                for (iz, kz) in (-kmax..=kmax).enumerate() {
+                    let i = self.waves.index(kx, ky, kz);
+                    let e = exy * ez[iz];
+                    let k = [kx as f64, ky as f64, kz as f64];
+                    for c in 0..3 {
+                        let v = self.u[c][i] * e;
+                        u[c] += v.re;
+                        // ∂_j of û e^{ik·x} is i k_j û e^{ik·x}: real part −k_j Im.
+                        for j in 0..3 {
+                            a[c][j] -= k[j] * v.im;
+                        }
+                    }
+                }
+            }
+        }
+        (u, a)
+    }
+
     /// The velocity and its nine gradient components on the grid, by six
     /// packed inverse FFTs.
     pub fn fields(&mut self) -> GridFields {
@@ -1056,6 +1087,24 @@ mod tests {
     use super::*;
 
     use std::f64::consts::TAU;
+
+    #[test]
+    fn point_evaluation_matches_the_grid_fields() {
+        let mut d = Dns3d::new(Dns3dConfig { n: 16, ..Dns3dConfig::for_resolution(16, 0.1, 1.0) });
+        d.advance_to(0.3);
+        let f = d.fields();
+        let h = TAU / 16.0;
+        for (ix, iy, iz) in [(0, 0, 0), (3, 7, 11), (15, 2, 9)] {
+            let (u, a) = d.evaluate([ix as f64 * h, iy as f64 * h, iz as f64 * h]);
+            let p = point_index(16, ix, iy, iz);
+            for c in 0..3 {
+                assert!((u[c] - f.velocity[c][p]).abs() < 1e-12, "u[{c}] at {ix},{iy},{iz}");
+                for j in 0..3 {
+                    assert!((a[c][j] - f.gradient[3 * c + j][p]).abs() < 1e-11, "A[{c}][{j}] at {ix},{iy},{iz}");
+                }
+            }
+        }
+    }
 
     fn unforced(n: usize, nu: f64) -> Dns3dConfig {
         Dns3dConfig { n, viscosity: nu, energy_injection: 0.0, cfl: 0.5, ..Dns3dConfig::for_resolution(n, 0.1, 1.0) }

@@ -9,7 +9,7 @@ use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
 
-use crate::flow::{Abc, Flow, Tgv, TurbFlow};
+use crate::flow::{Abc, Flow, Tgv, Turb2dFlow, Turb3dFlow, TurbFlow};
 use crate::params::{Bound, SetError};
 pub use crate::preset::{EnvFlow, Observable, PaperEnv, Preset, PresetError, Split, StartTimes};
 
@@ -153,6 +153,8 @@ environments! {
     Abc = "ABC", Abc, 3;
     Turb = "TURB", TurbFlow, 2;
     Otgv = "OTGV", crate::flow::otgv::OscillatingTgv, 2;
+    Turb3d = "TURB3D", Turb3dFlow, 3;
+    Turb2d = "TURB2D", Turb2dFlow, 2;
 }
 
 impl PaperEnv {
@@ -498,38 +500,69 @@ impl Environment {
         if_missing: IfMissing,
         progress: &mut dyn FnMut(&crate::flow::turb::GenProgress),
     ) -> Result<Self, EnvError> {
-        if config.name != EnvName::Turb {
-            return Self::analytic(config);
-        }
-        let ds = crate::flow::turb::TurbDatasetConfig::default();
-        let path = data_dir.join(ds.file_name());
+        let name = config.name;
+        let (path, command) = match name {
+            EnvName::Turb => (crate::flow::turb::dataset_path(data_dir), "turb"),
+            EnvName::Turb2d => (data_dir.join(crate::flow::turb2d::record_config().file_name()), "turb2d"),
+            EnvName::Turb3d => (crate::flow::turb3d::record_path(data_dir), "turb3d"),
+            _ => return Self::analytic(config),
+        };
         if if_missing == IfMissing::Fail && !path.exists() {
             return Err(EnvError::FlowUnavailable(
-                EnvName::Turb,
-                format!("no TURB record at {} (make it with `rlflow-cli flow generate turb`)", path.display()),
+                name,
+                format!("no {name} record at {} (make it with `rlflow-cli flow generate {command}`)", path.display()),
             ));
         }
-        let flow = crate::flow::turb::ensure_dataset_with(data_dir, &ds, progress)
-            .map_err(|e| EnvError::FlowUnavailable(EnvName::Turb, e.to_string()))?;
+        let unavailable = |e: rlflow_dns::dataset::DatasetError| EnvError::FlowUnavailable(name, e.to_string());
+        if name == EnvName::Turb3d {
+            let cfg = crate::flow::turb3d::Turb3dRecordConfig::default();
+            let flow = crate::flow::turb3d::ensure_record_with(data_dir, &cfg, progress).map_err(unavailable)?;
+            return Self::turb3d(config, flow);
+        }
+        let ds = if name == EnvName::Turb2d {
+            crate::flow::turb2d::record_config()
+        } else {
+            crate::flow::turb::TurbDatasetConfig::default()
+        };
+        let flow = crate::flow::turb::ensure_dataset_with(data_dir, &ds, progress).map_err(unavailable)?;
         Self::turb(config, flow)
     }
 
-    /// The TURB environment over a loaded dataset (see
-    /// [`crate::flow::turb::ensure_dataset`]). Every episode of `config`'s
-    /// split must lie inside the record.
-    pub fn turb(config: EnvConfig, flow: TurbFlow) -> Result<Self, EnvError> {
+    /// The TURB3D environment over a loaded record. Every episode of
+    /// `config`'s split must lie inside the record.
+    pub fn turb3d(config: EnvConfig, flow: Turb3dFlow) -> Result<Self, EnvError> {
         config.validate()?;
-        if config.name != EnvName::Turb {
-            return Err(EnvError::FlowUnavailable(config.name, "a TURB dataset serves only the TURB env".into()));
+        if config.name != EnvName::Turb3d {
+            return Err(EnvError::FlowUnavailable(config.name, "a TURB3D record serves only the TURB3D env".into()));
         }
         let end = config.start.last + config.episode_time();
         if end > flow.duration() + 1e-9 {
             return Err(EnvError::FlowUnavailable(
-                EnvName::Turb,
+                EnvName::Turb3d,
                 format!("episodes run to t = {end} but the record ends at t = {}", flow.duration()),
             ));
         }
-        Ok(Self { config, flow: FlowKind::Turb(flow) })
+        Ok(Self { config, flow: FlowKind::Turb3d(flow) })
+    }
+
+    /// The TURB (or TURB2D) environment over a loaded dataset (see
+    /// [`crate::flow::turb::ensure_dataset`]). Every episode of `config`'s
+    /// split must lie inside the record.
+    pub fn turb(config: EnvConfig, flow: TurbFlow) -> Result<Self, EnvError> {
+        config.validate()?;
+        let name = config.name;
+        if !matches!(name, EnvName::Turb | EnvName::Turb2d) {
+            return Err(EnvError::FlowUnavailable(name, "a TURB dataset serves only the TURB and TURB2D envs".into()));
+        }
+        let end = config.start.last + config.episode_time();
+        if end > flow.duration() + 1e-9 {
+            return Err(EnvError::FlowUnavailable(
+                name,
+                format!("episodes run to t = {end} but the record ends at t = {}", flow.duration()),
+            ));
+        }
+        let flow = if name == EnvName::Turb2d { FlowKind::Turb2d(Turb2dFlow(flow)) } else { FlowKind::Turb(flow) };
+        Ok(Self { config, flow })
     }
 }
 

@@ -252,3 +252,44 @@ async fn reproduce_submits_a_protocol_to_a_running_server() {
     let e = json(&run(c));
     assert_eq!((e["variant"].as_str(), e["best"]["rule"].as_str()), (Some("authors"), Some("final")), "{e}");
 }
+
+/// TURB3D through the command line: the small record is generated, its
+/// statistics and checksum read back, and an environment built on it scores
+/// naive and surfing and trains a learner (finite scores, the record's sha256
+/// the same when asked twice).
+#[test]
+fn turb3d_is_generated_checked_and_scored_from_the_command_line() {
+    let home = tempfile::tempdir().unwrap();
+    let dir = home.path().join("data");
+    let d = dir.to_str().unwrap();
+    let mut c = in_home(&cli(), home.path());
+    c.args(["flow", "generate", "turb3d", "--size", "small", "--json", "--data-dir", d]);
+    let gen = json(&run(c));
+    assert_eq!(gen["generated"], true, "{gen}");
+    assert_eq!((gen["grid"].as_u64(), gen["frames"].as_u64()), (Some(16), Some(801)), "{gen}");
+    let sha = gen["sha256"].as_str().unwrap().to_string();
+
+    let mut c = in_home(&cli(), home.path());
+    c.args(["flow", "verify", "turb3d", "--json", "--data-dir", d]);
+    assert_eq!(json(&run(c))["sha256"].as_str(), Some(sha.as_str()));
+    let mut c = in_home(&cli(), home.path());
+    c.args(["flow", "stats", "turb3d", "--json", "--data-dir", d]);
+    let stats = json(&run(c));
+    for key in ["u_rms", "re_lambda", "eta", "tau_eta", "large_eddy_time", "interp_rel_err_grad"] {
+        let v = stats[key].as_f64().unwrap_or(f64::NAN);
+        assert!(v.is_finite() && v > 0.0, "{key} = {v} in {stats}");
+    }
+
+    for policy in ["naive", "surf", "surf-discrete"] {
+        let mut c = in_home(&cli(), home.path());
+        c.args(["eval", policy, "TURB3D", "--episodes", "100", "--split", "test", "--json", "--data-dir", d]);
+        let doc = json(&run(c));
+        let mean = doc["mean"].as_f64().unwrap_or(f64::NAN);
+        assert!(mean.is_finite() && doc["ci95"].as_f64().unwrap() > 0.0, "{policy}: {doc}");
+    }
+    let mut c = in_home(&cli(), home.path());
+    c.args(["train", "sac", "TURB3D", "--episodes", "20", "--json", "--data-dir", d]);
+    let doc = json(&run(c));
+    assert!(doc["eval_mean"].as_f64().is_some_and(f64::is_finite), "{doc}");
+    assert_eq!(doc["env"], "TURB3D");
+}

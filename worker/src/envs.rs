@@ -23,13 +23,15 @@ pub enum DatasetSource {
     Server,
 }
 
-/// One TURB generation at a time per process: slots that start TURB jobs
-/// together on a fresh data directory wait for the first one's record.
-static OPENING_TURB: Mutex<()> = Mutex::new(());
+/// One record generation at a time per process: slots that start TURB or
+/// TURB3D jobs together on a fresh data directory wait for the first one's
+/// record.
+static OPENING_RECORD: Mutex<()> = Mutex::new(());
 
 /// The environment of `config`, its flow loaded from `data_dir`.
 pub fn environment(config: EnvConfig, data_dir: &Path) -> Result<Environment, EnvError> {
-    let _one = (config.name == EnvName::Turb).then(|| OPENING_TURB.lock().unwrap_or_else(|e| e.into_inner()));
+    let recorded = matches!(config.name, EnvName::Turb | EnvName::Turb3d);
+    let _one = recorded.then(|| OPENING_RECORD.lock().unwrap_or_else(|e| e.into_inner()));
     Environment::open(config, data_dir, IfMissing::Generate, &mut |p| {
         if let Some(line) = p.line {
             tracing::info!("{line}");

@@ -195,7 +195,7 @@ async fn run(parts: &mut Vec<Part>, table: &mut Option<Table>, workers: usize) -
     part(parts, "turb", async {
         tokio::task::spawn_blocking(move || {
             let mut progress = Progress::new("generating the small TURB record", "steps", 0);
-            let made = turb::generate(&record, &RecordSize::Small.config(), &mut progress.turb());
+            let made = turb::generate(&record, &RecordSize::Small.config("turb"), &mut progress.turb());
             made.map(|_| ())
         })
         .await?

@@ -22,10 +22,14 @@ pub mod otgv;
 pub mod swarm;
 pub mod tgv;
 pub mod turb;
+pub mod turb2d;
+pub mod turb3d;
 
 pub use abc::Abc;
 pub use tgv::Tgv;
 pub use turb::TurbFlow;
+pub use turb2d::Turb2dFlow;
+pub use turb3d::Turb3dFlow;
 
 use std::ops::Range;
 

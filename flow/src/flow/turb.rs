@@ -609,7 +609,7 @@ const DERIV: [[[f64; STENCIL]; STENCIL]; 3] = derivative_tables();
 /// Weights of derivative orders `0..D` (in grid units, `D ≤ 3`) of the nodes
 /// at offset `s ∈ [0, 1)`.
 #[inline]
-fn lagrange_weights<const D: usize>(s: f64) -> [[f64; STENCIL]; D] {
+pub(crate) fn lagrange_weights<const D: usize>(s: f64) -> [[f64; STENCIL]; D] {
     let mut pow = [1.0; STENCIL];
     for p in 1..STENCIL {
         pow[p] = pow[p - 1] * s;
