@@ -90,14 +90,10 @@ impl RecordSize {
     }
 
     pub fn config3d(self) -> Turb3dRecordConfig {
-        let mut cfg = Turb3dRecordConfig::default();
-        if self == RecordSize::Small {
-            // The same frames and times on a 16³ grid (its own viscosity for
-            // k_max η = 1), a short spin-up.
-            cfg.dns = rlflow_core::dns3d::Dns3dConfig::for_resolution(16, cfg.dns.energy_injection, 1.0);
-            cfg.spinup_time = 2.0;
+        match self {
+            RecordSize::Full => Turb3dRecordConfig::default(),
+            RecordSize::Small => Turb3dRecordConfig::small(),
         }
-        cfg
     }
 }
 

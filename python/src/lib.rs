@@ -38,6 +38,7 @@ fn _rlflow(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(data_dir, m)?)?;
     m.add_function(wrap_pyfunction!(dataset_path, m)?)?;
     m.add_function(wrap_pyfunction!(write_test_turb_record, m)?)?;
+    m.add_function(wrap_pyfunction!(write_test_turb3d_record, m)?)?;
     m.add("ENV_NAMES", rlflow_core::env::EnvName::ALL.map(|e| e.as_str()).to_vec())?;
     m.add("DATA_DIR_ENV", rlflow_core::paths::DATA_DIR_ENV)?;
     m.add("MAX_EVAL_EPISODES", rlflow_core::spec::MAX_EVAL_EPISODES)?;
@@ -76,5 +77,19 @@ fn write_test_turb_record(py: Python<'_>, data_dir: std::path::PathBuf) -> PyRes
         generate(&path, &cfg, &mut |_| {}).map_err(std::io::Error::other)
     })
     .map_err(|e| pyo3::exceptions::PyOSError::new_err(format!("cannot write a test TURB record: {e}")))?;
+    Ok(path)
+}
+
+/// Write a 16³ TURB3D record under the default record's name into
+/// `data_dir` (seconds; for tests, never for results). Returns its path.
+#[pyfunction]
+fn write_test_turb3d_record(py: Python<'_>, data_dir: std::path::PathBuf) -> PyResult<std::path::PathBuf> {
+    use rlflow_core::flow::turb3d::{generate, record_path, Turb3dRecordConfig};
+    let path = record_path(&data_dir);
+    py.detach(|| {
+        std::fs::create_dir_all(&data_dir)?;
+        generate(&path, &Turb3dRecordConfig::small(), &mut |_| {}).map_err(std::io::Error::other)
+    })
+    .map_err(|e| pyo3::exceptions::PyOSError::new_err(format!("cannot write a test TURB3D record: {e}")))?;
     Ok(path)
 }

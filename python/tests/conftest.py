@@ -26,6 +26,15 @@ def turb_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def turb3d_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A data directory holding a 16³ TURB3D record under the default
+    record's name (the real one takes ten minutes)."""
+    d = tmp_path_factory.mktemp("rlflow-data-3d")
+    _rlflow.write_test_turb3d_record(d)
+    return d
+
+
+@pytest.fixture(scope="session")
 def repo() -> Path:
     return REPO
 

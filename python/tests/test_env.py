@@ -16,12 +16,20 @@ PRESETS = {
     "TGV": (2, 2, 40),
     "ABC": (3, 3, 200),
     "TURB": (3, 2, 500),
+    # The nine components of ∇u, a direction in 3D, T = 5 in decisions of 0.1.
+    "TURB3D": (9, 3, 50),
 }
 
 
-def make(name: str, turb_dir, **kw) -> rlflow.FlowEnv:
-    if name == "TURB":
-        kw.setdefault("data_dir", turb_dir)
+@pytest.fixture(scope="module")
+def turb_dir(turb_dir, turb3d_dir):
+    """The data directory each recorded env reads (the small records)."""
+    return {"TURB": turb_dir, "TURB3D": turb3d_dir}
+
+
+def make(name: str, dirs, **kw) -> rlflow.FlowEnv:
+    if name in dirs:
+        kw.setdefault("data_dir", dirs[name])
     return rlflow.make(name, **kw)
 
 
@@ -38,7 +46,7 @@ def test_gymnasium_env_checker_passes(name, turb_dir):
 
 @pytest.mark.parametrize("name", list(PRESETS))
 def test_registered_ids_make_the_same_env(name, turb_dir):
-    kw = {"data_dir": turb_dir} if name == "TURB" else {}
+    kw = {"data_dir": turb_dir[name]} if name in turb_dir else {}
     env = gym.make(f"rlflow/{name}-v0", **kw)
     check_env(env.unwrapped, skip_render_check=True)
     a, _ = env.reset(seed=3)

@@ -92,6 +92,14 @@ impl Turb3dRecordConfig {
     pub fn file_name(&self) -> String {
         format!("turb3d-v{}-{}.rlf3d", FORMAT.version, self.id())
     }
+
+    /// A toy record for tests and smoke runs: the default's frames and
+    /// times on a 16³ grid (its own viscosity for `k_max η = 1`) after a
+    /// short spin-up, in seconds. Never for results.
+    pub fn small() -> Self {
+        let d = Self::default();
+        Self { dns: Dns3dConfig::for_resolution(16, d.dns.energy_injection, 1.0), spinup_time: 2.0, ..d }
+    }
 }
 
 /// Where the default record lives in `data_dir`.
