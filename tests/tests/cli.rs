@@ -293,3 +293,29 @@ fn turb3d_is_generated_checked_and_scored_from_the_command_line() {
     assert!(doc["eval_mean"].as_f64().is_some_and(f64::is_finite), "{doc}");
     assert_eq!(doc["env"], "TURB3D");
 }
+
+/// TURB2D (TURB at four times its Reynolds number) is a recorded env like
+/// TURB: its small record is made under the full record's name, `eval`
+/// scores on it, and `flow stats` reads it back.
+#[test]
+fn turb2d_is_generated_and_scored_from_the_command_line() {
+    let home = tempfile::tempdir().unwrap();
+    let dir = home.path().join("data");
+    let d = dir.to_str().unwrap();
+    let mut c = in_home(&cli(), home.path());
+    c.args(["flow", "generate", "turb2d", "--size", "small", "--json", "--data-dir", d]);
+    let gen = json(&run(c));
+    assert_eq!((gen["generated"].as_bool(), gen["frames"].as_u64()), (Some(true), Some(3501)), "{gen}");
+    let mut c = in_home(&cli(), home.path());
+    c.args(["flow", "stats", "turb2d", "--json", "--data-dir", d]);
+    assert_eq!(json(&run(c))["sha256"], gen["sha256"]);
+    // TURB's record is another file: TURB is not served by TURB2D's.
+    let mut c = in_home(&cli(), home.path());
+    c.args(["flow", "stats", "turb", "--data-dir", d]);
+    assert!(!c.output().unwrap().status.success());
+    let mut c = in_home(&cli(), home.path());
+    c.args(["eval", "surf", "TURB2D", "--episodes", "100", "--split", "test", "--json", "--data-dir", d]);
+    let doc = json(&run(c));
+    assert!(doc["mean"].as_f64().is_some_and(f64::is_finite), "{doc}");
+    assert_eq!(doc["env"], "TURB2D");
+}
