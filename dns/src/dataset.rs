@@ -231,6 +231,7 @@ impl Writer {
         fs::create_dir_all(dir).map_err(io_err(dir))?;
         let nanos = std::time::SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        remove_abandoned_temporaries(dir, &name);
         let tmp = dir.join(format!(".{name}.tmp-{}-{nanos}", std::process::id()));
         let file = File::create(&tmp).map_err(io_err(&tmp))?;
         let mut out = BufWriter::with_capacity(1 << 20, file);
@@ -318,6 +319,27 @@ impl Writer {
             let _ = fs::remove_file(&tmp);
         }
         result
+    }
+}
+
+/// Remove the temporary files of earlier writers of `name` in `dir` whose
+/// process is gone (killed mid-generation: `Drop` never ran). A record's
+/// temporary file is gigabytes, and nothing else would ever remove it. Only
+/// where a process's liveness can be read (`/proc`); elsewhere nothing is
+/// removed.
+fn remove_abandoned_temporaries(dir: &Path, name: &str) {
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let prefix = format!(".{name}.tmp-");
+    let Ok(entries) = fs::read_dir(dir) else { return };
+    for entry in entries.flatten() {
+        let file = entry.file_name().to_string_lossy().into_owned();
+        let Some(rest) = file.strip_prefix(&prefix) else { continue };
+        let Some(pid) = rest.split('-').next().and_then(|p| p.parse::<u32>().ok()) else { continue };
+        if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            let _ = fs::remove_file(entry.path());
+        }
     }
 }
 
@@ -622,6 +644,25 @@ mod tests {
         let mut bytes = fs::read(path).unwrap();
         bytes[offset as usize] ^= 0x5a;
         fs::write(path, bytes).unwrap();
+    }
+
+    #[test]
+    fn a_writer_removes_the_temporaries_of_dead_writers_only() {
+        let dir = testing::temp_dir("abandoned");
+        let path = dir.join("rec.rlfturb");
+        // pid 4194305 is above Linux's largest pid_max: never a live process.
+        let dead = dir.join(".rec.rlfturb.tmp-4194305-1");
+        let live = dir.join(format!(".rec.rlfturb.tmp-{}-1", std::process::id()));
+        let other = dir.join(".other.rlfturb.tmp-4194305-1");
+        for f in [&dead, &live, &other] {
+            fs::write(f, b"partial").unwrap();
+        }
+        let w = Writer::create(&path, 4).unwrap();
+        drop(w);
+        if Path::new("/proc/self").exists() {
+            assert!(!dead.exists(), "the dead writer's temporary stays");
+        }
+        assert!(live.exists() && other.exists(), "a live writer's or another record's temporary was removed");
     }
 
     #[test]
