@@ -67,7 +67,8 @@ pub fn run(a: TauSweepArgs) -> Result<()> {
         }
         let sweep = Sweep { env: name, points };
         let (t, m, c) = sweep.best();
-        eprintln!("{name}: τ* = {t} on this grid, Z/(vT) = {m:.3} ± {c:.3} (paper: τ* = {})", name.tau_star());
+        let whose = if name.is_paper() { "paper" } else { "preset" };
+        eprintln!("{name}: τ* = {t} on this grid, Z/(vT) = {m:.3} ± {c:.3} ({whose}: τ* = {})", name.tau_star());
         sweeps.push(sweep);
     }
     let fig = TauSweepFigure { sweeps, episodes: a.episodes };
@@ -126,7 +127,7 @@ impl TauSweepFigure {
                 5,
                 ShapeStyle::from(&grey).stroke_width(2),
             ))?
-            .label(format!("paper τ* = {paper}"))
+            .label(if s.env.is_paper() { format!("paper τ* = {paper}") } else { format!("preset τ* = {paper}") })
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], ShapeStyle::from(&grey).stroke_width(2)));
         let blue = RGBColor(33, 102, 172);
         chart
