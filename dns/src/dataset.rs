@@ -572,6 +572,62 @@ pub fn open_checked_format(path: &Path, format: Format) -> Result<(RawChecked, S
     Ok((c, sha))
 }
 
+/// A checked record's data, memory-mapped: what a flow reads its frames
+/// from, whatever the format. Records are never modified in place (they are
+/// written to a temporary file and renamed), so the mapping does not change
+/// under a reader.
+pub struct Mapped {
+    path: PathBuf,
+    sha256: String,
+    mmap: memmap2::Mmap,
+    data_offset: usize,
+    data_len: usize,
+}
+
+impl std::fmt::Debug for Mapped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Mapped").field("path", &self.path).field("sha256", &self.sha256).finish()
+    }
+}
+
+impl Mapped {
+    /// Map the data section `[data_offset, data_offset + data_len)` of the
+    /// checked file at `path` (whose sha256 is `sha256`) as f32 values.
+    pub fn map(path: &Path, sha256: String, data_offset: u64, data_len: u64) -> Result<Self, DatasetError> {
+        let bad = |why: String| DatasetError::Header { path: path.to_path_buf(), why };
+        if cfg!(target_endian = "big") {
+            return Err(bad("little-endian data on a big-endian machine".into()));
+        }
+        let file = File::open(path).map_err(io_err(path))?;
+        // SAFETY: read-only, and records are never modified in place (see above).
+        let mmap = unsafe { memmap2::Mmap::map(&file) }.map_err(io_err(path))?;
+        let (data_offset, data_len) = (data_offset as usize, data_len as usize);
+        if mmap.len() < data_offset + data_len {
+            return Err(bad(format!("{} bytes mapped, the data ends at {}", mmap.len(), data_offset + data_len)));
+        }
+        // Cast once here so that a misaligned mapping fails at open, not in a kernel.
+        bytemuck::try_cast_slice::<u8, f32>(&mmap[data_offset..data_offset + data_len])
+            .map_err(|e| bad(format!("cannot map the data: {e}")))?;
+        Ok(Self { path: path.to_path_buf(), sha256, mmap, data_offset, data_len })
+    }
+
+    /// The data, as the f32 values it holds.
+    #[inline]
+    pub fn data(&self) -> &[f32] {
+        // Checked at `map`; the mapping does not move.
+        bytemuck::cast_slice(&self.mmap[self.data_offset..self.data_offset + self.data_len])
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// sha256 of the whole file: what identifies a record across machines.
+    pub fn sha256(&self) -> &str {
+        &self.sha256
+    }
+}
+
 #[cfg(any(test, feature = "testing"))]
 #[doc(hidden)]
 pub mod testing {

@@ -27,12 +27,10 @@
 //! ends. The default record has 5001 frames, so that a test episode that starts
 //! at frame 4500 and lasts 500 decisions ends at frame 5000, inside the record.
 
-use std::fs;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use memmap2::Mmap;
 use rand::Rng as _;
 use sha2::{Digest, Sha256};
 
@@ -41,7 +39,7 @@ use std::ops::Range;
 use super::Swarm;
 use super::{wrap, Flow, Gradient, PERIOD};
 use crate::preset::{EnvFlow, Observable, PaperEnv, Preset, Split, StartTimes};
-use rlflow_dns::dataset::{self, DatasetError, Header, Probe, Writer, FIELDS, FORMAT_VERSION};
+use rlflow_dns::dataset::{self, DatasetError, Header, Mapped, Probe, Writer, FIELDS, FORMAT_VERSION};
 use rlflow_dns::dns::{Diagnostics, Dns, DnsConfig};
 use rlflow_num::fastmath::LANES;
 use rlflow_num::rng;
@@ -332,12 +330,8 @@ pub fn ensure_dataset_with(
 }
 
 struct Inner {
-    path: PathBuf,
-    sha256: String,
     header: Header,
-    mmap: Mmap,
-    data_offset: usize,
-    data_len: usize,
+    mapped: Mapped,
 }
 
 /// The recorded turbulent flow: cheap to clone (an `Arc` to the mmap), so one
@@ -355,10 +349,10 @@ pub struct TurbFlow {
 impl std::fmt::Debug for TurbFlow {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("TurbFlow")
-            .field("path", &self.inner.path)
+            .field("path", &self.inner.mapped.path())
             .field("grid", &self.grid)
             .field("frames", &self.frames)
-            .field("sha256", &self.inner.sha256)
+            .field("sha256", &self.inner.mapped.sha256())
             .finish()
     }
 }
@@ -384,60 +378,30 @@ impl TurbFlow {
     /// Open and check a dataset file (see [`dataset::open_checked`]).
     pub fn open(path: &Path) -> Result<Self, DatasetError> {
         let (checked, sha256) = dataset::open_checked(path)?;
-        let file = fs::File::open(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
-        // SAFETY: the file is opened read-only and datasets are never modified
-        // in place (they are written to a temporary file and renamed), so the
-        // mapped bytes do not change under us.
-        let mmap =
-            unsafe { Mmap::map(&file) }.map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
+        let mapped = Mapped::map(path, sha256, checked.data_offset, checked.data_len)?;
         let header = checked.header;
         let (grid, frames, frame_dt) = (header.grid, header.frames, header.frame_dt);
-        let inner = Inner {
-            path: path.to_path_buf(),
-            sha256,
-            data_offset: checked.data_offset as usize,
-            data_len: checked.data_len as usize,
-            header,
-            mmap,
-        };
-        let flow = TurbFlow {
-            inner: Arc::new(inner),
+        Ok(TurbFlow {
+            inner: Arc::new(Inner { header, mapped }),
             grid,
             inv_h: grid as f64 / PERIOD,
             frames,
             inv_frame_dt: 1.0 / frame_dt,
-        };
-        // Cast once here so that a misaligned mapping fails at open, not in a kernel.
-        let _ = flow.try_data()?;
-        Ok(flow)
-    }
-
-    fn try_data(&self) -> Result<&[f32], DatasetError> {
-        let i = &self.inner;
-        if cfg!(target_endian = "big") {
-            return Err(DatasetError::Header {
-                path: i.path.clone(),
-                why: "little-endian data on a big-endian machine".into(),
-            });
-        }
-        bytemuck::try_cast_slice(&i.mmap[i.data_offset..i.data_offset + i.data_len])
-            .map_err(|e| DatasetError::Header { path: i.path.clone(), why: format!("cannot map the data: {e}") })
+        })
     }
 
     #[inline]
     fn data(&self) -> &[f32] {
-        // Checked at open; the mapping does not move.
-        let i = &self.inner;
-        bytemuck::cast_slice(&i.mmap[i.data_offset..i.data_offset + i.data_len])
+        self.inner.mapped.data()
     }
 
     pub fn path(&self) -> &Path {
-        &self.inner.path
+        self.inner.mapped.path()
     }
 
     /// sha256 of the whole file: what a remote worker must match.
     pub fn sha256(&self) -> &str {
-        &self.inner.sha256
+        self.inner.mapped.sha256()
     }
 
     pub fn header(&self) -> &Header {
@@ -642,7 +606,7 @@ impl EnvFlow<2> for TurbFlow {
 
 impl Flow<2> for TurbFlow {
     fn same_field(&self, other: &Self) -> bool {
-        Arc::ptr_eq(&self.inner, &other.inner) || self.inner.sha256 == other.inner.sha256
+        Arc::ptr_eq(&self.inner, &other.inner) || self.sha256() == other.sha256()
     }
 
     #[inline]
@@ -1205,6 +1169,7 @@ pub fn spinup_history(flow: &TurbFlow) -> &[Diagnostics] {
 mod tests {
     use super::*;
     use rlflow_dns::dataset::testing::temp_dir;
+    use std::fs;
 
     /// The TURB flow on a 128² solver grid, stored at full resolution: the
     /// stored spacing of the default dataset (256² subsampled by two), a short

@@ -23,19 +23,17 @@
 //!
 //! Times outside the record are clamped to its ends.
 
-use std::fs;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use memmap2::Mmap;
 use rand::Rng as _;
 use sha2::{Digest, Sha256};
 
 use super::turb::{lagrange_weights, GenProgress, STENCIL};
 use super::{wrap, Flow, Gradient, PERIOD};
 use crate::preset::{EnvFlow, Observable, PaperEnv, Preset, Split, StartTimes};
-use rlflow_dns::dataset::{self, DatasetError, Format, Writer};
+use rlflow_dns::dataset::{self, DatasetError, Format, Mapped, Writer};
 use rlflow_dns::dns3d::{Diagnostics3d, Dns3d, Dns3dConfig};
 use rlflow_num::rng;
 
@@ -370,12 +368,8 @@ pub fn ensure_record_with(
 }
 
 struct Inner {
-    path: PathBuf,
-    sha256: String,
     header: Header3d,
-    mmap: Mmap,
-    data_offset: usize,
-    data_len: usize,
+    mapped: Mapped,
 }
 
 /// The recorded 3D flow: cheap to clone (an `Arc` to the mmap).
@@ -391,10 +385,10 @@ pub struct Turb3dFlow {
 impl std::fmt::Debug for Turb3dFlow {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Turb3dFlow")
-            .field("path", &self.inner.path)
+            .field("path", &self.path())
             .field("grid", &self.grid)
             .field("frames", &self.frames)
-            .field("sha256", &self.inner.sha256)
+            .field("sha256", &self.sha256())
             .finish()
     }
 }
@@ -450,49 +444,29 @@ impl Turb3dFlow {
         if header.data_sha256 != raw.data_sha256() {
             return Err(bad("its data sha256 differs from the prefix's".into()));
         }
-        let file = fs::File::open(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
-        // SAFETY: read-only, and records are never modified in place (they are
-        // written to a temporary file and renamed).
-        let mmap =
-            unsafe { Mmap::map(&file) }.map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
-        if cfg!(target_endian = "big") {
-            return Err(bad("little-endian data on a big-endian machine".into()));
-        }
+        let mapped = Mapped::map(path, sha256, raw.data_offset, raw.data_len)?;
         let (grid, frames, frame_dt) = (header.grid, header.frames, header.frame_dt);
-        let inner = Inner {
-            path: path.to_path_buf(),
-            sha256,
-            data_offset: raw.data_offset as usize,
-            data_len: raw.data_len as usize,
-            header,
-            mmap,
-        };
-        let flow = Turb3dFlow {
-            inner: Arc::new(inner),
+        Ok(Turb3dFlow {
+            inner: Arc::new(Inner { header, mapped }),
             grid,
             inv_h: grid as f64 / PERIOD,
             frames,
             inv_frame_dt: 1.0 / frame_dt,
-        };
-        let i = &flow.inner;
-        bytemuck::try_cast_slice::<u8, f32>(&i.mmap[i.data_offset..i.data_offset + i.data_len])
-            .map_err(|e| bad(format!("cannot map the data: {e}")))?;
-        Ok(flow)
+        })
     }
 
     #[inline]
     fn data(&self) -> &[f32] {
-        let i = &self.inner;
-        bytemuck::cast_slice(&i.mmap[i.data_offset..i.data_offset + i.data_len])
+        self.inner.mapped.data()
     }
 
     pub fn path(&self) -> &Path {
-        &self.inner.path
+        self.inner.mapped.path()
     }
 
     /// sha256 of the whole file.
     pub fn sha256(&self) -> &str {
-        &self.inner.sha256
+        self.inner.mapped.sha256()
     }
 
     pub fn header(&self) -> &Header3d {
@@ -688,7 +662,7 @@ impl EnvFlow<3> for Turb3dFlow {
 
 impl Flow<3> for Turb3dFlow {
     fn same_field(&self, other: &Self) -> bool {
-        Arc::ptr_eq(&self.inner, &other.inner) || self.inner.sha256 == other.inner.sha256
+        Arc::ptr_eq(&self.inner, &other.inner) || self.sha256() == other.sha256()
     }
 
     #[inline]
@@ -709,6 +683,7 @@ impl Flow<3> for Turb3dFlow {
 mod tests {
     use super::*;
     use rlflow_dns::dataset::testing::temp_dir;
+    use std::fs;
 
     /// A solenoidal, unsteady analytic field with several wavenumbers: an ABC
     /// flow of modes 1 and 2 whose amplitudes oscillate in time.
