@@ -179,22 +179,46 @@ fn generate(a: GenerateArgs) -> Result<()> {
         (report.sha256, true)
     };
     let flow = TurbFlow::open(&path)?;
+    let shape = Generated { frames: flow.frames(), grid: flow.grid(), solver_grid: flow.header().dns.n, dims: "²" };
+    report_generated(&a.opts, &format!("{what} dataset"), &path, &shape, &sha256, generated, started)
+}
+
+/// What a generation made, for its report.
+struct Generated {
+    frames: usize,
+    grid: usize,
+    solver_grid: usize,
+    /// "²" or "³".
+    dims: &'static str,
+}
+
+/// The one report of `flow generate`: a JSON document, or a line.
+fn report_generated(
+    o: &FlowOpts,
+    what: &str,
+    path: &Path,
+    g: &Generated,
+    sha256: &str,
+    generated: bool,
+    started: Instant,
+) -> Result<()> {
     let wall_s = started.elapsed().as_secs_f64();
-    let size = std::fs::metadata(&path).with_context(|| format!("cannot stat {}", path.display()))?.len();
-    if a.opts.json {
+    let size = std::fs::metadata(path).with_context(|| format!("cannot stat {}", path.display()))?.len();
+    if o.json {
         let doc = json!({
-            "path": path.display().to_string(), "frames": flow.frames(), "grid": flow.grid(),
-            "solver_grid": flow.header().dns.n, "sha256": sha256, "bytes": size,
+            "path": path.display().to_string(), "frames": g.frames, "grid": g.grid,
+            "solver_grid": g.solver_grid, "sha256": sha256, "bytes": size,
             "generated": generated, "wall_s": wall_s,
         });
         println!("{doc}");
     } else {
         let how = if generated { "generated" } else { "already present" };
         println!(
-            "{what} dataset {how}: {} ({} frames, {}² stored, {:.2} GB, sha256 {sha256}, {:.1} s)",
+            "{what} {how}: {} ({} frames, {}{} stored, {:.2} GB, sha256 {sha256}, {:.1} s)",
             path.display(),
-            flow.frames(),
-            flow.grid(),
+            g.frames,
+            g.grid,
+            g.dims,
             size as f64 / 1e9,
             wall_s
         );
@@ -223,27 +247,8 @@ fn generate3d(a: GenerateArgs) -> Result<()> {
         (report.sha256, true)
     };
     let flow = Turb3dFlow::open(&path)?;
-    let wall_s = started.elapsed().as_secs_f64();
-    let size = std::fs::metadata(&path).with_context(|| format!("cannot stat {}", path.display()))?.len();
-    if a.opts.json {
-        let doc = json!({
-            "path": path.display().to_string(), "frames": flow.frames(), "grid": flow.grid(),
-            "solver_grid": flow.grid(), "sha256": sha256, "bytes": size,
-            "generated": generated, "wall_s": wall_s,
-        });
-        println!("{doc}");
-    } else {
-        let what = if generated { "generated" } else { "already present" };
-        println!(
-            "TURB3D record {what}: {} ({} frames, {}³, {:.2} GB, sha256 {sha256}, {:.1} s)",
-            path.display(),
-            flow.frames(),
-            flow.grid(),
-            size as f64 / 1e9,
-            wall_s
-        );
-    }
-    Ok(())
+    let shape = Generated { frames: flow.frames(), grid: flow.grid(), solver_grid: flow.grid(), dims: "³" };
+    report_generated(&a.opts, "TURB3D record", &path, &shape, &sha256, generated, started)
 }
 
 fn stats3d(o: &FlowOpts) -> Result<()> {
