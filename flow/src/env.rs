@@ -587,6 +587,39 @@ mod tests {
     }
 
     #[test]
+    fn recorded_envs_say_how_to_make_a_missing_record_and_fit_their_records() {
+        let dir = rlflow_dns::dataset::testing::temp_dir("env-records");
+        for (name, command) in [(EnvName::Turb, "turb"), (EnvName::Turb2d, "turb2d"), (EnvName::Turb3d, "turb3d")] {
+            let e = Environment::open(EnvConfig::preset(name), &dir, IfMissing::Fail, &mut |_| {}).unwrap_err();
+            let msg = e.to_string();
+            assert!(msg.contains(&format!("rlflow-cli flow generate {command}")), "{name}: {msg}");
+            assert!(Environment::analytic(EnvConfig::preset(name)).is_err(), "{name} needs its record");
+        }
+        // Every split's episodes end inside the default records, and test
+        // episodes start after every training episode has ended.
+        let span = |frames: usize, dt: f64| (frames - 1) as f64 * dt;
+        let (turb, turb2d) = (crate::flow::turb::TurbDatasetConfig::default(), crate::flow::turb2d::record_config());
+        let turb3d = crate::flow::turb3d::Turb3dRecordConfig::default();
+        for (name, duration) in [
+            (EnvName::Turb, span(turb.frames, turb.frame_dt)),
+            (EnvName::Turb2d, span(turb2d.frames, turb2d.frame_dt)),
+            (EnvName::Turb3d, span(turb3d.frames, turb3d.frame_dt)),
+        ] {
+            for split in [Split::Train, Split::Test] {
+                let mut c = EnvConfig::preset(name);
+                c.set_split(split);
+                let end = c.start.last + c.episode_time();
+                assert!(end <= duration + 1e-9, "{name} {split}: episodes end at {end}, the record at {duration}");
+            }
+            let (train, test) = (name.starts(Split::Train), name.starts(Split::Test));
+            assert!(
+                train.last + EnvConfig::preset(name).episode_time() <= test.first + 1e-9,
+                "{name}: train and test overlap"
+            );
+        }
+    }
+
+    #[test]
     fn names_parse_in_any_case_and_bad_ones_are_named() {
         assert_eq!("tgv".parse::<EnvName>(), Ok(EnvName::Tgv));
         assert_eq!("Turb".parse::<EnvName>(), Ok(EnvName::Turb));
