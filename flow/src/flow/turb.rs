@@ -478,12 +478,7 @@ impl TurbFlow {
     /// derivative, in grid units) along one direction for coordinate `x`.
     #[inline]
     fn axis<const D: usize>(&self, x: f64) -> ([usize; STENCIL], [[f64; STENCIL]; D]) {
-        let g = wrap(x) * self.inv_h;
-        let i0 = g.floor();
-        let n = self.grid as isize;
-        let first = i0 as isize - (STENCIL as isize / 2 - 1);
-        let idx = std::array::from_fn(|m| (first + m as isize).rem_euclid(n) as usize);
-        (idx, lagrange_weights::<D>(g - i0))
+        stencil_axis::<D>(x, self.inv_h, self.grid)
     }
 
     /// The stencil of `ψ` at `(x, t)`, blended linearly in time, summed along
@@ -569,6 +564,19 @@ const fn derivative_tables() -> [[[f64; STENCIL]; STENCIL]; 3] {
 }
 
 const DERIV: [[[f64; STENCIL]; STENCIL]; 3] = derivative_tables();
+
+/// The stencil of a periodic grid of `grid` points (inverse spacing
+/// `inv_h`) around coordinate `x`: its node indices and the Lagrange weights
+/// of derivative orders `0..D` (in grid units). Shared by the recorded flows.
+#[inline]
+pub(crate) fn stencil_axis<const D: usize>(x: f64, inv_h: f64, grid: usize) -> ([usize; STENCIL], [[f64; STENCIL]; D]) {
+    let g = wrap(x) * inv_h;
+    let i0 = g.floor();
+    let n = grid as isize;
+    let first = i0 as isize - (STENCIL as isize / 2 - 1);
+    let idx = std::array::from_fn(|m| (first + m as isize).rem_euclid(n) as usize);
+    (idx, lagrange_weights::<D>(g - i0))
+}
 
 /// Weights of derivative orders `0..D` (in grid units, `D ≤ 3`) of the nodes
 /// at offset `s ∈ [0, 1)`.

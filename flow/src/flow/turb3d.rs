@@ -30,8 +30,8 @@ use std::time::Instant;
 use rand::Rng as _;
 use sha2::{Digest, Sha256};
 
-use super::turb::{lagrange_weights, GenProgress, STENCIL};
-use super::{wrap, Flow, Gradient, PERIOD};
+use super::turb::{stencil_axis, GenProgress, STENCIL};
+use super::{Flow, Gradient, PERIOD};
 use crate::preset::{EnvFlow, Observable, PaperEnv, Preset, Split, StartTimes};
 use rlflow_dns::dataset::{self, DatasetError, Format, Mapped, Writer};
 use rlflow_dns::dns3d::{Diagnostics3d, Dns3d, Dns3dConfig};
@@ -570,12 +570,7 @@ impl Turb3dFlow {
     /// derivative in grid units) along one direction.
     #[inline]
     fn axis<const D: usize>(&self, x: f64) -> ([usize; STENCIL], [[f64; STENCIL]; D]) {
-        let g = wrap(x) * self.inv_h;
-        let i0 = g.floor();
-        let n = self.grid as isize;
-        let first = i0 as isize - (STENCIL as isize / 2 - 1);
-        let idx = std::array::from_fn(|m| (first + m as isize).rem_euclid(n) as usize);
-        (idx, lagrange_weights::<D>(g - i0))
+        stencil_axis::<D>(x, self.inv_h, self.grid)
     }
 
     /// The interpolant and, with `D = 2`, its first derivatives:
