@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
 use rlflow_core::overrides::Overrides as TypedOverrides;
-use rlflow_core::spec::{self as core_spec, BestRule, TrainOptions, TrainSpec, Variant};
+use rlflow_core::spec::{self as core_spec, BestRule, Resolution, ResolvedSpec, TrainOptions, TrainSpec, Variant};
 use rlflow_core::sweep::{describe, Domain, EarlyStop, Range, Sweep, SweepParam};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -326,6 +326,7 @@ impl SubmitRequest {
             options,
             sweep,
             configs,
+            resolved: Vec::new(),
         };
         spec.check()
     }
@@ -365,6 +366,12 @@ pub struct ExperimentSpec {
     /// overrides, applied over `overrides`); stored so that a job's run
     /// never depends on re-expanding the sweep.
     pub configs: Vec<TypedOverrides>,
+    /// What each configuration resolved to when the experiment was checked
+    /// first (one per configuration; empty until [`Self::check`]): the
+    /// environment, hyperparameters, budget and rule its jobs run, stored
+    /// with the spec so that a queued job runs what was submitted whatever
+    /// the presets in the code are when it runs.
+    pub resolved: Vec<Resolution>,
 }
 
 /// [`ExperimentSpec`] as stored: overrides as JSON objects of the set keys
@@ -387,6 +394,10 @@ struct SpecDoc {
     sweep: Option<Sweep>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     configs: Vec<serde_json::Value>,
+    /// Absent in rows written before resolutions were stored: those are
+    /// resolved when read.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    resolved: Vec<Resolution>,
 }
 
 impl TryFrom<SpecDoc> for ExperimentSpec {
@@ -404,6 +415,7 @@ impl TryFrom<SpecDoc> for ExperimentSpec {
             best: d.best,
             options: d.options,
             sweep: d.sweep,
+            resolved: d.resolved,
         })
     }
 }
@@ -421,6 +433,7 @@ impl From<ExperimentSpec> for SpecDoc {
             best: s.best,
             options: s.options,
             sweep: s.sweep,
+            resolved: s.resolved,
         }
     }
 }
@@ -468,6 +481,18 @@ impl ExperimentSpec {
         }
     }
 
+    /// The run of one (configuration, seed): its spec with the
+    /// configuration's stored resolution (resolved here only for a spec
+    /// that was never checked).
+    pub fn resolved_spec(&self, config: usize, seed: u64) -> Result<ResolvedSpec, Invalid> {
+        let spec = self.train_spec(config, seed);
+        match self.resolved.get(config) {
+            Some(r) => spec.with_resolution(r.clone()),
+            None => spec.resolve(),
+        }
+        .map_err(|e| Invalid(e.to_string()))
+    }
+
     /// The configuration that trains exactly the variant's preset (for the
     /// paper's variant, the paper's hyperparameters), if one does.
     pub fn preset_config(&self) -> Option<usize> {
@@ -478,8 +503,10 @@ impl ExperimentSpec {
     }
 
     /// Resolve the spec in the core (every seed of a configuration shares
-    /// one resolution but its seed) and check the options and sizes.
-    pub fn check(self) -> Result<Submission, Invalid> {
+    /// one resolution but its seed) and check the options and sizes. A
+    /// spec read back with its resolutions keeps them, checked as a whole
+    /// against its configurations rather than resolved again.
+    pub fn check(mut self) -> Result<Submission, Invalid> {
         if !(1..=core_spec::MAX_SEEDS).contains(&self.seeds) {
             return Err(Invalid(format!(
                 "seeds = {} is not allowed (expected 1 to {})",
@@ -509,21 +536,36 @@ impl ExperimentSpec {
         {
             return Err(Invalid(format!("sweep key {k} is also set by an override (set it in one place)")));
         }
-        let resolve = |c: usize| {
-            self.train_spec(c, 0).resolve().map_err(|e| match self.configs.get(c) {
+        let stored = std::mem::take(&mut self.resolved);
+        if !stored.is_empty() && stored.len() != self.n_configs() {
+            return Err(Invalid(format!(
+                "{} resolutions stored for {} configurations",
+                stored.len(),
+                self.n_configs()
+            )));
+        }
+        let mut stored = stored.into_iter();
+        let resolve = |c: usize, r: Option<Resolution>| {
+            let spec = self.train_spec(c, 0);
+            match r {
+                Some(r) => spec.with_resolution(r),
+                None => spec.resolve(),
+            }
+            .map(|r| r.resolution())
+            .map_err(|e| match self.configs.get(c) {
                 None => Invalid(e.to_string()),
                 Some(config) => Invalid(format!("sweep configuration {c} ({}): {e}", describe(&config.pairs()))),
             })
         };
-        let resolved = resolve(0)?;
-        for c in 1..self.n_configs() {
-            resolve(c)?;
-        }
+        let resolutions = (0..self.n_configs()).map(|c| resolve(c, stored.next())).collect::<Result<Vec<_>, _>>()?;
+        let resolved = &resolutions[0];
         if let Some(es) = self.sweep.as_ref().and_then(|s| s.early_stop.as_ref()) {
             es.check(resolved.budget, resolved.best).map_err(|e| Invalid(e.to_string()))?;
         }
         self.options.validate().map_err(|e| Invalid(e.to_string()))?;
-        Ok(Submission { budget: resolved.budget, best: resolved.best, spec: self })
+        let (budget, best) = (resolved.budget, resolved.best);
+        self.resolved = resolutions;
+        Ok(Submission { budget, best, spec: self })
     }
 
     /// The stored form.
@@ -568,6 +610,35 @@ mod tests {
         let s = r.validate(&TrainOptions::default()).unwrap();
         assert_eq!((s.spec.variant, s.best), (Variant::Authors, BestRule::Final));
         assert_eq!(s.spec.train_spec(0, 3).seed, 3);
+    }
+
+    #[test]
+    fn a_stored_spec_runs_its_stored_resolutions() {
+        let s = ok().validate(&TrainOptions::default()).unwrap();
+        assert_eq!(s.spec.resolved.len(), 1);
+        assert_eq!(s.spec.resolved_spec(0, 1).unwrap(), s.spec.train_spec(0, 1).resolve().unwrap());
+        // What is stored is what runs: a resolution the presets would not
+        // give today reads back as stored, not resolved again.
+        let mut v: serde_json::Value = serde_json::from_str(&s.spec.to_json()).unwrap();
+        v["resolved"][0]["algo"]["gamma"] = 0.5.into();
+        let back = ExperimentSpec::from_json(&v.to_string()).unwrap();
+        let gamma = |s: &Submission| match s.spec.resolved_spec(0, 0).unwrap().algo {
+            rlflow_core::algo::AlgoConfig::Ppo(c) => c.gamma,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(gamma(&back), 0.5);
+        assert_ne!(gamma(&s), 0.5);
+        // Checked as a whole when read: a value out of its bound, or not
+        // one resolution per configuration, is refused.
+        let mut bad = v.clone();
+        bad["resolved"][0]["algo"]["gamma"] = 7.into();
+        assert!(ExperimentSpec::from_json(&bad.to_string()).unwrap_err().0.contains("gamma"));
+        let mut two = v.clone();
+        two["resolved"] = serde_json::json!([v["resolved"][0], v["resolved"][0]]);
+        assert!(ExperimentSpec::from_json(&two.to_string()).unwrap_err().0.contains("2 resolutions stored for 1"));
+        // A row written before resolutions were stored is resolved when read.
+        v.as_object_mut().unwrap().remove("resolved");
+        assert_eq!(ExperimentSpec::from_json(&v.to_string()).unwrap(), s);
     }
 
     #[test]

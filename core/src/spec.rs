@@ -329,16 +329,7 @@ impl TrainSpec {
 
     /// Resolve the spec into typed configs, checking everything.
     pub fn resolve(&self) -> Result<ResolvedSpec, SpecError> {
-        if self.seed > MAX_SEED {
-            return Err(SpecError(format!("invalid seed {} (expected an integer in [0, {MAX_SEED}])", self.seed)));
-        }
-        if self.overrides.algo.algo() != self.algo {
-            return Err(SpecError(format!(
-                "overrides of {} do not apply to {}",
-                self.overrides.algo.algo(),
-                self.algo
-            )));
-        }
+        self.check_identity()?;
         let budget = match self.episodes {
             None => default_episodes(self.algo, self.env),
             Some(n) if (1..=MAX_EPISODES).contains(&n) => n,
@@ -353,12 +344,56 @@ impl TrainSpec {
         all.merge(&self.overrides);
         all.env.apply(&mut env).map_err(|e| e.to_string())?;
         all.algo.apply_to(&mut algo);
-        algo.validate().map_err(SpecError)?;
+        let best = self.best.or(variant_best).unwrap_or_default();
+        self.with_resolution(Resolution { env, algo, budget, best })
+    }
+
+    /// This spec run with a resolution made earlier (stored when its
+    /// experiment was submitted, or received with a leased job), checked
+    /// as a whole since it was read back rather than built here: it must
+    /// be of this spec's algorithm, environment, budget and rule, with
+    /// every value within its bound and every combination allowed.
+    pub fn with_resolution(&self, r: Resolution) -> Result<ResolvedSpec, SpecError> {
+        self.check_identity()?;
+        let Resolution { env, algo, budget, best } = r;
+        if algo.algo() != self.algo || env.name != self.env {
+            return Err(SpecError(format!(
+                "a resolution of {} {} does not apply to {} {}",
+                algo.algo(),
+                env.name,
+                self.algo,
+                self.env
+            )));
+        }
+        if !(1..=MAX_EPISODES).contains(&budget) || self.episodes.is_some_and(|n| n != budget) {
+            return Err(SpecError(format!(
+                "invalid resolved budget {budget} (expected the spec's, an integer in [1, {MAX_EPISODES}])"
+            )));
+        }
+        if self.best.is_some_and(|b| b != best) {
+            return Err(SpecError(format!("the resolved rule {best} is not the spec's")));
+        }
+        algo.check_whole().map_err(SpecError)?;
         env.validate_scored().map_err(|e| e.to_string())?;
         check_work(&algo, &env)?;
-        let best = self.best.or(variant_best).unwrap_or_default();
         best.validate()?;
         Ok(ResolvedSpec { spec: self.clone(), env, algo, budget, best })
+    }
+
+    /// What every run of this spec needs, resolved or not: a seed in range
+    /// and overrides of its own algorithm.
+    fn check_identity(&self) -> Result<(), SpecError> {
+        if self.seed > MAX_SEED {
+            return Err(SpecError(format!("invalid seed {} (expected an integer in [0, {MAX_SEED}])", self.seed)));
+        }
+        if self.overrides.algo.algo() != self.algo {
+            return Err(SpecError(format!(
+                "overrides of {} do not apply to {}",
+                self.overrides.algo.algo(),
+                self.algo
+            )));
+        }
+        Ok(())
     }
 }
 
@@ -426,6 +461,29 @@ pub struct ResolvedSpec {
     /// Training budget in episodes.
     pub budget: u64,
     /// Which agent is the result.
+    pub best: BestRule,
+}
+
+impl ResolvedSpec {
+    /// The resolution alone, to store or send with the spec.
+    pub fn resolution(&self) -> Resolution {
+        Resolution { env: self.env.clone(), algo: self.algo.clone(), budget: self.budget, best: self.best }
+    }
+}
+
+/// What a [`TrainSpec`] resolves to, without the spec: the environment and
+/// the learner's hyperparameters with every override applied, the budget
+/// and the best-agent rule. The server stores one per configuration when an
+/// experiment is submitted and leases it with each job
+/// ([`TrainSpec::with_resolution`] checks it back), so that a queued job
+/// runs the configuration it was submitted with even if the presets in the
+/// code change before it runs: the spec is resolved once.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Resolution {
+    pub env: EnvConfig,
+    pub algo: AlgoConfig,
+    pub budget: u64,
     pub best: BestRule,
 }
 
@@ -515,6 +573,62 @@ mod tests {
 
     fn spec(algo: Algo, env: EnvName, overrides: &[(&str, &str)]) -> TrainSpec {
         try_spec(algo, env, overrides).unwrap()
+    }
+
+    #[test]
+    fn every_preset_resolves_to_a_resolution_that_reads_back_as_itself() {
+        let mut resolved = 0;
+        for algo in Algo::ALL {
+            for env in EnvName::ALL {
+                for variant in Variant::ALL {
+                    for episodes in [None, Some(1_000_000)] {
+                        let s = TrainSpec { variant, ..TrainSpec::new(algo, env, 7, episodes) };
+                        let Ok(r) = s.resolve() else { continue };
+                        let json = serde_json::to_string(&r.resolution()).unwrap();
+                        let back: Resolution = serde_json::from_str(&json).unwrap();
+                        assert_eq!(s.with_resolution(back), Ok(r.clone()), "{algo} {env} {variant}");
+                        resolved += 1;
+                    }
+                }
+            }
+        }
+        // Every learner in every environment by the paper's presets, at
+        // least (the authors' variant exists for some cells only).
+        assert!(resolved >= 2 * Algo::ALL.len() * EnvName::ALL.len(), "{resolved}");
+    }
+
+    #[test]
+    fn a_stored_resolution_runs_as_stored_and_is_checked_as_a_whole() {
+        let s = TrainSpec::new(Algo::Ppo, EnvName::Tgv, 0, Some(1000));
+        let r = s.resolve().unwrap().resolution();
+        // A value the presets would not give is what runs: the spec is not resolved again.
+        let mut other = r.clone();
+        let AlgoConfig::Ppo(c) = &mut other.algo else { unreachable!() };
+        c.gamma = 0.5;
+        let run = s.with_resolution(other.clone()).unwrap();
+        assert!(matches!(&run.algo, AlgoConfig::Ppo(c) if c.gamma == 0.5));
+        // Out of a key's bound, named as an override of it would be.
+        let AlgoConfig::Ppo(c) = &mut other.algo else { unreachable!() };
+        c.actor_lr = -1.0;
+        let e = s.with_resolution(other).unwrap_err().0;
+        assert!(e.contains("actor_lr") && e.contains("-1"), "{e}");
+        // An environment out of its limits.
+        let mut env = r.clone();
+        env.env.speed = f64::NAN;
+        assert!(s.with_resolution(env).unwrap_err().0.contains('v'));
+        // Another cell's, budget's or rule's resolution does not apply.
+        let abc = TrainSpec::new(Algo::Ppo, EnvName::Abc, 0, Some(1000)).resolve().unwrap().resolution();
+        assert!(s.with_resolution(abc).unwrap_err().0.contains("does not apply"));
+        let ql = TrainSpec::new(Algo::Ql, EnvName::Tgv, 0, Some(1000)).resolve().unwrap().resolution();
+        assert!(s.with_resolution(ql).unwrap_err().0.contains("does not apply"));
+        assert!(s.with_resolution(Resolution { budget: 999, ..r.clone() }).unwrap_err().0.contains("budget"));
+        let ruled = TrainSpec { best: Some(BestRule::Final), ..s.clone() };
+        assert!(ruled.with_resolution(r.clone()).unwrap_err().0.contains("rule"));
+        // A combination single bounds allow but the learner does not.
+        let mut combo = r;
+        let AlgoConfig::Ppo(c) = &mut combo.algo else { unreachable!() };
+        c.minibatches = c.n_envs * c.rollout + 1;
+        assert!(s.with_resolution(combo).unwrap_err().0.contains("minibatches"));
     }
 
     #[test]

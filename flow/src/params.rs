@@ -260,6 +260,48 @@ fn bad(key: &str, value: String, bound: &Bound) -> SetError {
     SetError::BadValue { key: key.into(), value, expected: bound.expected() }
 }
 
+/// Serde for a config's `f64` field whose bound allows infinity ("no
+/// limit"): JSON has no infinity, so it is written as the string `inf`,
+/// as overrides write it, and read back from either form
+/// (`#[serde(with = "rlflow_flow::params::real_or_inf")]`).
+pub mod real_or_inf {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if x.is_finite() {
+            s.serialize_f64(*x)
+        } else {
+            s.serialize_str(if *x > 0.0 { "inf" } else { "-inf" })
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Real {
+            Number(f64),
+            Text(String),
+        }
+        match Real::deserialize(d)? {
+            Real::Number(x) => Ok(x),
+            Real::Text(t) if t == "inf" => Ok(f64::INFINITY),
+            Real::Text(t) if t == "-inf" => Ok(f64::NEG_INFINITY),
+            Real::Text(t) => {
+                Err(serde::de::Error::custom(format!("{t:?} is not a number (expected a number or \"inf\")")))
+            }
+        }
+    }
+}
+
+/// `value` (a field of a whole config) within `key`'s `bound`.
+pub fn check_within<P: Param>(key: &str, value: &P, bound: &Bound) -> Result<(), SetError> {
+    if value.within(bound) {
+        Ok(())
+    } else {
+        Err(bad(key, value.text(), bound))
+    }
+}
+
 /// `text` as the value of `key`, within `bound`.
 pub fn parse_text<P: Param>(key: &str, text: &str, bound: &Bound) -> Result<P, SetError> {
     P::from_text(text).filter(|v| v.within(bound)).ok_or_else(|| bad(key, text.to_string(), bound))
@@ -330,6 +372,18 @@ macro_rules! partial_config {
                 $(if let Some(v) = &self.$key {
                     $crate::partial_config!(@field c, $key $(, $($target).+)?) = v.clone();
                 })*
+            }
+
+            /// Check every key's field of a whole config `c` against the
+            /// key's bound: for a config read back from storage or the wire
+            /// (a resolved run), where no override was parsed.
+            pub fn check_config(c: &$config) -> Result<(), $crate::params::SetError> {
+                $($crate::params::check_within(
+                    stringify!($key),
+                    &$crate::partial_config!(@field c, $key $(, $($target).+)?),
+                    &$bound,
+                )?;)*
+                Ok(())
             }
         }
     };

@@ -89,6 +89,7 @@ impl pb::queue_server::Queue for QueueService {
                         lease: Some(pb::Lease { job_id: job.lease.job_id, lease_token: job.lease.lease_token }),
                         experiment_id: job.experiment_id,
                         spec_json: serde_json::to_string(&job.spec).expect("a train spec serialises"),
+                        resolution_json: serde_json::to_string(&job.resolution).expect("a resolution serialises"),
                         options: Some(pb::TrainOptions {
                             curve_every: job.options.curve_every,
                             checkpoint_every: job.options.checkpoint_every,

@@ -45,6 +45,9 @@ pub struct AppState {
     /// list's: a table whose baselines are being computed must not hold up
     /// the list).
     pub tables_answered: Arc<Answers<rlflow_core::spec::Variant>>,
+    /// The server's generation of its TURB record, for workers that ask
+    /// before it exists.
+    pub turb_generation: crate::dataset::TurbGeneration,
 }
 
 /// Answers of a read (JSON bytes) by key, each with the queue's

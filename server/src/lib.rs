@@ -349,6 +349,7 @@ pub async fn start(cfg: ServerConfig) -> Result<RunningServer, ServerError> {
         reads: http::Reads::for_listen(cfg.listen, cfg.public_reads),
         listings: Default::default(),
         tables_answered: Default::default(),
+        turb_generation: Default::default(),
     };
     let grpc_state =
         grpc::GrpcState { queue: queue.clone(), defaults: cfg.defaults.clone(), closing: stop_server.clone() };

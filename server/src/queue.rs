@@ -24,7 +24,7 @@ use rlflow_api::{
 };
 use rlflow_core::algo::Algo;
 use rlflow_core::env::EnvName;
-use rlflow_core::spec::{BestRule, TrainOptions, Variant};
+use rlflow_core::spec::{BestRule, Resolution, TrainOptions, Variant};
 use rlflow_core::sweep::RungScore;
 use rlflow_core::train::TrainSpec;
 use sqlx::{Row, SqlitePool};
@@ -100,6 +100,9 @@ pub struct LeasedJob {
     pub experiment_id: i64,
     /// The run: the experiment's spec for this job's seed.
     pub spec: TrainSpec,
+    /// What the spec resolved to when the experiment was submitted: what
+    /// the job runs.
+    pub resolution: Resolution,
     pub options: TrainOptions,
     pub attempt: u32,
     /// `(episodes_done, bytes)` of the last checkpoint a previous attempt stored.
@@ -483,8 +486,15 @@ impl Queue {
         self.no_expiry_before.fetch_min(expires, Ordering::SeqCst);
         let job_id: i64 = row.get("id");
         let experiment_id: i64 = row.get("experiment_id");
-        let sub = match self.spec_of(experiment_id, row.get("spec")) {
-            Ok(sub) => sub,
+        let config = row.get::<i64, _>("config") as usize;
+        let run = self.spec_of(experiment_id, row.get("spec")).and_then(|sub| {
+            let resolution = sub.spec.resolved.get(config).cloned().ok_or_else(|| {
+                Error::Corrupt(format!("job {job_id}: experiment {experiment_id} has no configuration {config}"))
+            })?;
+            Ok((sub, resolution))
+        });
+        let (sub, resolution) = match run {
+            Ok(run) => run,
             Err(e) => {
                 sqlx::query(
                     "UPDATE jobs SET state = 'failed', error = ?, finished_at = ?, worker_id = NULL,
@@ -509,7 +519,8 @@ impl Queue {
         Ok(Some(LeasedJob {
             lease: Lease { job_id, lease_token: row.get("lease_token") },
             experiment_id,
-            spec: sub.spec.train_spec(row.get::<i64, _>("config") as usize, row.get::<i64, _>("seed") as u64),
+            spec: sub.spec.train_spec(config, row.get::<i64, _>("seed") as u64),
+            resolution,
             options: sub.spec.options.clone(),
             attempt: row.get::<i64, _>("attempts") as u32,
             checkpoint,
@@ -1217,6 +1228,18 @@ impl Queue {
     /// Succeeded runs of `(env, algo)` from the latest experiment of
     /// `variant` that has any (a table never mixes variants). Sweeps are not
     /// Table 3's: their seeds ran different configurations.
+    /// Whether a worker holds a job in `env` now (a lease that is running).
+    pub async fn running_in(&self, env: EnvName) -> Result<bool> {
+        let found: Option<i64> = sqlx::query_scalar(
+            "SELECT 1 FROM jobs j JOIN experiments e ON e.id = j.experiment_id
+             WHERE j.state = 'running' AND e.env = ? LIMIT 1",
+        )
+        .bind(env.as_str())
+        .fetch_optional(&self.db.read)
+        .await?;
+        Ok(found.is_some())
+    }
+
     pub async fn latest_scores(&self, env: EnvName, algo: Algo, variant: Variant) -> Result<Vec<RunScore>> {
         // (experiment, job, seed, eval mean, eval CI, budget, spec)
         type Row = (i64, i64, i64, f64, Option<f64>, i64, String);

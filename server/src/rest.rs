@@ -327,15 +327,27 @@ pub async fn table_get(
     responses(
         (status = 200, description = "the TURB record", content_type = "application/octet-stream", body = Vec<u8>,
          headers(("x-sha256" = String, description = "the record's sha256"))),
-        (status = 404, description = "no TURB record on this server", body = ErrorBody),
+        (status = 404, description = "no TURB record on this server, and no worker holds a TURB job that needs one", body = ErrorBody),
+        (status = 500, description = "the server's TURB record is damaged (it is not generated over)", body = ErrorBody),
+        (status = 503, description = "the server is generating its TURB record (started when a worker that holds a TURB job asked for it): retry after the `Retry-After` seconds", body = ErrorBody,
+         headers(("retry-after" = u64, description = "seconds to wait before asking again"))),
     ))]
 pub async fn dataset_turb(State(st): State<AppState>) -> Result<Response, ApiError> {
     let dir = st.data_dir.clone();
     let found = tokio::task::spawn_blocking(move || crate::dataset::turb_file(&dir))
         .await
-        .map_err(|e| ApiError::Internal(e.to_string()))?;
+        .map_err(|e| ApiError::Internal(e.to_string()))?
+        .map_err(|message| ApiError::Rejected { status: StatusCode::INTERNAL_SERVER_ERROR, message })?;
     let Some(file) = found else {
-        return Err(ApiError::NotFound("TURB dataset on this server".into()));
+        // Generated here, once, when a worker that holds a TURB job asks:
+        // the server's record is the one every worker trains on.
+        if !st.turb_generation.running() && !st.queue.running_in(rlflow_core::env::EnvName::Turb).await? {
+            return Err(ApiError::NotFound("TURB dataset on this server (no TURB job is running)".into()));
+        }
+        let why = st.turb_generation.start(&st.data_dir);
+        let mut r = ApiError::Unavailable(why).into_response();
+        r.headers_mut().insert(header::RETRY_AFTER, crate::dataset::RETRY_AFTER_S.into());
+        return Ok(r);
     };
     let f = tokio::fs::File::open(&file.path).await.map_err(|e| ApiError::Internal(e.to_string()))?;
     let len = f.metadata().await.map_err(|e| ApiError::Internal(e.to_string()))?.len();

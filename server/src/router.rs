@@ -127,6 +127,7 @@ mod tests {
             reads: crate::http::Reads::Public,
             listings: Default::default(),
             tables_answered: Default::default(),
+            turb_generation: Default::default(),
         };
         st.shutdown.cancel(); // the event stream ends at once
         let mut operations = 0;

@@ -5,6 +5,7 @@
 //! `impl From<core::X> for pb::X` here; the local [`IntoWire`] trait plays
 //! that part instead.
 
+use rlflow_core::spec::{Resolution, ResolvedSpec};
 use rlflow_core::train::{Checkpoint, CurvePoint, TrainOptions, TrainOutcome, TrainSpec};
 use rlflow_proto as pb;
 
@@ -72,6 +73,18 @@ pub fn train_spec(job: &pb::Job) -> Result<TrainSpec, SpecError> {
     Ok(serde_json::from_str(&job.spec_json)?)
 }
 
+/// The run of a leased job: its spec with the resolution the server stored
+/// at submission, checked as a whole by the core (a server older than
+/// leased resolutions sends none: the spec is resolved here then).
+pub fn run(job: &pb::Job, spec: &TrainSpec) -> Result<ResolvedSpec, String> {
+    if job.resolution_json.is_empty() {
+        return spec.resolve().map_err(|e| format!("bad spec: {e}"));
+    }
+    let r: Resolution = serde_json::from_str(&job.resolution_json)
+        .map_err(|e| format!("the job's resolution does not read back: {e}"))?;
+    spec.with_resolution(r).map_err(|e| format!("bad resolution: {e}"))
+}
+
 /// The core options of a leased job (checked by the core when it trains).
 pub fn train_options(o: Option<&pb::TrainOptions>) -> Result<TrainOptions, SpecError> {
     let o = o.ok_or(SpecError::Missing)?;
@@ -104,6 +117,29 @@ mod tests {
         let bad = pb::Job { spec_json: r#"{"algo":"dqn"}"#.into(), ..Default::default() };
         let e = train_spec(&bad).unwrap_err().to_string();
         assert!(e.contains("does not read back") && e.contains("dqn"), "{e}");
+    }
+
+    #[test]
+    fn a_job_runs_the_resolution_it_was_leased_with() {
+        let spec = TrainSpec::new(Algo::Ql, EnvName::Tgv, 3, Some(500));
+        let resolved = spec.resolve().unwrap();
+        let mut r = resolved.resolution();
+        r.env.speed = 0.2;
+        let job = |r: &Resolution| pb::Job {
+            spec_json: serde_json::to_string(&spec).unwrap(),
+            resolution_json: serde_json::to_string(r).unwrap(),
+            ..Default::default()
+        };
+        // As leased, not as the presets would resolve it now.
+        assert_eq!(run(&job(&r), &spec).unwrap().env.speed, 0.2);
+        // A server older than leased resolutions: resolved here.
+        let old = pb::Job { resolution_json: String::new(), ..job(&r) };
+        assert_eq!(run(&old, &spec).unwrap(), resolved);
+        r.env.speed = -1.0;
+        let e = run(&job(&r), &spec).unwrap_err();
+        assert!(e.starts_with("bad resolution") && e.contains("v"), "{e}");
+        let garbled = pb::Job { resolution_json: "{".into(), ..job(&r) };
+        assert!(run(&garbled, &spec).unwrap_err().contains("does not read back"));
     }
 
     #[test]

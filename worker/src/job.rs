@@ -391,17 +391,22 @@ async fn prepare(ctx: &Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb:
                 return None;
             }
         };
-    let spec = match spec.resolve() {
+    let spec = match convert::run(&job, &spec) {
         Ok(s) => s,
         Err(e) => {
-            report(ctx, client, lease, failure(format!("bad spec: {e}"), false)).await;
+            report(ctx, client, lease, failure(e, false)).await;
             return None;
         }
     };
     let env = match crate::envs::prepare(ctx, spec.env.clone()).await {
         Ok(env) => env,
-        Err(e) => {
-            report(ctx, client, lease, failure(e, false)).await;
+        Err(crate::envs::PrepareError::Failed { message, retryable }) => {
+            report(ctx, client, lease, failure(message, retryable)).await;
+            return None;
+        }
+        Err(crate::envs::PrepareError::Stopped) => {
+            tracing::info!("giving the job back");
+            report(ctx, client, lease, pb::report_request::Outcome::GiveBack(pb::GiveBack {})).await;
             return None;
         }
     };
@@ -446,6 +451,21 @@ async fn prepare(ctx: &Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb:
 /// own lease, heartbeat, uploads, cancellation and fencing; one job that
 /// stops does not stop the others.
 pub async fn run_group(ctx: Arc<Ctx>, mut client: Client, jobs: Vec<pb::Job>) {
+    // Preparing a job may take minutes (a record generated or downloaded
+    // on first use) before its own heartbeat starts, and a group prepares
+    // its jobs in turn: every lease of the group is kept alive meanwhile,
+    // so that none expires while another is being prepared.
+    let preparing = CancellationToken::new();
+    let keepalive: Vec<_> = jobs
+        .iter()
+        .filter_map(|job| {
+            let lease = job.lease?;
+            let control = Arc::new(Control::default());
+            control.episodes_done.store(job.checkpoint.as_ref().map_or(0, |c| c.episodes_done), Ordering::SeqCst);
+            let period = Duration::from_millis(job.lease_ttl_ms.max(300) / 3);
+            Some(tokio::spawn(heartbeat(client.clone(), lease, control, period, preparing.clone())))
+        })
+        .collect();
     let mut ready = Vec::with_capacity(jobs.len());
     for job in jobs {
         let Some(lease) = job.lease else {
@@ -456,6 +476,10 @@ pub async fn run_group(ctx: Arc<Ctx>, mut client: Client, jobs: Vec<pb::Job>) {
         if let Some(r) = prepare(&ctx, &mut client, lease, job).instrument(span).await {
             ready.push(r);
         }
+    }
+    preparing.cancel();
+    for k in keepalive {
+        let _ = k.await;
     }
     if ready.is_empty() {
         return;

@@ -185,6 +185,8 @@ fn spec_of(e: &ExperimentView) -> Result<ExperimentSpec> {
         options: e.options.clone(),
         sweep: e.sweep.clone(),
         configs: e.configs.iter().map(|c| typed(c)).collect::<Result<_>>()?,
+        // Resolved when the importing server checks it.
+        resolved: Vec::new(),
     })
 }
 

@@ -48,6 +48,7 @@ pub struct A2cConfig {
     pub n_envs: usize,
     /// Global gradient-norm clip of each network (`inf`: none). Default: inf
     /// (the textbook algorithm has none).
+    #[serde(with = "rlflow_flow::params::real_or_inf")]
     pub max_grad_norm: f64,
     /// Adam's ε. Default: 1e-8 (Adam's own default; not in the paper's table).
     pub adam_eps: f64,

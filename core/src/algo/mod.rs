@@ -285,6 +285,22 @@ impl AlgoConfig {
         })
     }
 
+    /// Check a whole config read back from storage or the wire (a resolved
+    /// run, where no override was parsed): every overridable key's value
+    /// within its bound, then [`Self::validate`]'s combinations.
+    pub fn check_whole(&self) -> Result<(), String> {
+        match self {
+            AlgoConfig::Ql(c) => QlOverrides::check_config(c),
+            AlgoConfig::A2c(c) => A2cOverrides::check_config(c),
+            AlgoConfig::Ppo(c) => PpoOverrides::check_config(c),
+            AlgoConfig::Gsurf(c) => GsurfOverrides::check_config(c),
+            AlgoConfig::Sac(c) => SacOverrides::check_config(c),
+            AlgoConfig::Td3(c) => Td3Overrides::check_config(c),
+        }
+        .map_err(|e| e.to_string())?;
+        self.validate()
+    }
+
     /// Check combinations of values that single keys cannot.
     pub fn validate(&self) -> Result<(), String> {
         match self {

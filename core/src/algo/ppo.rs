@@ -63,11 +63,13 @@ pub struct PpoConfig {
     pub ent_coef: f64,
     /// Stop an update's epochs when a minibatch's approximate KL exceeds this
     /// (`inf`: never). Default: 0.02 (paper, Table A2).
+    #[serde(with = "rlflow_flow::params::real_or_inf")]
     pub target_kl: f64,
     /// Normalise advantages in each minibatch. Default: true (paper, §3).
     pub norm_adv: bool,
     /// Global gradient-norm clip of each network (`inf`: none). Default: 0.5
     /// (not in the paper's table; the usual PPO value, Huang et al. 2022).
+    #[serde(with = "rlflow_flow::params::real_or_inf")]
     pub max_grad_norm: f64,
     /// Adam's ε. Default: 1e-5 (not in the paper's table; Huang et al. 2022).
     pub adam_eps: f64,

@@ -329,6 +329,31 @@ async fn variants_and_rules_are_stored_and_tables_never_mix_variants() {
 }
 
 #[tokio::test]
+async fn a_job_is_leased_with_the_resolution_stored_at_submission() {
+    let (_d, q) = queue(3).await;
+    let sub = experiment(2);
+    let (id, _) = q.submit(&sub).await.unwrap();
+    let first = q.lease("w").await.unwrap().unwrap();
+    assert_eq!(first.resolution, sub.spec.resolved[0]);
+    assert_eq!(first.spec.with_resolution(first.resolution.clone()).unwrap(), first.spec.resolve().unwrap());
+    // The stored row is what runs, not the presets of the code that leases
+    // it: a resolution that differs from today's presets (as after an
+    // upgrade) is leased as stored.
+    let (id2, _) = q.submit(&sub).await.unwrap();
+    sqlx::query("UPDATE experiments SET spec = json_set(spec, '$.resolved[0].algo.gamma', 0.5) WHERE id = ?")
+        .bind(id2)
+        .execute(q.w())
+        .await
+        .unwrap();
+    let second = q.lease("w").await.unwrap().unwrap();
+    assert_eq!(second.experiment_id, id);
+    let third = q.lease("w").await.unwrap().unwrap();
+    assert_eq!(third.experiment_id, id2);
+    let run = third.spec.with_resolution(third.resolution).unwrap();
+    assert!(matches!(run.algo, rlflow_core::algo::AlgoConfig::Ppo(c) if c.gamma == 0.5));
+}
+
+#[tokio::test]
 async fn a_stored_spec_that_does_not_read_back_is_an_error() {
     let (_d, q) = queue(3).await;
     let (id, jobs) = q.submit(&experiment(1)).await.unwrap();

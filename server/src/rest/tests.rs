@@ -36,8 +36,66 @@ async fn state() -> (tempfile::TempDir, AppState) {
         reads: crate::http::Reads::Public,
         listings: Default::default(),
         tables_answered: Default::default(),
+        turb_generation: crate::dataset::TurbGeneration::with_config(small_turb()),
     };
     (dir, st)
+}
+
+/// A TURB record that takes a moment to generate (the default takes
+/// minutes): 32², 101 frames, a short spin-up.
+fn small_turb() -> rlflow_core::flow::turb::TurbDatasetConfig {
+    let mut cfg = rlflow_core::flow::turb::TurbDatasetConfig::default();
+    cfg.dns.n = 32;
+    cfg.dns.hyperviscosity = 1e-7;
+    cfg.spinup_time = 0.5;
+    cfg.frames = 101;
+    cfg.probe_every = 50;
+    cfg
+}
+
+#[tokio::test]
+async fn a_server_without_its_turb_record_makes_it_when_a_worker_needs_it() {
+    let (_d, st) = state().await;
+    let url = "/api/v1/datasets/turb";
+    // Nobody needs it: no record, and none is made.
+    let (s, v) = send(&st, "GET", url, None, None).await;
+    assert_eq!(s, StatusCode::NOT_FOUND, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("no TURB job is running"), "{v}");
+    // A worker holds a TURB job and asks: the server starts generating and
+    // says when to ask again.
+    let (s, v) = submit(&st, r#"{"algo":"ql","env":"TURB","seeds":1,"episodes":10}"#).await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    st.queue.lease("w").await.unwrap().unwrap();
+    let ask = || async {
+        let req = Request::builder().uri(url).body(Body::empty()).unwrap();
+        app(st.clone()).oneshot(req).await.unwrap()
+    };
+    let first = ask().await;
+    assert_eq!(first.status(), StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(first.headers()[header::RETRY_AFTER], crate::dataset::RETRY_AFTER_S.to_string().as_str());
+    // Until it is there, every answer is 503 (one generation, however many ask).
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    let done = loop {
+        let r = ask().await;
+        if r.status() == StatusCode::OK {
+            break r;
+        }
+        assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);
+        assert!(std::time::Instant::now() < deadline, "the record never came");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    let sha = done.headers()["x-sha256"].to_str().unwrap().to_string();
+    let path = rlflow_core::flow::turb::dataset_path(&st.data_dir);
+    assert_eq!(rlflow_core::dataset::verify(&path).unwrap(), sha);
+    // A damaged record is not generated over: the answer says so.
+    let mut bytes = std::fs::read(&path).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(&path, &bytes).unwrap();
+    let _ = std::fs::remove_file(format!("{}.verified", path.display()));
+    let r = ask().await;
+    assert_eq!(r.status(), StatusCode::INTERNAL_SERVER_ERROR);
+    assert_eq!(std::fs::read(&path).unwrap(), bytes, "the damaged file is left for a person");
 }
 
 /// Send one request; returns the status and the body as JSON (or a string).
@@ -458,7 +516,8 @@ async fn variant_and_best_travel_from_the_body_to_the_stored_spec_and_back() {
     assert_eq!(e["best"], json!({"rule": "eval_peak", "every": 50, "episodes": 20}));
     assert_eq!(e["options"]["curve_every"], 805649);
     let leased = st.queue.lease("w").await.unwrap().unwrap();
-    let r = leased.spec.resolve().unwrap();
+    let r = leased.spec.with_resolution(leased.resolution.clone()).unwrap();
+    assert_eq!(r, leased.spec.resolve().unwrap());
     let rlflow_core::algo::AlgoConfig::Ppo(p) = &r.algo else { panic!("{:?}", r.algo) };
     assert_eq!((p.n_envs, r.best), (1000, rlflow_core::spec::BestRule::EvalPeak { every: 50, episodes: 20 }));
     // Without a rule, the authors' TURB PPO keeps its final agent.
