@@ -5,6 +5,12 @@ the trained policy, same seeds, same hyperparameters, alternating runs.
 
     pip install ./python stable-baselines3
     python3 bench/sb3_vecenv.py [--env TGV] [--n-envs 64] [--timesteps 200000] [--seeds 0 1 2]
+        [--n-steps N] [--batch-size 256] [--n-epochs 10]
+
+`--paper` sets SB3's PPO to the paper's PPO TGV hyperparameters instead
+(100 environments, rollouts of 10 decisions, 5 minibatches of 200, 4
+epochs, learning rate 1e-4): how an SB3 user would reproduce the paper's
+learner on this env.
 
 Prints the vector env's own stepping rate under SB3's interface (random
 directions), then one line per training run and a summary: speed-up (median of the per-seed
@@ -30,22 +36,14 @@ import rlflow
 import rlflow.sb3
 
 
-def run(kind: str, env: str, n_envs: int, timesteps: int, seed: int, eval_episodes: int) -> dict:
+def run(kind: str, env: str, n_envs: int, timesteps: int, seed: int, eval_episodes: int, ppo: dict) -> dict:
     if kind == "rust":
         venv = rlflow.sb3.make_vec_env(env, n_envs, seed=seed, progress=None)
     else:
         venv = sb3_make_vec_env(f"rlflow/{env}-v0", n_envs=n_envs, seed=seed)
     decisions = rlflow.make(env, progress=None).handle.decisions
-    model = PPO(
-        "MlpPolicy",
-        venv,
-        n_steps=max(decisions, 4096 // n_envs),
-        batch_size=256,
-        learning_rate=3e-4,
-        seed=seed,
-        verbose=0,
-        device="cpu",
-    )
+    kw = {"n_steps": max(decisions, 4096 // n_envs), "batch_size": 256, "learning_rate": 3e-4} | ppo
+    model = PPO("MlpPolicy", venv, seed=seed, verbose=0, device="cpu", **kw)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     model.learn(total_timesteps=timesteps)
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
@@ -88,7 +86,21 @@ def main() -> None:
     p.add_argument("--timesteps", type=int, default=200_000)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--eval-episodes", type=int, default=4000)
+    p.add_argument("--n-steps", type=int, help="decisions per env per rollout (default: max(T, 4096 / n_envs))")
+    p.add_argument("--batch-size", type=int, help="SB3's minibatch size (default 256)")
+    p.add_argument("--n-epochs", type=int, help="SB3's epochs per update (default SB3's, 10)")
+    p.add_argument("--learning-rate", type=float, help="default 3e-4")
+    p.add_argument("--paper", action="store_true", help="the paper's PPO TGV hyperparameters (see the module doc)")
     a = p.parse_args()
+    if a.paper:
+        a.n_envs = 100
+        ppo = {"n_steps": 10, "batch_size": 200, "n_epochs": 4, "learning_rate": 1e-4}
+    else:
+        ppo = {}
+    for key, value in [("n_steps", a.n_steps), ("batch_size", a.batch_size), ("n_epochs", a.n_epochs),
+                       ("learning_rate", a.learning_rate)]:
+        if value is not None:
+            ppo[key] = value
     torch.set_num_threads(1)  # one thread for torch: the small networks gain nothing from more
     for kind in ("rust", "dummy", "rust", "dummy"):
         rate = stepping(kind, a.env, a.n_envs, 2000)
@@ -97,7 +109,7 @@ def main() -> None:
     for seed in a.seeds:
         # Alternate the two kinds so that the machine's load falls on both.
         for kind in ("rust", "dummy") if seed % 2 == 0 else ("dummy", "rust"):
-            r = run(kind, a.env, a.n_envs, a.timesteps, seed, a.eval_episodes)
+            r = run(kind, a.env, a.n_envs, a.timesteps, seed, a.eval_episodes, ppo)
             print(json.dumps(r), flush=True)
             rows.append(r)
     by = {(r["kind"], r["seed"]): r for r in rows}
@@ -109,6 +121,7 @@ def main() -> None:
             {
                 "env": a.env,
                 "n_envs": a.n_envs,
+                "ppo": ppo,
                 "timesteps": a.timesteps,
                 "speedup_per_cpu_s_median": statistics.median(ratios),
                 "speedups": ratios,
