@@ -17,7 +17,8 @@
 //! Run with `cargo bench -p rlflow-core --bench time_to_score` (both
 //! algorithms, both environments, seeds 0–4), or choose with
 //! `-- --algos ppo,sac --envs tgv,abc --seeds 3` (seeds `0..3`); `--set
-//! key=value,…` overrides the presets (the figures are of the presets).
+//! key=value,…` overrides the presets (the figures are of the presets);
+//! `--ladder 1000,1500,2000,…` replaces the ladder of budgets.
 
 use std::time::Instant;
 
@@ -129,11 +130,15 @@ fn main() {
                 .collect()
         })
         .unwrap_or_default();
+    // Another ladder of budgets (`--ladder 1000,1500,2000`), for every
+    // algorithm and environment given.
+    let own: Option<Vec<u64>> = arg("--ladder")
+        .map(|s| s.split(',').map(|b| b.parse().expect("--ladder: comma-separated episode budgets")).collect());
     for &name in &envs {
         let env = Environment::analytic(EnvConfig::preset(name)).unwrap();
         let goal = target(name);
         for &algo in &algos {
-            let ladder = ladder(algo, name);
+            let ladder = own.as_deref().unwrap_or_else(|| ladder(algo, name));
             println!("\n{algo} {name}: the smallest budget of {ladder:?} whose best agent scores ≥ {goal} (4000 eval episodes)");
             println!(
                 "{:>4}  {:>7}  {:>15}  {:>7}  {:>7}  tried below it",
