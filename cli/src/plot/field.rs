@@ -28,6 +28,14 @@ impl FlowView {
         a[2] - a[1]
     }
 
+    /// The same in-plane vorticity `∂x u_z − ∂z u_x` of a 3D flow on the
+    /// plane `y = y0` (`= −ω_y`, so that it reads as the 2D flows' ω).
+    pub fn vorticity_xz(&self, x: f64, y0: f64, z: f64, t: f64) -> f64 {
+        assert_eq!(self.dim, 3, "vorticity_xz of a {}D flow", self.dim);
+        let (_, a) = self.sample(&[x, y0, z], t);
+        a[6] - a[2]
+    }
+
     /// Stream function `ψ` of a 2D incompressible flow (`u_x = ∂ψ/∂z`,
     /// `u_z = −∂ψ/∂x`) on an `n × n` grid over `[x0, x0 + 2π]`: `psi[j][i]` at
     /// `(x0 + i h, z0 + j h)`, `h = 2π/(n−1)`. Integrated from the velocity

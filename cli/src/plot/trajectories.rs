@@ -1,6 +1,11 @@
 //! `plot trajectories`: agents of several policies started on one line, over
 //! the flow (the paper's Figs. 1–3, bottom panels, with the flow top left).
 //!
+//! In 3D the paths are projected onto the x–z plane, and the flow panel is
+//! the vorticity on one plane `y = y₀` of the start grid (the middle row):
+//! agents leave it within a few Kolmogorov times, so it shows the flow they
+//! start in, not the one along their whole path.
+//!
 //! Agents are integrated by core's `VecEnv` exactly as in an episode, only
 //! recorded at every RK4 step: the environment is rebuilt with one step per
 //! decision and the policy is asked only every `substeps` steps, so a
@@ -162,7 +167,7 @@ impl TrajectoryFigure {
     }
 
     fn plot_height(&self) -> u32 {
-        HEIGHT - TITLE - CAPTION - 2 * MARGIN - X_LABELS - if self.two_d() { BAR } else { 0 }
+        HEIGHT - TITLE - CAPTION - 2 * MARGIN - X_LABELS - BAR
     }
 
     /// Width of a trajectory panel: equal scales on both axes, within limits.
@@ -174,15 +179,27 @@ impl TrajectoryFigure {
     }
 
     fn flow_panel_width(&self) -> u32 {
+        self.plot_height() + Y_LABELS + 2 * MARGIN
+    }
+
+    /// The plane of the 3D flow panel: the start grid's middle row.
+    fn slice_y(&self) -> f64 {
+        let side = (self.runs.first().map_or(1, |r| r.paths.len()) as f64).sqrt().ceil();
+        ((side / 2.0).floor() + 0.5) / side * PERIOD
+    }
+
+    /// The in-plane vorticity the flow panel draws: the 2D flow's, or the
+    /// 3D flow's on the plane `y = slice_y`.
+    fn vorticity(&self, x: f64, z: f64) -> f64 {
         if self.two_d() {
-            self.plot_height() + Y_LABELS + 2 * MARGIN
+            self.view.vorticity2(x, z, self.t0)
         } else {
-            0
+            self.view.vorticity_xz(x, self.slice_y(), z, self.t0)
         }
     }
 
     fn vorticity_limit(&self) -> f64 {
-        self.view.max_abs(96, |x, z| self.view.vorticity2(x, z, self.t0))
+        self.view.max_abs(96, |x, z| self.vorticity(x, z))
     }
 
     fn draw_flow<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()>
@@ -191,7 +208,9 @@ impl TrajectoryFigure {
     {
         let (top, bar) = area.split_vertically(area.dim_in_pixel().1 - BAR);
         let limit = self.vorticity_limit();
-        let title = if self.env == EnvName::Turb {
+        let title = if !self.two_d() {
+            format!("∂x u_z − ∂z u_x on y = {:.2}, t₀ = {}", self.slice_y(), self.t0)
+        } else if self.env == EnvName::Turb {
             format!("vorticity at t₀ = {}", self.t0)
         } else {
             "vorticity and streamlines".into()
@@ -202,8 +221,10 @@ impl TrajectoryFigure {
             .x_label_area_size(X_LABELS)
             .y_label_area_size(Y_LABELS)
             .build_cartesian_2d(0.0..PERIOD, 0.0..PERIOD)?;
-        render::raster(&mut chart, |x, z| ColorMap::VORTICITY.diverging(self.view.vorticity2(x, z, self.t0), limit))?;
-        draw_streamlines(&mut chart, &self.view, (0.0, 0.0), self.t0, BLACK.mix(0.55))?;
+        render::raster(&mut chart, |x, z| ColorMap::VORTICITY.diverging(self.vorticity(x, z), limit))?;
+        if self.two_d() {
+            draw_streamlines(&mut chart, &self.view, (0.0, 0.0), self.t0, BLACK.mix(0.55))?;
+        }
         let z_line = rlflow_core::flow::wrap(self.z0);
         chart.draw_series(DashedLineSeries::new(
             [(0.0, z_line), (PERIOD, z_line)],
@@ -221,7 +242,8 @@ impl TrajectoryFigure {
         DB::ErrorType: 'static,
     {
         let ((x0, x1), (z0, z1)) = self.extent();
-        let area = if self.two_d() { area.split_vertically(area.dim_in_pixel().1 - BAR).0 } else { area.clone() };
+        // The flow panel's colour bar sits below it: the same plot height here.
+        let area = area.split_vertically(area.dim_in_pixel().1 - BAR).0;
         let mean = r.scores.iter().sum::<f64>() / r.scores.len() as f64;
         let mut chart = ChartBuilder::on(&area)
             .caption(format!("{}: Z/(vT) = {mean:.2}", r.label), (FONT, 20))
@@ -232,9 +254,7 @@ impl TrajectoryFigure {
         let d = self.view.dim;
         if self.two_d() {
             let limit = self.vorticity_limit();
-            render::raster(&mut chart, |x, z| {
-                fade(ColorMap::VORTICITY.diverging(self.view.vorticity2(x, z, self.t0), limit), 0.55)
-            })?;
+            render::raster(&mut chart, |x, z| fade(ColorMap::VORTICITY.diverging(self.vorticity(x, z), limit), 0.55))?;
         }
         chart.draw_series(DashedLineSeries::new(
             [(x0, self.z0), (x1, self.z0)],
@@ -324,17 +344,14 @@ impl Figure for TrajectoryFigure {
     where
         DB::ErrorType: 'static,
     {
-        let title = match self.env {
-            EnvName::Abc => format!("{}: trajectories projected onto the x–z plane", self.env),
-            _ => format!("{}: trajectories of agents started on the dashed line", self.env),
+        let title = if self.two_d() {
+            format!("{}: trajectories of agents started on the dashed line", self.env)
+        } else {
+            format!("{}: trajectories from the plane z = {} (dashed), projected onto the x–z plane", self.env, self.z0)
         };
         let root = root.titled(&title, (FONT, 24))?;
-        let mut rest = root.clone();
-        if self.two_d() {
-            let (flow, r) = rest.split_horizontally(self.flow_panel_width());
-            self.draw_flow(&flow)?;
-            rest = r;
-        }
+        let (flow, mut rest) = root.split_horizontally(self.flow_panel_width());
+        self.draw_flow(&flow)?;
         for run in &self.runs {
             let (panel, r) = rest.split_horizontally(self.trajectory_panel_width());
             self.draw_run(&panel, run)?;
