@@ -349,6 +349,11 @@ impl Alone {
     }
 }
 
+/// How often a leased job's heartbeat beats: three times per lease TTL.
+fn heartbeat_period(job: &pb::Job) -> Duration {
+    Duration::from_millis(job.lease_ttl_ms.max(300) / 3)
+}
+
 fn failure(message: String, retryable: bool) -> pb::report_request::Outcome {
     pb::report_request::Outcome::Failure(pb::Failure { message, retryable })
 }
@@ -420,7 +425,7 @@ async fn prepare(ctx: &Arc<Ctx>, client: &mut Client, lease: pb::Lease, job: pb:
     control.episodes_done.store(resume.as_ref().map_or(0, |c| c.episodes_done), Ordering::SeqCst);
     let (tx, rx) = mpsc::channel(CHANNEL);
     let done = CancellationToken::new();
-    let period = Duration::from_millis(job.lease_ttl_ms.max(300) / 3);
+    let period = heartbeat_period(&job);
     let hb = tokio::spawn(heartbeat(client.clone(), lease, control.clone(), period, done.clone()).in_current_span());
     let up = tokio::spawn(upload(ctx.clone(), client.clone(), lease, rx, control.clone()).in_current_span());
     let stopper = {
@@ -462,7 +467,7 @@ pub async fn run_group(ctx: Arc<Ctx>, mut client: Client, jobs: Vec<pb::Job>) {
             let lease = job.lease?;
             let control = Arc::new(Control::default());
             control.episodes_done.store(job.checkpoint.as_ref().map_or(0, |c| c.episodes_done), Ordering::SeqCst);
-            let period = Duration::from_millis(job.lease_ttl_ms.max(300) / 3);
+            let period = heartbeat_period(job);
             Some(tokio::spawn(heartbeat(client.clone(), lease, control, period, preparing.clone())))
         })
         .collect();
