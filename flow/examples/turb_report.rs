@@ -1,15 +1,23 @@
-//! Markdown tables for docs/turb.md from a TURB dataset's header: energy and
-//! enstrophy during the spin-up and the record, the energy spectrum, the
-//! statistics and the interpolation error at the exact probes.
-//! `cargo run --release -p rlflow-flow --example turb_report -- DATA_DIR`
+//! Markdown tables for docs/turb.md from a TURB or TURB2D record's header:
+//! energy and enstrophy during the spin-up and the record, the energy
+//! spectrum, the energy balance, the dissipation wavenumber, the statistics
+//! and the interpolation error at the exact probes.
+//! `cargo run --release -p rlflow-flow --example turb_report -- DATA_DIR [turb|turb2d]`
 
 use std::path::PathBuf;
 
-use rlflow_flow::flow::turb::{self, TurbFlow};
+use rlflow_flow::flow::turb::{self, TurbDatasetConfig, TurbFlow};
+use rlflow_flow::flow::turb2d;
 
 fn main() {
-    let dir = std::env::args().nth(1).map(PathBuf::from).unwrap_or_else(turb::default_data_dir);
-    let flow = TurbFlow::open(&turb::dataset_path(&dir)).expect("dataset");
+    let mut args = std::env::args().skip(1);
+    let dir = args.next().map(PathBuf::from).unwrap_or_else(turb::default_data_dir);
+    let cfg = match args.next().as_deref() {
+        None | Some("turb") => TurbDatasetConfig::default(),
+        Some("turb2d") => turb2d::record_config(),
+        Some(other) => panic!("unknown record {other:?} (expected turb or turb2d)"),
+    };
+    let flow = TurbFlow::open(&dir.join(cfg.file_name())).expect("dataset");
     let h = flow.header();
     let s = flow.stats();
     println!("| statistic | value | target |\n|---|---|---|");
@@ -49,12 +57,33 @@ fn main() {
     println!("\nTime-averaged energy spectrum (unit shells), with the local slope d ln E / d ln k:\n");
     println!("| k | E(k) | slope |\n|---|---|---|");
     let sp = &h.spectrum;
-    for k in [1usize, 2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 40, 48, 56, 64, 72, 80, 85] {
+    for k in [1usize, 2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 40, 48, 56, 64, 72, 80, 85, 96, 112, 128, 144, 160, 170]
+    {
         if k + 1 >= sp.len() {
             break;
         }
         let slope = ((sp[k + 1] / sp[k - 1]).ln()) / (((k + 1) as f64) / ((k - 1).max(1) as f64)).ln();
         println!("| {k} | {:.3e} | {:.2} |", sp[k], if k > 1 { slope } else { f64::NAN });
     }
+    // Energy balance at stationarity: the forcing injects ε; the linear drag
+    // removes 2αE and the hyperviscosity Σ 2ν k^(2p) E(k).
+    let dns = &h.dns;
+    let drag = 2.0 * dns.drag * e_mean;
+    let hyper = |k: usize| 2.0 * dns.hyperviscosity * (k as f64).powi(2 * dns.hyper_order as i32) * sp[k];
+    let hyper_total: f64 = (1..sp.len()).map(hyper).sum();
+    println!(
+        "\nenergy balance: injection {:.3}, drag 2αE {:.3}, hyperviscosity {:.3e}, (drag + hyper)/injection {:.4}",
+        dns.energy_injection,
+        drag,
+        hyper_total,
+        (drag + hyper_total) / dns.energy_injection
+    );
+    // The enstrophy dissipation spectrum k² · 2ν k^(2p) E(k) peaks at the
+    // dissipation wavenumber k_d; (k_d / k_f)² measures the Reynolds number
+    // of the enstrophy cascade.
+    let k_d =
+        (1..sp.len()).max_by(|&a, &b| ((a * a) as f64 * hyper(a)).total_cmp(&((b * b) as f64 * hyper(b)))).unwrap();
+    let k_f = 0.5 * (dns.forcing_k_min + dns.forcing_k_max);
+    println!("dissipation wavenumber k_d = {k_d} (peak of k² · 2ν k^(2p) E(k)), k_d / k_f = {:.1}", k_d as f64 / k_f);
     println!("\nsolver steps {}, {} frames of {}², sha256 {}", h.solver_steps, h.frames, h.grid, flow.sha256());
 }

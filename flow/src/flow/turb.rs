@@ -132,8 +132,8 @@ pub fn generate(
     let mut dns = Dns::new(cfg.dns.clone());
     let mut steps = 0;
     let mut spinup = vec![dns.diagnostics()];
-    let n_spin = (cfg.spinup_time / 0.1).round() as usize;
-    let total = n_spin + cfg.frames;
+    let plan = GenSchedule::new(cfg.spinup_time, cfg.frame_dt, cfg.frames);
+    let (n_spin, total) = (plan.n_spin, plan.total);
     let report_every = (total / 100).max(1);
     progress(&GenProgress { done: 0, total, line: None });
     for k in 1..=n_spin {
@@ -145,9 +145,9 @@ pub fn generate(
                 "spin-up t = {:.1}/{}: u_rms = {:.3}, ω_rms = {:.3}",
                 d.time, cfg.spinup_time, d.u_rms, d.omega_rms
             );
-            progress(&GenProgress { done: k, total, line: Some(&line) });
-        } else if k % report_every == 0 {
-            progress(&GenProgress { done: k, total, line: None });
+            progress(&GenProgress { done: plan.after_slice(k), total, line: Some(&line) });
+        } else {
+            progress(&GenProgress { done: plan.after_slice(k), total, line: None });
         }
     }
     let t0 = dns.time();
@@ -188,9 +188,9 @@ pub fn generate(
                 d.omega_rms,
                 started.elapsed().as_secs_f64()
             );
-            progress(&GenProgress { done: n_spin + k + 1, total, line: Some(&line) });
-        } else if (n_spin + k + 1).is_multiple_of(report_every) || k + 1 == cfg.frames {
-            progress(&GenProgress { done: n_spin + k + 1, total, line: None });
+            progress(&GenProgress { done: plan.after_frame(k), total, line: Some(&line) });
+        } else if plan.after_frame(k).is_multiple_of(report_every) || k + 1 == cfg.frames {
+            progress(&GenProgress { done: plan.after_frame(k), total, line: None });
         }
     }
     spectrum.iter_mut().for_each(|s| *s /= spectrum_count.max(1.0));
@@ -305,8 +305,46 @@ pub fn ensure_dataset(data_dir: &Path) -> Result<TurbFlow, DatasetError> {
     ensure_dataset_with(data_dir, &TurbDatasetConfig::default(), &mut |_| {})
 }
 
-/// How far a generation is: `done` of `total` steps (the spin-up's, then
-/// one per recorded frame), and now and then a line for a log.
+/// How a generation counts its progress. The spin-up advances in slices of
+/// [`GenSchedule::SLICE`] time units and the record one frame at a time;
+/// both are counted in frame intervals of simulated time, so that every unit
+/// costs the solver about the same and a linear ETA holds (counted in slices
+/// and frames alike, a spin-up slice of ten frames' time looked like one
+/// frame, and the ETA of the first minutes was ten times too long).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct GenSchedule {
+    /// Spin-up slices.
+    pub n_spin: usize,
+    /// Frame intervals per slice (at least one).
+    per_slice: usize,
+    /// Frame intervals in all: the spin-up's and one per frame.
+    pub total: usize,
+}
+
+impl GenSchedule {
+    /// Simulated time of one spin-up slice.
+    pub(crate) const SLICE: f64 = 0.1;
+
+    pub(crate) fn new(spinup_time: f64, frame_dt: f64, frames: usize) -> Self {
+        let n_spin = (spinup_time / Self::SLICE).round() as usize;
+        let per_slice = ((Self::SLICE / frame_dt).round() as usize).max(1);
+        Self { n_spin, per_slice, total: n_spin * per_slice + frames }
+    }
+
+    /// Done when spin-up slice `k` (from 1) has been simulated.
+    pub(crate) fn after_slice(&self, k: usize) -> usize {
+        k * self.per_slice
+    }
+
+    /// Done when frame `k` (from 0) has been recorded.
+    pub(crate) fn after_frame(&self, k: usize) -> usize {
+        self.n_spin * self.per_slice + k + 1
+    }
+}
+
+/// How far a generation is: `done` of `total` frame intervals of simulated
+/// time (the spin-up's, then one per recorded frame; [`GenSchedule`]), and
+/// now and then a line for a log.
 #[derive(Debug, Clone, Copy)]
 pub struct GenProgress<'a> {
     pub done: usize,
@@ -1192,6 +1230,27 @@ mod tests {
             probe_every: 10,
             probes_per_frame: 50,
         }
+    }
+
+    #[test]
+    fn generation_progress_is_counted_in_simulated_time() {
+        // TURB's record: 10 time units of spin-up in slices of 0.1, then 5001
+        // frames 0.01 apart. Each unit is 0.01 of flow time, so a slice counts 10.
+        let d = TurbDatasetConfig::default();
+        let plan = GenSchedule::new(d.spinup_time, d.frame_dt, d.frames);
+        assert_eq!((plan.n_spin, plan.total), (100, 1000 + 5001));
+        assert_eq!(plan.after_slice(1), 10);
+        assert_eq!(plan.after_slice(plan.n_spin), 1000);
+        assert_eq!(plan.after_frame(0), 1001);
+        assert_eq!(plan.after_frame(d.frames - 1), plan.total);
+        // Halfway through the flow time is halfway through the count.
+        let half_time = 0.5 * (d.spinup_time + (d.frames - 1) as f64 * d.frame_dt);
+        let k = ((half_time - d.spinup_time) / d.frame_dt).round() as usize;
+        let frac = plan.after_frame(k) as f64 / plan.total as f64;
+        assert!((frac - 0.5).abs() < 1e-3, "{frac}");
+        // Frames further apart than a slice still count one each.
+        let coarse = GenSchedule::new(1.0, 0.5, 3);
+        assert_eq!((coarse.n_spin, coarse.total, coarse.after_slice(10)), (10, 13, 10));
     }
 
     #[test]

@@ -30,7 +30,7 @@ use std::time::Instant;
 use rand::Rng as _;
 use sha2::{Digest, Sha256};
 
-use super::turb::{stencil_axis, GenProgress, STENCIL};
+use super::turb::{stencil_axis, GenProgress, GenSchedule, STENCIL};
 use super::{Flow, Gradient, PERIOD};
 use crate::preset::{EnvFlow, Observable, PaperEnv, Preset, Split, StartTimes};
 use rlflow_dns::dataset::{self, DatasetError, Format, Mapped, Writer};
@@ -183,9 +183,8 @@ pub fn generate(
     let started = Instant::now();
     let mut dns = Dns3d::new(cfg.dns.clone());
     let mut steps = 0;
-    // Progress counts spin-up slices (one per 0.1 time units) and frames.
-    let n_spin = (cfg.spinup_time / 0.1).round() as usize;
-    let total = n_spin + cfg.frames;
+    let plan = GenSchedule::new(cfg.spinup_time, cfg.frame_dt, cfg.frames);
+    let (n_spin, total) = (plan.n_spin, plan.total);
     let report_every = (total / 100).max(1);
     progress(&GenProgress { done: 0, total, line: None });
     for k in 1..=n_spin {
@@ -201,9 +200,9 @@ pub fn generate(
                 d.dissipation,
                 started.elapsed().as_secs_f64()
             );
-            progress(&GenProgress { done: k, total, line: Some(&line) });
-        } else if k % report_every == 0 {
-            progress(&GenProgress { done: k, total, line: None });
+            progress(&GenProgress { done: plan.after_slice(k), total, line: Some(&line) });
+        } else {
+            progress(&GenProgress { done: plan.after_slice(k), total, line: None });
         }
     }
     let t0 = dns.time();
@@ -254,9 +253,9 @@ pub fn generate(
                 d.re_lambda,
                 started.elapsed().as_secs_f64()
             );
-            progress(&GenProgress { done: n_spin + k + 1, total, line: Some(&line) });
-        } else if (n_spin + k + 1).is_multiple_of(report_every) || k + 1 == cfg.frames {
-            progress(&GenProgress { done: n_spin + k + 1, total, line: None });
+            progress(&GenProgress { done: plan.after_frame(k), total, line: Some(&line) });
+        } else if plan.after_frame(k).is_multiple_of(report_every) || k + 1 == cfg.frames {
+            progress(&GenProgress { done: plan.after_frame(k), total, line: None });
         }
     }
     spectrum.iter_mut().for_each(|s| *s /= spectrum_count.max(1.0));
