@@ -189,6 +189,13 @@ pub struct ExperimentView {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     #[schema(value_type = Vec<Vec<Vec<String>>>)]
     pub configs: Vec<Vec<(String, String)>>,
+    /// What each configuration was resolved to when the experiment was
+    /// submitted (environment, hyperparameters, budget, best-agent rule),
+    /// one per configuration: what its jobs train, whatever the presets of
+    /// the server's build are now.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(value_type = Vec<Object>)]
+    pub resolved: Vec<rlflow_core::spec::Resolution>,
     /// Configuration by configuration, seed order within each.
     pub jobs: Vec<JobView>,
 }

@@ -1095,6 +1095,7 @@ impl Queue {
                     created_at: e.get("created_at"),
                     sweep: sub.spec.sweep.clone(),
                     configs: (0..sub.spec.configs.len()).map(|c| sub.spec.config_pairs(c)).collect(),
+                    resolved: sub.spec.resolved.clone(),
                     jobs,
                 }
             })

@@ -82,6 +82,8 @@ async fn a_bundle_round_trips_and_a_damaged_one_changes_nothing() {
     let jobs = manifest["experiments"][0]["jobs"].as_array().unwrap();
     assert_eq!(jobs.len(), 2);
     assert!(manifest["experiments"][0]["resolved"]["kappa_lr"].as_f64().is_some(), "the resolved preset is kept");
+    // What the bundle says ran is what the server stored at submission.
+    assert_eq!(manifest["experiments"][0]["resolved"], done["resolved"][0]["algo"], "{}", done["resolved"]);
     assert!(!manifest["baselines"].as_array().unwrap().is_empty(), "the cached baselines are kept");
 
     // Table 3 from the directory alone is the server's.

@@ -6,8 +6,8 @@
 //! A bundle is a directory:
 //!
 //! - `bundle.json`, the manifest: the format, and per experiment its spec
-//!   (what the server stored at submission), the hyperparameters it
-//!   resolved to when exported, and per succeeded job its result (scores,
+//!   (what the server stored at submission), the hyperparameters it was
+//!   resolved to at submission (what its jobs ran), and per succeeded job its result (scores,
 //!   best episode, CPU seconds, host CPU and SIMD level) with the paths and
 //!   sha256 of its two files; plus the cached Table-3 baselines;
 //! - `ALGO-ENV-VARIANT-EPISODES/seedS.model.json`: the best agent as a saved
@@ -63,8 +63,9 @@ pub struct BundledExperiment {
     pub spec: ExperimentSpec,
     /// Its directory in the bundle.
     pub dir: String,
-    /// The hyperparameters of configuration 0 as the exporting build
-    /// resolved them (the preset values that produced the runs).
+    /// The hyperparameters of configuration 0 as the server resolved them
+    /// at submission (the values that produced the runs; from a server
+    /// that does not report them, as the exporting build resolves them).
     pub resolved: serde_json::Value,
     pub jobs: Vec<BundledJob>,
 }
@@ -190,11 +191,15 @@ fn spec_of(e: &ExperimentView) -> Result<ExperimentSpec> {
     })
 }
 
-fn resolved_of(spec: &ExperimentSpec) -> serde_json::Value {
-    match spec.train_spec(0, 0).resolve() {
-        Ok(r) => serde_json::to_value(&r.algo).unwrap_or(serde_json::Value::Null),
-        Err(_) => serde_json::Value::Null,
-    }
+/// The hyperparameters the experiment's jobs ran: those the server stored
+/// when it was submitted (its first configuration's), or, from a server
+/// that does not report them, the spec resolved by this build.
+fn resolved_of(e: &ExperimentView, spec: &ExperimentSpec) -> serde_json::Value {
+    let algo = match e.resolved.first() {
+        Some(r) => Some(r.algo.clone()),
+        None => spec.train_spec(0, 0).resolve().ok().map(|r| r.algo),
+    };
+    algo.and_then(|a| serde_json::to_value(&a).ok()).unwrap_or(serde_json::Value::Null)
 }
 
 /// Read and check a bundle: the manifest, then every file against its sha256.
@@ -291,7 +296,7 @@ pub fn export(a: ExportArgs, conn: &Conn) -> Result<()> {
             let e: ExperimentView = client.get(&format!("/api/v1/experiments/{id}")).await?;
             let spec = spec_of(&e)?;
             let curves: Curves = client.get(&format!("/api/v1/experiments/{id}/curves")).await?;
-            let resolved = resolved_of(&spec);
+            let resolved = resolved_of(&e, &spec);
             // The same cell exported before (some of its seeds, from this
             // server or another): its seeds are added to that entry, so a
             // cell run over several machines or days is one experiment.

@@ -349,8 +349,12 @@ async fn a_job_is_leased_with_the_resolution_stored_at_submission() {
     assert_eq!(second.experiment_id, id);
     let third = q.lease("w").await.unwrap().unwrap();
     assert_eq!(third.experiment_id, id2);
-    let run = third.spec.with_resolution(third.resolution).unwrap();
+    let run = third.spec.with_resolution(third.resolution.clone()).unwrap();
     assert!(matches!(run.algo, rlflow_core::algo::AlgoConfig::Ppo(c) if c.gamma == 0.5));
+    // The experiment's view reports the same stored resolution (what an
+    // export records as the hyperparameters that ran).
+    assert_eq!(q.experiment(id2).await.unwrap().resolved, vec![third.resolution]);
+    assert_eq!(q.experiment(id).await.unwrap().resolved, sub.spec.resolved);
 }
 
 #[tokio::test]
