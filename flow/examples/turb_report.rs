@@ -71,12 +71,37 @@ fn main() {
     let drag = 2.0 * dns.drag * e_mean;
     let hyper = |k: usize| 2.0 * dns.hyperviscosity * (k as f64).powi(2 * dns.hyper_order as i32) * sp[k];
     let hyper_total: f64 = (1..sp.len()).map(hyper).sum();
+    // The record's mean E is uncertain: the large scales are intermittent.
+    // Its standard error from the means of 5-time-unit blocks (about four
+    // drag times each, so nearly independent).
+    let block = ((5.0 / h.frame_dt).round() as usize).max(1);
+    let block_e: Vec<f64> = h
+        .frame_u_rms
+        .chunks_exact(block)
+        .map(|c| c.iter().map(|u| 0.5 * u * u).sum::<f64>() / c.len() as f64)
+        .collect();
+    let se = if block_e.len() > 1 {
+        sd(&block_e) * (block_e.len() as f64 / (block_e.len() - 1) as f64).sqrt() / (block_e.len() as f64).sqrt()
+    } else {
+        f64::NAN
+    };
     println!(
-        "\nenergy balance: injection {:.3}, drag 2αE {:.3}, hyperviscosity {:.3e}, (drag + hyper)/injection {:.4}",
+        "\nenergy balance: injection {:.3}, drag 2αE {:.3} ± {:.3} (standard error of {} blocks of 5 time units), hyperviscosity {:.3e}, (drag + hyper)/injection {:.4} ± {:.4}",
         dns.energy_injection,
         drag,
+        2.0 * dns.drag * se,
+        block_e.len(),
         hyper_total,
-        (drag + hyper_total) / dns.energy_injection
+        (drag + hyper_total) / dns.energy_injection,
+        2.0 * dns.drag * se / dns.energy_injection
+    );
+    // Enstrophy leaves by the drag (2αZ) and, at the end of the cascade, by
+    // the hyperviscosity: the second's share measures the cascade.
+    let hyper_z: f64 = (1..sp.len()).map(|k| (k * k) as f64 * hyper(k)).sum();
+    let drag_z = 2.0 * dns.drag * z_mean;
+    println!(
+        "enstrophy dissipation: drag 2αZ {drag_z:.2}, hyperviscosity {hyper_z:.2} ({:.0} % of the total)",
+        100.0 * hyper_z / (hyper_z + drag_z)
     );
     // The enstrophy dissipation spectrum k² · 2ν k^(2p) E(k) peaks at the
     // dissipation wavenumber k_d; (k_d / k_f)² measures the Reynolds number
