@@ -176,6 +176,12 @@ impl EnvName {
         Self::PAPER.contains(&self)
     }
 
+    /// Whether its flow is read from a record on disk (made once, by
+    /// `rlflow-cli flow generate` or on first use) rather than computed.
+    pub fn is_recorded(self) -> bool {
+        self.analytic_flow().is_none()
+    }
+
     /// The names, as an error message lists them ("TGV, ABC or TURB").
     pub fn expected() -> String {
         let names: Vec<&str> = Self::ALL.iter().map(|e| e.as_str()).collect();
@@ -584,6 +590,12 @@ mod tests {
         for n in EnvName::ALL {
             EnvConfig::preset(n).validate().unwrap();
         }
+    }
+
+    #[test]
+    fn the_recorded_envs_are_the_turbulent_ones() {
+        let recorded: Vec<EnvName> = EnvName::ALL.into_iter().filter(|e| e.is_recorded()).collect();
+        assert_eq!(recorded, [EnvName::Turb, EnvName::Turb3d, EnvName::Turb2d]);
     }
 
     #[test]

@@ -28,14 +28,14 @@ pub enum DatasetSource {
     Server,
 }
 
-/// One record generation at a time per process: slots that start TURB or
-/// TURB3D jobs together on a fresh data directory wait for the first one's
-/// record.
+/// One record generation at a time per process: slots that start jobs of a
+/// recorded flow (TURB, TURB2D, TURB3D) together on a fresh data directory
+/// wait for the first one's record instead of each making it.
 static OPENING_RECORD: Mutex<()> = Mutex::new(());
 
 /// The environment of `config`, its flow loaded from `data_dir`.
 pub fn environment(config: EnvConfig, data_dir: &Path) -> Result<Environment, EnvError> {
-    let recorded = matches!(config.name, EnvName::Turb | EnvName::Turb3d);
+    let recorded = config.name.is_recorded();
     let _one = recorded.then(|| OPENING_RECORD.lock().unwrap_or_else(|e| e.into_inner()));
     Environment::open(config, data_dir, IfMissing::Generate, &mut |p| {
         if let Some(line) = p.line {
