@@ -43,7 +43,7 @@ pub fn env_config(name: EnvName, args: &EnvArgs, default_split: Split) -> Result
 pub fn build_in(cfg: EnvConfig, data_dir: Option<&Path>) -> Result<Environment> {
     let name = cfg.name;
     let dir = rlflow_core::paths::data_dir(data_dir);
-    let mut progress = crate::progress::Progress::new("generating the TURB record", "frame intervals", 0);
+    let mut progress = crate::progress::Progress::new("generating the TURB record", crate::progress::RECORD_UNIT, 0);
     let env = Environment::open(cfg, &dir, IfMissing::Generate, &mut progress.turb());
     env.with_context(|| format!("cannot build {name}"))
 }

@@ -173,7 +173,7 @@ fn generate(a: GenerateArgs) -> Result<()> {
         );
         std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let label = format!("generating the {what} record");
-        let mut progress = crate::progress::Progress::new(&label, "frame intervals", 0);
+        let mut progress = crate::progress::Progress::new(&label, crate::progress::RECORD_UNIT, 0);
         let report = turb::generate(&path, &cfg, &mut progress.turb())?;
         progress.finish();
         (report.sha256, true)
@@ -241,7 +241,8 @@ fn generate3d(a: GenerateArgs) -> Result<()> {
             path.display()
         );
         std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let mut progress = crate::progress::Progress::new("generating the TURB3D record", "frame intervals", 0);
+        let mut progress =
+            crate::progress::Progress::new("generating the TURB3D record", crate::progress::RECORD_UNIT, 0);
         let report = turb3d::generate(&path, &cfg, &mut progress.turb())?;
         progress.finish();
         (report.sha256, true)

@@ -9,6 +9,10 @@ use std::time::{Duration, Instant};
 use indicatif::{ProgressBar, ProgressStyle};
 use rlflow_core::flow::turb::GenProgress;
 
+/// The unit a record's generation counts in ([`GenProgress`]: frame
+/// intervals of simulated time).
+pub const RECORD_UNIT: &str = "frame intervals";
+
 /// Seconds between two lines when stderr is not a terminal.
 pub const LINE_EVERY: Duration = Duration::from_secs(5);
 

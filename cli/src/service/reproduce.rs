@@ -219,7 +219,7 @@ async fn embedded(a: &ReproduceArgs, protocol: Protocol, requests: &[SubmitReque
     if requests.iter().any(|r| r.env == EnvName::Turb) {
         let dir = data_dir.clone();
         tokio::task::spawn_blocking(move || {
-            let mut progress = Progress::new("generating the TURB record", "frame intervals", 0);
+            let mut progress = Progress::new("generating the TURB record", crate::progress::RECORD_UNIT, 0);
             let opened =
                 Environment::open(EnvConfig::preset(EnvName::Turb), &dir, IfMissing::Generate, &mut progress.turb());
             opened

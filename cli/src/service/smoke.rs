@@ -194,7 +194,7 @@ async fn run(parts: &mut Vec<Part>, table: &mut Option<Table>, workers: usize) -
     let record = turb::dataset_path(&data_dir);
     part(parts, "turb", async {
         tokio::task::spawn_blocking(move || {
-            let mut progress = Progress::new("generating the small TURB record", "frame intervals", 0);
+            let mut progress = Progress::new("generating the small TURB record", crate::progress::RECORD_UNIT, 0);
             let made = turb::generate(&record, &RecordSize::Small.config("turb"), &mut progress.turb());
             made.map(|_| ())
         })

@@ -139,16 +139,11 @@ pub fn generate(
     for k in 1..=n_spin {
         steps += dns.advance_to(cfg.spinup_time * k as f64 / n_spin as f64);
         spinup.push(dns.diagnostics());
-        if k % 20 == 0 {
+        let line = (k % 20 == 0).then(|| {
             let d = dns.diagnostics();
-            let line = format!(
-                "spin-up t = {:.1}/{}: u_rms = {:.3}, ω_rms = {:.3}",
-                d.time, cfg.spinup_time, d.u_rms, d.omega_rms
-            );
-            progress(&GenProgress { done: plan.after_slice(k), total, line: Some(&line) });
-        } else {
-            progress(&GenProgress { done: plan.after_slice(k), total, line: None });
-        }
+            format!("spin-up t = {:.1}/{}: u_rms = {:.3}, ω_rms = {:.3}", d.time, cfg.spinup_time, d.u_rms, d.omega_rms)
+        });
+        progress(&GenProgress { done: plan.after_slice(k), total, line: line.as_deref() });
     }
     let t0 = dns.time();
     let frame_len = n * n * FIELDS.len();

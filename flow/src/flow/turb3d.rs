@@ -189,9 +189,9 @@ pub fn generate(
     progress(&GenProgress { done: 0, total, line: None });
     for k in 1..=n_spin {
         steps += dns.advance_to(cfg.spinup_time * k as f64 / n_spin as f64);
-        if k % 50 == 0 {
+        let line = (k % 50 == 0).then(|| {
             let d = dns.diagnostics();
-            let line = format!(
+            format!(
                 "spin-up t = {:.1}/{}: u_rms = {:.3}, Re_λ = {:.1}, ε = {:.4} ({:.0} s)",
                 d.time,
                 cfg.spinup_time,
@@ -199,11 +199,9 @@ pub fn generate(
                 d.re_lambda,
                 d.dissipation,
                 started.elapsed().as_secs_f64()
-            );
-            progress(&GenProgress { done: plan.after_slice(k), total, line: Some(&line) });
-        } else {
-            progress(&GenProgress { done: plan.after_slice(k), total, line: None });
-        }
+            )
+        });
+        progress(&GenProgress { done: plan.after_slice(k), total, line: line.as_deref() });
     }
     let t0 = dns.time();
     let frame_len = n.pow(3) * FIELDS.len();
